@@ -1,0 +1,116 @@
+"""The thesis' 3-DOF autonomous underwater vehicle in the earth frame [1.7-1.17, 3.49-3.51].
+
+``q = [x, y, psi]`` (m, m, rad), body velocities ``V = [u, v, r] = R(psi)^T q'``.
+Body frame: ``MV V' + CV(V) V + NV V = tauV``; earth frame [1.13-1.17]:
+``M = R MV R^T + Jm``, ``C = R (CV(V) - MV S(r)) R^T``, ``D = R NV R^T + B``, ``tau = R tauV``.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from jaxftc._pytree import pytree_dataclass
+from jaxftc.plants.base import ELPlant
+
+#: [3.49] body-frame inertia including added mass (kg, kg m^2)
+MV_THESIS = np.array([[80.026, 0.0, 0.0], [0.0, 50.041, 0.0139], [0.0, 0.0139, 10.011]])
+#: [3.50] body-frame linear damping, used as printed (not symmetric; MV^-1 NV is stable)
+NV_THESIS = np.array([[0.72, 0.0, 0.0], [0.0, 0.8896, 7.25], [0.0, 0.0313, 1.9]])
+#: [3.51] coefficient of v in CV as printed (80.041). The structure of (1.11) says m22 = 50.041
+#: (``CORIOLIS_M22_STRUCTURAL``); SPEC 1.1 keeps the printed value by default: it reproduces
+#: the small yaw errors of Fig. 3.13.
+CORIOLIS_M22_PRINTED = 80.041
+CORIOLIS_M22_STRUCTURAL = 50.041
+#: [3.51] coefficient of r in CV (m23)
+CORIOLIS_M23 = 0.0139
+#: [3.51] coefficient of u in CV (m11)
+CORIOLIS_M11 = 80.026
+
+
+def rotation(psi: Array) -> Array:
+    """Earth-from-body rotation ``R(psi)`` (3, 3) [1.8]."""
+    c, s = jnp.cos(psi), jnp.sin(psi)
+    z, o = jnp.zeros_like(psi), jnp.ones_like(psi)
+    return jnp.array([[c, -s, z], [s, c, z], [z, z, o]])
+
+
+@pytree_dataclass
+class AUV(ELPlant):
+    """Planar (surge, sway, yaw) AUV of the thesis, earth-frame coordinates.
+
+    Attributes (all arrays, so they vmap and differentiate):
+        MV: (3, 3) body-frame inertia [3.49].
+        NV: (3, 3) body-frame damping [3.50].
+        m11, m22, m23: scalars, the coefficients of the Coriolis matrix CV [3.51].
+        Jm: (3, 3) actuator (motor) inertia added to M [1.21-1.22]; default zero.
+        B: (3, 3) actuator shaft damping added to D [1.21-1.22]; default zero.
+    """
+
+    MV: Array
+    NV: Array
+    m11: Array
+    m22: Array
+    m23: Array
+    Jm: Array
+    B: Array
+
+    m = 3
+
+    @property
+    def coordinate_names(self) -> tuple[str, ...]:
+        return ("x", "y", "psi")
+
+    @property
+    def coordinate_units(self) -> tuple[str, ...]:
+        return ("m", "m", "rad")
+
+    @classmethod
+    def thesis(
+        cls,
+        *,
+        coriolis_m22: float = CORIOLIS_M22_PRINTED,
+        Jm=None,
+        B=None,
+        MV=None,
+        NV=None,
+    ) -> AUV:
+        """The AUV with the thesis' numbers (SPEC 1.1); every matrix can be overridden."""
+        z = np.zeros((3, 3))
+        return cls(
+            MV=jnp.asarray(MV_THESIS if MV is None else MV, dtype=float),
+            NV=jnp.asarray(NV_THESIS if NV is None else NV, dtype=float),
+            m11=jnp.asarray(CORIOLIS_M11, dtype=float),
+            m22=jnp.asarray(coriolis_m22, dtype=float),
+            m23=jnp.asarray(CORIOLIS_M23, dtype=float),
+            Jm=jnp.asarray(z if Jm is None else Jm, dtype=float),
+            B=jnp.asarray(z if B is None else B, dtype=float),
+        )
+
+    def body_coriolis(self, V: Array) -> Array:
+        """``CV(V)`` (3, 3) [3.51], skew-symmetric."""
+        u, v, r = V[0], V[1], V[2]
+        a = self.m22 * v + self.m23 * r
+        b = self.m11 * u
+        z = jnp.zeros_like(u)
+        return jnp.array([[z, z, -a], [z, z, b], [a, -b, z]])
+
+    def mass(self, q: Array) -> Array:
+        R = rotation(q[2])
+        return R @ self.MV @ R.T + self.Jm
+
+    def coriolis(self, q: Array, qd: Array) -> Array:
+        R = rotation(q[2])
+        V = R.T @ qd
+        r = V[2]
+        z = jnp.zeros_like(r)
+        S = jnp.array([[z, -r, z], [r, z, z], [z, z, z]])  # S(r) = R^T R'
+        return R @ (self.body_coriolis(V) - self.MV @ S) @ R.T
+
+    def damping(self, q: Array, qd: Array) -> Array:
+        R = rotation(q[2])
+        return R @ self.NV @ R.T + self.B
+
+    def gravity(self, q: Array) -> Array:
+        return jnp.zeros(3, dtype=q.dtype)

@@ -1,0 +1,92 @@
+"""The Euler-Lagrange plant interface [thesis 1.4-1.5, 1.25].
+
+    M(q) q'' + C(q, q') q' + D(q, q') q' + G(q) = tau + fa + d
+
+with state ``x = [x1; x2] = [q; q']`` (n = 2m). In state-space form [1.25]
+``x1' = x2``, ``x2' = f(x) + g(x) (tau + fa) + Delta_f`` with
+``f = -M^-1 (C x2 + D x2 + G)`` and ``g = M^-1``.
+
+A plant is a frozen dataclass pytree: its numbers (masses, lengths, damping) are array leaves,
+so a batch of plants with different parameters vmaps and a parameter can be differentiated.
+Subclasses implement :meth:`mass`, :meth:`coriolis`, :meth:`damping`, :meth:`gravity`; the
+rest is final.
+"""
+
+from __future__ import annotations
+
+import abc
+
+import jax.numpy as jnp
+from jax import Array
+
+from jaxftc import linalg
+
+
+class ELPlant(abc.ABC):
+    """Abstract fully actuated Euler-Lagrange plant with ``m`` coordinates."""
+
+    #: number of generalised coordinates (= number of inputs); a class attribute or property
+    m: int
+
+    @property
+    def n(self) -> int:
+        """State dimension ``2 m``."""
+        return 2 * self.m
+
+    @property
+    def coordinate_names(self) -> tuple[str, ...]:
+        """Names of the generalised coordinates, for tables and plots."""
+        return tuple(f"q{i + 1}" for i in range(self.m))
+
+    @property
+    def coordinate_units(self) -> tuple[str, ...]:
+        """Units of the generalised coordinates."""
+        return tuple("rad" for _ in range(self.m))
+
+    # -- to implement ---------------------------------------------------------------------
+    @abc.abstractmethod
+    def mass(self, q: Array) -> Array:
+        """Mass/inertia matrix ``M(q)``, (m, m), symmetric positive definite."""
+
+    @abc.abstractmethod
+    def coriolis(self, q: Array, qd: Array) -> Array:
+        """Coriolis/centripetal matrix ``C(q, q')``, (m, m), with ``M' - 2C`` skew."""
+
+    @abc.abstractmethod
+    def damping(self, q: Array, qd: Array) -> Array:
+        """Damping matrix ``D(q, q')``, (m, m)."""
+
+    @abc.abstractmethod
+    def gravity(self, q: Array) -> Array:
+        """Gravity/restoring vector ``G(q)``, (m,)."""
+
+    # -- final ----------------------------------------------------------------------------
+    def bias(self, q: Array, qd: Array) -> Array:
+        """``C(q, q') q' + D(q, q') q' + G(q)``, (m,)."""
+        return self.coriolis(q, qd) @ qd + self.damping(q, qd) @ qd + self.gravity(q)
+
+    def f(self, x: Array) -> Array:
+        """Drift of the velocity equation, ``f(x) = -M^-1 (C x2 + D x2 + G)`` [1.25], (m,)."""
+        m = self.m
+        q, qd = x[:m], x[m:]
+        return -linalg.solve(self.mass(q), self.bias(q, qd))
+
+    def g(self, x: Array) -> Array:
+        """Input matrix ``g(x) = M(x1)^-1`` [1.25], (m, m)."""
+        return linalg.inv(self.mass(x[: self.m]))
+
+    def qddot(self, q: Array, qd: Array, force: Array) -> Array:
+        """Acceleration ``M^-1 (force - C q' - D q' - G)`` for a total generalised force (m,)."""
+        return linalg.solve(self.mass(q), force - self.bias(q, qd))
+
+    def inverse_dynamics(self, q: Array, qd: Array, qdd: Array) -> Array:
+        """Force that produces acceleration ``qdd``: ``M qdd + C q' + D q' + G``, (m,)."""
+        return self.mass(q) @ qdd + self.bias(q, qd)
+
+    def kinetic_energy(self, q: Array, qd: Array) -> Array:
+        """``1/2 q'^T M(q) q'`` (J)."""
+        return 0.5 * qd @ self.mass(q) @ qd
+
+    def potential_energy(self, q: Array) -> Array:
+        """Potential energy (J); zero unless a subclass defines it."""
+        return jnp.zeros((), dtype=q.dtype)
