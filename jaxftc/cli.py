@@ -1,0 +1,240 @@
+"""The ``jaxftc`` command line: list/show scenarios, design, simulate, figures."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+
+def _scenario_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="built-in scenario name (see `jaxftc list`) or a .toml path")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scenario value, e.g. --set gains.rho2=1.0 (repeatable)")
+    p.add_argument("--overlay", action="append", default=[], metavar="FILE.toml",
+                   help="partial scenario merged on top (e.g. tuned gains; repeatable)")
+    p.add_argument("--allow-unverified-design", action="store_true",
+                   help="run a design that fails a necessary scheme-2 condition (for showing "
+                        "the failure)")
+
+
+def _load(args):
+    from jaxftc import scenarios
+
+    sets = list(args.sets)
+    if getattr(args, "allow_unverified_design", False):
+        sets.append("design.allow_unverified_design=true")
+    return scenarios.load(args.scenario, overlays=tuple(args.overlay), sets=tuple(sets))
+
+
+def cmd_list(args) -> int:
+    from jaxftc import scenarios
+
+    for name in scenarios.builtin_names():
+        sc = scenarios.load(name)
+        print(f"{name:28s} {sc.get('description', '')}")
+    return 0
+
+
+def cmd_show(args) -> int:
+    from jaxftc import scenarios
+
+    print(scenarios.to_toml(_load(args)), end="")
+    return 0
+
+
+def cmd_design(args) -> int:
+    from jaxftc import design as dz
+    from jaxftc import io
+    from jaxftc.scenarios.loader import build_design, section
+
+    sc = _load(args)
+    m = 3 if section(sc, "plant")["kind"] == "auv" else 2
+    t0 = time.perf_counter()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = build_design(sc, m)
+        extra = dz.scheme2_for_scenario(res, sc) if hasattr(dz, "scheme2_for_scenario") else None
+    wall = time.perf_counter() - t0
+    msgs = [str(w.message) for w in caught]
+    if args.json:
+        out = res.to_json()
+        out["warnings"] = list(out.get("warnings", [])) + msgs
+        if extra is not None:
+            out["scheme2"] = extra
+        out["wall_s"] = wall
+        print(io.dumps(out))
+    else:
+        print(dz.design_report_text(res))
+        for w in msgs:
+            print(f"warning: {w}")
+        print(f"(design and checks: {wall:.2f} s)")
+    return 0
+
+
+def _summary_text(s: dict, name: str) -> str:
+    lines = [f"scenario {name}: {s['runs']} run(s), t_final {s['t_final']} s, dt {s['dt']} s, "
+             f"NaN/diverged runs {s['nan_runs']}",
+             f"compile {s.get('compile_s', 0):.1f} s, run {s.get('run_s', 0):.1f} s"]
+    lines.append("tracking RMS (last 20 %): " + ", ".join(
+        f"{k} {v:.3e}" for k, v in s["tracking_rms"].items()))
+    lines.append("tracking max (after first fault): " + ", ".join(
+        f"{k} {v:.3e}" for k, v in s["tracking_max"].items()))
+    lines.append("control RMS (last 20 %): " + ", ".join(
+        f"{k} {v:.3g}" for k, v in s["control_rms"].items()))
+    if s["estimate_error"]:
+        lines.append(f"{'channel':8s} {'|f_hat - f| mean':>17s} {'max':>10s} "
+                     f"{'pre-fault max':>14s} {'settle (s)':>11s}")
+        for ch, e in s["estimate_error"].items():
+            lines.append(f"{ch:8s} {e['mean']:17.3e} {e['max']:10.3e} "
+                         f"{s['pre_fault_max'][ch]:14.3e} {s['settle_s'][ch]:11.3f}")
+    return "\n".join(lines)
+
+
+def run_scenario(sc: dict, *, runs: int = 1, seed: int = 0, record: bool = True,
+                 progress: bool = False, t_final: float | None = None):
+    """Build and run a loaded scenario; returns ``(built, result, summary)``."""
+    import jax
+
+    from jaxftc import metrics, scenarios
+    from jaxftc.runner import run_batch
+    from jaxftc.simulate import realisation_keys
+
+    built = scenarios.build(sc, reduce=metrics.REDUCE, exceed=metrics.EXCEED,
+                            decimate=None if record else 0, t_final=t_final)
+    spec = built.spec
+    m = built.m
+    p = len(built.channels) - m
+    red = metrics.reductions_for(built.fault_specs, m, p, spec.t_final)
+    keys = realisation_keys(jax.random.key(seed), np.arange(runs))
+    res, timing = run_batch(built.params, keys, spec, red, chunks=20 if progress else 1,
+                            progress=progress)
+    summary = metrics.summarize(res, built.params, built.fault_specs, built.channels,
+                                built.coords, spec.t_final, spec.dt)
+    summary.update(timing)
+    return built, res, summary
+
+
+def cmd_simulate(args) -> int:
+    from jaxftc import io, plotting, scenarios
+
+    sc = _load(args)
+    t0 = time.perf_counter()
+    want_traj = bool(args.plot or args.out)
+    built, res, summary = run_scenario(sc, runs=args.runs, seed=args.seed, record=want_traj,
+                                       progress=not args.json and sys.stderr.isatty(),
+                                       t_final=args.t_final)
+    summary["wall_s"] = time.perf_counter() - t0
+    summary["scenario"] = sc.get("name", args.scenario)
+    if args.runs > 1 and summary["nan_runs"]:
+        print(f"warning: {summary['nan_runs']} of {args.runs} runs went NaN or diverged; they "
+              "are excluded from the statistics", file=sys.stderr)
+    traj = {k: np.asarray(v) for k, v in res.traj.items()}
+    if args.plot:
+        ok = np.flatnonzero(np.asarray(res.ok))
+        i = int(ok[0]) if ok.size else 0
+        plotting.plot_run({k: v[i] for k, v in traj.items()}, built.channels, built.coords,
+                          built.units, args.plot, title=summary["scenario"])
+        summary["plot"] = str(args.plot)
+    if args.out:
+        ds = io.trajectories_dataset(traj, channels=built.channels, coords=built.coords,
+                                     seeds=list(range(args.runs)), ok=np.asarray(res.ok),
+                                     scenario_toml=scenarios.to_toml(sc), summary=summary)
+        io.save_dataset(ds, args.out)
+        summary["out"] = str(args.out)
+    if args.json:
+        print(io.dumps(summary))
+    else:
+        print(_summary_text(summary, summary["scenario"]))
+        if args.plot:
+            print(f"figure: {args.plot}")
+        if args.out:
+            print(f"trajectories: {args.out}")
+    return 0
+
+
+def cmd_figures(args) -> int:
+    from jaxftc import figures
+
+    if args.chapter == "ch3":
+        out = figures.chapter3(args.out, t_final=args.t_final)
+    else:
+        out = figures.chapter4(args.out, t_final=args.t_final)
+    print(out["summary_text"])
+    print(f"figures in {args.out}: " + ", ".join(Path(f).name for f in out["files"]))
+    return 0
+
+
+def make_parser() -> argparse.ArgumentParser:
+    from jaxftc import __version__
+
+    ap = argparse.ArgumentParser(
+        prog="jaxftc",
+        description="Fault detection, isolation, estimation and fault-tolerant control of "
+                    "Euler-Lagrange systems (the thesis' AUV and your own plants), in JAX.",
+    )
+    ap.add_argument("--version", action="version", version=f"jaxftc {__version__}")
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("list", help="list the built-in scenarios, one line each")
+    p.set_defaults(func=cmd_list)
+
+    p = sub.add_parser("show", help="print a scenario (after overlays/overrides) as TOML")
+    _scenario_args(p)
+    p.set_defaults(func=cmd_show)
+
+    p = sub.add_parser("design", help="compute and check the decoupling design of a scenario",
+                       description="Print the design matrices (S0, S1, T3, L0, Aq1..Aq4, L1, "
+                                   "P02) and the table of checks with their margins.")
+    _scenario_args(p)
+    p.add_argument("--json", action="store_true",
+                   help="matrices as nested lists, checks {name: {ok, value, margin}}, warnings")
+    p.set_defaults(func=cmd_design)
+
+    p = sub.add_parser(
+        "simulate", help="simulate a scenario (one run or a batch) and summarise it",
+        description="Simulate SCENARIO with RK4 at its dt. Summary: tracking RMS over the last "
+                    "20 %% of the horizon (units of q), control RMS (N, N m), per fault channel "
+                    "the estimation error |f_hat - f| (mean, max) after the fault settles, the "
+                    "largest |f_hat| before the first fault, and the settling time (s).")
+    _scenario_args(p)
+    p.add_argument("--runs", type=int, default=1, help="number of realisations (default 1)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--t-final", type=float, default=None, help="override the horizon (s)")
+    p.add_argument("--out", metavar="FILE.nc", help="save trajectories as NetCDF (xarray)")
+    p.add_argument("--plot", metavar="FILE.png", help="figure of faults vs estimates and "
+                                                      "tracking errors of the first run")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("figures", help="reproduce a chapter's figures (PNG) and a summary",
+                       description="ch3: Figs 3.3, 3.4, 3.7, 3.8, 3.9-3.12, 3.13, 3.14; ch4: "
+                                   "Figs 4.2, 4.3, 4.6-4.15 counterparts.")
+    p.add_argument("chapter", choices=["ch3", "ch4"])
+    p.add_argument("--out", default="figures", help="output folder (default ./figures)")
+    p.add_argument("--t-final", type=float, default=100.0, help="horizon (s), default 100")
+    p.set_defaults(func=cmd_figures)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = make_parser()
+    args = ap.parse_args(argv)
+    from jaxftc.scenarios import ScenarioError
+
+    try:
+        return args.func(args)
+    except ScenarioError as e:
+        print(f"jaxftc: error: {e}", file=sys.stderr)
+        return 2
+    except ValueError as e:
+        print(f"jaxftc: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

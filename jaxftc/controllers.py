@@ -1,0 +1,51 @@
+"""Controllers of chapters 3 and 4 (SPEC 3, 4); pure functions of one realisation."""
+
+from __future__ import annotations
+
+from jax import Array
+
+from jaxftc.design.types import Design
+from jaxftc.observers import unit_injection
+from jaxftc.plants.base import ELPlant
+
+#: controller kinds understood by the closed loop
+CONTROLLERS = ("pd", "noreconf", "ftc1", "ftc2")
+
+
+def pd_acceleration(K0: Array, K1: Array, x1: Array, x2: Array, xd: Array, xd_d: Array,
+                    xd_dd: Array) -> Array:
+    """``a = xd'' - K0 (x1 - xd) - K1 (x2 - xd')`` [3.21-3.22, 3.27], (m,)."""
+    return xd_dd - K0 @ (x1 - xd) - K1 @ (x2 - xd_d)
+
+
+def inverse_dynamics(model: ELPlant, x1: Array, x2: Array, a: Array) -> Array:
+    """``tau = M(x1) a + C(x1, x2) x2 + D(x1) x2 + G(x1)`` [3.20], (m,)."""
+    return model.inverse_dynamics(x1, x2, a)
+
+
+def ftc1(model: ELPlant, K0: Array, K1: Array, x_hat: Array, fa_hat: Array, ref) -> Array:
+    """Reconfigured inverse dynamics FTC1 [3.27]: inverse dynamics on the fault-corrected
+    state ``x_hat`` (n,) minus the actuator-fault estimate ``fa_hat`` (m,)."""
+    m = model.m
+    x1, x2 = x_hat[:m], x_hat[m:]
+    a = pd_acceleration(K0, K1, x1, x2, *ref)
+    return inverse_dynamics(model, x1, x2, a) - fa_hat
+
+
+def ftc2_sliding_term(d: Design, rho_c: Array, delta_c: Array, h2m: Array, xd: Array,
+                      xd_d: Array) -> tuple[Array, Array]:
+    """Sliding term of FTC2 [4.5-4.6] from the sensor-fault-free ``h2 = C4^-1 w2`` only.
+
+    ``e_h2 = h2 - (T3 xd + xd') = T3 (x1 - xd) + (x2 - xd')``, ``v = C4 e_h2``,
+    ``nu_c = rho_c v / (|v| + delta_c)``. Returns ``(nu_c, v)``, each (m,).
+    """
+    v = d.C4 @ (h2m - d.T3 @ xd - xd_d)
+    return unit_injection(rho_c, v, delta_c), v
+
+
+def ftc2(model: ELPlant, K0: Array, K1: Array, x_hat: Array, nu_c: Array, ref) -> Array:
+    """FTC2 [4.5]: inverse dynamics with ``a = xd'' - K0 e - K1 e' - nu_c``."""
+    m = model.m
+    x1, x2 = x_hat[:m], x_hat[m:]
+    a = pd_acceleration(K0, K1, x1, x2, *ref) - nu_c
+    return inverse_dynamics(model, x1, x2, a)

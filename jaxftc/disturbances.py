@@ -1,0 +1,74 @@
+"""Measurement noise and ocean current as data [thesis 1.18-1.20, SPEC 1.2].
+
+- Band-limited white noise as Simulink makes it: a zero-order-held Gaussian sequence of
+  variance ``PSD / Ts`` (sample time ``Ts``), per output channel.
+- Ocean current: an earth-frame force ``dc`` driven as a random walk ``dc' = w_d``, simulated
+  with increments ``N(0, q_w dt)`` per step; it enters the plant as ``Delta_f = M(q)^-1 dc``
+  (``mapping = "force"``, the default) or as an acceleration ``Delta_f = dc``.
+
+Random draws: one ``jax.random`` key per realisation; the noise sample ``j`` (held over
+``[j Ts, (j+1) Ts)``) uses ``fold_in(fold_in(key, 0), j)`` and the current increments of block
+``b`` use ``fold_in(fold_in(key, 1), b)``, so a realisation does not depend on batching.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from jaxftc._pytree import pytree_dataclass, static_field
+
+NOISE_STREAM = 0
+CURRENT_STREAM = 1
+MAPPINGS = ("force", "acceleration")
+
+
+@pytree_dataclass
+class Noise:
+    """Zero-order-held Gaussian measurement noise.
+
+    Attributes:
+        sigma: (n,) standard deviation per output, ``sqrt(PSD / Ts)`` (units of the output).
+    """
+
+    sigma: Array
+
+
+@pytree_dataclass
+class Current:
+    """Ocean-current random walk.
+
+    Attributes:
+        dc0: (m,) initial current force (N, N m in the earth frame).
+        q_w: (m,) random-walk intensity: increments ``N(0, q_w dt)``.
+        dc_nom: (m,) nominal current known to the observers/controllers (``Delta_f_nominal``).
+        mapping: ``"force"`` (``Delta_f = M^-1 dc``) or ``"acceleration"`` (static).
+    """
+
+    dc0: Array
+    q_w: Array
+    dc_nom: Array
+    mapping: str = static_field(default="force")
+
+
+def noise_sample(sigma: Array, key: Array, j: Array) -> Array:
+    """Noise vector (n,) of hold interval ``j`` for the realisation key ``key``."""
+    k = jax.random.fold_in(jax.random.fold_in(key, NOISE_STREAM), j)
+    return sigma * jax.random.normal(k, sigma.shape, dtype=sigma.dtype)
+
+
+def current_increments(q_w: Array, dt: float, key: Array, b: Array, steps: int) -> Array:
+    """Random-walk increments (steps, m) of block ``b``: ``N(0, q_w dt)`` each."""
+    k = jax.random.fold_in(jax.random.fold_in(key, CURRENT_STREAM), b)
+    xi = jax.random.normal(k, (steps, q_w.shape[0]), dtype=q_w.dtype)
+    return xi * jnp.sqrt(q_w * dt)
+
+
+def disturbance_acceleration(mapping: str, Minv_apply, dc: Array) -> Array:
+    """``Delta_f`` (m,) from the current ``dc`` under ``mapping`` (``Minv_apply(v) = M^-1 v``)."""
+    if mapping == "force":
+        return Minv_apply(dc)
+    if mapping == "acceleration":
+        return dc
+    raise ValueError(f"unknown current mapping {mapping!r}; valid: {list(MAPPINGS)}")

@@ -1,0 +1,209 @@
+"""Fault signals as data [thesis 3.59-3.62, SPEC 1.3].
+
+A scenario's faults are one :class:`Faults` pytree of arrays with a leading fault axis ``K``,
+so thousands of fault draws (onsets, sizes, channels) vmap without code branches: every kind
+is a number in ``kind`` and is evaluated with ``jnp.where``.
+
+Kinds (``profile`` of the fault level ``l(t)`` for ``t >= onset``, 0 before):
+
+- ``step``: ``l = magnitude`` (a bias).
+- ``ramp_hold``: ``l = magnitude * clip((t - onset) / duration, 0, 1)`` (``duration = 0``: step).
+- ``drift``: ``l = magnitude * (t - onset)`` (``magnitude`` in units per second).
+- ``intermittent``: ``l = magnitude`` while ``(t - onset) mod period < duty * period``.
+- ``loss_of_effectiveness``: the channel loses the fraction ``k = magnitude * ramp`` of its
+  signal: an actuator applies ``(1 - k) tau_i``, a sensor reads ``(1 - k)`` of its component.
+- ``stuck``: from ``onset`` the channel is stuck at ``magnitude`` (actuator force, or the
+  sensor's reading along its direction).
+
+Additive kinds on actuators add ``l(t) e_channel`` to ``tau`` (so the thesis' ``fa``); on
+sensors they add ``l(t) Ds[:, channel]`` (``fs`` of the thesis) or ``l(t) direction`` to ``y``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from jaxftc._pytree import pytree_dataclass
+
+KINDS: tuple[str, ...] = (
+    "step",
+    "ramp_hold",
+    "loss_of_effectiveness",
+    "stuck",
+    "drift",
+    "intermittent",
+)
+TARGETS: tuple[str, ...] = ("actuator", "sensor")
+_ADDITIVE = (0, 1, 4, 5)  # kind codes that add to the signal
+_FAULT_KEYS = ("kind", "target", "channel", "direction", "onset", "magnitude", "duration",
+               "period", "duty")
+
+
+@pytree_dataclass
+class Faults:
+    """``K`` fault signals. All fields are arrays with leading axis ``K``.
+
+    Attributes:
+        kind: (K,) int, index into :data:`KINDS`.
+        act_dir: (K, m) actuator channel selector (``e_channel``; zero rows for sensor faults).
+        sens_dir: (K, n) output direction (``Ds[:, channel]`` or a user ``direction``).
+        fs_col: (K, p) which column of ``Ds`` the fault drives (one-hot; zero for faults along
+            an explicit direction or on actuators), so the true ``fs`` can be reported.
+        onset: (K,) s.  magnitude: (K,) units of the channel.  duration: (K,) s.
+        period: (K,) s (intermittent).  duty: (K,) fraction in (0, 1] (intermittent).
+    """
+
+    kind: Array
+    act_dir: Array
+    sens_dir: Array
+    fs_col: Array
+    onset: Array
+    magnitude: Array
+    duration: Array
+    period: Array
+    duty: Array
+
+    @property
+    def count(self) -> int:
+        return int(self.kind.shape[-1])
+
+
+def _profile(f: Faults, t: Array) -> tuple[Array, Array, Array]:
+    """Per-fault (level, active, ramp) at time ``t``; each (K,)."""
+    active = t >= f.onset
+    dt_on = jnp.maximum(t - f.onset, 0.0)
+    safe_dur = jnp.where(f.duration > 0, f.duration, 1.0)
+    ramp = jnp.where(f.duration > 0, jnp.clip(dt_on / safe_dur, 0.0, 1.0), 1.0) * active
+    safe_per = jnp.where(f.period > 0, f.period, 1.0)
+    on_phase = jnp.where(f.period > 0, jnp.mod(dt_on, safe_per) < f.duty * safe_per, True)
+    k = f.kind
+    level = jnp.select(
+        [k == 0, k == 1, k == 4, k == 5],
+        [f.magnitude * active, f.magnitude * ramp, f.magnitude * dt_on * active,
+         f.magnitude * (active & on_phase)],
+        0.0,
+    )
+    return level, active.astype(level.dtype), ramp
+
+
+def apply_actuator_faults(f: Faults, t: Array, tau: Array) -> Array:
+    """Force the actuators deliver, (m,), given the commanded ``tau`` (m,) at time ``t``."""
+    level, active, ramp = _profile(f, t)
+    add = level @ f.act_dir
+    loe = jnp.where(f.kind == 2, f.magnitude * ramp, 0.0) @ f.act_dir
+    stuck_mask = jnp.clip(jnp.where(f.kind == 3, active, 0.0) @ f.act_dir, 0.0, 1.0)
+    stuck_val = jnp.where(f.kind == 3, f.magnitude * active, 0.0) @ f.act_dir
+    healthy = (1.0 - loe) * tau + add
+    return (1.0 - stuck_mask) * healthy + stuck_val
+
+
+def apply_sensor_faults(f: Faults, t: Array, y_clean: Array) -> Array:
+    """Faulty measurement (n,) from the fault-free one ``y_clean = C_out x`` (n,) at ``t``."""
+    level, active, ramp = _profile(f, t)
+    y = y_clean + level @ f.sens_dir
+    d = f.sens_dir
+    dd = jnp.sum(d * d, axis=-1)
+    dd = jnp.where(dd > 0, dd, 1.0)
+    comp = (d @ y_clean) / dd  # reading along each direction
+    loe = jnp.where(f.kind == 2, f.magnitude * ramp, 0.0)
+    stuck = jnp.where(f.kind == 3, active, 0.0)
+    y = y - (loe * comp) @ d
+    y = y + (stuck * (f.magnitude - comp)) @ d
+    return y
+
+
+def sensor_fault_value(f: Faults, t: Array) -> Array:
+    """The true ``fs`` (p,) along the columns of ``Ds`` (additive kinds) at time ``t``."""
+    level, _, _ = _profile(f, t)
+    return level @ f.fs_col
+
+
+def no_faults(m: int, n: int, p: int) -> Faults:
+    """An empty fault set (K = 0)."""
+    return build_faults([], m=m, Ds=np.zeros((n, p)))
+
+
+def build_faults(specs: Sequence[Mapping[str, Any]], *, m: int, Ds: Any) -> Faults:
+    """Build :class:`Faults` from scenario tables (see the module docstring).
+
+    Each spec is a mapping with ``kind``, ``target`` (``actuator``|``sensor``), ``channel``
+    (actuator index, or ``Ds`` column for sensors) or ``direction`` (sensor output vector of
+    length n), ``onset`` (s), ``magnitude``, ``duration`` (s, default 0), ``period`` (s),
+    ``duty`` (default 0.5).
+    """
+    Ds = np.asarray(Ds, dtype=float)
+    if Ds.ndim == 1:
+        Ds = Ds[:, None]
+    n, p = Ds.shape
+    rows: dict[str, list] = {k: [] for k in ("kind", "act_dir", "sens_dir", "fs_col", "onset",
+                                             "magnitude", "duration", "period", "duty")}
+    for i, s in enumerate(specs):
+        unknown = set(s) - set(_FAULT_KEYS)
+        if unknown:
+            raise ValueError(
+                f"fault {i}: unknown key(s) {sorted(unknown)}; valid keys are {list(_FAULT_KEYS)}"
+            )
+        kind = s.get("kind")
+        if kind not in KINDS:
+            raise ValueError(f"fault {i}: unknown kind {kind!r}; valid kinds are {list(KINDS)}")
+        target = s.get("target", "actuator")
+        if target not in TARGETS:
+            raise ValueError(
+                f"fault {i}: unknown target {target!r}; valid targets are {list(TARGETS)}"
+            )
+        act = np.zeros(m)
+        sens = np.zeros(n)
+        col = np.zeros(p)
+        if target == "actuator":
+            if "direction" in s:
+                raise ValueError(f"fault {i}: 'direction' is for sensor faults; use 'channel'")
+            ch = int(s.get("channel", 0))
+            if not 0 <= ch < m:
+                raise ValueError(f"fault {i}: actuator channel {ch} out of range 0..{m - 1}")
+            act[ch] = 1.0
+        else:
+            if "direction" in s:
+                sens = np.asarray(s["direction"], dtype=float)
+                if sens.shape != (n,):
+                    raise ValueError(
+                        f"fault {i}: sensor 'direction' must have length n = {n}, "
+                        f"got shape {sens.shape}"
+                    )
+            else:
+                ch = int(s.get("channel", 0))
+                if not 0 <= ch < p:
+                    raise ValueError(
+                        f"fault {i}: sensor channel {ch} is not a column of Ds (0..{p - 1}); "
+                        "give 'direction' for a fault outside Ds"
+                    )
+                sens = Ds[:, ch].copy()
+                col[ch] = 1.0
+        duration = float(s.get("duration", 0.0))
+        if duration < 0:
+            raise ValueError(f"fault {i}: duration must be >= 0, got {duration}")
+        rows["kind"].append(KINDS.index(kind))
+        rows["act_dir"].append(act)
+        rows["sens_dir"].append(sens)
+        rows["fs_col"].append(col)
+        rows["onset"].append(float(s.get("onset", 0.0)))
+        rows["magnitude"].append(float(s.get("magnitude", 0.0)))
+        rows["duration"].append(duration)
+        rows["period"].append(float(s.get("period", 0.0)))
+        rows["duty"].append(float(s.get("duty", 0.5)))
+    K = len(specs)
+    return Faults(
+        kind=jnp.asarray(np.array(rows["kind"], dtype=np.int32).reshape(K)),
+        act_dir=jnp.asarray(np.array(rows["act_dir"]).reshape(K, m)),
+        sens_dir=jnp.asarray(np.array(rows["sens_dir"]).reshape(K, n)),
+        fs_col=jnp.asarray(np.array(rows["fs_col"]).reshape(K, p)),
+        onset=jnp.asarray(np.array(rows["onset"]).reshape(K)),
+        magnitude=jnp.asarray(np.array(rows["magnitude"]).reshape(K)),
+        duration=jnp.asarray(np.array(rows["duration"]).reshape(K)),
+        period=jnp.asarray(np.array(rows["period"]).reshape(K)),
+        duty=jnp.asarray(np.array(rows["duty"]).reshape(K)),
+    )

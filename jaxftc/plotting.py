@@ -1,0 +1,87 @@
+"""Figures (matplotlib, Agg backend): fault estimates vs actual faults, tracking errors."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+FAULT_UNITS = {"fa": "N or N m", "fs": "units of the sensor"}
+
+
+def _save(fig, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def plot_run(traj: Mapping[str, np.ndarray], channels: Sequence[str], coords: Sequence[str],
+             units: Sequence[str], path: str | Path, title: str = "") -> Path:
+    """One run: actual vs estimated fault per channel (left) and tracking error per
+    coordinate (right). ``traj`` holds (T, k) arrays ``t, fa, fa_hat, fs, fs_hat, e``."""
+    t = np.asarray(traj["t"])[:, 0]
+    m = len(coords)
+    k = len(channels)
+    rows = max(k, m)
+    fig, ax = plt.subplots(rows, 2, figsize=(11, 2.1 * rows), sharex=True, squeeze=False)
+    for c, name in enumerate(channels):
+        a = ax[c, 0]
+        if c < m:
+            f, fh, unit = traj["fa"][:, c], traj["fa_hat"][:, c], "N" if c < 2 else "N m"
+        else:
+            f, fh, unit = traj["fs"][:, c - m], traj["fs_hat"][:, c - m], "sensor units"
+        a.plot(t, f, "k-", lw=1.6, label="actual fault")
+        a.plot(t, fh, "r--", lw=1.2, label="estimate")
+        a.set_ylabel(f"{name} ({unit})")
+        a.grid(alpha=0.3)
+        if c == 0:
+            a.legend(loc="upper left", fontsize=8)
+    for i in range(m):
+        a = ax[i, 1]
+        a.plot(t, traj["e"][:, i], "b-", lw=1.0)
+        a.set_ylabel(f"{coords[i]} - {coords[i]}d ({units[i]})")
+        a.grid(alpha=0.3)
+    for r in range(rows):
+        for col in (0, 1):
+            if (col == 0 and r >= k) or (col == 1 and r >= m):
+                ax[r, col].set_visible(False)
+    ax[-1, 0].set_xlabel("time (s)")
+    ax[-1, 1].set_xlabel("time (s)")
+    ax[0, 0].set_title("fault estimation")
+    ax[0, 1].set_title("tracking error")
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)
+
+
+def plot_compare(t: np.ndarray, series: Mapping[str, np.ndarray], ylabels: Sequence[str],
+                 path: str | Path, title: str = "", actual: np.ndarray | None = None,
+                 logy: bool = False) -> Path:
+    """Several labelled (T, k) series on k stacked panels (e.g. with vs without
+    reconfiguration, proposed vs baseline); ``actual`` (T, k) drawn in black."""
+    k = len(ylabels)
+    fig, ax = plt.subplots(k, 1, figsize=(8, 2.2 * k), sharex=True, squeeze=False)
+    styles = ["r--", "b-", "g-.", "m:"]
+    for i in range(k):
+        a = ax[i, 0]
+        if actual is not None:
+            a.plot(t, actual[:, i], "k-", lw=1.6, label="actual fault")
+        for j, (lab, v) in enumerate(series.items()):
+            y = np.abs(v[:, i]) if logy else v[:, i]
+            a.plot(t, y, styles[j % len(styles)], lw=1.1, label=lab)
+        if logy:
+            a.set_yscale("log")
+        a.set_ylabel(ylabels[i])
+        a.grid(alpha=0.3)
+    ax[0, 0].legend(fontsize=8, loc="best")
+    ax[-1, 0].set_xlabel("time (s)")
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)

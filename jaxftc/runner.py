@@ -1,0 +1,118 @@
+"""Batched runs of the closed loop with separate compile timing and time-chunked progress.
+
+``run_batch`` is :func:`jaxftc.simulate.monte_carlo` split into time chunks (blocks of the
+scan), so a long run can show progress and report compile and run time apart. The results are
+identical: the chunks advance the same carry with the same per-block random draws.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxftc.simulate import (
+    Reductions,
+    SimResult,
+    SimSpec,
+    _hashable_axes,
+    _unwrap,
+    advance,
+    finalize,
+    init_carry,
+    no_reductions,
+)
+
+
+def _vinit(params, keys, spec, red, pa, ra):
+    return jax.vmap(init_carry, in_axes=(_unwrap(pa), 0, None, _unwrap(ra)))(params, keys, spec,
+                                                                            red)
+
+
+def _vadv(params, keys, red, carry, b0, spec, n_blocks, rem, pa, ra):
+    f = jax.vmap(advance, in_axes=(_unwrap(pa), 0, None, _unwrap(ra), 0, None, None, None))
+    return f(params, keys, spec, red, carry, b0, n_blocks, rem)
+
+
+def _vfin(carry, traj):
+    return jax.vmap(finalize)(carry, traj)
+
+
+_vinit_jit = jax.jit(_vinit, static_argnums=(2, 4, 5))
+_vadv_jit = jax.jit(_vadv, static_argnums=(5, 6, 7, 8, 9), donate_argnums=(3,))
+_vfin_jit = jax.jit(_vfin)
+
+
+def _pick_chunk(nb: int, target_chunks: int) -> int:
+    """Largest divisor of ``nb`` not above ``nb / target_chunks`` (at least 1)."""
+    if nb == 0:
+        return 0
+    want = max(1, nb // max(target_chunks, 1))
+    for c in range(want, 0, -1):
+        if nb % c == 0:
+            return c
+    return 1
+
+
+def run_batch(params: Any, keys: jax.Array, spec: SimSpec, red: Reductions | None = None, *,
+              params_axes: Any = None, red_axes: Any = None, chunks: int = 1,
+              progress: bool = False) -> tuple[SimResult, dict]:
+    """Run a batch of realisations (leading axis of ``keys``) as one compiled program per time
+    chunk. Returns ``(SimResult with batch axis, {"compile_s", "run_s"})``.
+
+    ``chunks``: split the horizon into about this many calls (a progress bar ticks per chunk).
+    """
+    red = no_reductions() if red is None else red
+    pa, ra = _hashable_axes(params_axes), _hashable_axes(red_axes)
+    nb, rem = divmod(spec.n_steps, spec.hold_steps)
+    C = _pick_chunk(nb, chunks)
+    t0 = time.perf_counter()
+    init_c = _vinit_jit.lower(params, keys, spec, red, pa, ra).compile()
+    carry_shape = jax.eval_shape(lambda: init_c(params, keys, red))
+    b0 = jnp.asarray(0)
+    adv_c = _vadv_jit.lower(params, keys, red, carry_shape, b0, spec, C, 0, pa, ra).compile() \
+        if C else None
+    rem_c = _vadv_jit.lower(params, keys, red, carry_shape, b0, spec, 0, rem, pa, ra).compile() \
+        if rem else None
+    compile_s = time.perf_counter() - t0
+
+    t1 = time.perf_counter()
+    carry = init_c(params, keys, red)
+    trajs = []
+    n_chunks = nb // C if C else 0
+    bar = None
+    if progress and n_chunks > 1:
+        from tqdm import tqdm
+
+        bar = tqdm(total=spec.n_steps, unit="step", desc=f"{keys.shape[0]} run(s)",
+                   leave=False)
+    for i in range(n_chunks):
+        carry, tr = adv_c(params, keys, red, carry, jnp.asarray(i * C))
+        trajs.append(tr)
+        if bar is not None:
+            jax.block_until_ready(carry)
+            bar.update(C * spec.hold_steps)
+    if rem_c is not None:
+        carry, tr = rem_c(params, keys, red, carry, jnp.asarray(nb))
+        trajs.append(tr)
+    if bar is not None:
+        bar.close()
+    traj = {}
+    if trajs and trajs[0]:
+        traj = {k: jnp.concatenate([t[k] for t in trajs], axis=1) for k in trajs[0]}
+        if spec.hold_steps % spec.decimate != 0:
+            traj = {k: v[:, :: spec.decimate] for k, v in traj.items()}
+    res = _vfin_jit(carry, {})
+    res = SimResult(res.final, traj, *[getattr(res, f) for f in
+                                        ("max_abs", "sum", "sumabs", "sumsq", "count",
+                                         "first_exceed", "last_exceed", "ok")])
+    jax.block_until_ready(res)
+    return res, {"compile_s": compile_s, "run_s": time.perf_counter() - t1}
+
+
+def to_numpy(tree: Any) -> Any:
+    """Pytree of arrays -> pytree of NumPy arrays."""
+    return jax.tree_util.tree_map(np.asarray, tree)

@@ -1,0 +1,442 @@
+"""Load, validate, merge and build scenarios.
+
+A scenario is a TOML file (see ``docs/scenarios.md`` for every key, unit and default). A
+built-in scenario may ``extends = "other-name"`` another one; a file, an ``--overlay`` and
+``--set a.b=value`` overrides are merged on top in that order. Files are data: they are parsed
+with :mod:`tomllib`, never evaluated.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import importlib.resources
+import math
+import tomllib
+import warnings
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import jax.numpy as jnp
+import numpy as np
+import tomli_w
+
+from jaxftc.closedloop import Gains, LoopConfig, LoopParams
+from jaxftc.disturbances import MAPPINGS, Current, Noise
+from jaxftc.faults import build_faults
+from jaxftc.simulate import SimSpec
+from jaxftc.trajectory import trajectory
+
+
+class ScenarioError(ValueError):
+    """A scenario file or override is invalid; the message says which key and how to fix."""
+
+
+#: valid keys per section, with their defaults (None: required or computed)
+SCHEMA: dict[str, dict[str, Any]] = {
+    "": {"name": "", "description": "", "extends": None, "plant": None, "model": None,
+         "sim": None, "loop": None, "design": None, "gains": None, "trajectory": None,
+         "noise": None, "current": None, "actuator": None, "initial": None, "faults": None,
+         "bounds": None, "montecarlo": None},
+    "plant": {"kind": "auv", "coriolis_m22": 80.041, "Jm": 0.0, "B": 0.0, "MV": None,
+              "NV": None, "m1": 1.0, "m2": 1.0, "l1": 1.0, "l2": 1.0, "lc1": 0.5, "lc2": 0.5,
+              "I1": None, "I2": None, "g": 9.81, "damping": 0.0},
+    "sim": {"dt": 1e-3, "t_final": 100.0, "decimate": 100, "hold_steps": None},
+    "loop": {"controller": "ftc1", "observers": True, "actuator_observer": "smo"},
+    "design": {"method": "printed", "C_out": "identity", "Ds": [0, -1, 0, 0, 1, 0],
+               "T3_des": None, "lambda1": 0.1, "S0": None, "L0": None,
+               "allow_unverified_design": False},
+    "gains": {"K0": 1.0, "K1": 1.0, "rho1": 6.0, "delta1": 0.02, "rho2": 0.5,
+              "delta2": 1e-3, "rho_c": 0.5, "delta_c": 0.01, "tau_f": 1.0},
+    "trajectory": {"offset": 0.0, "slope": 0.0, "amp": 0.0, "freq": 0.0, "phase": 0.0},
+    "noise": {"enabled": False, "psd": 0.01, "Ts": 0.1},
+    "current": {"enabled": False, "dc0": 0.0, "q_w": 0.0, "dc_nom": None,
+                "mapping": "force"},
+    "actuator": {"tau_max": math.inf},
+    "initial": {"x0": None, "q_lin": 0.0},
+    "bounds": {"fs_max": None, "fa_max": None, "dc_max": None},
+    "montecarlo": None,  # free-form, read by jaxftc.montecarlo
+}
+_SECTIONS_MODEL = SCHEMA["plant"]
+
+
+def builtin_names() -> list[str]:
+    """Names of the built-in scenarios."""
+    root = importlib.resources.files("jaxftc.scenarios") / "builtin"
+    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
+
+
+def _read_builtin(name: str) -> dict:
+    root = importlib.resources.files("jaxftc.scenarios") / "builtin"
+    f = root / f"{name}.toml"
+    if not f.is_file():
+        raise ScenarioError(
+            f"unknown scenario {name!r}: not a file and not a built-in; built-ins are "
+            f"{builtin_names()}"
+        )
+    return tomllib.loads(f.read_text())
+
+
+def merge(base: Mapping, top: Mapping) -> dict:
+    """Deep merge: tables merge key by key, everything else (lists included) is replaced."""
+    out = copy.deepcopy(dict(base))
+    for k, v in top.items():
+        if isinstance(v, Mapping) and isinstance(out.get(k), Mapping):
+            out[k] = merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def _resolve(raw: dict, seen: tuple[str, ...] = ()) -> dict:
+    ext = raw.get("extends")
+    if not ext:
+        return raw
+    if ext in seen:
+        raise ScenarioError(f"scenario 'extends' loops: {' -> '.join((*seen, ext))}")
+    base = _resolve(_read_builtin(ext), (*seen, ext))
+    out = merge(base, {k: v for k, v in raw.items() if k != "extends"})
+    out.pop("extends", None)
+    return out
+
+
+def parse_set(item: str) -> dict:
+    """``"a.b=value"`` -> ``{"a": {"b": value}}``; the value is parsed as TOML (a bare word
+    that is not TOML is taken as a string)."""
+    if "=" not in item:
+        raise ScenarioError(f"--set expects dotted.key=value, got {item!r}")
+    key, val = item.split("=", 1)
+    try:
+        value = tomllib.loads(f"v = {val}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = val
+    out: dict = {}
+    cur = out
+    parts = key.strip().split(".")
+    for part in parts[:-1]:
+        cur = cur.setdefault(part, {})
+    cur[parts[-1]] = value
+    return out
+
+
+def load(source: str | Path, *, overlays: tuple[str | Path, ...] = (),
+         sets: tuple[str, ...] = ()) -> dict:
+    """Load a scenario by built-in name or path, apply overlay files and ``--set`` items, and
+    validate its keys. Returns the merged scenario as a plain dict."""
+    p = Path(source)
+    if p.suffix == ".toml" and p.is_file():
+        raw = tomllib.loads(p.read_text())
+    elif p.is_file():
+        raise ScenarioError(f"scenario file {source} must end in .toml")
+    else:
+        raw = _read_builtin(str(source))
+        raw.setdefault("name", str(source))
+    sc = _resolve(raw)
+    for ov in overlays:
+        ovp = Path(ov)
+        if not ovp.is_file():
+            raise ScenarioError(f"overlay file {ov} not found")
+        sc = merge(sc, tomllib.loads(ovp.read_text()))
+    for s in sets:
+        sc = merge(sc, parse_set(s))
+    validate(sc)
+    return sc
+
+
+def validate(sc: Mapping) -> None:
+    """Raise :class:`ScenarioError` on unknown sections/keys (with the valid ones)."""
+    for k in sc:
+        if k not in SCHEMA[""]:
+            raise ScenarioError(f"unknown scenario key {k!r}; valid top-level keys: "
+                                f"{sorted(SCHEMA[''])}")
+    for sec, keys in SCHEMA.items():
+        if not sec or keys is None or sec not in sc:
+            continue
+        if not isinstance(sc[sec], Mapping):
+            raise ScenarioError(f"[{sec}] must be a table")
+        for k in sc[sec]:
+            if k not in keys:
+                raise ScenarioError(f"unknown key {k!r} in [{sec}]; valid keys: {sorted(keys)}")
+    if "model" in sc:
+        for k in sc["model"]:
+            if k not in _SECTIONS_MODEL:
+                raise ScenarioError(f"unknown key {k!r} in [model]; valid keys: "
+                                    f"{sorted(_SECTIONS_MODEL)}")
+    if "faults" in sc and not isinstance(sc["faults"], list):
+        raise ScenarioError("'faults' must be an array of tables ([[faults]])")
+
+
+def section(sc: Mapping, name: str) -> dict:
+    """A section with defaults filled in."""
+    out = dict(SCHEMA[name])
+    out.update(sc.get(name, {}))
+    return out
+
+
+def to_toml(sc: Mapping) -> str:
+    """The scenario as TOML text (infinities written as ``inf``)."""
+    return tomli_w.dumps(_clean(sc))
+
+
+def _clean(v):
+    if isinstance(v, Mapping):
+        return {k: _clean(x) for k, x in v.items() if x is not None}
+    if isinstance(v, list | tuple):
+        return [_clean(x) for x in v]
+    return v
+
+
+# -- building ------------------------------------------------------------------------------
+
+
+def _vec(v, k: int, what: str) -> np.ndarray:
+    a = np.asarray(v, dtype=float)
+    if a.ndim == 0:
+        return np.full(k, float(a))
+    if a.shape != (k,):
+        raise ScenarioError(f"{what} must be a scalar or a list of length {k}, got shape "
+                            f"{a.shape}")
+    return a
+
+
+def _mat(v, k: int, what: str) -> np.ndarray:
+    """Scalar -> s I; list of k -> diag; k x k -> matrix."""
+    a = np.asarray(v, dtype=float)
+    if a.ndim == 0:
+        return float(a) * np.eye(k)
+    if a.shape == (k,):
+        return np.diag(a)
+    if a.shape == (k, k):
+        return a
+    raise ScenarioError(f"{what} must be a scalar, a diagonal of length {k} or a {k}x{k} "
+                        f"matrix, got shape {a.shape}")
+
+
+def build_plant(sec: Mapping):
+    """A plant from a [plant] (or [model]) table."""
+    from jaxftc import plants
+
+    kind = sec.get("kind", "auv")
+    if kind == "auv":
+        return plants.AUV.thesis(
+            coriolis_m22=float(sec.get("coriolis_m22", 80.041)),
+            Jm=_mat(sec.get("Jm", 0.0), 3, "plant.Jm"),
+            B=_mat(sec.get("B", 0.0), 3, "plant.B"),
+            MV=None if sec.get("MV") is None else _mat(sec["MV"], 3, "plant.MV"),
+            NV=None if sec.get("NV") is None else _mat(sec["NV"], 3, "plant.NV"),
+        )
+    if kind == "two_link_arm":
+        from jaxftc.plants.manipulator import two_link_arm
+
+        kw = {k: float(sec[k]) for k in ("m1", "m2", "l1", "l2", "lc1", "lc2", "I1", "I2",
+                                         "g", "damping") if sec.get(k) is not None}
+        return two_link_arm(**kw)
+    raise ScenarioError(f"unknown plant kind {kind!r}; valid: ['auv', 'two_link_arm']")
+
+
+def _check_mass(plant, q0: np.ndarray, what: str) -> None:
+    M = np.asarray(plant.mass(jnp.asarray(q0)))
+    if not np.allclose(M, M.T, rtol=1e-10, atol=1e-12):
+        raise ScenarioError(f"{what}: mass matrix at the initial state is not symmetric")
+    ev = np.linalg.eigvalsh(0.5 * (M + M.T))
+    if ev.min() <= 0:
+        raise ScenarioError(f"{what}: mass matrix at the initial state is not positive "
+                            f"definite (eigenvalues {np.round(ev, 6).tolist()}); check the "
+                            "inertia parameters")
+
+
+@dataclasses.dataclass(frozen=True)
+class Built:
+    """A scenario turned into arrays and static structure.
+
+    Attributes:
+        scenario: the merged scenario dict. params: :class:`LoopParams`. spec: :class:`SimSpec`.
+        design_result: the checked design (with its report). channels: fault channel names
+        (``fa1..fam``, then ``fs`` or ``fs1..fsp``). coords: coordinate names.
+    """
+
+    scenario: dict
+    params: LoopParams
+    spec: SimSpec
+    design_result: Any
+    channels: tuple[str, ...]
+    coords: tuple[str, ...]
+    units: tuple[str, ...]
+
+    @property
+    def m(self) -> int:
+        return self.params.model.m
+
+    @property
+    def fault_specs(self) -> list[dict]:
+        return list(self.scenario.get("faults", []))
+
+
+def build_design(sc: Mapping, m: int):
+    """The checked design of a scenario's [design] table."""
+    from jaxftc import design as dz
+
+    sec = section(sc, "design")
+    n = 2 * m
+    C_out = np.eye(n) if sec["C_out"] == "identity" else np.asarray(sec["C_out"], dtype=float)
+    Ds = np.asarray(sec["Ds"], dtype=float)
+    if Ds.ndim == 1:
+        Ds = Ds[:, None]
+    if Ds.shape[0] != n:
+        raise ScenarioError(f"design.Ds must have n = {n} rows (the plant has m = {m} "
+                            f"coordinates), got shape {Ds.shape}")
+    method = sec["method"]
+    lam = float(sec["lambda1"])
+    if method == "printed":
+        return dz.thesis_printed_design(lambda1=lam)
+    if method == "printed_T3_identity":
+        return dz.thesis_repaired_design(lambda1=lam)
+    if method == "lmi":
+        T3 = None if sec["T3_des"] is None else _mat(sec["T3_des"], m, "design.T3_des")
+        return dz.decouple(C_out, Ds, m, T3_des=T3, lambda1=lam)
+    if method == "matrices":
+        if sec["S0"] is None:
+            raise ScenarioError("design.method = 'matrices' needs design.S0 (and optionally "
+                                "design.L0)")
+        L0 = None if sec["L0"] is None else np.asarray(sec["L0"], dtype=float)
+        return dz.from_matrices(C_out, Ds, np.asarray(sec["S0"], dtype=float), L0,
+                                lambda1=lam)
+    raise ScenarioError(f"unknown design.method {method!r}; valid: ['printed', "
+                        "'printed_T3_identity', 'lmi', 'matrices']")
+
+
+def channel_names(m: int, p: int) -> tuple[str, ...]:
+    fs = ("fs",) if p == 1 else tuple(f"fs{j + 1}" for j in range(p))
+    return tuple(f"fa{i + 1}" for i in range(m)) + fs
+
+
+def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat", "fs",
+                                                        "fs_hat", "rfa", "rfs"),
+          reduce: tuple[str, ...] = (), exceed: tuple[str, ...] = (),
+          decimate: int | None = None, t_final: float | None = None) -> Built:
+    """Turn a (loaded) scenario into :class:`LoopParams` and :class:`SimSpec`.
+
+    ``record``/``reduce``/``exceed`` choose the outputs (see :class:`SimSpec`); ``decimate``
+    and ``t_final`` override the scenario's [sim] values.
+    """
+    validate(sc)
+    plant_sec = section(sc, "plant")
+    plant = build_plant(plant_sec)
+    model = build_plant(merge(plant_sec, sc.get("model", {}))) if "model" in sc else plant
+    m, n = plant.m, plant.n
+
+    simsec = section(sc, "sim")
+    dt = float(simsec["dt"])
+    if not dt > 0:
+        raise ScenarioError(f"sim.dt must be > 0 s, got {dt}")
+    tf = float(simsec["t_final"] if t_final is None else t_final)
+    if not tf > 0:
+        raise ScenarioError(f"sim.t_final must be > 0 s, got {tf}")
+    n_steps = int(round(tf / dt))
+
+    noise = section(sc, "noise")
+    Ts = float(noise["Ts"])
+    hold = simsec["hold_steps"]
+    if hold is None:
+        hold = int(round(Ts / dt))
+        if noise["enabled"] and abs(hold * dt - Ts) > 1e-9 * Ts:
+            raise ScenarioError(f"noise.Ts = {Ts} s must be a multiple of sim.dt = {dt} s")
+    hold = max(int(hold), 1)
+
+    loopsec = section(sc, "loop")
+    cur = section(sc, "current")
+    stochastic = bool(noise["enabled"]) or bool(cur["enabled"])
+    try:
+        cfg = LoopConfig(controller=loopsec["controller"], observers=bool(loopsec["observers"]),
+                         actuator_observer=loopsec["actuator_observer"], stochastic=stochastic)
+    except ValueError as e:
+        raise ScenarioError(f"[loop]: {e}") from None
+    dec = int(simsec["decimate"] if decimate is None else decimate)
+    spec = SimSpec(loop=cfg, dt=dt, n_steps=n_steps, hold_steps=hold, decimate=dec,
+                   record=tuple(record) if dec else (), reduce=tuple(reduce),
+                   exceed=tuple(exceed))
+
+    dres = build_design(sc, m)
+    dsg = dres.design
+    p = dsg.Ds.shape[1]
+    if dsg.C_out.shape != (n, n):
+        raise ScenarioError(f"design is for n = {dsg.C_out.shape[0]} outputs but the plant has "
+                            f"n = {n} states")
+
+    gs = section(sc, "gains")
+    gains = Gains(
+        K0=jnp.asarray(_mat(gs["K0"], m, "gains.K0")),
+        K1=jnp.asarray(_mat(gs["K1"], m, "gains.K1")),
+        **{k: jnp.asarray(float(gs[k])) for k in ("rho1", "delta1", "rho2", "delta2", "rho_c",
+                                                  "delta_c", "tau_f")},
+    )
+    for k in ("rho1", "delta1", "rho2", "delta2", "rho_c", "delta_c", "tau_f"):
+        if not float(gs[k]) > 0:
+            raise ScenarioError(f"gains.{k} must be > 0, got {gs[k]}")
+    for k in ("K0", "K1"):
+        Kk = _mat(gs[k], m, f"gains.{k}")
+        if np.linalg.eigvalsh(0.5 * (Kk + Kk.T)).min() <= 0:
+            raise ScenarioError(f"gains.{k} must be positive definite, got {Kk.tolist()}")
+
+    tr = section(sc, "trajectory")
+    traj = trajectory(tr["offset"], tr["slope"], tr["amp"], tr["freq"], tr["phase"], m=m)
+
+    sigma = np.sqrt(_vec(noise["psd"], n, "noise.psd") / Ts) if noise["enabled"] else np.zeros(n)
+    dc0 = _vec(cur["dc0"], m, "current.dc0") if cur["enabled"] else np.zeros(m)
+    q_w = _vec(cur["q_w"], m, "current.q_w") if cur["enabled"] else np.zeros(m)
+    dc_nom = dc0 if cur["dc_nom"] is None else _vec(cur["dc_nom"], m, "current.dc_nom")
+    if cur["mapping"] not in MAPPINGS:
+        raise ScenarioError(f"current.mapping must be one of {list(MAPPINGS)}, got "
+                            f"{cur['mapping']!r}")
+
+    ini = section(sc, "initial")
+    xd0, xd0_d, _ = traj(jnp.asarray(0.0))
+    if ini["x0"] is None:
+        x0 = np.concatenate([np.asarray(xd0), np.asarray(xd0_d)])
+    else:
+        x0 = _vec(ini["x0"], n, "initial.x0")
+    _check_mass(plant, x0[:m], "plant")
+    if model is not plant:
+        _check_mass(model, x0[:m], "model")
+
+    try:
+        faults = build_faults(sc.get("faults", []), m=m, Ds=np.asarray(dsg.Ds))
+    except ValueError as e:
+        raise ScenarioError(f"[[faults]]: {e}") from None
+
+    act = section(sc, "actuator")
+    params = LoopParams(
+        plant=plant, model=model, design=dsg,
+        C_out_inv=jnp.asarray(np.linalg.inv(np.asarray(dsg.C_out))),
+        gains=gains, traj=traj, faults=faults,
+        noise=Noise(jnp.asarray(sigma)),
+        current=Current(jnp.asarray(dc0), jnp.asarray(q_w), jnp.asarray(dc_nom),
+                        mapping=cur["mapping"]),
+        tau_max=jnp.asarray(_vec(act["tau_max"], m, "actuator.tau_max")),
+        q_lin=jnp.asarray(_vec(ini["q_lin"], m, "initial.q_lin")),
+        x0=jnp.asarray(x0),
+    )
+    _check_stiffness(gains, dsg, dt, cfg)
+    return Built(dict(sc), params, spec, dres, channel_names(m, p), plant.coordinate_names,
+                 plant.coordinate_units)
+
+
+def _check_stiffness(g: Gains, d, dt: float, cfg: LoopConfig) -> None:
+    """Warn when a boundary-layer gain times dt exceeds the RK4 accuracy bound (SPEC 3)."""
+    if not cfg.observers:
+        return
+    lam_min = float(np.linalg.eigvalsh(np.asarray(d.P02)).min())
+    lam_max = float(np.linalg.eigvalsh(np.asarray(d.P02)).max())
+    gains = {
+        "sensor observer rho1 |P02| / delta1": float(g.rho1) * lam_max / max(lam_min, 1e-300)
+        / float(g.delta1) * lam_min,
+        "actuator observer rho2 / delta2": float(g.rho2) / float(g.delta2),
+    }
+    if cfg.controller == "ftc2":
+        gains["controller rho_c / delta_c"] = float(g.rho_c) / float(g.delta_c)
+    for name, k in gains.items():
+        if k * dt > 2.5:
+            warnings.warn(f"{name} = {k:.4g}/s times dt = {dt} s is {k * dt:.3g} > 2.5: RK4 "
+                          "is inaccurate for this boundary layer; reduce dt or widen delta",
+                          stacklevel=3)

@@ -1,0 +1,56 @@
+"""Reference trajectories as data: ``xd_i(t) = offset_i + slope_i t + amp_i cos(freq_i t + phase_i)``.
+
+The thesis' zig-zag [3.58] is ``[9 cos(t/9), t/3, pi/6]``; the large-disturbance study of
+chapter 4 uses ``[9 cos t, t/3, 1]``. Each field is an (m,) array, so trajectories vmap.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from jaxftc._pytree import pytree_dataclass
+
+
+@pytree_dataclass
+class Trajectory:
+    """Per-coordinate line plus one cosine; every field (m,), units of the coordinate
+    (``slope`` per s, ``freq`` in rad/s, ``phase`` in rad)."""
+
+    offset: Array
+    slope: Array
+    amp: Array
+    freq: Array
+    phase: Array
+
+    def __call__(self, t: Array) -> tuple[Array, Array, Array]:
+        """``(xd, xd', xd'')`` at time ``t`` (s), each (m,)."""
+        arg = self.freq * t + self.phase
+        c, s = jnp.cos(arg), jnp.sin(arg)
+        xd = self.offset + self.slope * t + self.amp * c
+        xd_d = self.slope - self.amp * self.freq * s
+        xd_dd = -self.amp * self.freq**2 * c
+        return xd, xd_d, xd_dd
+
+
+def trajectory(offset=0.0, slope=0.0, amp=0.0, freq=0.0, phase=0.0, *, m: int) -> Trajectory:
+    """Build a :class:`Trajectory`; scalars broadcast to (m,)."""
+
+    def vec(v, name):
+        a = np.broadcast_to(np.asarray(v, dtype=float), (m,)) if np.ndim(v) == 0 else np.asarray(
+            v, dtype=float
+        )
+        if a.shape != (m,):
+            raise ValueError(f"trajectory '{name}' must be a scalar or a list of length m = {m}, "
+                             f"got shape {a.shape}")
+        return jnp.asarray(a)
+
+    return Trajectory(vec(offset, "offset"), vec(slope, "slope"), vec(amp, "amp"),
+                      vec(freq, "freq"), vec(phase, "phase"))
+
+
+def zigzag() -> Trajectory:
+    """The thesis' zig-zag manoeuvre [3.58]: ``[9 cos(t/9), t/3, pi/6]``."""
+    return trajectory(offset=[0, 0, np.pi / 6], slope=[0, 1 / 3, 0], amp=[9, 0, 0],
+                      freq=[1 / 9, 0, 0], m=3)
