@@ -62,7 +62,7 @@ def current_increments(q_w: Array, dt: float, key: Array, b: Array, steps: int) 
     """Random-walk increments (steps, m) of block ``b``: ``N(0, q_w dt)`` each."""
     k = jax.random.fold_in(jax.random.fold_in(key, CURRENT_STREAM), b)
     xi = jax.random.normal(k, (steps, q_w.shape[0]), dtype=q_w.dtype)
-    return xi * jnp.sqrt(q_w * dt)
+    return xi * jnp.sqrt(q_w * dt)[None, :]
 
 
 def disturbance_acceleration(mapping: str, Minv_apply, dc: Array) -> Array:

@@ -52,8 +52,10 @@ def plot_run(traj: Mapping[str, np.ndarray], channels: Sequence[str], coords: Se
         for col in (0, 1):
             if (col == 0 and r >= k) or (col == 1 and r >= m):
                 ax[r, col].set_visible(False)
-    ax[-1, 0].set_xlabel("time (s)")
-    ax[-1, 1].set_xlabel("time (s)")
+    ax[k - 1, 0].set_xlabel("time (s)")
+    ax[m - 1, 1].set_xlabel("time (s)")
+    ax[k - 1, 0].xaxis.set_tick_params(labelbottom=True)
+    ax[m - 1, 1].xaxis.set_tick_params(labelbottom=True)
     ax[0, 0].set_title("fault estimation")
     ax[0, 1].set_title("tracking error")
     if title:

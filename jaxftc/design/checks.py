@@ -16,6 +16,7 @@ eigenvalues, never stored numbers) and returns a :class:`CheckReport`.
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from collections.abc import Iterator, Mapping
 from typing import Any, NamedTuple
 
@@ -174,8 +175,11 @@ def derive_matrices(
     As2 = Aq4 - L1
     Q02 = np.eye(k) if Q02 is None else np.asarray(Q02, dtype=float)
     try:
-        # solve_continuous_lyapunov(a, q) solves a X + X a^H = q: a = As2', q = -Q02.
-        P02 = scipy.linalg.solve_continuous_lyapunov(As2.T, -Q02)
+        # solve_continuous_lyapunov(a, q) solves a X + X a^H = q: a = As2', q = -Q02. A
+        # non-Hurwitz As2 may make it (nearly) singular: the check then reports As2_hurwitz.
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            P02 = scipy.linalg.solve_continuous_lyapunov(As2.T, -Q02)
         P02 = 0.5 * (P02 + P02.T)
     except (np.linalg.LinAlgError, ValueError, scipy.linalg.LinAlgError):
         P02 = np.full((k, k), np.nan)

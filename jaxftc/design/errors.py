@@ -69,5 +69,6 @@ def sorted_eigvals(A: np.ndarray) -> np.ndarray:
     ):
         return np.diag(A).astype(complex)
     ev = np.linalg.eigvals(A)
+    ev[np.abs(ev) <= 1e-12 * max(1.0, float(np.abs(ev).max(initial=0.0)))] = 0.0
     order = np.lexsort((-ev.imag, -ev.real))
     return ev[order]

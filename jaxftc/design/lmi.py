@@ -195,7 +195,8 @@ def solve_L0(
     ``DesignError``. ``decay`` defaults to ``0.5 min(1, mu)`` with ``mu`` the decay rate of
     the fixed modes (``mu = inf`` when there are none) and must be below ``mu``.
 
-    Entries of ``L0`` below ``1e-9 max(1, max|L0|)`` are solver noise and set to zero, and
+    Entries of ``L0`` below ``1e-7 max(1, max|L0|)`` are solver noise (Clarabel's tolerances
+    are ~1e-8) and set to zero, and
     ``L0`` is replaced by ``L0 N`` so that ``L0 Ds1 = 0`` holds to rounding.
     Returns ``(L0, info)``.
     """
@@ -232,7 +233,7 @@ def solve_L0(
     P1 = _sym(np.asarray(Pz1.value, dtype=float))
     P2 = np.asarray(Z.value, dtype=float) @ N
     L0 = np.linalg.solve(P1, P2)
-    L0[np.abs(L0) < 1e-9 * max(1.0, float(np.abs(L0).max(initial=0.0)))] = 0.0
+    L0[np.abs(L0) < 1e-7 * max(1.0, float(np.abs(L0).max(initial=0.0)))] = 0.0
     L0 = L0 @ N
     Aq1 = -T3 + L0 @ C1
     lmi = Aq1.T @ P1 + P1 @ Aq1 + 2.0 * decay * P1

@@ -291,7 +291,7 @@ def build_design(sc: Mapping, m: int):
     if method == "printed":
         return dz.thesis_printed_design(lambda1=lam)
     if method == "printed_T3_identity":
-        return dz.thesis_repaired_design(lambda1=lam)
+        return dz.repaired_thesis_design(lambda1=lam)
     if method == "lmi":
         T3 = None if sec["T3_des"] is None else _mat(sec["T3_des"], m, "design.T3_des")
         return dz.decouple(C_out, Ds, m, T3_des=T3, lambda1=lam)
@@ -418,6 +418,12 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
         x0=jnp.asarray(x0),
     )
     _check_stiffness(gains, dsg, dt, cfg)
+    if cfg.controller == "ftc2":
+        from jaxftc import design as dz
+
+        allow = bool(section(sc, "design")["allow_unverified_design"])
+        dz.check_scheme2(dres, np.asarray(gains.K0), np.asarray(gains.K1),
+                         allow_unstable_T3=allow)
     return Built(dict(sc), params, spec, dres, channel_names(m, p), plant.coordinate_names,
                  plant.coordinate_units)
 

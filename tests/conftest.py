@@ -1,0 +1,44 @@
+"""Shared fixtures: strict numerics, and scenarios/compiled runs reused across tests
+(JAX compilation dominates test time)."""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import pytest
+
+import jaxftc  # noqa: F401  (enables float64)
+
+jax.config.update("jax_numpy_rank_promotion", "raise")
+
+#: a shortened thesis-ch3 fault sequence: a sensor ramp and three actuator steps in 9 s
+SHORT_FAULTS = [
+    {"kind": "ramp_hold", "target": "sensor", "channel": 0, "onset": 2.0, "magnitude": 3.0,
+     "duration": 1.0},
+    {"kind": "step", "target": "actuator", "channel": 0, "onset": 4.0, "magnitude": 1.0},
+    {"kind": "step", "target": "actuator", "channel": 1, "onset": 5.0, "magnitude": 2.0},
+    {"kind": "step", "target": "actuator", "channel": 2, "onset": 6.0, "magnitude": 0.01},
+]
+
+
+def short_scenario(name: str = "thesis-ch3", t_final: float = 9.0, **sections) -> dict:
+    from jaxftc import scenarios
+
+    sc = scenarios.load(name)
+    sc = scenarios.merge(sc, {"sim": {"t_final": t_final}, **sections})
+    sc["faults"] = [dict(f) for f in SHORT_FAULTS]
+    return sc
+
+
+@functools.cache
+def run_cached(name: str, t_final: float = 9.0, runs: int = 1, seed: int = 0):
+    """(built, result, summary) of a shortened built-in scenario; cached for the session."""
+    from jaxftc.cli import run_scenario
+
+    return run_scenario(short_scenario(name, t_final), runs=runs, seed=seed, record=True)
+
+
+@pytest.fixture(scope="session")
+def ch3_short():
+    return run_cached("thesis-ch3")

@@ -1,0 +1,123 @@
+"""Scheme 1 (chapter 3): observers against an independent NumPy loop, the thesis' claims on
+a shortened scenario, the linearized baseline, safe gradients of the sliding terms."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import SHORT_FAULTS, run_cached, short_scenario
+
+import oracle
+from jaxftc import scenarios
+from jaxftc.disturbances import noise_sample
+from jaxftc.observers import unit_injection
+from jaxftc.simulate import simulate_jit
+
+N_ORACLE = 1500
+
+
+def _design_dict(d) -> dict:
+    return {k: np.asarray(getattr(d, k)) for k in ("C_out", "Ds", "S", "C4", "T3", "Ds1", "L0",
+                                                   "Aq1", "Aq2", "Aq3", "Aq4", "L1", "P02")}
+
+
+def _gains_dict(g) -> dict:
+    return {k: np.asarray(getattr(g, k)) for k in ("K0", "K1", "rho1", "delta1", "rho2",
+                                                   "delta2", "rho_c", "delta_c", "tau_f")}
+
+
+#: faults compressed into the 1.5 s of the oracle comparison
+ORACLE_FAULTS = [
+    {"kind": "ramp_hold", "target": "sensor", "channel": 0, "onset": 0.3, "magnitude": 3.0,
+     "duration": 0.4},
+    {"kind": "step", "target": "actuator", "channel": 0, "onset": 0.8, "magnitude": 1.0},
+    {"kind": "step", "target": "actuator", "channel": 1, "onset": 1.0, "magnitude": 2.0},
+    {"kind": "step", "target": "actuator", "channel": 2, "onset": 1.2, "magnitude": 0.01},
+]
+
+
+@pytest.mark.parametrize("name,scheme", [("thesis-ch3", "ftc1"),
+                                         ("thesis-ch3-noreconf", "noreconf"),
+                                         ("thesis-ch3-noise", "ftc1")])
+def test_against_numpy_oracle(name, scheme):
+    sc = scenarios.load(name)
+    sc["faults"] = [dict(f) for f in ORACLE_FAULTS]
+    sc = scenarios.merge(sc, {"sim": {"t_final": N_ORACLE * 1e-3}})
+    b = scenarios.build(sc, record=("x", "tau", "fa_hat", "fs_hat", "rfa", "rfs", "x_hat",
+                                    "dc"), decimate=1)
+    key = jax.random.key(42)
+    r = simulate_jit(b.params, key, b.spec)
+    H = b.spec.hold_steps
+    nu = None
+    dc = None
+    dc_nom = None
+    if b.spec.loop.stochastic:
+        nu = np.stack([np.asarray(noise_sample(b.params.noise.sigma, key, jnp.asarray(k // H)))
+                       for k in range(N_ORACLE)])
+        dc = np.asarray(r.traj["dc"])
+        dc_nom = np.asarray(b.params.current.dc_nom)
+        assert np.abs(nu).max() > 0.1 and np.ptp(dc[:, 0]) > 0
+    o = oracle.simulate_numpy(_design_dict(b.params.design), _gains_dict(b.params.gains),
+                              scheme=scheme, faults=ORACLE_FAULTS, N=N_ORACLE, dt=1e-3,
+                              nu_seq=nu, dc_seq=dc, dc_nom=dc_nom)
+    for k in ("x", "tau", "fa_hat", "fs_hat", "rfa", "rfs", "x_hat"):
+        a, e = np.asarray(r.traj[k]), o[k]
+        err = np.abs(a - e).max() / max(1.0, np.abs(e).max())
+        assert err < 1e-9, (k, err)
+    X = r.final
+    jf = np.concatenate([np.asarray(v) for v in (X.x, X.z, X.q1h, X.q2h, X.h2h, X.rfa, X.rfs)])
+    np.testing.assert_allclose(jf, o["X_final"], rtol=1e-9, atol=1e-9)
+
+
+def test_sliding_term_value_and_gradient_finite_at_zero():
+    e0 = jnp.zeros(3)
+    P = jnp.eye(3) * 5.0
+    f = lambda e: jnp.sum(unit_injection(6.0, e, 0.02, P))  # noqa: E731
+    assert jnp.all(jnp.isfinite(jax.grad(f)(e0)))
+    J = jax.jacfwd(lambda e: unit_injection(6.0, e, 0.02, P))(e0)
+    np.testing.assert_allclose(np.asarray(J), 6.0 * 5.0 / 0.02 * np.eye(3), rtol=1e-12)
+    g = jax.grad(lambda r: jnp.sum(unit_injection(r, e0, 1e-3)))(0.5)
+    assert np.isfinite(float(g))
+
+
+def test_short_scenario_claims(ch3_short):
+    """The chapter-3 claims on 9 s with a sensor ramp (2-3 s) and three actuator steps."""
+    _, _, s = ch3_short
+    pre = s["pre_fault_max"]
+    assert max(pre.values()) < 1e-6, pre
+    est = s["estimate_error"]
+    assert est["fs"]["max"] < 2e-3
+    # the boundary-layer bias of SPEC 3: sqrt(2) lambda1^2 delta1 u / (rho1 - u), u = sqrt(2) 3
+    u = np.sqrt(2) * 3
+    bias = np.sqrt(2) * 0.1**2 * 0.02 * u / (6 - u)
+    assert abs(est["fs"]["mean"] - bias) < 0.05 * bias
+    assert est["fa1"]["mean"] < 1e-3
+    assert est["fa2"]["max"] < 1e-4
+    assert est["fa3"]["max"] < 1e-4
+    assert s["nan_runs"] == 0
+
+
+def test_reconfiguration_improves_tracking_100x(ch3_short):
+    _, _, s = ch3_short
+    _, _, s0 = run_cached("thesis-ch3-noreconf")
+    for c in ("x", "y"):
+        assert s0["tracking_max"][c] > 100 * s["tracking_max"][c], (c, s0["tracking_max"],
+                                                                    s["tracking_max"])
+
+
+def test_linearized_baseline_is_worse():
+    """g frozen at psi = 0 while the vehicle holds psi = pi/6: the actuator estimates are off."""
+    sc_b = short_scenario("thesis-ch3-baseline-2")
+    sc_p = short_scenario("thesis-ch3-size-2")
+    from jaxftc.cli import run_scenario
+
+    _, _, sb = run_scenario(sc_b, record=False)
+    _, _, sp = run_scenario(sc_p, record=False)
+    for ch in ("fa1", "fa2"):
+        assert sb["estimate_error"][ch]["mean"] > 10 * sp["estimate_error"][ch]["mean"]
+
+
+def test_short_faults_fixture_is_what_the_tests_say():
+    assert [f["onset"] for f in SHORT_FAULTS] == [2.0, 4.0, 5.0, 6.0]
