@@ -229,7 +229,8 @@ def test_design_is_float64_pytree(lmi_auv):
 
 
 def test_json_and_text(lmi_auv_T3):
-    data = json.loads(lmi_auv_T3.to_json())
+    data = json.loads(lmi_auv_T3.dumps())
+    assert data == json.loads(json.dumps(lmi_auv_T3.to_json()))
     assert np.asarray(data["matrices"]["S0"]).shape == (6, 6)
     assert np.asarray(data["matrices"]["Tu"]).shape == (6, 6)
     assert set(data["checks"]["Aq1_hurwitz"]) == {"ok", "value", "margin"}

@@ -6,10 +6,10 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+import oracle
 import pytest
 from conftest import SHORT_FAULTS, run_cached, short_scenario
 
-import oracle
 from jaxftc import scenarios
 from jaxftc.disturbances import noise_sample
 from jaxftc.observers import unit_injection

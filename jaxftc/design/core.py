@@ -58,9 +58,11 @@ class DesignResult:
         out["Tu"] = np.block([[np.eye(m), out["L0"]], [np.zeros((k, m)), np.eye(k)]])
         return out
 
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict: ``name``, ``matrices`` (nested lists), ``checks``
-        (``{name: {"ok", "value", "margin"}}``), ``warnings`` and ``info``."""
+    def to_json(self) -> dict[str, Any]:
+        """JSON-ready dict (what ``jaxftc design SCENARIO --json`` prints): ``name``,
+        ``matrices`` (every matrix as nested lists, ``T`` and ``Tu`` included), ``checks``
+        (``{name: {"ok": bool, "value": float, "margin": float}}``), ``warnings`` (list of
+        str) and ``info`` (solver status etc.); non-finite numbers become ``None``."""
         return {
             "name": self.name,
             "matrices": {k: v.tolist() for k, v in self.matrices().items()},
@@ -69,9 +71,9 @@ class DesignResult:
             "info": jsonable(dict(self.info)),
         }
 
-    def to_json(self, indent: int | None = 2) -> str:
-        """:meth:`to_dict` as a JSON string (strict JSON: non-finite numbers become null)."""
-        return json.dumps(self.to_dict(), indent=indent, allow_nan=False)
+    def dumps(self, indent: int | None = 2) -> str:
+        """:meth:`to_json` as a strict JSON string."""
+        return json.dumps(self.to_json(), indent=indent, allow_nan=False)
 
     def text(self) -> str:
         """Human-readable matrices, check table and warnings (:func:`design_report_text`)."""

@@ -1,0 +1,250 @@
+"""Throughput of the batched AUV closed loop: realisation-steps per second.
+
+Usage::
+
+    python benchmarks/throughput.py [--batches 1,100,1000,10000] [--t-final T]
+                                    [--configs pd,ftc1] [--json FILE]
+
+Two configurations of the thesis-ch3 scenario (AUV, zig-zag, dt = 1e-3 s, RK4):
+
+- ``pd``: fault free, PD inverse-dynamics controller on the raw measurement, no observers
+  (``loop.controller = "pd"``, ``observers = false``, ``actuator_observer = "none"``,
+  ``faults = []``): the cheapest closed loop.
+- ``ftc1``: the full scheme-1 loop ``thesis-ch3`` as users run it (sensor SMO, actuator SMO,
+  FTC1, its four faults).
+
+Each (configuration, batch size) runs in a fresh Python subprocess, so the peak resident set
+size (``ru_maxrss``) of one does not mix with another, and goes through
+:func:`jaxftc.runner.run_batch` as the CLI does: reductions only (``decimate = 0``,
+``reduce = metrics.REDUCE``, ``exceed = metrics.EXCEED``, windows of
+:func:`jaxftc.metrics.reductions_for`), no trajectories. ``run_batch`` compiles ahead of time
+(``lower().compile()``), so compile time and run time are reported apart. The figure of merit
+is ``batch * n_steps / run_s`` (realisation-steps per second), which does not depend on the
+horizon; the horizons are chosen per batch size so each run lasts a few seconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+
+#: default horizon (s) per batch size: each run lasts >~ 2 s on a 2-core CPU, all in ~5 min
+DEFAULT_HORIZONS = {1: 30.0, 10: 20.0, 100: 10.0, 1000: 2.0, 10000: 0.5}
+
+CONFIGS = {
+    "pd": "thesis-ch3, faults removed, PD inverse dynamics, no observers",
+    "ftc1": "thesis-ch3 as shipped: sensor + actuator SMOs, FTC1, 4 faults",
+}
+
+
+def default_horizon(batch: int) -> float:
+    """Horizon (s) for a batch size: the table entry, else the nearest one in log scale."""
+    if batch in DEFAULT_HORIZONS:
+        return DEFAULT_HORIZONS[batch]
+    import math
+
+    near = min(DEFAULT_HORIZONS, key=lambda b: abs(math.log(b) - math.log(max(batch, 1))))
+    return DEFAULT_HORIZONS[near]
+
+
+def _maxrss_mib() -> float:
+    """Peak resident set size of this process so far (MiB; Linux reports KiB)."""
+    r = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return r / (1024.0 * 1024.0) if sys.platform == "darwin" else r / 1024.0
+
+
+def scenario(config: str) -> dict:
+    """The scenario dict of a benchmark configuration."""
+    from jaxftc import scenarios
+
+    sc = scenarios.load("thesis-ch3")
+    if config == "pd":
+        sc = scenarios.merge(sc, {"loop": {"controller": "pd", "observers": False,
+                                           "actuator_observer": "none"}})
+        sc["faults"] = []
+    elif config != "ftc1":
+        raise ValueError(f"unknown configuration {config!r}; valid: {list(CONFIGS)}")
+    return sc
+
+
+def measure(config: str, batch: int, t_final: float, seed: int = 0) -> dict:
+    """Build, compile and run one configuration in this process; returns the numbers."""
+    t_import = time.perf_counter()
+    import jax
+    import numpy as np
+
+    from jaxftc import metrics, scenarios
+    from jaxftc.runner import run_batch
+    from jaxftc.simulate import realisation_keys
+
+    import_s = time.perf_counter() - t_import
+    rss_import = _maxrss_mib()
+    built = scenarios.build(scenario(config), reduce=metrics.REDUCE, exceed=metrics.EXCEED,
+                            decimate=0, t_final=t_final)
+    spec = built.spec
+    m = built.m
+    p = len(built.channels) - m
+    red = metrics.reductions_for(built.fault_specs, m, p, spec.t_final)
+    keys = realisation_keys(jax.random.key(seed), np.arange(batch))
+    jax.block_until_ready((built.params, keys, red))
+    rss_built = _maxrss_mib()
+    res, timing = run_batch(built.params, keys, spec, red, chunks=1)
+    ok = np.asarray(res.ok)
+    rss_peak = _maxrss_mib()
+    steps = batch * spec.n_steps
+    return {
+        "config": config,
+        "batch": batch,
+        "t_final_s": spec.t_final,
+        "dt_s": spec.dt,
+        "n_steps": spec.n_steps,
+        "realisation_steps": steps,
+        "import_s": import_s,
+        "compile_s": timing["compile_s"],
+        "run_s": timing["run_s"],
+        "steps_per_s": steps / timing["run_s"],
+        "us_per_step_per_realisation": 1e6 * timing["run_s"] / steps,
+        "realtime_factor": batch * spec.t_final / timing["run_s"],
+        "ok_runs": int(ok.sum()),
+        "maxrss_after_import_mib": rss_import,
+        "maxrss_after_build_mib": rss_built,
+        "maxrss_peak_mib": rss_peak,
+        "devices": [str(d) for d in jax.devices()],
+    }
+
+
+def environment() -> dict:
+    """Machine and JAX settings the numbers depend on."""
+    import jax
+    import jaxlib
+
+    import jaxftc  # noqa: F401  (float64 on)
+
+    return {
+        "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "cpu_count": os.cpu_count(),
+        "affinity_cpus": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+        else None,
+        "jax": jax.__version__,
+        "jaxlib": jaxlib.__version__,
+        "backend": jax.default_backend(),
+        "device_count": jax.device_count(),
+        "devices": [str(d) for d in jax.devices()],
+        "x64": bool(jax.config.jax_enable_x64),
+        "XLA_FLAGS": os.environ.get("XLA_FLAGS", ""),
+        "JAX_PLATFORMS": os.environ.get("JAX_PLATFORMS", ""),
+    }
+
+
+def _child(config: str, batch: int, t_final: float, timeout: float) -> dict:
+    cmd = [sys.executable, os.path.abspath(__file__), "--_child", config, str(batch),
+           repr(t_final)]
+    t0 = time.perf_counter()
+    try:
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False)
+    except subprocess.TimeoutExpired:
+        return {"config": config, "batch": batch, "t_final_s": t_final,
+                "error": f"timed out after {timeout:.0f} s"}
+    wall = time.perf_counter() - t0
+    lines = [ln for ln in out.stdout.splitlines() if ln.startswith("{")]
+    if out.returncode != 0 or not lines:
+        tail = (out.stderr or out.stdout).strip().splitlines()[-5:]
+        return {"config": config, "batch": batch, "t_final_s": t_final,
+                "error": f"exit {out.returncode}: " + " | ".join(tail)}
+    row = json.loads(lines[-1])
+    row["process_wall_s"] = wall
+    return row
+
+
+def table(rows: list[dict]) -> str:
+    """Markdown table of the results."""
+    head = ("| config | batch | horizon (s) | realisation-steps | compile (s) | run (s) "
+            "| steps/s | us/step/real. | peak RSS (MiB) |")
+    lines = [head, "|" + "---|" * 9]
+    for r in rows:
+        if "error" in r:
+            lines.append(f"| {r['config']} | {r['batch']} | {r['t_final_s']:g} | "
+                         f"error: {r['error']} | | | | | |")
+            continue
+        lines.append(
+            f"| {r['config']} | {r['batch']} | {r['t_final_s']:g} | {r['realisation_steps']:.3g} "
+            f"| {r['compile_s']:.2f} | {r['run_s']:.2f} | {r['steps_per_s']:.3g} "
+            f"| {r['us_per_step_per_realisation']:.3g} | {r['maxrss_peak_mib']:.0f} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--batches", default="1,100,1000,10000",
+                    help="comma-separated batch sizes (default 1,100,1000,10000)")
+    ap.add_argument("--t-final", type=float, default=None,
+                    help="horizon (s) for every batch size (default: per batch size, "
+                         f"{DEFAULT_HORIZONS})")
+    ap.add_argument("--configs", default=",".join(CONFIGS),
+                    help=f"comma-separated configurations among {list(CONFIGS)}")
+    ap.add_argument("--json", metavar="FILE", help="also write the results as JSON")
+    ap.add_argument("--timeout", type=float, default=600.0,
+                    help="seconds allowed to one configuration's subprocess (default 600)")
+    ap.add_argument("--_child", nargs=3, metavar=("CONFIG", "BATCH", "T"),
+                    help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+
+    if args._child:
+        config, batch, t_final = args._child
+        print(json.dumps(measure(config, int(batch), float(t_final))))
+        return 0
+
+    batches = [int(b) for b in args.batches.split(",") if b.strip()]
+    configs = [c.strip() for c in args.configs.split(",") if c.strip()]
+    for c in configs:
+        if c not in CONFIGS:
+            ap.error(f"unknown configuration {c!r}; valid: {list(CONFIGS)}")
+    if any(b < 1 for b in batches):
+        ap.error("batch sizes must be >= 1")
+    if args.t_final is not None and not args.t_final > 0:
+        ap.error("--t-final must be > 0")
+
+    env = environment()
+    print(f"# jaxftc throughput, {env['date']}", flush=True)
+    print(f"jax {env['jax']} / jaxlib {env['jaxlib']}, backend {env['backend']}, "
+          f"{env['device_count']} device(s) {env['devices']}, {env['cpu_count']} CPUs "
+          f"({env['affinity_cpus']} usable), x64 {env['x64']}, "
+          f"XLA_FLAGS={env['XLA_FLAGS']!r}", flush=True)
+    rows = []
+    t0 = time.perf_counter()
+    for c in configs:
+        for b in batches:
+            t_final = args.t_final if args.t_final is not None else default_horizon(b)
+            r = _child(c, b, t_final, args.timeout)
+            rows.append(r)
+            if "error" in r:
+                print(f"  {c:5s} batch {b:6d}: {r['error']}", file=sys.stderr, flush=True)
+            else:
+                print(f"  {c:5s} batch {b:6d} horizon {t_final:g} s: compile "
+                      f"{r['compile_s']:.2f} s, run {r['run_s']:.2f} s, "
+                      f"{r['steps_per_s']:.3g} steps/s, peak RSS "
+                      f"{r['maxrss_peak_mib']:.0f} MiB", file=sys.stderr, flush=True)
+    total = time.perf_counter() - t0
+    print()
+    print(table(rows))
+    print(f"\n(total {total:.0f} s; steps/s = batch * n_steps / run time; compile = AOT "
+          "lower + compile of run_batch; peak RSS = ru_maxrss of a fresh process per row)")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"environment": env, "configs": {c: CONFIGS[c] for c in configs},
+                       "total_s": total, "results": rows}, f, indent=2)
+            f.write("\n")
+    return 1 if any("error" in r for r in rows) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
