@@ -74,8 +74,14 @@ def scenario(config: str) -> dict:
     return sc
 
 
-def measure(config: str, batch: int, t_final: float, seed: int = 0) -> dict:
-    """Build, compile and run one configuration in this process; returns the numbers."""
+def measure(config: str, batch: int, t_final: float, repeat: int = 2, seed: int = 0) -> dict:
+    """Build, compile and run one configuration in this process; returns the numbers.
+
+    ``run_batch`` is called ``repeat`` times: the first call gives ``compile_s`` and the
+    first-call run time ``run_s`` (what a CLI user sees; it includes a one-off start-up cost
+    of a fresh executable of ~0.1 s); later calls hit the in-memory compilation cache and give
+    the steady-state ``warm_run_s`` (best of them) and its process CPU time.
+    """
     t_import = time.perf_counter()
     import jax
     import numpy as np
@@ -85,6 +91,7 @@ def measure(config: str, batch: int, t_final: float, seed: int = 0) -> dict:
     from jaxftc.simulate import realisation_keys
 
     import_s = time.perf_counter() - t_import
+    load0 = os.getloadavg()[0]
     rss_import = _maxrss_mib()
     built = scenarios.build(scenario(config), reduce=metrics.REDUCE, exceed=metrics.EXCEED,
                             decimate=0, t_final=t_final)
@@ -97,9 +104,16 @@ def measure(config: str, batch: int, t_final: float, seed: int = 0) -> dict:
     rss_built = _maxrss_mib()
     res, timing = run_batch(built.params, keys, spec, red, chunks=1)
     ok = np.asarray(res.ok)
+    rss_first = _maxrss_mib()
+    warm, warm_cpu = [], []
+    for _ in range(max(repeat, 1) - 1):
+        c0 = time.process_time()
+        res, tm = run_batch(built.params, keys, spec, red, chunks=1)
+        warm_cpu.append(time.process_time() - c0)
+        warm.append(tm["compile_s"] + tm["run_s"])  # compile_s: a cache hit, ~ms
     rss_peak = _maxrss_mib()
     steps = batch * spec.n_steps
-    return {
+    out = {
         "config": config,
         "batch": batch,
         "t_final_s": spec.t_final,
@@ -110,14 +124,25 @@ def measure(config: str, batch: int, t_final: float, seed: int = 0) -> dict:
         "compile_s": timing["compile_s"],
         "run_s": timing["run_s"],
         "steps_per_s": steps / timing["run_s"],
-        "us_per_step_per_realisation": 1e6 * timing["run_s"] / steps,
         "realtime_factor": batch * spec.t_final / timing["run_s"],
         "ok_runs": int(ok.sum()),
         "maxrss_after_import_mib": rss_import,
         "maxrss_after_build_mib": rss_built,
+        "maxrss_after_first_run_mib": rss_first,
         "maxrss_peak_mib": rss_peak,
+        "loadavg_1min_start": load0,
+        "loadavg_1min_end": os.getloadavg()[0],
         "devices": [str(d) for d in jax.devices()],
     }
+    if warm:
+        i = int(np.argmin(warm))
+        out.update({
+            "warm_run_s": warm[i],
+            "warm_cpu_s": warm_cpu[i],
+            "warm_steps_per_s": steps / warm[i],
+            "warm_us_per_realisation_step": 1e6 * warm[i] / steps,
+        })
+    return out
 
 
 def environment() -> dict:
@@ -145,9 +170,10 @@ def environment() -> dict:
     }
 
 
-def _child(config: str, batch: int, t_final: float, timeout: float) -> dict:
+def _child(config: str, batch: int, t_final: float, repeat: int, timeout: float) -> dict:
+    """Run :func:`measure` in a fresh interpreter (so ``ru_maxrss`` is this row's own)."""
     cmd = [sys.executable, os.path.abspath(__file__), "--_child", config, str(batch),
-           repr(t_final)]
+           repr(t_final), str(repeat)]
     t0 = time.perf_counter()
     try:
         out = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False)
@@ -167,18 +193,25 @@ def _child(config: str, batch: int, t_final: float, timeout: float) -> dict:
 
 def table(rows: list[dict]) -> str:
     """Markdown table of the results."""
-    head = ("| config | batch | horizon (s) | realisation-steps | compile (s) | run (s) "
-            "| steps/s | us/step/real. | peak RSS (MiB) |")
-    lines = [head, "|" + "---|" * 9]
+    head = ("| config | batch | horizon (s) | realisation-steps | compile (s) | run, 1st (s) "
+            "| run, warm (s) | steps/s, 1st | steps/s, warm | us/real.-step, warm "
+            "| CPU/wall, warm | peak RSS (MiB) | load avg |")
+    lines = [head, "|" + "---|" * 13]
     for r in rows:
         if "error" in r:
             lines.append(f"| {r['config']} | {r['batch']} | {r['t_final_s']:g} | "
-                         f"error: {r['error']} | | | | | |")
+                         f"error: {r['error']} |" + " |" * 9)
             continue
+        if "warm_run_s" in r:
+            warm = (f"{r['warm_run_s']:.2f} | {r['steps_per_s']:.3g} | "
+                    f"{r['warm_steps_per_s']:.3g} | {r['warm_us_per_realisation_step']:.3g} | "
+                    f"{r['warm_cpu_s'] / r['warm_run_s']:.2f}")
+        else:
+            warm = f"- | {r['steps_per_s']:.3g} | - | - | -"
         lines.append(
             f"| {r['config']} | {r['batch']} | {r['t_final_s']:g} | {r['realisation_steps']:.3g} "
-            f"| {r['compile_s']:.2f} | {r['run_s']:.2f} | {r['steps_per_s']:.3g} "
-            f"| {r['us_per_step_per_realisation']:.3g} | {r['maxrss_peak_mib']:.0f} |")
+            f"| {r['compile_s']:.2f} | {r['run_s']:.2f} | {warm} | {r['maxrss_peak_mib']:.0f} "
+            f"| {r['loadavg_1min_start']:.1f}-{r['loadavg_1min_end']:.1f} |")
     return "\n".join(lines)
 
 
@@ -194,13 +227,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     ap.add_argument("--timeout", type=float, default=600.0,
                     help="seconds allowed to one configuration's subprocess (default 600)")
-    ap.add_argument("--_child", nargs=3, metavar=("CONFIG", "BATCH", "T"),
+    ap.add_argument("--repeat", type=int, default=2,
+                    help="run_batch calls per row: the 1st gives compile and first-call run "
+                         "time, the best of the others the warm run time (default 2)")
+    ap.add_argument("--_child", nargs=4, metavar=("CONFIG", "BATCH", "T", "REPEAT"),
                     help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
 
     if args._child:
-        config, batch, t_final = args._child
-        print(json.dumps(measure(config, int(batch), float(t_final))))
+        config, batch, t_final, repeat = args._child
+        print(json.dumps(measure(config, int(batch), float(t_final), int(repeat))))
         return 0
 
     batches = [int(b) for b in args.batches.split(",") if b.strip()]
@@ -208,6 +244,8 @@ def main(argv: list[str] | None = None) -> int:
     for c in configs:
         if c not in CONFIGS:
             ap.error(f"unknown configuration {c!r}; valid: {list(CONFIGS)}")
+    if args.repeat < 1:
+        ap.error("--repeat must be >= 1")
     if any(b < 1 for b in batches):
         ap.error("batch sizes must be >= 1")
     if args.t_final is not None and not args.t_final > 0:
@@ -224,20 +262,24 @@ def main(argv: list[str] | None = None) -> int:
     for c in configs:
         for b in batches:
             t_final = args.t_final if args.t_final is not None else default_horizon(b)
-            r = _child(c, b, t_final, args.timeout)
+            r = _child(c, b, t_final, args.repeat, args.timeout)
             rows.append(r)
             if "error" in r:
                 print(f"  {c:5s} batch {b:6d}: {r['error']}", file=sys.stderr, flush=True)
             else:
+                warm = (f", warm {r['warm_run_s']:.2f} s = {r['warm_steps_per_s']:.3g} steps/s"
+                        if "warm_run_s" in r else "")
                 print(f"  {c:5s} batch {b:6d} horizon {t_final:g} s: compile "
-                      f"{r['compile_s']:.2f} s, run {r['run_s']:.2f} s, "
-                      f"{r['steps_per_s']:.3g} steps/s, peak RSS "
+                      f"{r['compile_s']:.2f} s, run {r['run_s']:.2f} s = "
+                      f"{r['steps_per_s']:.3g} steps/s{warm}, peak RSS "
                       f"{r['maxrss_peak_mib']:.0f} MiB", file=sys.stderr, flush=True)
     total = time.perf_counter() - t0
     print()
     print(table(rows))
     print(f"\n(total {total:.0f} s; steps/s = batch * n_steps / run time; compile = AOT "
-          "lower + compile of run_batch; peak RSS = ru_maxrss of a fresh process per row)")
+          "lower + compile in run_batch; 1st = first run_batch call, warm = best later call; "
+          "peak RSS = ru_maxrss of a fresh process per row; load avg = 1-min load at the row's "
+          "start-end)")
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"environment": env, "configs": {c: CONFIGS[c] for c in configs},

@@ -87,12 +87,12 @@ def chapter3(out: str | Path, t_final: float = 100.0) -> dict:
     summary["thesis-ch3-noreconf"] = s0
     files.append(plotting.plot_compare(
         t, {"with reconfiguration (FTC1)": tr["e"][:, :2], "without reconfiguration":
-            tr0["e"][:, :2]}, ["x - xd (m)", "y - yd (m)"], out / "fig3_13_tracking_xy.png",
-        title="Fig. 3.13: position tracking error", logy=False))
+            tr0["e"][:, :2]}, ["abs(x - xd) (m)", "abs(y - yd) (m)"], out / "fig3_13_tracking_xy.png",
+        title="Fig. 3.13: position tracking error (absolute, log scale)", logy=True))
     files.append(plotting.plot_compare(
         t, {"with reconfiguration (FTC1)": tr["e"][:, 2:], "without reconfiguration":
-            tr0["e"][:, 2:]}, ["psi - psid (rad)"], out / "fig3_14_tracking_psi.png",
-        title="Fig. 3.14: heading tracking error"))
+            tr0["e"][:, 2:]}, ["abs(psi - psid) (rad)"], out / "fig3_14_tracking_psi.png",
+        title="Fig. 3.14: heading tracking error (absolute, log scale)", logy=True))
     ratio = {c: s0["tracking_max"][c] / max(s["tracking_max"][c], 1e-300) for c in ("x", "y",
                                                                                   "psi")}
     summary["tracking_ratio_noreconf_over_ftc1"] = ratio

@@ -121,3 +121,16 @@ def test_linearized_baseline_is_worse():
 
 def test_short_faults_fixture_is_what_the_tests_say():
     assert [f["onset"] for f in SHORT_FAULTS] == [2.0, 4.0, 5.0, 6.0]
+
+
+def test_scheme1_on_the_two_link_arm():
+    """The same observers and FTC1 on a Lagrangian plant with gravity (LMI design, T3 = I)."""
+    from jaxftc.cli import run_scenario
+
+    sc = scenarios.load("arm-ftc1", sets=("sim.t_final=20.0",))
+    _, _, s = run_scenario(sc, record=False)
+    est = s["estimate_error"]
+    assert max(s["pre_fault_max"].values()) < 1e-6
+    assert est["fs"]["max"] < 1e-3
+    assert est["fa1"]["mean"] < 5e-3 and est["fa2"]["mean"] < 5e-3
+    assert max(s["tracking_max"].values()) < 2e-2

@@ -166,3 +166,15 @@ def test_rank_deficient_Ds_raises():
         "design.method='lmi'", "design.Ds=[[0, 0], [-1, -2], [0, 0], [0, 0], [1, 2], [0, 0]]"))
     with pytest.raises(ValueError, match="(?i)rank"):
         scenarios.build(sc)
+
+
+def test_rho_below_its_bound_warns_with_numbers():
+    sc = scenarios.load("thesis-ch3", sets=("gains.rho1=3.0",))
+    with pytest.warns(UserWarning, match=r"gains.rho1 = 3 is not above its sufficient bound 4.24"):
+        scenarios.build(sc)
+
+
+def test_stiff_boundary_layer_warns():
+    sc = scenarios.load("thesis-ch3", sets=("gains.delta2=1e-4",))
+    with pytest.warns(UserWarning, match="RK4 is inaccurate"):
+        scenarios.build(sc)

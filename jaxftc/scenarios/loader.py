@@ -418,6 +418,7 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
         x0=jnp.asarray(x0),
     )
     _check_stiffness(gains, dsg, dt, cfg)
+    _check_rho(sc, model, traj, dsg, gains, cfg, tf)
     if cfg.controller == "ftc2":
         from jaxftc import design as dz
 
@@ -445,4 +446,49 @@ def _check_stiffness(g: Gains, d, dt: float, cfg: LoopConfig) -> None:
         if k * dt > 2.5:
             warnings.warn(f"{name} = {k:.4g}/s times dt = {dt} s is {k * dt:.3g} > 2.5: RK4 "
                           "is inaccurate for this boundary layer; reduce dt or widen delta",
+                          stacklevel=3)
+
+
+def rho_bounds(sc: Mapping, model, traj, d, t_final: float) -> dict[str, float]:
+    """Sufficient lower bounds on the SMO gains from the declared [bounds] (SPEC 3):
+    ``rho1 > |Ds1| |fs_max|`` [3.12] and ``rho2 > max_t max_{|f_i| <= fa_max_i} |M(xd(t))^-1 f|
+    + (the same for dc_max)`` [3.17], over 200 samples of the reference trajectory."""
+    import jax
+
+    b = section(sc, "bounds")
+    m = model.m
+    out: dict[str, float] = {}
+    if b["fs_max"] is not None:
+        fs = np.atleast_1d(np.asarray(b["fs_max"], dtype=float))
+        out["rho1"] = float(np.linalg.norm(np.asarray(d.Ds1), 2) * np.linalg.norm(fs))
+    if b["fa_max"] is not None or b["dc_max"] is not None:
+        fa = _vec(0.0 if b["fa_max"] is None else b["fa_max"], m, "bounds.fa_max")
+        dc = _vec(0.0 if b["dc_max"] is None else b["dc_max"], m, "bounds.dc_max")
+        ts = jnp.linspace(0.0, t_final, 200)
+
+        # |M^-1 f| is convex in f: its max over the box |f_i| <= f_max_i is at a vertex
+        signs = jnp.asarray(np.array(np.meshgrid(*[[-1.0, 1.0]] * m)).reshape(m, -1).T)
+
+        def need(t):
+            Minv = jnp.linalg.inv(model.mass(traj(t)[0]))
+            box = lambda v: jnp.max(jnp.linalg.norm((signs * v[None, :]) @ Minv.T, axis=1))  # noqa: E731
+            return box(jnp.asarray(fa)) + box(jnp.asarray(dc))
+
+        out["rho2"] = float(jnp.max(jax.vmap(need)(ts)))
+    return out
+
+
+def _check_rho(sc, model, traj, d, g: Gains, cfg: LoopConfig, t_final: float) -> None:
+    """Warn (with the numbers) when rho1/rho2 are below the sufficient bounds of [bounds]."""
+    if not cfg.observers:
+        return
+    bounds = rho_bounds(sc, model, traj, d, t_final)
+    for k, need in bounds.items():
+        if k == "rho2" and cfg.actuator_observer == "none":
+            continue
+        have = float(getattr(g, k))
+        if have <= need:
+            warnings.warn(f"gains.{k} = {have:.4g} is not above its sufficient bound {need:.4g} "
+                          f"from [bounds] ({'[3.12]' if k == 'rho1' else '[3.17]'}); the "
+                          "observer may lose the sliding mode and misestimate faults",
                           stacklevel=3)

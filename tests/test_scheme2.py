@@ -1,0 +1,175 @@
+"""Scheme 2 (chapter 4, FTC2): the sliding term sees only the sensor-fault-free output w2,
+the closed loop against the independent NumPy loop, the printed design's refusal, and the
+actuator-fault estimates from the sliding term on a shortened scenario."""
+
+from __future__ import annotations
+
+import functools
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import oracle
+import pytest
+from conftest import short_scenario
+from test_scheme1 import ORACLE_FAULTS, _design_dict, _gains_dict
+
+from jaxftc import controllers, scenarios
+from jaxftc.closedloop import LoopState, evaluate, initial_state
+from jaxftc.design import DesignWarning
+from jaxftc.design.errors import DesignError
+from jaxftc.simulate import simulate_jit
+
+N_ORACLE = 1500
+ALLOW = ("design.allow_unverified_design=true",)
+
+
+@functools.cache
+def _built(name: str, sets: tuple[str, ...] = ()):
+    """A built scenario (design, checks and params; nothing compiled)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DesignWarning)
+        return scenarios.build(scenarios.load(name, sets=sets), t_final=1.0)
+
+
+def _perturbed_state(b, rng) -> LoopState:
+    """A closed-loop state off the trajectory (so v is neither 0 nor in the boundary layer)."""
+    p, cfg = b.params, b.spec.loop
+    X0 = initial_state(p, cfg, jnp.zeros(p.x0.shape[0]))
+    return jax.tree_util.tree_map(lambda a: a + 0.3 * jnp.asarray(rng.standard_normal(a.shape)),
+                                  X0)
+
+
+def test_sliding_term_uses_only_w2():
+    """y -> y + Ds d leaves w2 = (S y)[n-m:] unchanged (S Ds = [Ds1; 0]), hence v and nu_c;
+    through the whole closed-loop RHS the FTC2 estimate M(x1h) (nu_c - Delta_f_nom) (psi,
+    the only argument of M, has no Ds entry) and q1h' are unchanged, while z' = w1 and tau see
+    the perturbation."""
+    b = _built("thesis-ch4")
+    p, cfg, d = b.params, b.spec.loop, b.params.design
+    assert cfg.controller == "ftc2" and cfg.actuator_observer == "none"
+    nm = d.Ds1.shape[0]
+    Ds = np.asarray(d.Ds)
+    np.testing.assert_array_equal(np.asarray(d.S @ d.Ds)[nm:], 0.0)
+    rng = np.random.default_rng(5)
+    ev = jax.jit(evaluate, static_argnums=1)
+    t = jnp.asarray(47.3)  # sensor and actuator faults active
+    xd, xd_d, _ = p.traj(t)
+    for _ in range(4):
+        X = _perturbed_state(b, rng)
+        y = np.asarray(p.design.C_out @ X.x) + rng.standard_normal(6)
+        dd = 5.0 * rng.standard_normal(Ds.shape[1])
+        out = []
+        for yy in (y, y + Ds @ dd):
+            h2m = d.C4_inv @ (d.S @ jnp.asarray(yy))[nm:]
+            out.append(controllers.ftc2_sliding_term(d, p.gains.rho_c, p.gains.delta_c, h2m,
+                                                     xd, xd_d))
+        (nu_a, v_a), (nu_b, v_b) = out
+        assert float(jnp.linalg.norm(v_a)) > 10 * float(p.gains.delta_c)
+        np.testing.assert_allclose(np.asarray(v_b), np.asarray(v_a), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(nu_b), np.asarray(nu_a), rtol=0, atol=1e-12)
+
+        nu0 = jnp.asarray(rng.standard_normal(6))
+        dX_a, s_a = ev(p, cfg, X, t, nu0, jnp.zeros(3))
+        dX_b, s_b = ev(p, cfg, X, t, nu0 + jnp.asarray(Ds @ dd), jnp.zeros(3))
+        np.testing.assert_allclose(np.asarray(s_b["fa_hat"]), np.asarray(s_a["fa_hat"]),
+                                   rtol=0, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(dX_b.q1h), np.asarray(dX_a.q1h), rtol=0,
+                                   atol=1e-12)
+        assert np.abs(np.asarray(dX_b.z - dX_a.z)).max() > 1e-3  # w1 does see Ds d
+        assert np.abs(np.asarray(s_b["tau"] - s_a["tau"])).max() > 1e-3  # x_hat does too
+
+
+def test_against_numpy_oracle():
+    """FTC2 closed loop vs the NumPy loop on 1.5 s with all four faults (to 1e-9). The oracle
+    integrates h2h even in ftc2 (unused); jaxftc holds it (actuator_observer = "none")."""
+    sc = scenarios.load("thesis-ch4")
+    sc["faults"] = [dict(f) for f in ORACLE_FAULTS]
+    sc = scenarios.merge(sc, {"sim": {"t_final": N_ORACLE * 1e-3}})
+    b = scenarios.build(sc, record=("x", "tau", "fa_hat", "fs_hat", "rfa", "rfs", "x_hat"),
+                        decimate=1)
+    r = simulate_jit(b.params, jax.random.key(0), b.spec)
+    o = oracle.simulate_numpy(_design_dict(b.params.design), _gains_dict(b.params.gains),
+                              scheme="ftc2", faults=ORACLE_FAULTS, N=N_ORACLE, dt=1e-3)
+    fa = np.asarray(r.traj["fa_hat"])
+    assert np.abs(fa[-1]).max() > 0.5  # the faults are estimated within the window
+    for k in ("x", "tau", "fa_hat", "fs_hat", "rfa", "rfs", "x_hat"):
+        a, e = np.asarray(r.traj[k]), o[k]
+        err = np.abs(a - e).max() / max(1.0, np.abs(e).max())
+        assert err < 1e-9, (k, err)
+    X = r.final
+    jf = np.concatenate([np.asarray(v) for v in (X.x, X.z, X.q1h, X.q2h, X.rfa, X.rfs)])
+    n, m, p = 6, 3, 1
+    sizes = [n, n - m, m, n - m, m, m, p]
+    off = np.concatenate([[0], np.cumsum(sizes)])
+    keep = np.concatenate([np.arange(off[i], off[i + 1]) for i in (0, 1, 2, 3, 5, 6)])
+    np.testing.assert_allclose(jf, o["X_final"][keep], rtol=1e-9, atol=1e-9)
+
+
+def test_printed_design_refused_with_eigenvalue():
+    sc = scenarios.load("thesis-ch4-printed")
+    with pytest.raises(ValueError, match=r"0\.175") as ei:
+        scenarios.build(sc, t_final=1.0)
+    assert isinstance(ei.value, DesignError)
+    assert ei.value.condition == "minus_T3_hurwitz"
+    sc = scenarios.load("thesis-ch4-printed", sets=ALLOW)
+    with pytest.warns(DesignWarning, match=r"0\.175"):
+        b = scenarios.build(sc, t_final=1.0)
+    assert b.spec.loop.controller == "ftc2"
+    ev = np.sort(np.linalg.eigvals(np.asarray(b.params.design.T3)).real)
+    np.testing.assert_allclose(ev, [-0.175, 0.0, 1.0], atol=1e-3)
+
+
+def test_cli_refuses_printed_design(capsys):
+    from jaxftc.cli import main
+
+    assert main(["simulate", "thesis-ch4-printed", "--t-final", "0.01", "--json"]) == 2
+    assert "0.175" in capsys.readouterr().err
+
+
+def test_design_checks_of_the_builtins():
+    """thesis-ch4 (T3 = I, K1 = 1.5): strict KYP, no warning; the large-disturbance pair keeps
+    K1 = 1 = T3: the KYP condition is only marginal (a DesignWarning)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DesignWarning)
+        b = scenarios.build(scenarios.load("thesis-ch4"), t_final=1.0)
+    np.testing.assert_allclose(np.asarray(b.params.design.T3), np.eye(3), atol=1e-9)
+    with pytest.warns(DesignWarning, match="marginal"):
+        scenarios.build(scenarios.load("large-disturbance-ftc2"), t_final=1.0)
+    b1 = _built("large-disturbance-ftc1")
+    assert b1.spec.loop.controller == "ftc1" and b1.spec.loop.stochastic
+    np.testing.assert_allclose(np.asarray(b1.params.current.dc0), [4.0, 10.0, 0.0])
+    np.testing.assert_allclose(np.asarray(b1.params.current.dc_nom), 0.0)
+    assert float(b1.params.gains.rho2) > 0.18  # |M^-1 dc| + |g fa| at psi = 1 (rule 3.17)
+
+
+def test_short_scenario_estimates_actuator_faults():
+    """thesis-ch4 on 15 s (sensor ramp 2-3 s, actuator steps at 4, 5, 6 s)."""
+    from jaxftc.cli import run_scenario
+
+    _, _, s = run_scenario(short_scenario("thesis-ch4", 15.0), record=False)
+    assert s["nan_runs"] == 0
+    est = s["estimate_error"]
+    assert est["fa1"]["mean"] < 0.1, est
+    assert est["fa2"]["mean"] < 0.1, est
+    assert est["fa3"]["mean"] < 0.005, est
+    assert est["fs"]["max"] < 2e-3, est
+    assert max(s["pre_fault_max"].values()) < 1e-6, s["pre_fault_max"]
+    assert max(s["tracking_max"].values()) < 2e-3, s["tracking_max"]
+
+
+@pytest.mark.slow
+def test_full_length_thesis_ch4_and_printed():
+    """The issue-5 claims at 100 s (about 30 s on a 2-core CPU)."""
+    from jaxftc.cli import run_scenario
+
+    _, _, s = run_scenario(scenarios.load("thesis-ch4"), record=False)
+    assert all(v < 2e-3 for v in s["tracking_max"].values()), s["tracking_max"]
+    est = s["estimate_error"]
+    assert est["fa1"]["mean"] < 0.1 and est["fa2"]["mean"] < 0.1 and est["fa3"]["mean"] < 5e-3
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DesignWarning)
+        _, r, _ = run_scenario(scenarios.load("thesis-ch4-printed", sets=ALLOW), record=True)
+    yaw = np.abs(np.asarray(r.traj["e"])[0, :, 2])
+    assert yaw[-1] > 0.1 and yaw[-1] > 100 * s["tracking_max"]["psi"]
