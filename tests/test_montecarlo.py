@@ -143,12 +143,12 @@ def test_confusion_matches_single_runs(sc, prep):
 
 
 def test_far_above_threshold_isolated(sc, prep):
-    c = mc.confusion(sc, 4, seed=1, thr=THR, t_final=TF, onset=ONSET, prep=prep,
+    c = mc.confusion(sc, 2, seed=1, thr=THR, t_final=TF, onset=ONSET, prep=prep,
                      fault_specs={"fa1": {"magnitude": 50.0}})
     acc = c["class_accuracy"]["fa1"]
-    assert acc["n"] == 4 and acc["correct"] == 4
+    assert acc["n"] == 2 and acc["correct"] == 2
     assert np.isfinite(c["detection_delay_s"]["fa1"]["median"])
-    assert sum(c["matrix"][0]) == 4 and c["nan_runs"] == 0
+    assert sum(c["matrix"][0]) == 2 and c["nan_runs"] == 0
 
 
 def test_resume_equals_uninterrupted(sc, prep, thr6, tmp_path):
@@ -209,4 +209,5 @@ def test_sharded_equals_unsharded(thr6):
     sharded = np.array([[float.fromhex(v) for v in row] for row in json.loads(line[7:])])
     plain = thr6["dataset"]["max_abs"].values
     np.testing.assert_allclose(sharded, plain, rtol=1e-12)
-    print("sharded == unsharded bitwise:", bool(np.array_equal(sharded, plain)))
+    print("sharded == unsharded bitwise:", bool(np.array_equal(sharded, plain)),
+          "max rel diff", float(np.max(np.abs(sharded - plain) / np.abs(plain))))

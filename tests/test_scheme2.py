@@ -114,8 +114,11 @@ def test_printed_design_refused_with_eigenvalue():
     assert isinstance(ei.value, DesignError)
     assert ei.value.condition == "minus_T3_hurwitz"
     sc = scenarios.load("thesis-ch4-printed", sets=ALLOW)
-    with pytest.warns(DesignWarning, match=r"0\.175"):
+    with pytest.warns(DesignWarning) as rec:
         b = scenarios.build(sc, t_final=1.0)
+    msgs = [str(w.message) for w in rec]
+    assert any("0.175" in w and "allow" in w for w in msgs), msgs
+    assert any("KYP" in w and "fails" in w for w in msgs), msgs
     assert b.spec.loop.controller == "ftc2"
     ev = np.sort(np.linalg.eigvals(np.asarray(b.params.design.T3)).real)
     np.testing.assert_allclose(ev, [-0.175, 0.0, 1.0], atol=1e-3)
@@ -141,7 +144,10 @@ def test_design_checks_of_the_builtins():
     assert b1.spec.loop.controller == "ftc1" and b1.spec.loop.stochastic
     np.testing.assert_allclose(np.asarray(b1.params.current.dc0), [4.0, 10.0, 0.0])
     np.testing.assert_allclose(np.asarray(b1.params.current.dc_nom), 0.0)
-    assert float(b1.params.gains.rho2) > 0.18  # |M^-1 dc| + |g fa| at psi = 1 (rule 3.17)
+    # rule [3.17]: rho2 above |M^-1 dc| + |M^-1 fa| on the trajectory (psi = 1), with margin
+    Minv = np.linalg.inv(np.asarray(b1.params.model.mass(b1.params.x0[:3])))
+    need = np.linalg.norm(Minv @ [4.0, 10.0, 0.0]) + np.linalg.norm(Minv @ [1.0, 2.0, 0.01])
+    assert 0.15 < need < 0.2 and float(b1.params.gains.rho2) > 4 * need
 
 
 def test_short_scenario_estimates_actuator_faults():
