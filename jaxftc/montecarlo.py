@@ -791,7 +791,7 @@ def plot_confusion(s: Mapping, path: str | Path) -> Path:
             ax.text(j, i, f"{int(M[i, j])}", ha="center", va="center",
                     color="white" if rows[i, j] > 0.5 else "black")
     ax.set_title(f"isolation, {s['runs_per_class']} runs/class, accuracy "
-                 f"{s['accuracy_faulty']:.1%} (faulty)")
+                 f"{s['accuracy_faulty']:.1%} (faulty)", fontsize=9)
     fig.colorbar(im, ax=ax, label="fraction of row")
     fig.tight_layout()
     path = Path(path)
