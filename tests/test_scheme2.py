@@ -13,7 +13,6 @@ import numpy as np
 import oracle
 import pytest
 from conftest import short_scenario
-from test_scheme1 import ORACLE_FAULTS, _design_dict, _gains_dict
 
 from jaxftc import controllers, scenarios
 from jaxftc.closedloop import LoopState, evaluate, initial_state
@@ -23,6 +22,25 @@ from jaxftc.simulate import simulate_jit
 
 N_ORACLE = 1500
 ALLOW = ("design.allow_unverified_design=true",)
+
+#: faults compressed into the 1.5 s of the oracle comparison (as in test_scheme1)
+ORACLE_FAULTS = [
+    {"kind": "ramp_hold", "target": "sensor", "channel": 0, "onset": 0.3, "magnitude": 3.0,
+     "duration": 0.4},
+    {"kind": "step", "target": "actuator", "channel": 0, "onset": 0.8, "magnitude": 1.0},
+    {"kind": "step", "target": "actuator", "channel": 1, "onset": 1.0, "magnitude": 2.0},
+    {"kind": "step", "target": "actuator", "channel": 2, "onset": 1.2, "magnitude": 0.01},
+]
+
+
+def _design_dict(d) -> dict:
+    return {k: np.asarray(getattr(d, k)) for k in ("C_out", "Ds", "S", "C4", "T3", "Ds1", "L0",
+                                                   "Aq1", "Aq2", "Aq3", "Aq4", "L1", "P02")}
+
+
+def _gains_dict(g) -> dict:
+    return {k: np.asarray(getattr(g, k)) for k in ("K0", "K1", "rho1", "delta1", "rho2",
+                                                   "delta2", "rho_c", "delta_c", "tau_f")}
 
 
 @functools.cache
