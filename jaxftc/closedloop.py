@@ -151,7 +151,7 @@ class LoopState:
 
 def measure(p: LoopParams, x: Array, t: Array, nu: Array) -> Array:
     """``y = C_out x + (sensor faults) + nu`` [1.26], (n,)."""
-    return apply_sensor_faults(p.faults, t, p.design.C_out @ x) + nu
+    return apply_sensor_faults(p.faults, t, linalg.mv(p.design.C_out, x)) + nu
 
 
 def evaluate(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, nu: Array,
@@ -164,9 +164,9 @@ def evaluate(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, nu: Array,
     xd, xd_d, xd_dd = p.traj(t)
     ref = (xd, xd_d, xd_dd)
     y = measure(p, X.x, t, nu)
-    w = d.S @ y
+    w = linalg.mv(d.S, y)
     w1, w2 = w[:nm], w[nm:]
-    x_meas = p.C_out_inv @ y
+    x_meas = linalg.mv(p.C_out_inv, y)
     zero_m = jnp.zeros(m, dtype=y.dtype)
     force = p.current.mapping == "force"
 
@@ -247,14 +247,14 @@ def initial_state(p: LoopParams, cfg: LoopConfig, nu0: Array) -> LoopState:
     m = p.model.m
     nm = d.Ds1.shape[0]
     y0 = measure(p, p.x0, jnp.zeros((), dtype=p.x0.dtype), nu0)
-    w0 = d.S @ y0
+    w0 = linalg.mv(d.S, y0)
     zn = jnp.zeros(nm, dtype=p.x0.dtype)
     return LoopState(
         x=p.x0,
         z=zn,
-        q1h=(p.C_out_inv @ y0)[:m],
+        q1h=linalg.mv(p.C_out_inv, y0)[:m],
         q2h=zn,
-        h2h=d.C4_inv @ w0[nm:],
+        h2h=linalg.mv(d.C4_inv, w0[nm:]),
         rfa=jnp.zeros(m, dtype=p.x0.dtype),
         rfs=jnp.zeros(d.Ds.shape[1], dtype=p.x0.dtype),
     )

@@ -5,6 +5,7 @@ from __future__ import annotations
 from jax import Array
 
 from jaxftc.design.types import Design
+from jaxftc.linalg import mv
 from jaxftc.observers import unit_injection
 from jaxftc.plants.base import ELPlant
 
@@ -15,7 +16,7 @@ CONTROLLERS = ("pd", "noreconf", "ftc1", "ftc2")
 def pd_acceleration(K0: Array, K1: Array, x1: Array, x2: Array, xd: Array, xd_d: Array,
                     xd_dd: Array) -> Array:
     """``a = xd'' - K0 (x1 - xd) - K1 (x2 - xd')`` [3.21-3.22, 3.27], (m,)."""
-    return xd_dd - K0 @ (x1 - xd) - K1 @ (x2 - xd_d)
+    return xd_dd - mv(K0, x1 - xd) - mv(K1, x2 - xd_d)
 
 
 def inverse_dynamics(model: ELPlant, x1: Array, x2: Array, a: Array) -> Array:
@@ -39,7 +40,7 @@ def ftc2_sliding_term(d: Design, rho_c: Array, delta_c: Array, h2m: Array, xd: A
     ``e_h2 = h2 - (T3 xd + xd') = T3 (x1 - xd) + (x2 - xd')``, ``v = C4 e_h2``,
     ``nu_c = rho_c v / (|v| + delta_c)``. Returns ``(nu_c, v)``, each (m,).
     """
-    v = d.C4 @ (h2m - d.T3 @ xd - xd_d)
+    v = mv(d.C4, h2m - mv(d.T3, xd) - xd_d)
     return unit_injection(rho_c, v, delta_c), v
 
 

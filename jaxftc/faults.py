@@ -29,6 +29,7 @@ import numpy as np
 from jax import Array
 
 from jaxftc._pytree import pytree_dataclass
+from jaxftc.linalg import mv, vm
 
 KINDS: tuple[str, ...] = (
     "step",
@@ -94,10 +95,10 @@ def _profile(f: Faults, t: Array) -> tuple[Array, Array, Array]:
 def apply_actuator_faults(f: Faults, t: Array, tau: Array) -> Array:
     """Force the actuators deliver, (m,), given the commanded ``tau`` (m,) at time ``t``."""
     level, active, ramp = _profile(f, t)
-    add = level @ f.act_dir
-    loe = jnp.where(f.kind == 2, f.magnitude * ramp, 0.0) @ f.act_dir
-    stuck_mask = jnp.clip(jnp.where(f.kind == 3, active, 0.0) @ f.act_dir, 0.0, 1.0)
-    stuck_val = jnp.where(f.kind == 3, f.magnitude * active, 0.0) @ f.act_dir
+    add = vm(level, f.act_dir)
+    loe = vm(jnp.where(f.kind == 2, f.magnitude * ramp, 0.0), f.act_dir)
+    stuck_mask = jnp.clip(vm(jnp.where(f.kind == 3, active, 0.0), f.act_dir), 0.0, 1.0)
+    stuck_val = vm(jnp.where(f.kind == 3, f.magnitude * active, 0.0), f.act_dir)
     healthy = (1.0 - loe) * tau + add
     return (1.0 - stuck_mask) * healthy + stuck_val
 
@@ -105,22 +106,22 @@ def apply_actuator_faults(f: Faults, t: Array, tau: Array) -> Array:
 def apply_sensor_faults(f: Faults, t: Array, y_clean: Array) -> Array:
     """Faulty measurement (n,) from the fault-free one ``y_clean = C_out x`` (n,) at ``t``."""
     level, active, ramp = _profile(f, t)
-    y = y_clean + level @ f.sens_dir
+    y = y_clean + vm(level, f.sens_dir)
     d = f.sens_dir
     dd = jnp.sum(d * d, axis=-1)
     dd = jnp.where(dd > 0, dd, 1.0)
-    comp = (d @ y_clean) / dd  # reading along each direction
+    comp = mv(d, y_clean) / dd  # reading along each direction
     loe = jnp.where(f.kind == 2, f.magnitude * ramp, 0.0)
     stuck = jnp.where(f.kind == 3, active, 0.0)
-    y = y - (loe * comp) @ d
-    y = y + (stuck * (f.magnitude - comp)) @ d
+    y = y - vm(loe * comp, d)
+    y = y + vm(stuck * (f.magnitude - comp), d)
     return y
 
 
 def sensor_fault_value(f: Faults, t: Array) -> Array:
     """The true ``fs`` (p,) along the columns of ``Ds`` (additive kinds) at time ``t``."""
     level, _, _ = _profile(f, t)
-    return level @ f.fs_col
+    return vm(level, f.fs_col)
 
 
 def no_faults(m: int, n: int, p: int) -> Faults:

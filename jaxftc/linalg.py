@@ -36,8 +36,30 @@ def inv(A: Array) -> Array:
     return jnp.linalg.inv(A)
 
 
+def mv(A: Array, x: Array) -> Array:
+    """``A @ x`` for a small matrix (k, l) and a vector (l,).
+
+    All small products of the closed loop go through :func:`mv`, :func:`vm` and :func:`mm`,
+    so their lowering can be chosen in one place. Measured on the 2-core CPU (CPU seconds,
+    scheme-1 loop with reductions): a broadcast multiply-and-sum is 2x faster than ``dot``
+    at batch 1-100 but 3x slower at batch 1000, an unrolled sum slower at every size; ``dot``
+    is kept because Monte Carlo batches are large.
+    """
+    return A @ x
+
+
+def vm(x: Array, A: Array) -> Array:
+    """``x @ A`` for a vector (k,) and a small matrix (k, l)."""
+    return x @ A
+
+
+def mm(A: Array, B: Array) -> Array:
+    """``A @ B`` for small matrices (k, l) and (l, r)."""
+    return A @ B
+
+
 def solve(A: Array, b: Array) -> Array:
     """Solve ``A x = b`` for square ``A`` (k, k) and ``b`` (k,); closed form for k <= 3."""
     if A.shape[-1] <= 3:
-        return inv(A) @ b
+        return mv(inv(A), b)
     return jnp.linalg.solve(A, b)

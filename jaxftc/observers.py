@@ -11,6 +11,7 @@ from jax import Array
 
 from jaxftc import linalg
 from jaxftc.design.types import Design
+from jaxftc.linalg import mv
 from jaxftc.plants.base import ELPlant
 
 
@@ -27,7 +28,7 @@ def unit_injection(rho: Array, e: Array, delta: Array, weight: Array | None = No
     ``W`` (``weight``) is ``P02`` in the sensor observer [3.6] and the identity elsewhere.
     NaN-free in value and gradient at ``e = 0``.
     """
-    we = e if weight is None else weight @ e
+    we = e if weight is None else mv(weight, e)
     return rho * we / (safe_norm(we) + delta)
 
 
@@ -43,22 +44,22 @@ def sensor_smo(d: Design, rho1: Array, delta1: Array, z: Array, q1h: Array, q2h:
     """
     e1 = z - q2h  # w3 - w3h
     nu1 = unit_injection(rho1, e1, delta1, d.P02)  # [3.6]
-    dq1h = d.Aq1 @ q1h + d.Aq2 @ z + d.C4_inv @ w2  # [3.3a]
-    dq2h = d.Aq3 @ q1h + d.Aq4 @ q2h + d.L1 @ e1 + nu1  # [3.3b]
-    return dq1h, dq2h, nu1, d.Ds1_pinv @ nu1
+    dq1h = mv(d.Aq1, q1h) + mv(d.Aq2, z) + mv(d.C4_inv, w2)  # [3.3a]
+    dq2h = mv(d.Aq3, q1h) + mv(d.Aq4, q2h) + mv(d.L1, e1) + nu1  # [3.3b]
+    return dq1h, dq2h, nu1, mv(d.Ds1_pinv, nu1)
 
 
 def rebuild_state(d: Design, q1h: Array, q2h: Array, w2: Array) -> tuple[Array, Array, Array]:
     """``(h1h, h2m, xx)``: ``h1h = q1h - L0 q2h`` [3.5], ``h2m = C4^-1 w2`` and the plant state
     rebuilt from them, ``xx = T^-1 [h1h; h2m] = [h1h; h2m - T3 h1h]`` (n,)."""
-    h1h = q1h - d.L0 @ q2h
-    h2m = d.C4_inv @ w2
-    return h1h, h2m, jnp.concatenate([h1h, h2m - d.T3 @ h1h])
+    h1h = q1h - mv(d.L0, q2h)
+    h2m = mv(d.C4_inv, w2)
+    return h1h, h2m, jnp.concatenate([h1h, h2m - mv(d.T3, h1h)])
 
 
 def fbar(d: Design, model: ELPlant, h1h: Array, h2m: Array, xx: Array) -> Array:
     """``fbar(h) = T3 h2 - T3^2 h1 + f(T^-1 h)`` [2.14], (m,)."""
-    return d.T3 @ h2m - d.T3 @ (d.T3 @ h1h) + model.f(xx)
+    return mv(d.T3, h2m) - mv(d.T3, mv(d.T3, h1h)) + model.f(xx)
 
 
 def actuator_injection(rho2: Array, delta2: Array, h2m: Array, h2h: Array) -> Array:
@@ -68,7 +69,7 @@ def actuator_injection(rho2: Array, delta2: Array, h2m: Array, h2h: Array) -> Ar
 
 def actuator_fault_estimate(M_at: Array, nu2: Array, Delta_f_nom: Array) -> Array:
     """``fa_hat = g^-1 (nu2_eq - Delta_f_nominal) = M (nu2 - Delta_f_nom)`` [3.19], (m,)."""
-    return M_at @ (nu2 - Delta_f_nom)
+    return mv(M_at, nu2 - Delta_f_nom)
 
 
 def actuator_smo_rhs(fbar_val: Array, ginv: Array, tau: Array, nu2: Array) -> Array:
@@ -78,7 +79,7 @@ def actuator_smo_rhs(fbar_val: Array, ginv: Array, tau: Array, nu2: Array) -> Ar
 
 def corrected_state(C_out_inv: Array, Ds: Array, y: Array, fs_hat: Array) -> Array:
     """Fault-corrected state ``x_hat = C_out^-1 (y - Ds fs_hat)`` [3.26], (n,)."""
-    return C_out_inv @ (y - Ds @ fs_hat)
+    return mv(C_out_inv, y - mv(Ds, fs_hat))
 
 
 def lowpass_rhs(r: Array, u: Array, tau_f: Array) -> Array:

@@ -414,7 +414,8 @@ class Problem:
         scenario: the loaded scenario dict. built: :class:`~jaxftc.scenarios.loader.Built` at
         the tuning horizon (reductions :data:`LOSS_REDUCE`, no trajectories). pz, weights,
         data, red: see their classes. channels: fault channel names. bounds: the rho bounds
-        used (``rho1``, ``rho2``).
+        used (``rho1``, ``rho2``). notes: what the loss leaves out (e.g. a fault whose
+        estimate window starts after the horizon).
     """
 
     scenario: dict
@@ -425,6 +426,7 @@ class Problem:
     red: Reductions
     channels: tuple[str, ...]
     bounds: dict
+    notes: tuple[str, ...] = ()
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -489,6 +491,23 @@ class Problem:
         return float(v[0]), comps, int(bad)
 
 
+def physical_gradient(prob: Problem, u: Mapping[str, jax.Array],
+                      grad_u: Mapping[str, jax.Array]) -> dict[str, Any]:
+    """The gradient w.r.t. the physical tuned values from the gradient in ``u``:
+    ``dL/dphi = J^-T dL/du`` with ``J = dphi/du`` of :func:`to_physical` (square, invertible)."""
+    flat, unravel = ravel_pytree(dict(u))
+
+    def phys(v):
+        ph = to_physical(unravel(v), prob.params, prob.pz)
+        return ravel_pytree({k: ph[k] for k in prob.names})[0]
+
+    J = np.asarray(jax.jacfwd(phys)(flat))
+    g = np.linalg.solve(J.T, np.asarray(ravel_pytree(dict(grad_u))[0]))
+    ph0 = to_physical(dict(u), prob.params, prob.pz)
+    _, unr = ravel_pytree({k: ph0[k] for k in prob.names})
+    return {k: _plain(v) for k, v in unr(jnp.asarray(g)).items()}
+
+
 def _plain(x) -> Any:
     a = np.asarray(x, dtype=float)
     return a.tolist() if a.ndim else float(a)
@@ -509,9 +528,11 @@ def parse_params(text: str) -> tuple[str, ...]:
     return _check_names(text.split(","))
 
 
-def loss_reductions(fault_specs: list[dict], m: int, p: int, t_final: float) -> Reductions:
+def loss_reductions(fault_specs: list[dict], m: int, p: int, t_final: float,
+                    prefault_start: float = PREFAULT_START) -> Reductions:
     """Windows of the loss: 0 = ``[0, t_final]`` (tracking, effort), ``1 + c`` = channel
-    ``c``'s estimate window ``[end_c + 2 s, t_final]``, ``1 + K`` = ``[1 s, first onset)``."""
+    ``c``'s estimate window ``[end_c + 2 s, t_final]``, ``1 + K`` = ``[prefault_start, first
+    onset)``."""
     from jaxftc.metrics import channel_faults
 
     cf = channel_faults(fault_specs, m, p)
@@ -521,8 +542,23 @@ def loss_reductions(fault_specs: list[dict], m: int, p: int, t_final: float) -> 
         s = cf.end[c] + 2.0 if np.isfinite(cf.onset[c]) else end
         wins.append([s, end])
     first = float(np.min(cf.onset)) if np.isfinite(cf.onset).any() else end
-    wins.append([PREFAULT_START, first])
+    wins.append([prefault_start, first])
     return Reductions(jnp.asarray(np.array(wins, dtype=float)), jnp.zeros((0,)), jnp.zeros((0,)))
+
+
+def compress_faults(fault_specs: Sequence[Mapping], factor: float) -> list[dict]:
+    """Fault specs with their times (``onset``, ``duration``, ``period``) scaled by
+    ``factor``; sizes unchanged (for tuning on a shorter horizon with every fault in it)."""
+    if not factor > 0:
+        raise ValueError(f"compression factor must be > 0, got {factor}")
+    out = []
+    for f in fault_specs:
+        g = dict(f)
+        for k in ("onset", "duration", "period"):
+            if k in g:
+                g[k] = float(g[k]) * factor
+        out.append(g)
+    return out
 
 
 def _hold_values(fault_specs: list[dict], m: int, p: int) -> tuple[np.ndarray, np.ndarray]:
@@ -545,11 +581,13 @@ def _hold_values(fault_specs: list[dict], m: int, p: int) -> tuple[np.ndarray, n
 
 
 def make_problem(sc: Mapping, *, params: Sequence[str] = DEFAULT_PARAMS,
-                 t_final: float | None = None, weights: LossWeights | None = None) -> Problem:
+                 t_final: float | None = None, weights: LossWeights | None = None,
+                 prefault_start: float = PREFAULT_START) -> Problem:
     """Build a tuning :class:`Problem` from a loaded scenario (faults as in the scenario, the
     same for every realisation; noise and current differ by realisation key).
 
-    Raises ``ValueError`` when a parameter cannot be tuned in this scenario (e.g. ``lambda1``
+    ``prefault_start``: start (s) of the window of the optional pre-fault term. Raises
+    ``ValueError`` when a parameter cannot be tuned in this scenario (e.g. ``lambda1``
     with an explicit ``L1``, ``K0`` not diagonal, an initial value outside its admissible set).
     """
     from jaxftc import scenarios
@@ -611,7 +649,7 @@ def make_problem(sc: Mapping, *, params: Sequence[str] = DEFAULT_PARAMS,
         raise ValueError(f"the residual loss term needs step/ramp_hold faults; channel(s) {bad}"
                          " have other kinds: set its weight to 0")
     first = float(np.min(cf.onset)) if np.isfinite(cf.onset).any() else tfin + 1.0
-    pre_mask = np.full(m + p, first > PREFAULT_START + spec.dt) & has
+    pre_mask = np.full(m + p, first > prefault_start + spec.dt) & has
     data = LossData(
         scale=jnp.asarray(np.where(has, cf.magnitude, 1.0)),
         est_mask=jnp.asarray(est_mask.astype(float)),
@@ -619,8 +657,11 @@ def make_problem(sc: Mapping, *, params: Sequence[str] = DEFAULT_PARAMS,
         res_mask=jnp.asarray(res_mask.astype(float)),
         pre_mask=jnp.asarray(pre_mask.astype(float)),
     )
-    red = loss_reductions(fs, m, p, tfin)
-    prob = Problem(sc, built, pz, w, data, red, built.channels, bounds)
+    red = loss_reductions(fs, m, p, tfin, prefault_start)
+    notes = [f"channel {built.channels[c]}: its fault ends at {cf.end[c]:g} s, so its estimate "
+             f"window [{cf.end[c] + 2:g}, {tfin:g}] s is empty and its term is 0 (lengthen the "
+             "horizon or compress the faults)" for c in np.flatnonzero(has & ~est_mask)]
+    prob = Problem(sc, built, pz, w, data, red, built.channels, bounds, tuple(notes))
     prob.u0()  # validates the initial values against the admissible sets
     return prob
 
@@ -674,7 +715,7 @@ def tune(prob: Problem, *, steps: int = 10, batch: int = 4, heldout: int | None 
             progress(rec)
         if math.isfinite(total) and (best is None or total < best[0]):
             best = (total, u, comps)
-        g = jax.tree_util.tree_map(lambda x: x * scale, grad)
+        g = jax.tree_util.tree_map(lambda x, c=scale: x * c, grad)
         upd, state = opt.update(g, state, u)
         u = optax.apply_updates(u, upd)
     t_final_eval = time.perf_counter()

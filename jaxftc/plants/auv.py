@@ -12,6 +12,7 @@ import numpy as np
 from jax import Array
 
 from jaxftc._pytree import pytree_dataclass
+from jaxftc.linalg import mm, mv
 from jaxftc.plants.base import ELPlant
 
 #: [3.49] body-frame inertia including added mass (kg, kg m^2)
@@ -98,19 +99,19 @@ class AUV(ELPlant):
 
     def mass(self, q: Array) -> Array:
         R = rotation(q[2])
-        return R @ self.MV @ R.T + self.Jm
+        return mm(mm(R, self.MV), R.T) + self.Jm
 
     def coriolis(self, q: Array, qd: Array) -> Array:
         R = rotation(q[2])
-        V = R.T @ qd
+        V = mv(R.T, qd)
         r = V[2]
         z = jnp.zeros_like(r)
         S = jnp.array([[z, -r, z], [r, z, z], [z, z, z]])  # S(r) = R^T R'
-        return R @ (self.body_coriolis(V) - self.MV @ S) @ R.T
+        return mm(mm(R, self.body_coriolis(V) - mm(self.MV, S)), R.T)
 
     def damping(self, q: Array, qd: Array) -> Array:
         R = rotation(q[2])
-        return R @ self.NV @ R.T + self.B
+        return mm(mm(R, self.NV), R.T) + self.B
 
     def gravity(self, q: Array) -> Array:
         return jnp.zeros(3, dtype=q.dtype)

@@ -63,7 +63,8 @@ class ELPlant(abc.ABC):
     # -- final ----------------------------------------------------------------------------
     def bias(self, q: Array, qd: Array) -> Array:
         """``C(q, q') q' + D(q, q') q' + G(q)``, (m,)."""
-        return self.coriolis(q, qd) @ qd + self.damping(q, qd) @ qd + self.gravity(q)
+        return (linalg.mv(self.coriolis(q, qd), qd) + linalg.mv(self.damping(q, qd), qd)
+                + self.gravity(q))
 
     def f(self, x: Array) -> Array:
         """Drift of the velocity equation, ``f(x) = -M^-1 (C x2 + D x2 + G)`` [1.25], (m,)."""
@@ -81,7 +82,7 @@ class ELPlant(abc.ABC):
 
     def inverse_dynamics(self, q: Array, qd: Array, qdd: Array) -> Array:
         """Force that produces acceleration ``qdd``: ``M qdd + C q' + D q' + G``, (m,)."""
-        return self.mass(q) @ qdd + self.bias(q, qd)
+        return linalg.mv(self.mass(q), qdd) + self.bias(q, qd)
 
     def kinetic_energy(self, q: Array, qd: Array) -> Array:
         """``1/2 q'^T M(q) q'`` (J)."""

@@ -1,0 +1,212 @@
+"""Cost of the tuning gradient: forward pass vs forward mode vs reverse mode (issue 7).
+
+Usage::
+
+    python benchmarks/tuning_cost.py [--scenario thesis-ch3-noise] [--t-final 5] [--batch 4]
+        [--params K0,K1,rho1,rho2] [--repeat 2] [--plain-reverse-t 0.5]
+        [--memory-horizons 10,50,100] [--json FILE]
+
+Measured on the loss of :mod:`jaxftc.tuning` (the default loss, the scenario's faults
+compressed in time by ``t_final / 100`` so every term is active) over a batch of realisations:
+
+- ``forward``: the loss alone (one forward pass of the batch);
+- ``jvp1``: one ``jax.jvp`` direction (the cost of one column of forward mode);
+- ``jacfwd``: the full gradient by forward mode (``jvp`` vmapped over the ``D`` directions of
+  the unconstrained parameters), :func:`jaxftc.tuning.value_and_grad` ``mode="forward"``;
+- ``reverse_ckpt``: ``jax.grad`` with ``jax.checkpoint`` around every scan block
+  (``hold_steps`` RK4 steps), ``mode="reverse"``;
+- ``reverse_plain``: ``jax.grad`` without checkpointing, on a shorter horizon
+  (``--plain-reverse-t``) with its own forward baseline (it stores every step's residuals).
+
+Each program is compiled ahead of time (``lower().compile()``: compile time apart) and run
+``--repeat`` times; the minimum wall time is reported (the machine may be shared). Memory: the
+XLA buffer assignment of each compiled program (``memory_analysis()``: temporaries +
+arguments + outputs, the peak the program needs) at every horizon of ``--memory-horizons``
+(compiled only, not run), and the process' peak resident set size.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import resource
+import sys
+import time
+
+
+def _mem(compiled) -> dict:
+    try:
+        ma = compiled.memory_analysis()
+    except Exception as e:  # noqa: BLE001 - backend without memory analysis
+        return {"error": str(e)}
+    if ma is None:
+        return {"error": "no memory analysis on this backend"}
+    out = {k: int(getattr(ma, k, 0)) for k in ("temp_size_in_bytes", "argument_size_in_bytes",
+                                               "output_size_in_bytes")}
+    out["total_mib"] = sum(out.values()) / 2**20
+    return out
+
+
+def _time(fn, repeat: int) -> float:
+    import jax
+
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def compressed(name: str, t_final: float) -> dict:
+    """The scenario with its faults scaled in time by ``t_final / (its horizon)``."""
+    from jaxftc import scenarios, tuning
+    from jaxftc.scenarios.loader import section
+
+    sc = scenarios.load(name)
+    factor = t_final / float(section(sc, "sim")["t_final"])
+    sc["faults"] = tuning.compress_faults(sc.get("faults", []), factor)
+    return sc
+
+
+def programs(prob, keys, plain: bool = False):
+    """{mode: (lowered-callable factory)} for a problem and keys."""
+    import jax
+    import jax.numpy as jnp
+    from jax.flatten_util import ravel_pytree
+
+    from jaxftc import tuning
+
+    u = prob.u0()
+    args = (u, prob.params, keys, prob.red, prob.data)
+    st = {"spec": prob.spec, "pz": prob.pz, "w": prob.weights}
+    flat, unravel = ravel_pytree(u)
+
+    def jvp1(v, t, params, keys, red, data, spec, pz, w):
+        def f(x):
+            return tuning._loss_vector(unravel(x), params, keys, red, data, spec, pz, w,
+                                       False)[0]
+
+        return jax.jvp(f, (v,), (t,))
+
+    def rev_plain(u, params, keys, red, data, spec, pz, w):
+        def f(u_):
+            vec, _ = tuning._loss_vector(u_, params, keys, red, data, spec, pz, w, False)
+            return vec[0]
+
+        return jax.value_and_grad(f)(u)
+
+    stat = ("spec", "pz", "w")
+    out = {
+        "forward": (jax.jit(tuning._loss_vector, static_argnames=(*stat, "checkpoint")),
+                    args, {**st, "checkpoint": False}),
+    }
+    if plain:
+        out["reverse_plain"] = (jax.jit(rev_plain, static_argnames=stat), args, st)
+        return out
+    t = jnp.zeros_like(flat).at[0].set(1.0)
+    out["jvp1"] = (jax.jit(jvp1, static_argnames=stat),
+                   (flat, t, prob.params, keys, prob.red, prob.data), st)
+    out["jacfwd"] = (jax.jit(tuning._fwd, static_argnames=stat), args, st)
+    out["reverse_ckpt"] = (jax.jit(tuning._rev, static_argnames=stat), args, st)
+    return out
+
+
+def run(name: str, t_final: float, batch: int, params: tuple[str, ...], repeat: int,
+        plain_t: float, mem_horizons: list[float], only: set[str] | None = None) -> dict:
+    from jaxftc import tuning
+
+    res: dict = {"scenario": name, "t_final": t_final, "batch": batch, "params": list(params),
+                 "repeat": repeat}
+    prob = tuning.make_problem(compressed(name, t_final), params=params, t_final=t_final)
+    keys = prob.keys(0, batch)
+    res["directions"] = int(sum(v.size for v in prob.u0().values()))
+    res["n_steps"] = prob.spec.n_steps
+    timing: dict = {}
+    for mode, (fn, args, st) in programs(prob, keys).items():
+        if only and mode not in only and mode != "forward":
+            continue
+        t0 = time.perf_counter()
+        c = fn.lower(*args, **st).compile()
+        comp = time.perf_counter() - t0
+        run_s = _time(lambda c=c, args=args: c(*args), repeat)
+        timing[mode] = {"compile_s": comp, "run_s": run_s, "memory": _mem(c)}
+        print(f"{mode:14s} compile {comp:7.1f} s  run {run_s:8.3f} s  "
+              f"mem {timing[mode]['memory'].get('total_mib', float('nan')):8.2f} MiB",
+              file=sys.stderr, flush=True)
+    f = timing["forward"]["run_s"]
+    for v in timing.values():
+        v["ratio_to_forward"] = v["run_s"] / f
+    res["timing"] = timing
+    if plain_t > 0 and (not only or "reverse_plain" in only):
+        pp = tuning.make_problem(compressed(name, plain_t), params=params, t_final=plain_t)
+        pk = pp.keys(0, batch)
+        pt: dict = {"t_final": plain_t}
+        for mode, (fn, args, st) in programs(pp, pk, plain=True).items():
+            t0 = time.perf_counter()
+            c = fn.lower(*args, **st).compile()
+            comp = time.perf_counter() - t0
+            pt[mode] = {"compile_s": comp, "run_s": _time(lambda c=c, args=args: c(*args),
+                                                          repeat), "memory": _mem(c)}
+            print(f"{mode:14s} (t {plain_t} s) compile {comp:7.1f} s run "
+                  f"{pt[mode]['run_s']:8.3f} s", file=sys.stderr, flush=True)
+        pt["ratio_to_forward"] = pt["reverse_plain"]["run_s"] / pt["forward"]["run_s"]
+        res["reverse_plain"] = pt
+    mem: dict = {}
+    for h in mem_horizons:
+        ph = tuning.make_problem(compressed(name, h), params=params, t_final=h)
+        hk = ph.keys(0, batch)
+        mem[str(h)] = {}
+        for mode, (fn, args, st) in programs(ph, hk).items():
+            if mode == "jvp1" or (only and mode not in only and mode != "forward"):
+                continue
+            mem[str(h)][mode] = _mem(fn.lower(*args, **st).compile())
+            print(f"memory t {h:6.1f} s {mode:14s} "
+                  f"{mem[str(h)][mode].get('total_mib', float('nan')):9.2f} MiB",
+                  file=sys.stderr, flush=True)
+    res["memory_by_horizon"] = mem
+    res["peak_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return res
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenario", default="thesis-ch3-noise")
+    ap.add_argument("--t-final", type=float, default=5.0)
+    ap.add_argument("--batch", type=int, default=4)
+    ap.add_argument("--params", default="K0,K1,rho1,rho2")
+    ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--plain-reverse-t", type=float, default=0.5,
+                    help="horizon (s) of the un-checkpointed reverse run (0: skip)")
+    ap.add_argument("--memory-horizons", default="10,50,100")
+    ap.add_argument("--only", default="", help="comma list of modes to run (default all)")
+    ap.add_argument("--json", metavar="FILE", default=None)
+    args = ap.parse_args(argv)
+
+    import jax
+
+    import jaxftc  # noqa: F401  (float64)
+    from jaxftc import tuning
+
+    params = tuning.parse_params(args.params)
+    mh = [float(x) for x in args.memory_horizons.split(",") if x.strip()]
+    only = {x.strip() for x in args.only.split(",") if x.strip()} or None
+    res = run(args.scenario, args.t_final, args.batch, params, args.repeat,
+              args.plain_reverse_t, mh, only)
+    res["machine"] = {"platform": platform.platform(), "cpus": os.cpu_count(),
+                      "jax": jax.__version__, "device": str(jax.devices()[0]),
+                      "loadavg": os.getloadavg(),
+                      "date": datetime.datetime.now().isoformat(timespec="seconds")}
+    text = json.dumps(res, indent=2)
+    if args.json:
+        with open(args.json, "w") as f:
+            f.write(text + "\n")
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

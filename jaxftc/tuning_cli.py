@@ -1,0 +1,167 @@
+"""CLI subcommand ``jaxftc tune``: gradient tuning of the gains (issue 7, SPEC 7).
+
+``add_parsers(sub)`` registers the subcommand on the ``jaxftc`` sub-parsers (called from
+:func:`jaxftc.cli.make_parser`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+
+#: defaults sized to finish within 30 minutes on the 2-core development CPU (docs/tuning.md)
+DEFAULT_STEPS = 8
+DEFAULT_BATCH = 4
+
+
+def add_parsers(sub) -> None:
+    """Register ``tune`` on an ``argparse`` sub-parsers object."""
+    from jaxftc.tuning import DEFAULT_PARAMS, MODES, TUNABLE
+
+    p = sub.add_parser(
+        "tune", help="tune gains by gradient descent through the simulated closed loop",
+        description="Minimise the default loss (tracking mean square over the run + per fault "
+                    "channel the mean square of (f_hat - f) / |f| after the fault settles; "
+                    "docs/tuning.md) over a batch of noise/current realisations with optax "
+                    "Adam, report it on held-out realisations (another seed), re-certify the "
+                    "tuned gains (design checks, rho bounds, RK4 stiffness bound, scheme-2 "
+                    "checks) and optionally write them as a scenario overlay. Exit status 3: "
+                    "the tuned gains were refused by the re-certification.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("scenario", help="built-in scenario name or a .toml path")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scenario value (repeatable)")
+    p.add_argument("--overlay", action="append", default=[], metavar="FILE.toml",
+                   help="partial scenario merged on top before tuning (repeatable)")
+    p.add_argument("--params", default=",".join(DEFAULT_PARAMS),
+                   help=f"comma list of parameters to tune, from {','.join(TUNABLE)}")
+    p.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="optimiser steps")
+    p.add_argument("--batch", type=int, default=DEFAULT_BATCH,
+                   help="training realisations (seed S)")
+    p.add_argument("--heldout", type=int, default=None,
+                   help="held-out realisations (seed S + 1000003; default: --batch)")
+    p.add_argument("--seed", type=int, default=0, help="random seed of the training batch")
+    p.add_argument("--t-final", type=float, default=None,
+                   help="tuning horizon (s); default: the scenario's")
+    p.add_argument("--compress-faults", action="store_true",
+                   help="scale the fault times by t_final / (scenario horizon) so every fault "
+                        "and its estimate window fits a shorter --t-final")
+    p.add_argument("--lr", type=float, default=0.1,
+                   help="Adam learning rate in the unconstrained parameter space")
+    p.add_argument("--clip", type=float, default=1.0,
+                   help="global-norm clip of the gradient of loss / loss_before")
+    p.add_argument("--mode", choices=MODES, default="auto",
+                   help="differentiation mode (auto = forward, the measured choice)")
+    p.add_argument("--effort-weight", type=float, default=0.0,
+                   help="weight of the control-effort term (N^2)")
+    p.add_argument("--residual-weight", type=float, default=0.0,
+                   help="weight of the filtered-residual error term (depends on tau_f)")
+    p.add_argument("--prefault-weight", type=float, default=0.0,
+                   help="weight of the pre-fault residual term (false-alarm surrogate)")
+    p.add_argument("--prefault-start", type=float, default=None,
+                   help="start (s) of the pre-fault window (default 1 s)")
+    p.add_argument("--out", metavar="FILE.toml", default=None,
+                   help="write the tuned gains as a scenario overlay ([gains], [design] "
+                        "lambda1) for simulate/thresholds/confusion --overlay")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_tune)
+
+
+def _load(args):
+    from jaxftc import scenarios
+
+    return scenarios.load(args.scenario, overlays=tuple(args.overlay), sets=tuple(args.sets))
+
+
+def _fmt(v) -> str:
+    if isinstance(v, list):
+        return "[" + ", ".join(f"{x:.4g}" for x in v) + "]"
+    return f"{v:.4g}"
+
+
+def _table(out: dict) -> str:
+    lines = [f"tuned {out['scenario']}: {', '.join(out['params'])} | {out['steps']} steps, batch "
+             f"{out['batch']} (seed {out['seed']}), held-out {out['heldout']} (seed "
+             f"{out['heldout_seed']}), t_final {out['t_final']} s, mode {out['mode']}, "
+             f"{out['wall_s']:.0f} s"]
+    for k in out["params"]:
+        lines.append(f"  {k:8s} {_fmt(out['params_before'][k]):>32s} -> "
+                     f"{_fmt(out['params_after'][k])}")
+    lines.append(f"loss (train)    {out['loss_before']:.6g} -> {out['loss_after']:.6g}  "
+                 f"(best step {out['best_step']})")
+    ch = out["heldout_change"]
+    lines.append(f"loss (held-out) {out['heldout_before']:.6g} -> {out['heldout_after']:.6g}  "
+                 f"({100 * ch:+.1f} %)" if math.isfinite(ch) else "")
+    c = out["components"]
+    lines.append(f"{'component':18s} {'train before':>13s} {'train after':>13s} "
+                 f"{'held before':>13s} {'held after':>13s}")
+    for k in c["heldout_before"]:
+        vals = [c[s][k] for s in ("train_before", "train_after", "heldout_before",
+                                  "heldout_after")]
+        if any(vals):
+            lines.append(f"{k:18s} " + " ".join(f"{v:13.5g}" for v in vals))
+    rc = out.get("recertify", {})
+    if rc:
+        lines.append("re-certify: " + ("ok (" + str(len(rc["checks"])) + " checks)" if rc["ok"]
+                                        else "REFUSED: " + ", ".join(rc["failures"])))
+    for n in out.get("notes", []):
+        lines.append(f"note: {n}")
+    return "\n".join(lines)
+
+
+def cmd_tune(args) -> int:
+    from jaxftc import io, tuning
+    from jaxftc.scenarios.loader import section
+
+    t0 = time.perf_counter()
+    sc = _load(args)
+    names = tuning.parse_params(args.params)
+    if args.compress_faults:
+        if args.t_final is None:
+            raise ValueError("--compress-faults needs --t-final")
+        factor = args.t_final / float(section(sc, "sim")["t_final"])
+        sc["faults"] = tuning.compress_faults(sc.get("faults", []), factor)
+    weights = tuning.LossWeights(effort=args.effort_weight, residual=args.residual_weight,
+                                 prefault=args.prefault_weight)
+    pre = tuning.PREFAULT_START if args.prefault_start is None else args.prefault_start
+    prob = tuning.make_problem(sc, params=names, t_final=args.t_final, weights=weights,
+                               prefault_start=pre)
+
+    def progress(rec):
+        print(f"step {rec['step']:3d} loss {rec['loss']:.6g} |g| {rec['grad_norm']:.3g} "
+              f"({rec['wall_s']:.1f} s) " + " ".join(
+                  f"{k}={_fmt(v)}" for k, v in rec["params"].items()),
+              file=sys.stderr, flush=True)
+
+    out = tuning.tune(prob, steps=args.steps, batch=args.batch, heldout=args.heldout,
+                      seed=args.seed, lr=args.lr, clip=args.clip, mode=args.mode,
+                      progress=progress)
+    out["notes"] = list(prob.notes)
+    rc = 0
+    try:
+        out["recertify"] = tuning.recertify(sc, out["all_params_after"], names)
+        out["certified"] = True
+    except tuning.TuningRefused as e:
+        out["recertify"] = e.report
+        out["certified"] = False
+        out["refused"] = str(e)
+        print(f"jaxftc tune: refused: {e}", file=sys.stderr)
+        rc = 3
+    if args.out and rc == 0:
+        header = (f"tuned by `jaxftc tune {args.scenario} --params {','.join(names)} --steps "
+                  f"{args.steps} --batch {args.batch} --seed {args.seed}` (t_final "
+                  f"{prob.spec.t_final} s)\nheld-out default loss {out['heldout_before']:.6g}"
+                  f" -> {out['heldout_after']:.6g}; re-certified: design checks, rho bounds, "
+                  "RK4 stiffness bound")
+        tuning.write_overlay(args.out, out["all_params_after"], names, header=header)
+        out["out"] = str(args.out)
+    out["wall_s"] = time.perf_counter() - t0
+    if args.json:
+        print(io.dumps(out))
+    else:
+        print(_table(out))
+        if out.get("out"):
+            print(f"overlay: {out['out']}")
+    return rc

@@ -1,0 +1,222 @@
+"""Gradient tuning (issue 7): gradients vs central differences, no NaN at a zero sliding
+error, optimiser steps reduce the loss, re-certification, overlay round trip, CLI.
+
+One problem (thesis-ch3-noise, 3 s, the SHORT_FAULTS sequence compressed to start at 0.3 s,
+batch 2, every tunable parameter, every loss term on) is shared by all tests so its two
+programs (loss, forward-mode gradient) compile once.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import tomllib
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import SHORT_FAULTS
+
+from jaxftc import scenarios, tuning
+
+T = 3.0
+#: SHORT_FAULTS (onsets 2-6 s, ramp 1 s) compressed: ramp 0.3-0.5 s, steps at 0.4, 0.5, 0.6 s
+FAULTS = tuning.compress_faults([dict(f) for f in SHORT_FAULTS], 0.1)
+FAULTS = [dict(f, onset=f["onset"] + 0.1) for f in FAULTS]
+WEIGHTS = tuning.LossWeights(effort=1e-3, residual=1.0, prefault=1.0)
+PREFAULT_START = 0.05
+
+
+def _scenario():
+    sc = scenarios.load("thesis-ch3-noise")
+    sc["faults"] = [dict(f) for f in FAULTS]
+    return sc
+
+
+@pytest.fixture(scope="module")
+def prob():
+    return tuning.make_problem(_scenario(), params=tuning.TUNABLE, t_final=T, weights=WEIGHTS,
+                               prefault_start=PREFAULT_START)
+
+
+@pytest.fixture(scope="module")
+def keys(prob):
+    return prob.keys(0, 2)
+
+
+@pytest.fixture(scope="module")
+def grad0(prob, keys):
+    return prob.value_and_grad(prob.u0(), keys, "forward")
+
+
+def test_every_term_is_active(prob, grad0):
+    total, comps, nan_runs, _ = grad0
+    assert nan_runs == 0 and math.isfinite(total)
+    for name, v in comps.items():
+        assert v > 0, f"loss term {name} is zero: the test would not exercise it"
+    assert prob.notes == ()
+
+
+def test_parametrisation_keeps_the_conditions(prob):
+    u0 = prob.u0()
+    base = {k: np.asarray(v) for k, v in tuning.base_values(prob.params).items()}
+    ph = prob.all_physical(u0)
+    for k in tuning.TUNABLE:
+        np.testing.assert_allclose(ph[k], base[k], rtol=1e-12)
+    rng = np.random.default_rng(0)
+    dt, pz = prob.spec.dt, prob.pz
+    for _ in range(20):
+        u = {k: v + 4.0 * jnp.asarray(rng.standard_normal(np.shape(v))) for k, v in u0.items()}
+        v = prob.all_physical(u)
+        assert min(v["K0"]) > 0 and min(v["K1"]) > 0 and v["tau_f"] > 0
+        assert v["rho1"] > pz.rho1_lo > 0 and v["rho2"] > pz.rho2_lo > 0
+        assert v["rho1"] / (2 * v["lambda1"]) / v["delta1"] * dt < tuning.STIFF_MAX
+        assert v["rho2"] / v["delta2"] * dt < tuning.STIFF_MAX
+        back = tuning.from_physical(v, prob.params, pz)
+        for k in u:
+            np.testing.assert_allclose(np.asarray(back[k]), np.asarray(u[k]), rtol=1e-6,
+                                       atol=1e-6)
+    # the tuned design rebuilt in JAX is the checked design at that lambda1
+    from jaxftc import design as dz
+
+    lam = 0.37
+    p = tuning.inject(prob.params, {"lambda1": jnp.asarray(lam)}, ("lambda1",))
+    ref = dz.thesis_printed_design(lambda1=lam).design
+    np.testing.assert_allclose(np.asarray(p.design.L1), np.asarray(ref.L1), atol=1e-12)
+    np.testing.assert_allclose(np.asarray(p.design.P02), np.asarray(ref.P02), atol=1e-12)
+
+
+def test_gradient_matches_central_differences(prob, keys, grad0):
+    """d loss / d (every physical parameter) by forward mode vs central differences with a
+    relative step of 1e-4 (float64)."""
+    u0 = prob.u0()
+    g = tuning.physical_gradient(prob, u0, grad0[3])
+    ph0 = prob.physical(u0)
+    for name in tuning.TUNABLE:
+        for i in range(np.size(ph0[name])):
+            def at(s, name=name, i=i):
+                v = {k: np.array(x, dtype=float) for k, x in ph0.items()}
+                h = 1e-4 * abs(float(np.ravel(v[name])[i]))
+                np.ravel(v[name])[i] += s * h
+                return prob.loss(tuning.from_physical(v, prob.params, prob.pz), keys)[0], h
+
+            (lp, h), (lm, _) = at(1.0), at(-1.0)
+            fd = (lp - lm) / (2 * h)
+            ad = float(np.ravel(g[name])[i])
+            assert ad != 0.0, name
+            rel = abs(ad - fd) / abs(fd)
+            assert rel < 1e-4, f"{name}[{i}]: AD {ad:.10e} FD {fd:.10e} rel {rel:.2e}"
+
+
+def _zero_error_grads(name: str):
+    """Gradients of one closed-loop RHS evaluation and one RK4 step at t = 0 of a noise-free
+    scenario, where the sliding errors are exactly zero."""
+    from jaxftc import closedloop
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        b = scenarios.build(scenarios.load(name, sets=("faults=[]",)), t_final=0.01,
+                            decimate=0)
+    p, cfg = b.params, b.spec.loop
+    n, m = p.x0.shape[0], b.m
+    X = closedloop.initial_state(p, cfg, jnp.zeros(n))
+    t0 = jnp.zeros(())
+
+    def total(gains):
+        q = dataclasses.replace(p, gains=gains)
+        dX, sig = closedloop.evaluate(q, cfg, X, t0, jnp.zeros(n), jnp.zeros(m))
+        Xn, _ = closedloop.rk4_step(q, cfg, X, t0, 1e-3, jnp.zeros(n), jnp.zeros(m))
+        leaves = jax.tree_util.tree_leaves((dX, sig, Xn))
+        return sum(jnp.sum(v) for v in leaves)
+
+    return p, X, jax.grad(total)(p.gains), jax.jacfwd(total)(p.gains)
+
+
+@pytest.mark.parametrize("name", ["thesis-ch3", "thesis-ch4"])
+def test_no_nan_gradient_at_zero_sliding_error(name, grad0):
+    p, X, g_rev, g_fwd = _zero_error_grads(name)
+    d = p.design
+    assert np.all(np.asarray(X.z - X.q2h) == 0.0)  # sensor SMO error w3 - w3h [3.6]
+    h2m = d.C4_inv @ (d.S @ (d.C_out @ p.x0))[d.Ds1.shape[0]:]
+    assert np.all(np.asarray(h2m - X.h2h) == 0.0)  # actuator SMO error [3.7]
+    for g in (g_rev, g_fwd):
+        for k, v in dataclasses.asdict(g).items():
+            assert np.all(np.isfinite(np.asarray(v))), f"{name}: NaN gradient w.r.t. {k}"
+    # the tuning loss passes through e = 0 at t = 0 too (observers start at the measurement)
+    for k, v in grad0[3].items():
+        assert np.all(np.isfinite(np.asarray(v))), k
+
+
+def test_optimiser_steps_reduce_the_training_loss(prob):
+    out = tuning.tune(prob, steps=2, batch=2, heldout=2, seed=0, lr=0.05)
+    assert out["loss_after"] < out["loss_before"]
+    assert len(out["history"]) == 3 and out["history"][0]["loss"] == out["loss_before"]
+    assert all(math.isfinite(h["loss"]) for h in out["history"])
+    assert set(out["params_after"]) == set(tuning.TUNABLE)
+    assert out["params_before"]["rho1"] == pytest.approx(6.0)
+    for k in ("train_before", "train_after", "heldout_before", "heldout_after"):
+        assert set(out["components"][k]) == set(prob.components)
+    assert math.isfinite(out["heldout_before"]) and math.isfinite(out["heldout_after"])
+    rc = tuning.recertify(prob.scenario, out["all_params_after"], prob.names)
+    assert rc["ok"], rc["failures"]
+
+
+def test_recertify_refuses_broken_conditions(prob):
+    good = prob.all_physical(prob.u0())
+    assert tuning.recertify(prob.scenario, good, prob.names)["ok"]
+    bad_rho = dict(good, rho1=4.0)  # below |Ds1| fs_max = 4.24
+    with pytest.raises(tuning.TuningRefused, match="rho1_bound"):
+        tuning.recertify(prob.scenario, bad_rho, prob.names)
+    bad_stiff = dict(good, delta2=1e-4)  # rho2 / delta2 * dt = 10
+    with pytest.raises(tuning.TuningRefused, match="stiffness_actuator"):
+        tuning.recertify(prob.scenario, bad_stiff, prob.names)
+    rep = tuning.recertify(prob.scenario, dict(good, lambda1=-0.1), prob.names,
+                           raise_on_failure=False)
+    assert not rep["ok"] and any(f.startswith("design") for f in rep["failures"])
+
+
+def test_overlay_round_trips(prob, tmp_path):
+    vals = dict(prob.all_physical(prob.u0()), K0=[1.5, 0.7, 2.0], rho2=0.9, lambda1=0.2,
+                tau_f=0.5)
+    path = tuning.write_overlay(tmp_path / "tuned.toml", vals, prob.names, header="test")
+    assert tomllib.loads(path.read_text())["gains"]["K0"] == [1.5, 0.7, 2.0]
+    sc = scenarios.load("thesis-ch3-noise", overlays=(str(path),))
+    assert sc["design"]["lambda1"] == 0.2 and sc["gains"]["rho2"] == 0.9
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        b = scenarios.build(sc, t_final=0.01, decimate=0)
+    np.testing.assert_allclose(np.diag(np.asarray(b.params.gains.K0)), [1.5, 0.7, 2.0])
+    np.testing.assert_allclose(np.asarray(b.params.design.P02), np.eye(3) / 0.4, atol=1e-12)
+    assert float(b.params.gains.tau_f) == 0.5
+
+
+def test_cli_tune_json_and_overlay(prob, tmp_path, capsys):
+    """``tune`` end to end with 0 steps (reuses the compiled loss: same spec and problem)."""
+    from jaxftc import tuning_cli
+
+    faults = tmp_path / "faults.toml"
+    import tomli_w
+
+    faults.write_text(tomli_w.dumps({"faults": FAULTS}))
+    ap = argparse.ArgumentParser()
+    tuning_cli.add_parsers(ap.add_subparsers())
+    out = tmp_path / "tuned.toml"
+    args = ap.parse_args(["tune", "thesis-ch3-noise", "--overlay", str(faults), "--params",
+                          ",".join(tuning.TUNABLE), "--steps", "0", "--batch", "2",
+                          "--t-final", str(T), "--effort-weight", "1e-3",
+                          "--residual-weight", "1", "--prefault-weight", "1",
+                          "--prefault-start", str(PREFAULT_START), "--json", "--out",
+                          str(out)])
+    assert args.func(args) == 0
+    d = json.loads(capsys.readouterr().out)
+    for k in ("params_before", "params_after", "loss_before", "loss_after", "heldout_before",
+              "heldout_after", "components", "wall_s"):
+        assert k in d
+    assert d["certified"] and d["loss_after"] == pytest.approx(d["loss_before"])
+    sc = scenarios.load("thesis-ch3-noise", overlays=(str(out),))
+    assert sc["gains"]["rho1"] == pytest.approx(6.0) and sc["design"]["lambda1"] == \
+        pytest.approx(0.1)
