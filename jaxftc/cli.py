@@ -82,16 +82,19 @@ def _summary_text(s: dict, name: str) -> str:
              f"compile {s.get('compile_s', 0):.1f} s, run {s.get('run_s', 0):.1f} s"]
     lines.append("tracking RMS (last 20 %): " + ", ".join(
         f"{k} {v:.3e}" for k, v in s["tracking_rms"].items()))
-    lines.append("tracking max (after first fault): " + ", ".join(
-        f"{k} {v:.3e}" for k, v in s["tracking_max"].items()))
+    if None not in s["tracking_max"].values():
+        lines.append("tracking max (after first fault): " + ", ".join(
+            f"{k} {v:.3e}" for k, v in s["tracking_max"].items()))
     lines.append("control RMS (last 20 %): " + ", ".join(
         f"{k} {v:.3g}" for k, v in s["control_rms"].items()))
     if s["estimate_error"]:
         lines.append(f"{'channel':8s} {'|f_hat - f| mean':>17s} {'max':>10s} "
                      f"{'pre-fault max':>14s} {'settle (s)':>11s}")
         for ch, e in s["estimate_error"].items():
+            st = s["settle_s"][ch]
+            st = "never" if st is None else f"{st:.3f}"
             lines.append(f"{ch:8s} {e['mean']:17.3e} {e['max']:10.3e} "
-                         f"{s['pre_fault_max'][ch]:14.3e} {s['settle_s'][ch]:11.3f}")
+                         f"{s['pre_fault_max'][ch]:14.3e} {st:>11s}")
     return "\n".join(lines)
 
 

@@ -111,7 +111,7 @@ def _ch3_markdown(s: dict) -> str:
              "|---|---|---|---|---|"]
     for ch, e in a["estimate_error"].items():
         lines.append(f"| {ch} | {e['mean']:.3e} | {e['max']:.3e} | "
-                     f"{a['pre_fault_max'][ch]:.2e} | {a['settle_s'][ch]:.3f} |")
+                     f"{a['pre_fault_max'][ch]:.2e} | {_settle(a['settle_s'][ch])} |")
     r = s["tracking_ratio_noreconf_over_ftc1"]
     lines += ["", "Tracking error max after the first fault, FTC1 vs no reconfiguration:", "",
               "| coordinate | FTC1 | no reconfiguration | ratio |", "|---|---|---|---|"]
@@ -140,3 +140,7 @@ def chapter4(out: str | Path, t_final: float = 100.0) -> dict:
     from jaxftc.figures_ch4 import chapter4 as ch4
 
     return ch4(out, t_final=t_final)
+
+
+def _settle(v) -> str:
+    return "never" if v is None else f"{v:.3f}"

@@ -272,7 +272,7 @@ def _ch4_markdown(s: dict) -> str:
     for ch, e in a["estimate_error"].items():
         tgt = f"< {FA_TARGET[ch]:g}" if ch in FA_TARGET else "as scheme 1"
         lines.append(f"| {ch} | {e['mean']:.3e} | {e['max']:.3e} | {tgt} | "
-                     f"{a['pre_fault_max'][ch]:.2e} | {a['settle_s'][ch]:.3f} |")
+                     f"{a['pre_fault_max'][ch]:.2e} | {_settle(a['settle_s'][ch])} |")
     lines += ["", "Mean signed fa_hat - fa after each step vs the PD share "
               "-M(x1h)(K0 e + K1 e') (the boundary layer leaves v != 0, so the PD terms carry "
               "part of the fault): " + ", ".join(
@@ -320,3 +320,7 @@ def _ch4_markdown(s: dict) -> str:
               "See docs/scheme2.md for why FTC1 tracks better here, unlike the thesis' claim.",
               "", f"Wall time {s['wall_s']:.1f} s."]
     return "\n".join(lines) + "\n"
+
+
+def _settle(v) -> str:
+    return "never" if v is None else f"{v:.3f}"

@@ -3,7 +3,7 @@
 The windows follow the scheme-1 issue: for each fault channel (``fa1..fam``, ``fs``/``fs1..``)
 ``estimate_error`` is ``|f_hat - f|`` over ``[onset + duration + 2 s, t_final]``,
 ``pre_fault_max`` is ``max |f_hat|`` over ``[1 s, first onset)``, ``settle_s`` the time after
-onset until ``|f_hat - f|`` stays within 5 % of the fault magnitude; ``tracking_max`` is
+onset until ``|f_hat - f|`` stays within 5 % of the fault magnitude (None if it never does); ``tracking_max`` is
 ``max |x1 - xd|`` over ``[first onset, t_final]``; ``tracking_rms`` and ``control_rms`` are over
 the last 20 % of the horizon. All are computed from running reductions in the scan.
 """
@@ -99,9 +99,10 @@ def summarize(res: SimResult, params: Any, fault_specs: list[dict], channels: tu
         "t_final": t_final,
         "tracking_rms": dict(zip(coords, rms("e"), strict=True)),
         "control_rms": {f"tau{i + 1}": v for i, v in enumerate(rms("tau"))},
+        # None when no fault starts within the horizon (empty window)
         "tracking_max": dict(zip(coords, [float(np.max(mx[ok, 1, sl["e"]][:, i]))
-                                          if ok.any() else math.nan for i in range(m)],
-                                 strict=True)),
+                                          if ok.any() and cnt[ok, 1].max() > 0 else None
+                                          for i in range(m)], strict=True)),
     }
     est, pre, settle = {}, {}, {}
     err_idx = list(range(sl["fa_err"].start, sl["fa_err"].stop)) + list(
@@ -110,8 +111,8 @@ def summarize(res: SimResult, params: Any, fault_specs: list[dict], channels: tu
         range(sl["fs_hat"].start, sl["fs_hat"].stop))
     for c, name in enumerate(channels):
         pre[name] = float(np.max(mx[ok, 2, hat_idx[c]])) if ok.any() else math.nan
-        if not np.isfinite(cf.onset[c]):
-            continue
+        if not np.isfinite(cf.onset[c]) or cf.end[c] + 2.0 >= t_final:
+            continue  # no settled fault on this channel within the horizon
         w = 3 + c
         n_ok = cnt[ok, w]
         mean = float(np.sum(sa[ok, w, err_idx[c]]) / max(np.sum(n_ok), 1))
@@ -119,8 +120,10 @@ def summarize(res: SimResult, params: Any, fault_specs: list[dict], channels: tu
         est[name] = {"mean": mean, "rms": rmsv, "max": float(np.max(mx[ok, w, err_idx[c]])),
                      "window_s": [float(cf.end[c] + 2.0), t_final]}
         lt = last[ok, c]
+        never = lt >= t_final - 1.5 * dt  # still outside the 5 % band at the last sample
         st = np.where(np.isfinite(lt), lt + dt - cf.onset[c], 0.0)
-        settle[name] = float(np.mean(st)) if st.size else math.nan
+        # None (JSON null): some run never settled within the horizon
+        settle[name] = None if (never.any() or not st.size) else float(np.mean(st))
     out["estimate_error"] = est
     out["pre_fault_max"] = pre
     out["settle_s"] = settle

@@ -435,11 +435,11 @@ def _check_stiffness(g: Gains, d, dt: float, cfg: LoopConfig) -> None:
         return
     lam_min = float(np.linalg.eigvalsh(np.asarray(d.P02)).min())
     lam_max = float(np.linalg.eigvalsh(np.asarray(d.P02)).max())
-    gains = {
-        "sensor observer rho1 |P02| / delta1": float(g.rho1) * lam_max / max(lam_min, 1e-300)
-        / float(g.delta1) * lam_min,
-        "actuator observer rho2 / delta2": float(g.rho2) / float(g.delta2),
-    }
+    del lam_min
+    gains = {"sensor observer rho1 lambda_max(P02) / delta1":
+             float(g.rho1) * lam_max / float(g.delta1)}
+    if cfg.actuator_observer != "none":
+        gains["actuator observer rho2 / delta2"] = float(g.rho2) / float(g.delta2)
     if cfg.controller == "ftc2":
         gains["controller rho_c / delta_c"] = float(g.rho_c) / float(g.delta_c)
     for name, k in gains.items():
