@@ -35,8 +35,9 @@ import subprocess
 import sys
 import time
 
-#: default horizon (s) per batch size: each run lasts >~ 2 s on a 2-core CPU, all in ~5 min
-DEFAULT_HORIZONS = {1: 30.0, 10: 20.0, 100: 10.0, 1000: 2.0, 10000: 0.5}
+#: default horizon (s) per batch size (batch 1: the thesis' 100 s): each run lasts >~ 2 s on
+#: the 2-core CPU and the whole default benchmark takes ~5 min
+DEFAULT_HORIZONS = {1: 100.0, 10: 30.0, 100: 10.0, 1000: 2.0, 10000: 0.3}
 
 CONFIGS = {
     "pd": "thesis-ch3, faults removed, PD inverse dynamics, no observers",
@@ -133,6 +134,7 @@ def measure(config: str, batch: int, t_final: float, repeat: int = 2, seed: int 
         "loadavg_1min_start": load0,
         "loadavg_1min_end": os.getloadavg()[0],
         "devices": [str(d) for d in jax.devices()],
+        "jaxftc_source_sha256": source_digest(),
     }
     if warm:
         i = int(np.argmin(warm))
@@ -145,12 +147,29 @@ def measure(config: str, batch: int, t_final: float, repeat: int = 2, seed: int 
     return out
 
 
+def source_digest() -> str:
+    """SHA-256 (first 16 hex digits) of the jaxftc package sources (.py, .toml), so a row of
+    figures can be tied to the code it measured without version control."""
+    import hashlib
+    from pathlib import Path
+
+    import jaxftc
+
+    root = Path(jaxftc.__file__).parent
+    h = hashlib.sha256()
+    for f in sorted(root.rglob("*")):
+        if f.suffix in (".py", ".toml") and f.is_file():
+            h.update(str(f.relative_to(root)).encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
 def environment() -> dict:
     """Machine and JAX settings the numbers depend on."""
     import jax
     import jaxlib
 
-    import jaxftc  # noqa: F401  (float64 on)
+    import jaxftc
 
     return {
         "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
@@ -167,6 +186,9 @@ def environment() -> dict:
         "x64": bool(jax.config.jax_enable_x64),
         "XLA_FLAGS": os.environ.get("XLA_FLAGS", ""),
         "JAX_PLATFORMS": os.environ.get("JAX_PLATFORMS", ""),
+        "jaxftc": jaxftc.__version__,
+        "jaxftc_source_sha256": source_digest(),
+        "loadavg_at_start": list(os.getloadavg()),
     }
 
 
@@ -195,12 +217,12 @@ def table(rows: list[dict]) -> str:
     """Markdown table of the results."""
     head = ("| config | batch | horizon (s) | realisation-steps | compile (s) | run, 1st (s) "
             "| run, warm (s) | steps/s, 1st | steps/s, warm | us/real.-step, warm "
-            "| CPU/wall, warm | peak RSS (MiB) | load avg |")
-    lines = [head, "|" + "---|" * 13]
+            "| CPU/wall, warm | peak RSS (MiB) | load avg | sources |")
+    lines = [head, "|" + "---|" * 14]
     for r in rows:
         if "error" in r:
             lines.append(f"| {r['config']} | {r['batch']} | {r['t_final_s']:g} | "
-                         f"error: {r['error']} |" + " |" * 9)
+                         f"error: {r['error']} |" + " |" * 10)
             continue
         if "warm_run_s" in r:
             warm = (f"{r['warm_run_s']:.2f} | {r['steps_per_s']:.3g} | "
@@ -211,7 +233,8 @@ def table(rows: list[dict]) -> str:
         lines.append(
             f"| {r['config']} | {r['batch']} | {r['t_final_s']:g} | {r['realisation_steps']:.3g} "
             f"| {r['compile_s']:.2f} | {r['run_s']:.2f} | {warm} | {r['maxrss_peak_mib']:.0f} "
-            f"| {r['loadavg_1min_start']:.1f}-{r['loadavg_1min_end']:.1f} |")
+            f"| {r['loadavg_1min_start']:.1f}-{r['loadavg_1min_end']:.1f} "
+            f"| {r['jaxftc_source_sha256'][:8]} |")
     return "\n".join(lines)
 
 
@@ -256,7 +279,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"jax {env['jax']} / jaxlib {env['jaxlib']}, backend {env['backend']}, "
           f"{env['device_count']} device(s) {env['devices']}, {env['cpu_count']} CPUs "
           f"({env['affinity_cpus']} usable), x64 {env['x64']}, "
-          f"XLA_FLAGS={env['XLA_FLAGS']!r}", flush=True)
+          f"XLA_FLAGS={env['XLA_FLAGS']!r}, jaxftc {env['jaxftc']} (sources "
+          f"{env['jaxftc_source_sha256']}), load average {env['loadavg_at_start'][0]:.1f}",
+          flush=True)
     rows = []
     t0 = time.perf_counter()
     for c in configs:
@@ -279,7 +304,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\n(total {total:.0f} s; steps/s = batch * n_steps / run time; compile = AOT "
           "lower + compile in run_batch; 1st = first run_batch call, warm = best later call; "
           "peak RSS = ru_maxrss of a fresh process per row; load avg = 1-min load at the row's "
-          "start-end)")
+          "start-end; sources = digest of the jaxftc sources the row ran)")
+    digests = {r["jaxftc_source_sha256"] for r in rows if "jaxftc_source_sha256" in r}
+    if len(digests) > 1:
+        print(f"warning: the jaxftc sources changed during the benchmark ({len(digests)} "
+              "versions, see the sources column); rows are not comparable", file=sys.stderr)
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"environment": env, "configs": {c: CONFIGS[c] for c in configs},

@@ -222,7 +222,12 @@ def from_physical(values: Mapping[str, Any], params: LoopParams,
                   pz: Parametrisation) -> dict[str, jax.Array]:
     """Inverse of :func:`to_physical` for the tuned names (values outside the admissible set
     raise ``ValueError`` naming the parameter and its bounds)."""
-    base = {k: np.asarray(x, dtype=float) for k, x in base_values(params).items()}
+    g, d = params.gains, params.design
+    k = d.Aq4.shape[-1]
+    base = {"K0": np.diagonal(np.asarray(g.K0)), "K1": np.diagonal(np.asarray(g.K1)),
+            "lambda1": np.trace(np.asarray(d.L1) - np.asarray(d.Aq4)) / k,
+            **{n: np.asarray(getattr(g, n), dtype=float)
+               for n in ("rho1", "rho2", "delta1", "delta2", "tau_f")}}
     v = {**base, **{k: np.asarray(values[k], dtype=float) for k in pz.names if k in values}}
     names, S, dt = pz.names, pz.stiff_max, pz.dt
     u: dict[str, jax.Array] = {}
@@ -282,7 +287,7 @@ def from_physical(values: Mapping[str, Any], params: LoopParams,
         s = rho2 * dt / (S * float(v["delta2"]))
         u["delta2"] = jnp.asarray(_logit(s, f"delta2 = {float(v['delta2']):.6g} (stiffness "
                                             f"rho2 / delta2 * dt = {S * s:.4g}, must be < {S})"))
-    return {k: u[k] for k in names}
+    return canonical(u)
 
 
 def inject(params: LoopParams, values: Mapping[str, jax.Array],
@@ -462,7 +467,7 @@ class Problem:
         return realisation_keys(jax.random.key(seed), np.arange(batch))
 
     def _args(self, u, keys):
-        return (u, self.params, keys, self.red, self.data)
+        return (canonical(u), self.params, keys, self.red, self.data)
 
     def loss(self, u, keys) -> tuple[float, dict[str, float], int]:
         """``(total, components, nan_runs)`` at ``u`` over the realisations ``keys``."""
@@ -506,6 +511,12 @@ def physical_gradient(prob: Problem, u: Mapping[str, jax.Array],
     ph0 = to_physical(dict(u), prob.params, prob.pz)
     _, unr = ravel_pytree({k: ph0[k] for k in prob.names})
     return {k: _plain(v) for k, v in unr(jnp.asarray(g)).items()}
+
+
+def canonical(u: Mapping[str, Any]) -> dict[str, jax.Array]:
+    """``u`` as strongly typed float64 arrays in :data:`TUNABLE` order, so every evaluation
+    hits the same compiled program (a weakly typed leaf would recompile)."""
+    return {k: jnp.asarray(u[k], dtype=jnp.float64) for k in TUNABLE if k in u}
 
 
 def _plain(x) -> Any:
@@ -693,7 +704,7 @@ def tune(prob: Problem, *, steps: int = 10, batch: int = 4, heldout: int | None 
     t0 = time.perf_counter()
     train_keys = prob.keys(seed, batch)
     held_keys = prob.keys(seed + HELDOUT_SEED_OFFSET, heldout)
-    u = prob.u0() if u0 is None else dict(u0)
+    u = prob.u0() if u0 is None else canonical(u0)
     u_start = u
     opt = optax.apply_if_finite(optax.chain(optax.clip_by_global_norm(clip), optax.adam(lr)),
                                 max_consecutive_errors=5)
@@ -717,7 +728,7 @@ def tune(prob: Problem, *, steps: int = 10, batch: int = 4, heldout: int | None 
             best = (total, u, comps)
         g = jax.tree_util.tree_map(lambda x, c=scale: x * c, grad)
         upd, state = opt.update(g, state, u)
-        u = optax.apply_updates(u, upd)
+        u = canonical(optax.apply_updates(u, upd))
     t_final_eval = time.perf_counter()
     total, comps, nan_runs = prob.loss(u, train_keys)
     history.append({"step": steps, "loss": total, "components": comps, "nan_runs": nan_runs,

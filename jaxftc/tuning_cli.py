@@ -12,7 +12,7 @@ import sys
 import time
 
 #: defaults sized to finish within 30 minutes on the 2-core development CPU (docs/tuning.md)
-DEFAULT_STEPS = 8
+DEFAULT_STEPS = 20
 DEFAULT_BATCH = 4
 
 

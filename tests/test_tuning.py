@@ -1,7 +1,7 @@
 """Gradient tuning (issue 7): gradients vs central differences, no NaN at a zero sliding
 error, optimiser steps reduce the loss, re-certification, overlay round trip, CLI.
 
-One problem (thesis-ch3-noise, 3 s, the SHORT_FAULTS sequence compressed to start at 0.3 s,
+One problem (thesis-ch3-noise, 2.5 s, the SHORT_FAULTS sequence compressed to start at 0.3 s,
 batch 2, every tunable parameter, every loss term on) is shared by all tests so its two
 programs (loss, forward-mode gradient) compile once.
 """
@@ -23,12 +23,12 @@ from conftest import SHORT_FAULTS
 
 from jaxftc import scenarios, tuning
 
-T = 3.0
-#: SHORT_FAULTS (onsets 2-6 s, ramp 1 s) compressed: ramp 0.3-0.5 s, steps at 0.4, 0.5, 0.6 s
-FAULTS = tuning.compress_faults([dict(f) for f in SHORT_FAULTS], 0.1)
-FAULTS = [dict(f, onset=f["onset"] + 0.1) for f in FAULTS]
+T = 2.5
+#: SHORT_FAULTS (onsets 2-6 s, ramp 1 s) compressed 0.07x: ramp 0.14-0.21 s, steps at 0.28,
+#: 0.35, 0.42 s, so every estimate window [end + 2 s, 2.5 s] holds 80-290 samples
+FAULTS = tuning.compress_faults([dict(f) for f in SHORT_FAULTS], 0.07)
 WEIGHTS = tuning.LossWeights(effort=1e-3, residual=1.0, prefault=1.0)
-PREFAULT_START = 0.05
+PREFAULT_START = 0.02
 
 
 def _scenario():
@@ -112,43 +112,48 @@ def test_gradient_matches_central_differences(prob, keys, grad0):
             assert rel < 1e-4, f"{name}[{i}]: AD {ad:.10e} FD {fd:.10e} rel {rel:.2e}"
 
 
-def _zero_error_grads(name: str):
-    """Gradients of one closed-loop RHS evaluation and one RK4 step at t = 0 of a noise-free
-    scenario, where the sliding errors are exactly zero."""
-    from jaxftc import closedloop
+def test_no_nan_gradient_at_zero_sliding_error(prob, grad0):
+    """At t = 0 the observers start at the measurement, so both SMO errors are exactly 0
+    (noise-free thesis-ch3 here); gradients of the closed-loop RHS there (reverse mode), of
+    each sliding term at an exactly zero error (sensor SMO with P02, actuator SMO, FTC2's
+    nu_c; both modes) and of the tuning loss (forward mode; it passes through t = 0 where the
+    errors are zero too) are finite."""
+    from jaxftc import closedloop, controllers, observers
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        b = scenarios.build(scenarios.load(name, sets=("faults=[]",)), t_final=0.01,
+        b = scenarios.build(scenarios.load("thesis-ch3", sets=("faults=[]",)), t_final=0.01,
                             decimate=0)
     p, cfg = b.params, b.spec.loop
     n, m = p.x0.shape[0], b.m
-    X = closedloop.initial_state(p, cfg, jnp.zeros(n))
-    t0 = jnp.zeros(())
-
-    def total(gains):
-        q = dataclasses.replace(p, gains=gains)
-        dX, sig = closedloop.evaluate(q, cfg, X, t0, jnp.zeros(n), jnp.zeros(m))
-        Xn, _ = closedloop.rk4_step(q, cfg, X, t0, 1e-3, jnp.zeros(n), jnp.zeros(m))
-        leaves = jax.tree_util.tree_leaves((dX, sig, Xn))
-        return sum(jnp.sum(v) for v in leaves)
-
-    return p, X, jax.grad(total)(p.gains), jax.jacfwd(total)(p.gains)
-
-
-@pytest.mark.parametrize("name", ["thesis-ch3", "thesis-ch4"])
-def test_no_nan_gradient_at_zero_sliding_error(name, grad0):
-    p, X, g_rev, g_fwd = _zero_error_grads(name)
     d = p.design
+    X = closedloop.initial_state(p, cfg, jnp.zeros(n))
     assert np.all(np.asarray(X.z - X.q2h) == 0.0)  # sensor SMO error w3 - w3h [3.6]
-    h2m = d.C4_inv @ (d.S @ (d.C_out @ p.x0))[d.Ds1.shape[0]:]
-    assert np.all(np.asarray(h2m - X.h2h) == 0.0)  # actuator SMO error [3.7]
-    for g in (g_rev, g_fwd):
-        for k, v in dataclasses.asdict(g).items():
-            assert np.all(np.isfinite(np.asarray(v))), f"{name}: NaN gradient w.r.t. {k}"
-    # the tuning loss passes through e = 0 at t = 0 too (observers start at the measurement)
-    for k, v in grad0[3].items():
-        assert np.all(np.isfinite(np.asarray(v))), k
+    w2 = (d.S @ closedloop.measure(p, X.x, jnp.zeros(()), jnp.zeros(n)))[d.Ds1.shape[0]:]
+    assert np.all(np.asarray(d.C4_inv @ w2 - X.h2h) == 0.0)  # actuator SMO error [3.7]
+
+    def rhs(gains):
+        dX, sig = closedloop.evaluate(dataclasses.replace(p, gains=gains), cfg, X,
+                                      jnp.zeros(()), jnp.zeros(n), jnp.zeros(m))
+        return sum(jnp.sum(v) for v in jax.tree_util.tree_leaves((dX, sig)))
+
+    def terms(rho, delta):
+        z3, zm = jnp.zeros(3), jnp.zeros(m)
+        nu_c, _ = controllers.ftc2_sliding_term(d, rho, delta, zm, zm, zm)
+        return (jnp.sum(observers.unit_injection(rho, z3, delta, d.P02))
+                + jnp.sum(observers.actuator_injection(rho, delta, zm, zm)) + jnp.sum(nu_c))
+
+    zm = jnp.zeros(m)
+    assert np.all(np.asarray(controllers.ftc2_sliding_term(d, 0.5, 0.01, zm, zm, zm)[1]) == 0)
+    grads = [jax.jit(jax.grad(rhs))(p.gains)]  # forward mode through the loop: grad0
+    for f in (jax.grad, jax.jacfwd):
+        grads.append(dict(zip(("rho", "delta"), f(terms, argnums=(0, 1))(1.0, 0.01),
+                              strict=True)))
+    grads.append(grad0[3])
+    for g in grads:
+        leaves = dataclasses.asdict(g) if dataclasses.is_dataclass(g) else g
+        for k, v in leaves.items():
+            assert np.all(np.isfinite(np.asarray(v))), f"NaN gradient w.r.t. {k}"
 
 
 def test_optimiser_steps_reduce_the_training_loss(prob):
