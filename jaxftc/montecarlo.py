@@ -772,9 +772,6 @@ def confusion_table(s: Mapping) -> str:
 
 def plot_confusion(s: Mapping, path: str | Path) -> Path:
     """Heat map of the confusion matrix with counts (PNG)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     M = np.asarray(s["matrix"], dtype=float)
@@ -804,9 +801,6 @@ def plot_confusion(s: Mapping, path: str | Path) -> Path:
 def plot_thresholds(s: Mapping, path: str | Path) -> Path:
     """Histograms of the per-run maxima per channel with the max and FAR thresholds and the
     thesis' values (PNG)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     ds = s["dataset"]

@@ -5,11 +5,11 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+# No global backend switch: without a display matplotlib picks Agg itself, and a notebook keeps
+# its inline backend. Figures are saved and closed, never shown, by these functions.
 
 FAULT_UNITS = {"fa": "N or N m", "fs": "units of the sensor"}
 

@@ -100,9 +100,6 @@ print(design.design_report_text(dres))
 # `K0 = K1 = I`, observer gains of SPEC 3 (the thesis does not print them).
 
 # %%
-sc = scenarios.load("thesis-ch3")
-
-
 def compress(faults):
     """The small-size fault sequence: onsets t -> 1.5 + 0.15 (t - 40) s, ramps 0.15 x as long."""
     out = []
@@ -163,7 +160,7 @@ for i, unit in enumerate(("N", "N", "N m")):
     a.legend(loc="best", fontsize=8)
 a = ax[1, 2]
 err = np.abs(np.concatenate([tr["fa_hat"] - tr["fa"], tr["fs_hat"] - tr["fs"]], axis=1))
-for i, lab in enumerate(("fa1 (N)", "fa2 (N)", "fa3 (N m)", "fs")):
+for i, lab in enumerate(("fa1 (N)", "fa2 (N)", "fa3 (N m)", "fs (m; m/s)")):
     a.semilogy(t, np.maximum(err[:, i], 1e-16), label=lab)
 a.set_ylabel("|estimate - actual|")
 a.legend(loc="best", fontsize=8)
@@ -197,8 +194,10 @@ first = min(on for on, _ in onsets.values())
 pre = (t >= 1.0) & (t < first)
 hat = np.concatenate([tr["fa_hat"], tr["fs_hat"]], axis=1)
 g = built.params.gains
-u = np.linalg.norm(np.asarray(built.params.design.Ds1)[:, 0]) * 3.0  # |Ds1 fs| after the ramp
-bias = np.sqrt(2) * 0.1**2 * float(g.delta1) * u / (float(g.rho1) - u)  # lambda1 = 0.1
+fs_end = next(f["magnitude"] for f in sc["faults"] if f["target"] == "sensor")
+u = np.linalg.norm(np.asarray(built.params.design.Ds1)[:, 0]) * fs_end  # |Ds1 fs| after the ramp
+lam1 = sc["design"]["lambda1"]
+bias = np.sqrt(2) * lam1**2 * float(g.delta1) * u / (float(g.rho1) - u)
 
 rows = [("max |f_hat| before the first fault (after 1 s)", f"{np.abs(hat[pre]).max():.1e}",
          "zero (Figs 3.3, 3.4)")]
@@ -246,10 +245,10 @@ display(track.map(lambda v: f"{v:.3g}"))
 
 # %% [markdown]
 # The thesis' claim (zero steady-state error with reconfiguration, a lasting error without)
-# holds: with FTC1 the position error stays at the level of the sensor-fault bias and the
-# boundary layers (1e-5-1e-4), without reconfiguration it is the fault itself, `fs` on `y` (3 m
-# after the ramp, halved here by the feedback: the error in `y` is of order 0.1-1 m) and the
-# uncompensated actuator steps. The ratio is two orders of magnitude or more in `x` and `y`.
+# holds. With FTC1 the position error stays at the level of the boundary layers (1e-6 to 1e-4
+# m or rad). Without reconfiguration the actuator steps are not compensated and the faulty
+# velocity measurement enters the model terms `C(x) x2 + D x2` of the law, so the error settles
+# at 1e-3 to 1e-1: two to three orders of magnitude more in every coordinate.
 #
 # ## 5. The proposed observer against the linearized input matrix (Figs 3.9-3.12)
 #
@@ -299,14 +298,15 @@ display(tab.map(lambda v: f"{v:.3g}"))
 # estimation accuracy and detection sensitivity ... if the fault amplitude decreases, the
 # [advantage] becomes more clear"):
 #
-# - the proposed observer's error is 1e-6 or below at every size;
-# - the baseline's error does **not** scale with the fault: it is the same at every size (about
-#   0.75 N, 0.98 N, 5e-4 N m, and already present before any fault), because the frozen `g`
-#   mis-predicts the effect of the *control input* `tau`, which is large on the zig-zag; the
-#   observer's injection `nu2` absorbs `(g(x) - g(q_lin)) tau` and reports it as a fault;
-# - so relative to the fault the baseline is worst for the smallest faults (75-100 % at size 1,
-#   an order of magnitude less at size 4): the thesis' qualitative claim holds, and its cause
-#   is a bias that a detection threshold would have to absorb.
+# - the proposed observer's error is 1e-6 N or below at every size;
+# - the baseline's error does **not** scale with the fault: it is about the same at every size,
+#   and it is there before any fault occurs, because the frozen `g` mis-predicts the effect of
+#   the *control input* `tau`, which is large on the zig-zag: the injection `nu2` absorbs
+#   `(g(x) - g(q_lin)) tau` and reports it as a fault;
+# - relative to the fault, the baseline is therefore worst for the smallest faults (of the
+#   order of the fault itself for `fa1`, `fa2` at size 1, ten times less at size 4): the
+#   thesis' qualitative claim holds, and its cause is a bias that a detection threshold would
+#   have to absorb.
 
 # %%
 print(f"notebook wall time {time.perf_counter() - T_START:.1f} s (size {SIZE!r})")

@@ -314,16 +314,25 @@ def channel_names(m: int, p: int) -> tuple[str, ...]:
 def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat", "fs",
                                                         "fs_hat", "rfa", "rfs"),
           reduce: tuple[str, ...] = (), exceed: tuple[str, ...] = (),
-          decimate: int | None = None, t_final: float | None = None) -> Built:
+          decimate: int | None = None, t_final: float | None = None, plant=None,
+          model=None) -> Built:
     """Turn a (loaded) scenario into :class:`LoopParams` and :class:`SimSpec`.
 
     ``record``/``reduce``/``exceed`` choose the outputs (see :class:`SimSpec`); ``decimate``
-    and ``t_final`` override the scenario's [sim] values.
+    and ``t_final`` override the scenario's [sim] values. ``plant`` (and ``model``, default
+    the plant) replace the scenario's [plant]/[model] tables with your own
+    :class:`~jaxftc.plants.ELPlant` (e.g. a :class:`~jaxftc.plants.LagrangianPlant`); every
+    check (mass matrix, design size, rho bounds) then runs on it.
     """
     validate(sc)
     plant_sec = section(sc, "plant")
-    plant = build_plant(plant_sec)
-    model = build_plant(merge(plant_sec, sc.get("model", {}))) if "model" in sc else plant
+    if plant is None:
+        plant = build_plant(plant_sec)
+        if model is None:
+            model = (build_plant(merge(plant_sec, sc.get("model", {}))) if "model" in sc
+                     else plant)
+    elif model is None:
+        model = plant
     m, n = plant.m, plant.n
 
     simsec = section(sc, "sim")

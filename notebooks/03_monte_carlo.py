@@ -1,0 +1,259 @@
+# Source of 03_monte_carlo.ipynb (percent format); regenerate it with
+# `python notebooks/_build.py` after editing.
+
+# %% [markdown]
+# # Monte Carlo: detection thresholds, isolation, and the honest comparison with Tables 3.1-3.2
+#
+# Section 3.5 of the thesis sets one detection threshold per residual channel from fault-free
+# Monte Carlo runs with measurement noise and ocean current (Table 3.1), then isolates single
+# faults under noise and current 10 % larger (the confusion matrix of Table 3.2, 87.5 %
+# correct). `jaxftc.montecarlo` runs each study as one `jit(vmap(scan))` batch with running
+# reductions in the scan (no trajectories are stored), writes per-realisation results to
+# NetCDF, and reports thresholds with false-alarm bounds, the confusion matrix with
+# confidence intervals, and detection delays (protocol: SPEC 6, `docs/montecarlo.md`).
+#
+# **Size.** `JAXFTC_NB_SIZE=small` runs toy batches (10 fault-free runs, 2 runs per class,
+# 10 s horizons, onsets in [3, 5] s): the numbers show how to use the tools, not the
+# statistics. `full` (default) runs the thesis' protocol: 40 fault-free runs of 100 s, 40 runs
+# per class of 60 s with onsets in [20, 40] s, and a smaller noise sweep — about 20 minutes on
+# a 2-core CPU (estimated from the small size's cost per step), much less on a GPU.
+
+# %%
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+import xarray as xr
+from IPython.display import display
+
+from jaxftc import montecarlo as mc
+from jaxftc import scenarios
+
+SIZE = os.environ.get("JAXFTC_NB_SIZE", "full")
+if SIZE not in ("small", "full"):
+    raise ValueError(f"JAXFTC_NB_SIZE must be 'small' or 'full', got {SIZE!r}")
+SMALL = SIZE == "small"
+if SMALL:
+    THR_RUNS, PER_CLASS, T_THR, T_CONF = 10, 2, 10.0, 10.0  # runs, runs per class, horizons (s)
+    STUDY = dict(transient=3.0, onset=(3.0, 5.0), window=(2.0, 5.0))  # s
+    SWEEP_THR_RUNS, SWEEP_PER_CLASS = 10, 2
+else:
+    THR_RUNS, PER_CLASS, T_THR, T_CONF = 40, 40, 100.0, 60.0  # the thesis' protocol
+    STUDY = dict(transient=10.0, onset=(20.0, 40.0), window=(5.0, 15.0))
+    SWEEP_THR_RUNS, SWEEP_PER_CLASS = 20, 10
+OUT = Path(tempfile.mkdtemp(prefix="jaxftc-mc-"))  # NetCDF results of this notebook
+T_START = time.perf_counter()
+print(f"size {SIZE!r}; results in {OUT}")
+
+# %% [markdown]
+# ## 1. Thresholds (Table 3.1)
+#
+# `thesis-ch3-noise` is the chapter-3 loop with band-limited measurement noise (PSD 0.01 on
+# every output, held over `Ts = 0.1` s: standard deviation 0.32) and the current `dc(0) = [1,
+# 1, 0]` N drifting as a random walk. The residuals are the fault estimates through a
+# first-order low-pass filter (`tau_f = 1` s): the raw estimates are useless under this noise
+# (SPEC 6). Residual channels: `fa1..fa3` (N, N, N m) and the sensor-fault estimate as seen
+# on position sensor 2 (`fs1`, m) and velocity sensor 5 (`fs2`, m/s) — one estimate, two
+# views, so `fs1 = fs2` and the isolation classes are `fa1, fa2, fa3, fs, none`.
+#
+# Per fault-free run and channel the study keeps `max |r|` after the transient; the
+# threshold is the largest over the runs (the thesis' rule). Beyond the thesis it also gives
+# the threshold for a per-run false-alarm probability `alpha` with an exact Clopper-Pearson
+# bound. The CLI equivalent is `jaxftc thresholds thesis-ch3-noise --runs 40 --out thr.nc`.
+
+# %%
+sc = scenarios.load("thesis-ch3-noise")
+prep = mc.prepare(sc, t_final=T_THR)  # built once, shared by both studies when horizons agree
+thr = mc.thresholds(sc, THR_RUNS, seed=0, chunk=THR_RUNS, t_final=T_THR,
+                    transient=STUDY["transient"], out=OUT / "thresholds.nc", prep=prep)
+print(mc.thresholds_table(thr))
+
+# %% [markdown]
+# The per-realisation results are in the NetCDF file (a `jaxftc thresholds ... --out FILE.nc`
+# writes the same): dims `(realisation, channel)`, variables `max_abs`, `mean_abs`,
+# `first_exceed`, `count`, `ok`, the scenario TOML and the summary as attributes. A saved study
+# can be summarised again without simulating, e.g. for another `alpha`:
+
+# %%
+with xr.open_dataset(OUT / "thresholds.nc", engine="h5netcdf") as ds:
+    ds_thr = ds.load()
+print(ds_thr)
+again = mc.summarize_thresholds(ds_thr, list(ds_thr.channel.values), alpha=0.1, confidence=0.95)
+print("thresholds for alpha = 0.1:", {str(k): round(v, 4) for k, v in again["far_thresholds"].items()})
+
+# %%
+chans = list(thr["thresholds"])
+units = {"fa1": "N", "fa2": "N", "fa3": "N m", "fs1": "m", "fs2": "m/s"}
+ok_thr = ds_thr["ok"].values.astype(bool)
+rng = np.random.default_rng(0)
+fig, a = plt.subplots(figsize=(8, 3.8))
+for j, ch in enumerate(chans):
+    v = ds_thr["max_abs"].sel(channel=ch).values[ok_thr]
+    a.plot(j + 0.15 * rng.uniform(-1, 1, v.size), v, "o", color="0.55", ms=4,
+           label="per-run max |r| after the transient" if j == 0 else None)
+    a.plot([j - 0.3, j + 0.3], [thr["thresholds"][ch]] * 2, "C0-", lw=2.5,
+           label="threshold (max over runs)" if j == 0 else None)
+    a.plot([j - 0.3, j + 0.3], [thr["thesis"][ch]] * 2, "C3:", lw=2.5,
+           label="thesis Table 3.1" if j == 0 else None)
+a.set_yscale("log")
+a.set_xticks(range(len(chans)), [f"{ch} ({units[ch]})" for ch in chans])
+a.set_xlabel("residual channel (unit)")
+a.set_ylabel("max |r| after the transient")
+a.set_title(f"Fault-free residual maxima, {thr['ok_runs']} runs of {thr['t_final']:g} s "
+            "(thesis-ch3-noise)", fontsize=10)
+a.legend(fontsize=8, loc="lower left")
+a.grid(alpha=0.3, axis="y")
+plt.show()
+
+# %% [markdown]
+# ## 2. Isolation (Table 3.2)
+#
+# One fault per run, the class cycling through `fa1, fa2, fa3, fs, none`: steps `fa1 = 1` N,
+# `fa2 = 2` N, `fa3 = 0.01` N m, a 10 s ramp of `fs` to 3 (the thesis' sizes), a uniformly
+# drawn onset, noise and current 10 % larger. Decision: the channel with the largest mean
+# `|r_j| / T_j` over the decision window after the onset; `none` if every ratio is below 1.
+# With the same horizon and batch size as the threshold study, the confusion study reuses its
+# compiled program (faults, windows, levels and noise scale are data).
+
+# %%
+conf = mc.confusion(sc, PER_CLASS, seed=0, chunk=PER_CLASS * 5, thr=thr["thresholds"],
+                    t_final=T_CONF, onset=STUDY["onset"], window=STUDY["window"],
+                    out=OUT / "confusion.nc", prep=prep if T_CONF == T_THR else None)
+print(mc.confusion_table(conf))
+
+# %%
+fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
+for a, (M, rows, cols, title) in zip(ax, (
+        (np.asarray(conf["matrix"]), conf["classes"], conf["classes"],
+         f"jaxftc, {PER_CLASS} runs/class: {conf['accuracy_faulty']:.0%} of faulty runs correct"),
+        (np.asarray(mc.THESIS_CONFUSION["matrix"]), mc.THESIS_CONFUSION["rows"],
+         mc.THESIS_CONFUSION["rows"], "thesis Table 3.2, 40 runs/location: 87.5 %")), strict=True):
+    frac = M / np.maximum(M.sum(axis=1, keepdims=True), 1)
+    im = a.imshow(frac, cmap="Blues", vmin=0, vmax=1)
+    a.set_xticks(range(len(cols)), cols)
+    a.set_yticks(range(len(rows)), rows)
+    a.set_xlabel("isolated as")
+    a.set_ylabel("injected fault")
+    for i in range(M.shape[0]):
+        for j in range(M.shape[1]):
+            a.text(j, i, str(int(M[i, j])), ha="center", va="center",
+                   color="white" if frac[i, j] > 0.5 else "black")
+    a.set_title(title, fontsize=9)
+fig.colorbar(im, ax=ax, label="fraction of the row (runs)")
+plt.show()
+
+delay = pd.DataFrame(conf["detection_delay_s"]).T
+delay["accuracy"] = [conf["class_accuracy"][c]["accuracy"] for c in delay.index]
+delay["95 % CI"] = [np.round(conf["class_accuracy"][c]["ci"], 3).tolist() for c in delay.index]
+display(delay.rename(columns={"median": "delay median (s)", "p90": "delay p90 (s)"}))
+print("(row 'none': the time from the drawn onset to the first exceedance of any channel, a false alarm)")
+
+# %% [markdown]
+# ### A ROC from the same runs
+#
+# The decision statistic of channel `j` is the mean `|r_j|` over the decision window. Scaling
+# the threshold by a factor `k` trades detections of class `j` (runs of that class whose
+# statistic is above `k T_j`) against false alarms on the fault-free `none` runs of the same
+# study. With a few runs per class the curve is coarse; at full size it is the curve behind
+# Table 3.2's operating point (`k = 1`).
+
+# %%
+with xr.open_dataset(OUT / "confusion.nc", engine="h5netcdf") as ds:
+    ds_conf = ds.load()
+ok = ds_conf["ok"].values.astype(bool)
+cls = ds_conf["class"].values
+k = np.logspace(-2, 1, 60)
+fig, a = plt.subplots(figsize=(5.5, 4.2))
+for c, ch in (("fa1", "fa1"), ("fa2", "fa2"), ("fa3", "fa3"), ("fs", "fs1")):
+    s_f = ds_conf["mean_abs"].sel(channel=ch).values[ok & (cls == c)]
+    s_0 = ds_conf["mean_abs"].sel(channel=ch).values[ok & (cls == "none")]
+    T = thr["thresholds"][ch]
+    pd_ = [(s_f > kk * T).mean() for kk in k]
+    pfa = [(s_0 > kk * T).mean() for kk in k]
+    a.plot(pfa, pd_, "o-", ms=3, label=f"{c} (k = 1: P_D {(s_f > T).mean():.2f})")
+a.plot([0, 1], [0, 1], "k:", lw=0.8, label="chance")
+a.set_xlabel("false-alarm probability on 'none' runs")
+a.set_ylabel("detection probability")
+a.set_title("ROC: threshold scaled by k in [0.01, 10]", fontsize=9)
+a.legend(fontsize=8, loc="lower right")
+a.grid(alpha=0.3)
+plt.show()
+
+# %% [markdown]
+# ## 3. The honest comparison (SPEC 6)
+#
+# | | jaxftc, 40 runs of 100 s (`docs/results.md`) | thesis |
+# |---|---|---|
+# | threshold fa1, fa2, fa3 | 21.4 N, 21.7 N, 3.40 N m | 0.4, 0.45, 0.0004 (Table 3.1) |
+# | threshold fs1, fs2 | 0.449 m, 0.449 m/s | 0.25, 0.26 |
+# | faulty runs isolated correctly | 25 % (only `fs`; `fa1..fa3` read as `none`) | 87.5 % (Table 3.2) |
+#
+# The published thresholds are not reproducible at the stated noise: with PSD-0.01 noise
+# (standard deviation 0.32) on the velocity sensors, the noise keeps the actuator injection
+# saturated and the *filtered* actuator residuals sit near 20 N, fifty times the thesis' 0.4;
+# faults of the thesis' size (1 N, 2 N, 0.01 N m) stay below them and are isolated as `none`,
+# while the sensor ramp (3) is always found. The thesis' `fa3 = 0.0004` threshold implies an
+# almost noise-free yaw channel. The small runs above show the same pattern with toy
+# statistics (and lower maxima: a 10 s horizon has fewer samples than 100 s).
+#
+# The noise level is an explicit scenario parameter (`noise.psd`, `noise.Ts`), so the question
+# "at what noise is the thesis' accuracy reached?" is a sweep. Every point below reuses the
+# compiled program (only data change); `sweeps/noise-accuracy.toml` is the full-size version
+# (`jaxftc sweep sweeps/noise-accuracy.toml`).
+
+# %%
+def point(psd, th, cf, runs, per_class):
+    return {"noise PSD": psd, "sigma": np.sqrt(psd / 0.1), "runs": runs, "runs/class": per_class,
+            **{f"T_{c}": th["thresholds"][c] for c in ("fa1", "fa2", "fa3", "fs1")},
+            **{f"acc {c}": cf["class_accuracy"][c]["accuracy"] for c in conf["classes"]},
+            "acc faulty": cf["accuracy_faulty"]}
+
+
+rows = [point(1e-2, thr, conf, THR_RUNS, PER_CLASS)]  # the studies above
+for psd in (1e-4, 1e-6):
+    s = scenarios.load("thesis-ch3-noise", sets=(f"noise.psd={psd}",))
+    p = mc.prepare(s, t_final=T_THR)
+    th = mc.thresholds(s, SWEEP_THR_RUNS, seed=1, chunk=SWEEP_THR_RUNS, t_final=T_THR,
+                       transient=STUDY["transient"], prep=p)
+    cf = mc.confusion(s, SWEEP_PER_CLASS, seed=1, chunk=SWEEP_PER_CLASS * 5, thr=th["thresholds"],
+                      t_final=T_CONF, onset=STUDY["onset"], window=STUDY["window"],
+                      prep=p if T_CONF == T_THR else None)
+    rows.append(point(psd, th, cf, SWEEP_THR_RUNS, SWEEP_PER_CLASS))
+sweep = pd.DataFrame(rows).set_index("noise PSD")
+display(sweep.map(lambda v: f"{v:.3g}").T)
+
+fig, ax = plt.subplots(1, 2, figsize=(11, 3.6))
+for c, unit in (("fa1", "N"), ("fa2", "N"), ("fa3", "N m"), ("fs1", "m")):
+    ax[0].loglog(sweep.index, sweep[f"T_{c}"], "o-", label=f"{c} ({unit})")
+for c, v in mc.THESIS_THRESHOLDS["ftc1"].items():
+    if c != "fs2":
+        ax[0].axhline(v, ls=":", lw=0.8, color="0.4", label="thesis Table 3.1" if c == "fa1" else None)
+ax[0].set_xlabel("noise PSD (unit^2 s)")
+ax[0].set_ylabel("threshold (max over runs)")
+ax[0].set_title("thresholds vs noise (dotted: thesis Table 3.1)", fontsize=9)
+ax[0].legend(fontsize=8)
+ax[1].semilogx(sweep.index, sweep["acc faulty"], "ko-", label="jaxftc, faulty classes")
+ax[1].axhline(0.875, color="C3", ls=":", label="thesis 87.5 %")
+ax[1].set_xlabel("noise PSD (unit^2 s)")
+ax[1].set_ylabel("fraction isolated correctly")
+ax[1].set_ylim(-0.05, 1.05)
+ax[1].legend(fontsize=8)
+for a in ax:
+    a.grid(alpha=0.3)
+fig.tight_layout()
+plt.show()
+
+# %% [markdown]
+# Lowering the noise lowers every threshold roughly with its standard deviation, and the
+# actuator faults become detectable and isolable once their residuals rise above the floor;
+# `fa3 = 0.01` N m is the last to be found, because the yaw residual's floor stays above it
+# until the noise is very small. Even then the floor does not reach the thesis' thresholds in
+# every channel: the current's random walk and the observers' boundary layers set a floor of
+# their own. Run the full size (or `sweeps/noise-accuracy.toml`) for statistics worth quoting.
+
+# %%
+print(f"notebook wall time {time.perf_counter() - T_START:.1f} s (size {SIZE!r})")
