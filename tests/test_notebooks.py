@@ -35,7 +35,7 @@ SOURCES = {src.stem: src for src in BUILD.SOURCES}
 
 
 def test_notebooks_found():
-    assert {"01_thesis_chapter3", "02_thesis_chapter4", "03_monte_carlo",
+    assert {"01_thesis_chapter3", "02_thesis_chapter4", "03_monte_carlo", "04_gradient_tuning",
             "05_your_own_plant"} <= set(SOURCES), sorted(SOURCES)
 
 
