@@ -12,7 +12,7 @@
 # unconstrained space that keeps the proofs' conditions by construction (positive gains,
 # `rho1 > |Ds1| fs_max`, `rho2` above its [3.17] bound, the RK4 stiffness bound).
 #
-# **Size**: `JAXFTC_NB_SIZE=small` tunes on a 4.5 s horizon with the faults compressed into
+# **Size**: `JAXFTC_NB_SIZE=small` tunes on a 3.5 s horizon with the faults compressed into
 # it, batch 1, 2 steps; `full` (default) on 20 s, batch 4, 15 steps.
 
 # %%
@@ -27,7 +27,7 @@ from jaxftc import scenarios, tuning
 SIZE = os.environ.get("JAXFTC_NB_SIZE", "full")
 if SIZE not in ("small", "full"):
     raise ValueError(f"JAXFTC_NB_SIZE must be 'small' or 'full', got {SIZE!r}")
-T_FINAL, BATCH, STEPS = (4.5, 1, 2) if SIZE == "small" else (20.0, 4, 15)
+T_FINAL, BATCH, STEPS = (3.5, 1, 2) if SIZE == "small" else (20.0, 4, 15)
 T_START = time.perf_counter()
 
 # %% [markdown]
