@@ -222,9 +222,10 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--t-final", type=float, default=100.0, help="horizon (s), default 100")
     p.set_defaults(func=cmd_figures)
 
-    from jaxftc import montecarlo_cli
+    from jaxftc import montecarlo_cli, tuning_cli
 
     montecarlo_cli.add_parsers(sub)
+    tuning_cli.add_parsers(sub)
     return ap
 
 
