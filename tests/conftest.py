@@ -6,6 +6,7 @@ from __future__ import annotations
 import functools
 
 import jax
+import numpy as np
 import pytest
 
 import jaxftc  # noqa: F401  (enables float64)
@@ -42,3 +43,15 @@ def run_cached(name: str, t_final: float = 9.0, runs: int = 1, seed: int = 0):
 @pytest.fixture(scope="session")
 def ch3_short():
     return run_cached("thesis-ch3")
+
+
+def oracle_design(d) -> dict:
+    """The arrays of a :class:`jaxftc.design.Design` that ``tests/oracle.py`` takes."""
+    return {k: np.asarray(getattr(d, k)) for k in ("C_out", "Ds", "S", "C4", "T3", "Ds1", "L0",
+                                                   "Aq1", "Aq2", "Aq3", "Aq4", "L1", "P02")}
+
+
+def oracle_gains(g) -> dict:
+    """The gains of :class:`jaxftc.closedloop.Gains` as NumPy values for the oracle."""
+    return {k: np.asarray(getattr(g, k)) for k in ("K0", "K1", "rho1", "delta1", "rho2",
+                                                   "delta2", "rho_c", "delta_c", "tau_f")}

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import oracle
 import pytest
-from conftest import SHORT_FAULTS, run_cached, short_scenario
+from conftest import SHORT_FAULTS, oracle_design, oracle_gains, run_cached, short_scenario
 
 from jaxftc import scenarios
 from jaxftc.disturbances import noise_sample
@@ -16,16 +16,6 @@ from jaxftc.observers import unit_injection
 from jaxftc.simulate import simulate_jit
 
 N_ORACLE = 1500
-
-
-def _design_dict(d) -> dict:
-    return {k: np.asarray(getattr(d, k)) for k in ("C_out", "Ds", "S", "C4", "T3", "Ds1", "L0",
-                                                   "Aq1", "Aq2", "Aq3", "Aq4", "L1", "P02")}
-
-
-def _gains_dict(g) -> dict:
-    return {k: np.asarray(getattr(g, k)) for k in ("K0", "K1", "rho1", "delta1", "rho2",
-                                                   "delta2", "rho_c", "delta_c", "tau_f")}
 
 
 #: faults compressed into the 1.5 s of the oracle comparison
@@ -59,7 +49,7 @@ def test_against_numpy_oracle(name, scheme):
         dc = np.asarray(r.traj["dc"])
         dc_nom = np.asarray(b.params.current.dc_nom)
         assert np.abs(nu).max() > 0.1 and np.ptp(dc[:, 0]) > 0
-    o = oracle.simulate_numpy(_design_dict(b.params.design), _gains_dict(b.params.gains),
+    o = oracle.simulate_numpy(oracle_design(b.params.design), oracle_gains(b.params.gains),
                               scheme=scheme, faults=ORACLE_FAULTS, N=N_ORACLE, dt=1e-3,
                               nu_seq=nu, dc_seq=dc, dc_nom=dc_nom)
     for k in ("x", "tau", "fa_hat", "fs_hat", "rfa", "rfs", "x_hat"):

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import oracle
 import pytest
-from conftest import short_scenario
+from conftest import oracle_design, oracle_gains, short_scenario
 
 from jaxftc import controllers, scenarios
 from jaxftc.closedloop import LoopState, evaluate, initial_state
@@ -31,16 +31,6 @@ ORACLE_FAULTS = [
     {"kind": "step", "target": "actuator", "channel": 1, "onset": 1.0, "magnitude": 2.0},
     {"kind": "step", "target": "actuator", "channel": 2, "onset": 1.2, "magnitude": 0.01},
 ]
-
-
-def _design_dict(d) -> dict:
-    return {k: np.asarray(getattr(d, k)) for k in ("C_out", "Ds", "S", "C4", "T3", "Ds1", "L0",
-                                                   "Aq1", "Aq2", "Aq3", "Aq4", "L1", "P02")}
-
-
-def _gains_dict(g) -> dict:
-    return {k: np.asarray(getattr(g, k)) for k in ("K0", "K1", "rho1", "delta1", "rho2",
-                                                   "delta2", "rho_c", "delta_c", "tau_f")}
 
 
 @functools.cache
@@ -108,7 +98,7 @@ def test_against_numpy_oracle():
     b = scenarios.build(sc, record=("x", "tau", "fa_hat", "fs_hat", "rfa", "rfs", "x_hat"),
                         decimate=1)
     r = simulate_jit(b.params, jax.random.key(0), b.spec)
-    o = oracle.simulate_numpy(_design_dict(b.params.design), _gains_dict(b.params.gains),
+    o = oracle.simulate_numpy(oracle_design(b.params.design), oracle_gains(b.params.gains),
                               scheme="ftc2", faults=ORACLE_FAULTS, N=N_ORACLE, dt=1e-3)
     fa = np.asarray(r.traj["fa_hat"])
     assert np.abs(fa[-1]).max() > 0.5  # the faults are estimated within the window

@@ -157,8 +157,8 @@ def test_no_nan_gradient_at_zero_sliding_error(prob, grad0):
 
 
 def test_optimiser_steps_reduce_the_training_loss(prob):
-    out = tuning.tune(prob, steps=2, batch=2, heldout=2, seed=0, lr=0.05)
-    assert out["loss_after"] < out["loss_before"]
+    out = tuning.tune(prob, steps=2, batch=2, heldout=2, seed=0, lr=0.05, mode="forward")
+    assert out["mode"] == "forward" and out["loss_after"] < out["loss_before"]
     assert len(out["history"]) == 3 and out["history"][0]["loss"] == out["loss_before"]
     assert all(math.isfinite(h["loss"]) for h in out["history"])
     assert set(out["params_after"]) == set(tuning.TUNABLE)
@@ -225,3 +225,21 @@ def test_cli_tune_json_and_overlay(prob, tmp_path, capsys):
     sc = scenarios.load("thesis-ch3-noise", overlays=(str(out),))
     assert sc["gains"]["rho1"] == pytest.approx(6.0) and sc["design"]["lambda1"] == \
         pytest.approx(0.1)
+
+
+def test_auto_mode_choice():
+    assert tuning.choose_mode("auto", 4) == "forward"
+    assert tuning.choose_mode("auto", 8) == "reverse"  # the default K0, K1, rho1, rho2
+    assert tuning.choose_mode("forward", 12) == "forward"
+    with pytest.raises(ValueError, match="unknown mode"):
+        tuning.choose_mode("sideways", 2)
+
+
+@pytest.mark.slow
+def test_reverse_mode_matches_forward_mode(prob, keys, grad0):
+    """Checkpointed reverse mode (the ``auto`` choice above 4 parameters) gives the forward-
+    mode gradient (slow: compiling the reverse program takes 20-60 s on 2 cores)."""
+    total, _, _, g = prob.value_and_grad(prob.u0(), keys, "reverse")
+    assert total == pytest.approx(grad0[0], rel=1e-12)
+    for k, v in grad0[3].items():
+        np.testing.assert_allclose(np.asarray(g[k]), np.asarray(v), rtol=1e-8, atol=0)
