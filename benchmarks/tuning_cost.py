@@ -18,9 +18,11 @@ compressed in time by ``t_final / 100`` so every term is active) over a batch of
 - ``reverse_plain``: ``jax.grad`` without checkpointing, on a shorter horizon
   (``--plain-reverse-t``) with its own forward baseline (it stores every step's residuals).
 
-Each program is compiled ahead of time (``lower().compile()``: compile time apart) and run
-``--repeat`` times; the minimum wall time is reported (the machine may be shared). Memory: the
-XLA buffer assignment of each compiled program (``memory_analysis()``: temporaries +
+Each program is compiled ahead of time (``lower().compile()``: compile time apart), warmed up,
+then run in ``--repeat`` interleaved rounds (every mode once per round, so a change of load on
+a shared machine hits all modes alike); the minimum and the median wall time are reported. The process CPU
+time of each call (all threads) is recorded too: its ratios show the work, independent of how
+many cores the shared machine leaves free. Memory: the XLA buffer assignment of each compiled program (``memory_analysis()``: temporaries +
 arguments + outputs, the peak the program needs) at every horizon of ``--memory-horizons``
 (compiled only, not run), and the process' peak resident set size.
 """
@@ -50,14 +52,18 @@ def _mem(compiled) -> dict:
     return out
 
 
-def _time(fn, repeat: int) -> float:
+def _time(fn, repeat: int, cpu: list | None = None) -> float:
+    """Minimum wall time of ``repeat`` calls; appends each call's process CPU time (all
+    threads) to ``cpu`` when given."""
     import jax
 
     best = float("inf")
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         jax.block_until_ready(fn())
         best = min(best, time.perf_counter() - t0)
+        if cpu is not None:
+            cpu.append(time.process_time() - c0)
     return best
 
 
@@ -117,6 +123,9 @@ def programs(prob, keys, plain: bool = False):
 
 def run(name: str, t_final: float, batch: int, params: tuple[str, ...], repeat: int,
         plain_t: float, mem_horizons: list[float], only: set[str] | None = None) -> dict:
+    import jax
+    import numpy as np
+
     from jaxftc import tuning
 
     res: dict = {"scenario": name, "t_final": t_final, "batch": batch, "params": list(params),
@@ -126,20 +135,36 @@ def run(name: str, t_final: float, batch: int, params: tuple[str, ...], repeat: 
     res["directions"] = int(sum(v.size for v in prob.u0().values()))
     res["n_steps"] = prob.spec.n_steps
     timing: dict = {}
+    compiled = {}
     for mode, (fn, args, st) in programs(prob, keys).items():
         if only and mode not in only and mode != "forward":
             continue
         t0 = time.perf_counter()
-        c = fn.lower(*args, **st).compile()
-        comp = time.perf_counter() - t0
-        run_s = _time(lambda c=c, args=args: c(*args), repeat)
-        timing[mode] = {"compile_s": comp, "run_s": run_s, "memory": _mem(c)}
-        print(f"{mode:14s} compile {comp:7.1f} s  run {run_s:8.3f} s  "
-              f"mem {timing[mode]['memory'].get('total_mib', float('nan')):8.2f} MiB",
-              file=sys.stderr, flush=True)
-    f = timing["forward"]["run_s"]
+        compiled[mode] = (fn.lower(*args, **st).compile(), args)
+        timing[mode] = {"compile_s": time.perf_counter() - t0, "runs_s": [], "cpu_s": [],
+                        "memory": _mem(compiled[mode][0])}
+        jax.block_until_ready(compiled[mode][0](*args))  # warm up
+    # interleaved rounds: a load change on a shared machine hits every mode alike
+    for _ in range(repeat):
+        for mode, (c, args) in compiled.items():
+            timing[mode]["runs_s"].append(_time(lambda c=c, args=args: c(*args), 1,
+                                                timing[mode]["cpu_s"]))
     for v in timing.values():
+        v["run_s"] = min(v["runs_s"])
+        v["median_s"] = float(np.median(v["runs_s"]))
+        v["cpu_min_s"] = min(v["cpu_s"])
+    f, fm = timing["forward"]["run_s"], timing["forward"]["median_s"]
+    fc = timing["forward"]["cpu_min_s"]
+    for mode, v in timing.items():
         v["ratio_to_forward"] = v["run_s"] / f
+        v["median_ratio_to_forward"] = v["median_s"] / fm
+        v["cpu_ratio_to_forward"] = v["cpu_min_s"] / fc
+        print(f"{mode:14s} compile {v['compile_s']:7.1f} s  run min {v['run_s']:8.3f} s "
+              f"median {v['median_s']:8.3f} s  ratio {v['ratio_to_forward']:6.2f} (median "
+              f"{v['median_ratio_to_forward']:6.2f}; CPU time {v['cpu_ratio_to_forward']:6.2f})"
+              f"  mem "
+              f"{v['memory'].get('total_mib', float('nan')):8.2f} MiB", file=sys.stderr,
+              flush=True)
     res["timing"] = timing
     if plain_t > 0 and (not only or "reverse_plain" in only):
         pp = tuning.make_problem(compressed(name, plain_t), params=params, t_final=plain_t)
@@ -178,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--t-final", type=float, default=5.0)
     ap.add_argument("--batch", type=int, default=4)
     ap.add_argument("--params", default="K0,K1,rho1,rho2")
-    ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--plain-reverse-t", type=float, default=0.5,
                     help="horizon (s) of the un-checkpointed reverse run (0: skip)")
     ap.add_argument("--memory-horizons", default="10,50,100")

@@ -45,7 +45,8 @@ They are injected into :class:`~jaxftc.closedloop.LoopParams` with ``dataclasses
 ``D`` basis directions of ``u``: memory independent of the horizon) and ``"reverse"``
 (``jax.grad`` with ``jax.checkpoint`` around every scan block of ``hold_steps`` steps: memory
 grows with the number of blocks by one carry each). ``benchmarks/tuning_cost.py`` measures
-both; ``"auto"`` picks forward (the measured choice on a CPU; see ``docs/tuning.md``).
+both; ``"auto"`` picks forward mode for at most 4 scalar parameters and reverse mode above
+(the measured crossover on the 2-core CPU; see ``docs/tuning.md``).
 """
 
 from __future__ import annotations
@@ -91,6 +92,9 @@ HELDOUT_SEED_OFFSET = 1_000_003
 #: start of the pre-fault (false-alarm surrogate) window, s
 PREFAULT_START = 1.0
 MODES = ("auto", "forward", "reverse")
+#: ``mode="auto"`` uses forward mode up to this many scalar directions, reverse mode above
+#: (measured crossover on the 2-core CPU: benchmarks/tuning_cost.py, docs/tuning.md)
+FORWARD_MAX_DIRECTIONS = 4
 
 
 class TuningRefused(ValueError):
@@ -477,8 +481,7 @@ class Problem:
 
     def value_and_grad(self, u, keys, mode: str = "forward"):
         """``(total, components, nan_runs, grad)``; ``grad`` has the structure of ``u``."""
-        if mode == "auto":
-            mode = "forward"
+        mode = choose_mode(mode, int(sum(np.size(v) for v in u.values())))
         if mode == "forward":
             vec, bad, grad, _ = fwd_jit(*self._args(u, keys), spec=self.spec, pz=self.pz,
                                         w=self.weights)
@@ -519,6 +522,16 @@ def canonical(u: Mapping[str, Any]) -> dict[str, jax.Array]:
     return {k: jnp.asarray(u[k], dtype=jnp.float64) for k in TUNABLE if k in u}
 
 
+def choose_mode(mode: str, n_directions: int) -> str:
+    """Resolve ``"auto"``: forward mode for at most :data:`FORWARD_MAX_DIRECTIONS` scalar
+    parameters, checkpointed reverse mode above (its cost does not grow with their number)."""
+    if mode not in MODES:
+        raise ValueError(f"unknown mode {mode!r}; valid: {list(MODES)}")
+    if mode != "auto":
+        return mode
+    return "forward" if n_directions <= FORWARD_MAX_DIRECTIONS else "reverse"
+
+
 def _plain(x) -> Any:
     a = np.asarray(x, dtype=float)
     return a.tolist() if a.ndim else float(a)
@@ -532,6 +545,19 @@ def _check_names(names: Sequence[str]) -> tuple[str, ...]:
     if not names:
         raise ValueError(f"no parameter to tune; choose from {list(TUNABLE)}")
     return tuple(n for n in TUNABLE if n in names)
+
+
+def default_params(sc: Mapping) -> tuple[str, ...]:
+    """:data:`DEFAULT_PARAMS` less what the scenario's loop does not use (``rho2`` without an
+    actuator observer, e.g. scheme 2; only ``K0, K1`` without observers)."""
+    from jaxftc.scenarios.loader import section
+
+    loop = section(sc, "loop")
+    if not loop["observers"]:
+        return ("K0", "K1")
+    if loop["actuator_observer"] == "none":
+        return tuple(n for n in DEFAULT_PARAMS if n != "rho2")
+    return DEFAULT_PARAMS
 
 
 def parse_params(text: str) -> tuple[str, ...]:
@@ -680,7 +706,7 @@ def make_problem(sc: Mapping, *, params: Sequence[str] = DEFAULT_PARAMS,
 # -- optimisation -----------------------------------------------------------------------------
 
 
-def tune(prob: Problem, *, steps: int = 10, batch: int = 4, heldout: int | None = None,
+def tune(prob: Problem, *, steps: int = 12, batch: int = 4, heldout: int | None = None,
          seed: int = 0, lr: float = 0.1, clip: float = 1.0, mode: str = "auto",
          u0: Mapping[str, jax.Array] | None = None,
          progress: Callable[[dict], None] | None = None) -> dict:
@@ -700,11 +726,11 @@ def tune(prob: Problem, *, steps: int = 10, batch: int = 4, heldout: int | None 
     if steps < 0 or batch < 1:
         raise ValueError(f"steps must be >= 0 and batch >= 1, got {steps}, {batch}")
     heldout = batch if heldout is None else heldout
-    mode = "forward" if mode == "auto" else mode
     t0 = time.perf_counter()
     train_keys = prob.keys(seed, batch)
     held_keys = prob.keys(seed + HELDOUT_SEED_OFFSET, heldout)
     u = prob.u0() if u0 is None else canonical(u0)
+    mode = choose_mode(mode, int(sum(np.size(v) for v in u.values())))
     u_start = u
     opt = optax.apply_if_finite(optax.chain(optax.clip_by_global_norm(clip), optax.adam(lr)),
                                 max_consecutive_errors=5)

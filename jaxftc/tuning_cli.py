@@ -12,7 +12,7 @@ import sys
 import time
 
 #: defaults sized to finish within 30 minutes on the 2-core development CPU (docs/tuning.md)
-DEFAULT_STEPS = 20
+DEFAULT_STEPS = 12
 DEFAULT_BATCH = 4
 
 
@@ -35,8 +35,10 @@ def add_parsers(sub) -> None:
                    help="override a scenario value (repeatable)")
     p.add_argument("--overlay", action="append", default=[], metavar="FILE.toml",
                    help="partial scenario merged on top before tuning (repeatable)")
-    p.add_argument("--params", default=",".join(DEFAULT_PARAMS),
-                   help=f"comma list of parameters to tune, from {','.join(TUNABLE)}")
+    p.add_argument("--params", default=None,
+                   help=f"comma list of parameters to tune, from {','.join(TUNABLE)} "
+                        f"(default {','.join(DEFAULT_PARAMS)}, less rho2 when the scenario "
+                        "has no actuator observer)")
     p.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="optimiser steps")
     p.add_argument("--batch", type=int, default=DEFAULT_BATCH,
                    help="training realisations (seed S)")
@@ -53,7 +55,8 @@ def add_parsers(sub) -> None:
     p.add_argument("--clip", type=float, default=1.0,
                    help="global-norm clip of the gradient of loss / loss_before")
     p.add_argument("--mode", choices=MODES, default="auto",
-                   help="differentiation mode (auto = forward, the measured choice)")
+                   help="differentiation mode (auto: forward for <= 4 scalar parameters, "
+                        "checkpointed reverse above; the measured choice, docs/tuning.md)")
     p.add_argument("--effort-weight", type=float, default=0.0,
                    help="weight of the control-effort term (N^2)")
     p.add_argument("--residual-weight", type=float, default=0.0,
@@ -117,7 +120,8 @@ def cmd_tune(args) -> int:
 
     t0 = time.perf_counter()
     sc = _load(args)
-    names = tuning.parse_params(args.params)
+    names = tuning.default_params(sc) if args.params is None else \
+        tuning.parse_params(args.params)
     if args.compress_faults:
         if args.t_final is None:
             raise ValueError("--compress-faults needs --t-final")
