@@ -32,6 +32,7 @@ def _load(args):
 
 
 def cmd_list(args) -> int:
+    """`jaxftc list`: one line per built-in scenario."""
     from jaxftc import scenarios
 
     for name in scenarios.builtin_names():
@@ -41,6 +42,7 @@ def cmd_list(args) -> int:
 
 
 def cmd_show(args) -> int:
+    """`jaxftc show`: the merged scenario as TOML."""
     from jaxftc import scenarios
 
     print(scenarios.to_toml(_load(args)), end="")
@@ -48,6 +50,7 @@ def cmd_show(args) -> int:
 
 
 def cmd_design(args) -> int:
+    """`jaxftc design`: design matrices and the check table (or JSON)."""
     from jaxftc import design as dz
     from jaxftc import io
     from jaxftc.scenarios.loader import build_design, section
@@ -123,6 +126,7 @@ def run_scenario(sc: dict, *, runs: int = 1, seed: int = 0, record: bool = True,
 
 
 def cmd_simulate(args) -> int:
+    """`jaxftc simulate`: run, summarise, optionally plot (PNG) and save (NetCDF)."""
     from jaxftc import io, plotting, scenarios
 
     sc = _load(args)
@@ -161,6 +165,7 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_figures(args) -> int:
+    """`jaxftc figures ch3|ch4`: the chapter's figures and summary."""
     from jaxftc import figures
 
     if args.chapter == "ch3":
@@ -173,6 +178,7 @@ def cmd_figures(args) -> int:
 
 
 def make_parser() -> argparse.ArgumentParser:
+    """The `jaxftc` argument parser with every subcommand."""
     from jaxftc import __version__
 
     ap = argparse.ArgumentParser(
@@ -230,6 +236,7 @@ def make_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Console entry point; returns the exit status (2 on invalid input)."""
     ap = make_parser()
     args = ap.parse_args(argv)
     from jaxftc.scenarios import ScenarioError

@@ -29,6 +29,7 @@ def jsonable(v: Any) -> Any:
 
 
 def dumps(obj: Any) -> str:
+    """JSON text of ``obj`` after :func:`jsonable`."""
     return json.dumps(jsonable(obj), indent=2)
 
 
@@ -65,6 +66,7 @@ def trajectories_dataset(traj: Mapping[str, np.ndarray], *, channels: Sequence[s
 
 
 def save_dataset(ds, path: str | Path) -> Path:
+    """Write an ``xarray.Dataset`` as NetCDF (h5netcdf engine); returns the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     ds.to_netcdf(path, engine="h5netcdf")

@@ -54,6 +54,7 @@ def _print(s: dict, args, table) -> None:
 
 
 def cmd_thresholds(args) -> int:
+    """`jaxftc thresholds`: the threshold study and its table (or JSON)."""
     from jaxftc import montecarlo as mc
 
     sc = _load(args)
@@ -87,6 +88,7 @@ def _read_thresholds(path: str) -> dict:
 
 
 def cmd_confusion(args) -> int:
+    """`jaxftc confusion`: the isolation study, confusion matrix (or JSON)."""
     from jaxftc import montecarlo as mc
 
     sc = _load(args)

@@ -83,6 +83,7 @@ class Reductions:
 
 
 def no_reductions() -> Reductions:
+    """Empty :class:`Reductions` (no windows, no levels)."""
     return Reductions(jnp.zeros((0, 2)), jnp.zeros((0,)), jnp.zeros((0,)))
 
 

@@ -115,6 +115,7 @@ def _table(out: dict) -> str:
 
 
 def cmd_tune(args) -> int:
+    """`jaxftc tune`: tune, report, re-certify (exit 3 if refused), write the overlay."""
     from jaxftc import io, tuning
     from jaxftc.scenarios.loader import section
 

@@ -307,6 +307,7 @@ def build_design(sc: Mapping, m: int):
 
 
 def channel_names(m: int, p: int) -> tuple[str, ...]:
+    """Fault channel names: ``fa1..fam``, then ``fs`` (one Ds column) or ``fs1..fsp``."""
     fs = ("fs",) if p == 1 else tuple(f"fs{j + 1}" for j in range(p))
     return tuple(f"fa{i + 1}" for i in range(m)) + fs
 
