@@ -33,6 +33,23 @@ class ChannelFaults:
     magnitude: np.ndarray
 
 
+def fault_channel(f: dict, m: int) -> int | None:
+    """Index of a fault spec's channel in ``fa1..fam, fs1..fsp`` (None: an explicit sensor
+    ``direction``, outside the columns of ``Ds``)."""
+    if f.get("target", "actuator") == "actuator":
+        return int(f.get("channel", 0))
+    if "direction" in f:
+        return None
+    return m + int(f.get("channel", 0))
+
+
+def settle_windows(cf: ChannelFaults, t_final: float) -> list[list[float]]:
+    """Per channel ``[end + 2 s, t_final]`` (the estimate-error window; empty without a fault)."""
+    end = t_final + 1.0
+    return [[cf.end[c] + 2.0 if np.isfinite(cf.onset[c]) else end, end]
+            for c in range(cf.onset.shape[0])]
+
+
 def channel_faults(fault_specs: list[dict], m: int, p: int) -> ChannelFaults:
     """Onset, ramp end and size per channel (inf onset for channels without a fault)."""
     k = m + p
@@ -40,12 +57,9 @@ def channel_faults(fault_specs: list[dict], m: int, p: int) -> ChannelFaults:
     end = np.full(k, -np.inf)
     mag = np.zeros(k)
     for f in fault_specs:
-        if f.get("target", "actuator") == "actuator":
-            c = int(f.get("channel", 0))
-        elif "direction" in f:
+        c = fault_channel(f, m)
+        if c is None:
             continue
-        else:
-            c = m + int(f.get("channel", 0))
         on = float(f.get("onset", 0.0))
         onset[c] = min(onset[c], on)
         end[c] = max(end[c], on + float(f.get("duration", 0.0)))
@@ -58,9 +72,7 @@ def reductions_for(fault_specs: list[dict], m: int, p: int, t_final: float) -> R
     cf = channel_faults(fault_specs, m, p)
     first = float(np.min(cf.onset)) if np.isfinite(cf.onset).any() else t_final
     wins = [[0.8 * t_final, t_final + 1.0], [first, t_final + 1.0], [1.0, first]]
-    for c in range(m + p):
-        s = cf.end[c] + 2.0 if np.isfinite(cf.onset[c]) else t_final + 1.0
-        wins.append([s, t_final + 1.0])
+    wins += settle_windows(cf, t_final)
     has = np.isfinite(cf.onset) & (cf.magnitude > 0)
     level = np.where(has, SETTLE_FRACTION * cf.magnitude, np.inf)
     start = np.where(has, cf.onset, np.inf)

@@ -570,14 +570,11 @@ def loss_reductions(fault_specs: list[dict], m: int, p: int, t_final: float,
     """Windows of the loss: 0 = ``[0, t_final]`` (tracking, effort), ``1 + c`` = channel
     ``c``'s estimate window ``[end_c + 2 s, t_final]``, ``1 + K`` = ``[prefault_start, first
     onset)``."""
-    from jaxftc.metrics import channel_faults
+    from jaxftc.metrics import channel_faults, settle_windows
 
     cf = channel_faults(fault_specs, m, p)
     end = t_final + 1.0
-    wins = [[0.0, end]]
-    for c in range(m + p):
-        s = cf.end[c] + 2.0 if np.isfinite(cf.onset[c]) else end
-        wins.append([s, end])
+    wins = [[0.0, end], *settle_windows(cf, t_final)]
     first = float(np.min(cf.onset)) if np.isfinite(cf.onset).any() else end
     wins.append([prefault_start, first])
     return Reductions(jnp.asarray(np.array(wins, dtype=float)), jnp.zeros((0,)), jnp.zeros((0,)))
@@ -603,13 +600,12 @@ def _hold_values(fault_specs: list[dict], m: int, p: int) -> tuple[np.ndarray, n
     whether that value is constant (only additive step/ramp_hold faults on the channel)."""
     K = m + p
     final, const = np.zeros(K), np.ones(K, dtype=bool)
+    from jaxftc.metrics import fault_channel
+
     for f in fault_specs:
-        if f.get("target", "actuator") == "actuator":
-            c = int(f.get("channel", 0))
-        elif "direction" in f:
+        c = fault_channel(f, m)
+        if c is None:
             continue
-        else:
-            c = m + int(f.get("channel", 0))
         if f.get("kind", "step") in ("step", "ramp_hold"):
             final[c] += float(f.get("magnitude", 0.0))
         else:
