@@ -14,15 +14,15 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from jaxftc import controllers, linalg, observers
+from jaxftc import controllers, observers, sv
 from jaxftc._pytree import pytree_dataclass
 from jaxftc.design.types import Design
 from jaxftc.disturbances import Current, Noise
 from jaxftc.faults import (
     Faults,
-    apply_actuator_faults,
-    apply_sensor_faults,
-    sensor_fault_value,
+    actuator_faults_sv,
+    sensor_fault_value_sv,
+    sensor_faults_sv,
 )
 from jaxftc.plants.base import ELPlant
 from jaxftc.trajectory import Trajectory
@@ -149,26 +149,63 @@ class LoopState:
     rfs: Array
 
 
-def measure(p: LoopParams, x: Array, t: Array, nu: Array) -> Array:
+def _bar(tree, t):
+    """Materialise ``tree`` between XLA kernels.
+
+    XLA's CPU fusion has no multi-output loop fusion: a value used by several kernels is
+    recomputed inside each of them, so without a cut the 4 RK4 stages of the closed loop cost
+    about 2x the arithmetic (measured: 17k vs 9k operations per step for scheme 1).
+    ``lax.optimization_barrier`` does not stop that on CPU; a ``cond`` on the (unbatched)
+    time, whose two branches return the values, does. Both branches are the identity, so
+    results, gradients and batching are unchanged.
+    """
+    return jax.lax.cond(t > -1.0, lambda v: v, lambda v: jax.tree_util.tree_map(
+        lambda e: e + 0.0, v), tree)
+
+
+def as_tuples(X: LoopState) -> LoopState:
+    """The state with every field as a tuple of scalars (the closed loop's fast form)."""
+    return LoopState(*(sv.vec(getattr(X, f.name)) for f in dataclasses.fields(LoopState)))
+
+
+def as_arrays(X: LoopState) -> LoopState:
+    """The state with every field as a JAX array (inverse of :func:`as_tuples`)."""
+    dtype = jnp.result_type(*jax.tree_util.tree_leaves(X)) if jax.tree_util.tree_leaves(X) \
+        else float
+    return LoopState(*(sv.arr(getattr(X, f.name)) if len(sv.vec(getattr(X, f.name)))
+                       else jnp.zeros((0,), dtype) for f in dataclasses.fields(LoopState)))
+
+
+def measure(p: LoopParams, x, t: Array, nu) -> sv.Vec:
     """``y = C_out x + (sensor faults) + nu`` [1.26], (n,)."""
-    return apply_sensor_faults(p.faults, t, linalg.mv(p.design.C_out, x)) + nu
+    return sv.add(sensor_faults_sv(p.faults, t, sv.mv(p.design.C_out, x)), nu)
 
 
-def evaluate(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, nu: Array,
-             dc: Array) -> tuple[LoopState, dict[str, Array]]:
+def evaluate(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, nu,
+             dc) -> tuple[LoopState, dict]:
     """Right-hand side of the whole closed loop at ``(X, t)`` with noise ``nu`` (n,) and
-    current ``dc`` (m,) held; returns ``(dX/dt, signals)``."""
+    current ``dc`` (m,) held; returns ``(dX/dt, signals)``.
+
+    Works on tuples of scalars (:mod:`jaxftc.sv`; arrays are accepted and split): the state
+    derivative and the signals are tuples (``sv.arr`` / :func:`as_arrays` stack them).
+    """
     d, g, model = p.design, p.gains, p.model
+    X = as_tuples(X)
+    nu, dc = sv.vec(nu), sv.vec(dc)
     m = model.m
     nm = d.Ds1.shape[0]
-    xd, xd_d, xd_dd = p.traj(t)
-    ref = (xd, xd_d, xd_dd)
-    y = measure(p, X.x, t, nu)
-    w = linalg.mv(d.S, y)
+    n_fs = d.Ds.shape[1]
+    ref = p.traj.sv(t)
+    xd, xd_d = ref[0], ref[1]
+    y = _bar(measure(p, X.x, t, nu), t)
+    w = sv.mv(d.S, y)
     w1, w2 = w[:nm], w[nm:]
-    x_meas = linalg.mv(p.C_out_inv, y)
-    zero_m = jnp.zeros(m, dtype=y.dtype)
+    x_meas = sv.mv(p.C_out_inv, y)
+    w1, w2, x_meas = _bar((w1, w2, x_meas), t)
+    zero = jnp.zeros((), dtype=jnp.result_type(t, float))
+    zero_m = (zero,) * m
     force = p.current.mapping == "force"
+    dc_nom = sv.vec(p.current.dc_nom)
 
     if cfg.observers:
         dq1h, dq2h, _, fs_hat = observers.sensor_smo(d, g.rho1, g.delta1, X.z, X.q1h, X.q2h,
@@ -176,19 +213,23 @@ def evaluate(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, nu: Array,
         x_hat = observers.corrected_state(p.C_out_inv, d.Ds, y, fs_hat)
         h1h, h2m, xx = observers.rebuild_state(d, X.q1h, X.q2h, w2)
         dz = w1
+        dq1h, dq2h, fs_hat, x_hat, h1h, h2m, xx = _bar((dq1h, dq2h, fs_hat, x_hat, h1h, h2m,
+                                                         xx), t)
     else:
-        dq1h, dq2h, dz = jnp.zeros_like(X.q1h), jnp.zeros_like(X.q2h), jnp.zeros_like(X.z)
-        fs_hat = jnp.zeros(d.Ds.shape[1], dtype=y.dtype)
+        dq1h, dq2h = (zero,) * len(X.q1h), (zero,) * len(X.q2h)
+        dz = (zero,) * len(X.z)
+        fs_hat = (zero,) * n_fs
         x_hat = x_meas
 
     fa_hat = zero_m
     if cfg.observers and cfg.actuator_observer != "none":
-        q_g = xx[:m] if cfg.actuator_observer == "smo" else p.q_lin
-        M_g = model.mass(q_g)  # g^-1 at the rebuilt (or frozen) state
+        q_g = xx[:m] if cfg.actuator_observer == "smo" else sv.vec(p.q_lin)
+        M_g = _bar(model.mass_sv(q_g), t)  # g^-1 at the rebuilt (or frozen) state
         nu2 = observers.actuator_injection(g.rho2, g.delta2, h2m, X.h2h)
-        df_nom = linalg.solve(M_g, p.current.dc_nom) if force else p.current.dc_nom
+        df_nom = sv.solve(M_g, dc_nom) if force else dc_nom
         fa_hat = observers.actuator_fault_estimate(M_g, nu2, df_nom)
         fbar_val = observers.fbar(d, model, h1h, h2m, xx)
+        fa_hat, fbar_val, nu2 = _bar((fa_hat, fbar_val, nu2), t)
 
     if cfg.controller in ("pd", "noreconf"):
         a = controllers.pd_acceleration(g.K0, g.K1, x_meas[:m], x_meas[m:], *ref)
@@ -198,40 +239,42 @@ def evaluate(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, nu: Array,
     else:  # ftc2
         nu_c, _ = controllers.ftc2_sliding_term(d, g.rho_c, g.delta_c, h2m, xd, xd_d)
         tau = controllers.ftc2(model, g.K0, g.K1, x_hat, nu_c, ref)
-        M_c = model.mass(x_hat[:m])
-        df_nom = linalg.solve(M_c, p.current.dc_nom) if force else p.current.dc_nom
+        M_c = model.mass_sv(x_hat[:m])
+        df_nom = sv.solve(M_c, dc_nom) if force else dc_nom
         fa_hat = observers.actuator_fault_estimate(M_c, nu_c, df_nom)  # [4.37-4.39]
 
-    tau = jnp.clip(tau, -p.tau_max, p.tau_max)
-    tau_app = apply_actuator_faults(p.faults, t, tau)
+    tau_max = sv.vec(p.tau_max)
+    tau = tuple(jnp.clip(ti, -tm, tm) for ti, tm in zip(tau, tau_max, strict=True))
+    tau_app = actuator_faults_sv(p.faults, t, tau)
+    tau, tau_app = _bar((tau, tau_app), t)
     q, qd = X.x[:m], X.x[m:]
     if force:
-        qdd = p.plant.qddot(q, qd, tau_app + dc)  # Delta_f = M^-1 dc
+        qdd = p.plant.qddot_sv(q, qd, sv.add(tau_app, dc))  # Delta_f = M^-1 dc
     else:
-        qdd = p.plant.qddot(q, qd, tau_app) + dc
-    dx = jnp.concatenate([qd, qdd])
+        qdd = sv.add(p.plant.qddot_sv(q, qd, tau_app), dc)
+    dx = sv.concat(qd, qdd)
 
     if cfg.observers and cfg.actuator_observer != "none":
         dh2h = observers.actuator_smo_rhs(fbar_val, M_g, tau, nu2)
     else:
-        dh2h = jnp.zeros_like(X.h2h)
+        dh2h = (zero,) * len(X.h2h)
     drfa = observers.lowpass_rhs(X.rfa, fa_hat, g.tau_f)
     drfs = observers.lowpass_rhs(X.rfs, fs_hat, g.tau_f)
 
-    fa_true = tau_app - tau
-    fs_true = sensor_fault_value(p.faults, t)
+    fa_true = sv.sub(tau_app, tau)
+    fs_true = sensor_fault_value_sv(p.faults, t, n_fs)
     sig = {
-        "t": jnp.reshape(t, (1,)),
+        "t": (t,),
         "x": X.x,
-        "e": q - xd,
+        "e": sv.sub(q, xd),
         "xd": xd,
         "tau": tau,
         "fa": fa_true,
         "fa_hat": fa_hat,
-        "fa_err": fa_hat - fa_true,
+        "fa_err": sv.sub(fa_hat, fa_true),
         "fs": fs_true,
         "fs_hat": fs_hat,
-        "fs_err": fs_hat - fs_true,
+        "fs_err": sv.sub(fs_hat, fs_true),
         "rfa": X.rfa,
         "rfs": X.rfs,
         "x_hat": x_hat,
@@ -241,20 +284,20 @@ def evaluate(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, nu: Array,
 
 
 def initial_state(p: LoopParams, cfg: LoopConfig, nu0: Array) -> LoopState:
-    """Initial closed-loop state (SPEC 5): observers start at the measured state,
+    """Initial closed-loop state (SPEC 5), as arrays: observers start at the measured state,
     ``z(0) = 0``, ``q1h(0) = x1_meas``, ``q2h(0) = 0``, ``h2h(0) = C4^-1 w2(0)``, filters 0."""
     d = p.design
     m = p.model.m
     nm = d.Ds1.shape[0]
-    y0 = measure(p, p.x0, jnp.zeros((), dtype=p.x0.dtype), nu0)
-    w0 = linalg.mv(d.S, y0)
+    y0 = sv.arr(measure(p, p.x0, jnp.zeros((), dtype=p.x0.dtype), nu0))
+    w0 = d.S @ y0
     zn = jnp.zeros(nm, dtype=p.x0.dtype)
     return LoopState(
         x=p.x0,
         z=zn,
-        q1h=linalg.mv(p.C_out_inv, y0)[:m],
+        q1h=(p.C_out_inv @ y0)[:m],
         q2h=zn,
-        h2h=linalg.mv(d.C4_inv, w0[nm:]),
+        h2h=d.C4_inv @ w0[nm:],
         rfa=jnp.zeros(m, dtype=p.x0.dtype),
         rfs=jnp.zeros(d.Ds.shape[1], dtype=p.x0.dtype),
     )
@@ -265,13 +308,16 @@ def _axpy(a, X: LoopState, Y: LoopState) -> LoopState:
     return jax.tree_util.tree_map(lambda xi, yi: a * xi + yi, X, Y)
 
 
-def rk4_step(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, dt: float, nu: Array,
-             dc: Array) -> tuple[LoopState, dict[str, Array]]:
+def rk4_step(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, dt: float, nu,
+             dc) -> tuple[LoopState, dict]:
     """One classical RK4 step of the closed loop (noise and current held); also returns the
-    signals at the start of the step."""
-    k1, sig = evaluate(p, cfg, X, t, nu, dc)
-    k2, _ = evaluate(p, cfg, _axpy(0.5 * dt, k1, X), t + 0.5 * dt, nu, dc)
-    k3, _ = evaluate(p, cfg, _axpy(0.5 * dt, k2, X), t + 0.5 * dt, nu, dc)
+    signals at the start of the step. State and signals are tuples of scalars
+    (:func:`as_tuples`)."""
+    X = as_tuples(X)
+    bar = jax.lax.optimization_barrier
+    k1, sig = bar(evaluate(p, cfg, X, t, nu, dc))
+    k2, _ = bar(evaluate(p, cfg, _axpy(0.5 * dt, k1, X), t + 0.5 * dt, nu, dc))
+    k3, _ = bar(evaluate(p, cfg, _axpy(0.5 * dt, k2, X), t + 0.5 * dt, nu, dc))
     k4, _ = evaluate(p, cfg, _axpy(dt, k3, X), t + dt, nu, dc)
     Xn = jax.tree_util.tree_map(
         lambda x, a, b, c, e: x + dt / 6.0 * (a + 2.0 * b + 2.0 * c + e), X, k1, k2, k3, k4

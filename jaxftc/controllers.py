@@ -1,11 +1,13 @@
-"""Controllers of chapters 3 and 4 (SPEC 3, 4); pure functions of one realisation."""
+"""Controllers of chapters 3 and 4 (SPEC 3, 4); pure functions of one realisation.
+
+Vectors may be arrays or tuples of scalars (:mod:`jaxftc.sv`); results are tuples."""
 
 from __future__ import annotations
 
 from jax import Array
 
+from jaxftc import sv
 from jaxftc.design.types import Design
-from jaxftc.linalg import mv
 from jaxftc.observers import unit_injection
 from jaxftc.plants.base import ELPlant
 
@@ -13,40 +15,40 @@ from jaxftc.plants.base import ELPlant
 CONTROLLERS = ("pd", "noreconf", "ftc1", "ftc2")
 
 
-def pd_acceleration(K0: Array, K1: Array, x1: Array, x2: Array, xd: Array, xd_d: Array,
-                    xd_dd: Array) -> Array:
+def pd_acceleration(K0: Array, K1: Array, x1, x2, xd, xd_d, xd_dd) -> sv.Vec:
     """``a = xd'' - K0 (x1 - xd) - K1 (x2 - xd')`` [3.21-3.22, 3.27], (m,)."""
-    return xd_dd - mv(K0, x1 - xd) - mv(K1, x2 - xd_d)
+    return sv.sub(sv.sub(xd_dd, sv.mv(K0, sv.sub(x1, xd))), sv.mv(K1, sv.sub(x2, xd_d)))
 
 
-def inverse_dynamics(model: ELPlant, x1: Array, x2: Array, a: Array) -> Array:
+def inverse_dynamics(model: ELPlant, x1, x2, a) -> sv.Vec:
     """``tau = M(x1) a + C(x1, x2) x2 + D(x1) x2 + G(x1)`` [3.20], (m,)."""
-    return model.inverse_dynamics(x1, x2, a)
+    return model.inverse_dynamics_sv(sv.vec(x1), sv.vec(x2), sv.vec(a))
 
 
-def ftc1(model: ELPlant, K0: Array, K1: Array, x_hat: Array, fa_hat: Array, ref) -> Array:
+def ftc1(model: ELPlant, K0: Array, K1: Array, x_hat, fa_hat, ref) -> sv.Vec:
     """Reconfigured inverse dynamics FTC1 [3.27]: inverse dynamics on the fault-corrected
     state ``x_hat`` (n,) minus the actuator-fault estimate ``fa_hat`` (m,)."""
     m = model.m
+    x_hat = sv.vec(x_hat)
     x1, x2 = x_hat[:m], x_hat[m:]
     a = pd_acceleration(K0, K1, x1, x2, *ref)
-    return inverse_dynamics(model, x1, x2, a) - fa_hat
+    return sv.sub(inverse_dynamics(model, x1, x2, a), fa_hat)
 
 
-def ftc2_sliding_term(d: Design, rho_c: Array, delta_c: Array, h2m: Array, xd: Array,
-                      xd_d: Array) -> tuple[Array, Array]:
+def ftc2_sliding_term(d: Design, rho_c: Array, delta_c: Array, h2m, xd, xd_d) -> tuple:
     """Sliding term of FTC2 [4.5-4.6] from the sensor-fault-free ``h2 = C4^-1 w2`` only.
 
     ``e_h2 = h2 - (T3 xd + xd') = T3 (x1 - xd) + (x2 - xd')``, ``v = C4 e_h2``,
     ``nu_c = rho_c v / (|v| + delta_c)``. Returns ``(nu_c, v)``, each (m,).
     """
-    v = mv(d.C4, h2m - mv(d.T3, xd) - xd_d)
+    v = sv.mv(d.C4, sv.sub(sv.sub(h2m, sv.mv(d.T3, xd)), xd_d))
     return unit_injection(rho_c, v, delta_c), v
 
 
-def ftc2(model: ELPlant, K0: Array, K1: Array, x_hat: Array, nu_c: Array, ref) -> Array:
+def ftc2(model: ELPlant, K0: Array, K1: Array, x_hat, nu_c, ref) -> sv.Vec:
     """FTC2 [4.5]: inverse dynamics with ``a = xd'' - K0 e - K1 e' - nu_c``."""
     m = model.m
+    x_hat = sv.vec(x_hat)
     x1, x2 = x_hat[:m], x_hat[m:]
-    a = pd_acceleration(K0, K1, x1, x2, *ref) - nu_c
+    a = sv.sub(pd_acceleration(K0, K1, x1, x2, *ref), nu_c)
     return inverse_dynamics(model, x1, x2, a)

@@ -28,8 +28,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from jaxftc import sv
 from jaxftc._pytree import pytree_dataclass
-from jaxftc.linalg import mv, vm
 
 KINDS: tuple[str, ...] = (
     "step",
@@ -74,54 +74,91 @@ class Faults:
         return int(self.kind.shape[-1])
 
 
-def _profile(f: Faults, t: Array) -> tuple[Array, Array, Array]:
-    """Per-fault (level, active, ramp) at time ``t``; each (K,)."""
-    active = t >= f.onset
-    dt_on = jnp.maximum(t - f.onset, 0.0)
-    safe_dur = jnp.where(f.duration > 0, f.duration, 1.0)
-    ramp = jnp.where(f.duration > 0, jnp.clip(dt_on / safe_dur, 0.0, 1.0), 1.0) * active
-    safe_per = jnp.where(f.period > 0, f.period, 1.0)
-    on_phase = jnp.where(f.period > 0, jnp.mod(dt_on, safe_per) < f.duty * safe_per, True)
-    k = f.kind
+def _profile_k(f: Faults, k: int, t: Array) -> tuple[Array, Array, Array]:
+    """(level, active, ramp) of fault ``k`` at time ``t``; scalars."""
+    onset, dur, per, mag, kind = f.onset[k], f.duration[k], f.period[k], f.magnitude[k], \
+        f.kind[k]
+    active = t >= onset
+    dt_on = jnp.maximum(t - onset, 0.0)
+    safe_dur = jnp.where(dur > 0, dur, 1.0)
+    ramp = jnp.where(dur > 0, jnp.clip(dt_on / safe_dur, 0.0, 1.0), 1.0) * active
+    safe_per = jnp.where(per > 0, per, 1.0)
+    on_phase = jnp.where(per > 0, jnp.mod(dt_on, safe_per) < f.duty[k] * safe_per, True)
     level = jnp.select(
-        [k == 0, k == 1, k == 4, k == 5],
-        [f.magnitude * active, f.magnitude * ramp, f.magnitude * dt_on * active,
-         f.magnitude * (active & on_phase)],
+        [kind == 0, kind == 1, kind == 4, kind == 5],
+        [mag * active, mag * ramp, mag * dt_on * active, mag * (active & on_phase)],
         0.0,
     )
     return level, active.astype(level.dtype), ramp
 
 
+def actuator_faults_sv(f: Faults, t: Array, tau: sv.Vec) -> sv.Vec:
+    """Force the actuators deliver (tuple of m scalars) given the commanded ``tau``."""
+    m = len(tau)
+    add = [0.0] * m
+    loe = [0.0] * m
+    mask = [0.0] * m
+    val = [0.0] * m
+    for k in range(f.count):
+        level, active, ramp = _profile_k(f, k, t)
+        kind, mag = f.kind[k], f.magnitude[k]
+        lo = jnp.where(kind == 2, mag * ramp, 0.0)
+        st = jnp.where(kind == 3, active, 0.0)
+        sval = jnp.where(kind == 3, mag * active, 0.0)
+        for i in range(m):
+            d = f.act_dir[k, i]
+            if sv.times(d, 1.0) is None:  # channel not driven by this fault (known zero)
+                continue
+            add[i] = sv.fma(add[i], level, d)
+            loe[i] = sv.fma(loe[i], lo, d)
+            mask[i] = sv.fma(mask[i], st, d)
+            val[i] = sv.fma(val[i], sval, d)
+    if not f.count:
+        return tuple(tau)
+    return tuple((1.0 - jnp.clip(mask[i], 0.0, 1.0)) * ((1.0 - loe[i]) * tau[i] + add[i])
+                 + val[i] for i in range(m))
+
+
+def sensor_faults_sv(f: Faults, t: Array, y_clean: sv.Vec) -> sv.Vec:
+    """Faulty measurement (tuple of n scalars) from the fault-free ``y_clean = C_out x``."""
+    y = list(y_clean)
+    n = len(y)
+    for k in range(f.count):
+        level, active, ramp = _profile_k(f, k, t)
+        kind, mag = f.kind[k], f.magnitude[k]
+        d = [f.sens_dir[k, i] for i in range(n)]
+        dd = sv.dot(d, d)
+        dd = jnp.where(dd > 0, dd, 1.0)
+        comp = sv.dot(d, y_clean) / dd  # the clean reading along the direction
+        lo = jnp.where(kind == 2, mag * ramp, 0.0)
+        st = jnp.where(kind == 3, active, 0.0)
+        coef = level - lo * comp + st * (mag - comp)
+        y = [sv.fma(y[i], coef, d[i]) for i in range(n)]
+    return tuple(y)
+
+
+def sensor_fault_value_sv(f: Faults, t: Array, p: int) -> sv.Vec:
+    """The true ``fs`` (tuple of p scalars) along the columns of ``Ds`` (additive kinds)."""
+    out = [jnp.zeros((), dtype=jnp.result_type(t, float))] * p
+    for k in range(f.count):
+        level, _, _ = _profile_k(f, k, t)
+        out = [sv.fma(out[j], level, f.fs_col[k, j]) for j in range(p)]
+    return tuple(out)
+
+
 def apply_actuator_faults(f: Faults, t: Array, tau: Array) -> Array:
     """Force the actuators deliver, (m,), given the commanded ``tau`` (m,) at time ``t``."""
-    level, active, ramp = _profile(f, t)
-    add = vm(level, f.act_dir)
-    loe = vm(jnp.where(f.kind == 2, f.magnitude * ramp, 0.0), f.act_dir)
-    stuck_mask = jnp.clip(vm(jnp.where(f.kind == 3, active, 0.0), f.act_dir), 0.0, 1.0)
-    stuck_val = vm(jnp.where(f.kind == 3, f.magnitude * active, 0.0), f.act_dir)
-    healthy = (1.0 - loe) * tau + add
-    return (1.0 - stuck_mask) * healthy + stuck_val
+    return sv.arr(actuator_faults_sv(f, t, sv.vec(tau)))
 
 
 def apply_sensor_faults(f: Faults, t: Array, y_clean: Array) -> Array:
     """Faulty measurement (n,) from the fault-free one ``y_clean = C_out x`` (n,) at ``t``."""
-    level, active, ramp = _profile(f, t)
-    y = y_clean + vm(level, f.sens_dir)
-    d = f.sens_dir
-    dd = jnp.sum(d * d, axis=-1)
-    dd = jnp.where(dd > 0, dd, 1.0)
-    comp = mv(d, y_clean) / dd  # reading along each direction
-    loe = jnp.where(f.kind == 2, f.magnitude * ramp, 0.0)
-    stuck = jnp.where(f.kind == 3, active, 0.0)
-    y = y - vm(loe * comp, d)
-    y = y + vm(stuck * (f.magnitude - comp), d)
-    return y
+    return sv.arr(sensor_faults_sv(f, t, sv.vec(y_clean)))
 
 
 def sensor_fault_value(f: Faults, t: Array) -> Array:
     """The true ``fs`` (p,) along the columns of ``Ds`` (additive kinds) at time ``t``."""
-    level, _, _ = _profile(f, t)
-    return vm(level, f.fs_col)
+    return sv.arr(sensor_fault_value_sv(f, t, f.fs_col.shape[-1]))
 
 
 def no_faults(m: int, n: int, p: int) -> Faults:

@@ -52,7 +52,7 @@ import numpy as np
 
 from jaxftc import __version__
 from jaxftc.faults import Faults, build_faults
-from jaxftc.simulate import Reductions, SimSpec, _hashable_axes, _mc_jit
+from jaxftc.simulate import Baked, Reductions, SimSpec, _hashable_axes, _mc_baked_jit
 
 #: fold_in index of the fault-onset draw (noise and current use 0 and 1)
 ONSET_STREAM = 7
@@ -287,6 +287,11 @@ class Protocol:
         onset: (lo, hi) s, uniform onset range. window: (a, b) s, reduce window
             ``[onset + a, onset + b)``. levels: (c,) exceed level per channel (inf: none).
         noise_scale: see :func:`scaled_params`.
+        factors: None (every fault at its template's magnitude), or a grid of magnitude
+            factors: realisation i's fault magnitude is its template's times
+            ``factors[(i // len(classes)) % len(factors)]`` (:func:`realisation_factors`), so
+            every ``len(classes) * len(factors)`` consecutive realisations hold each (class,
+            factor) pair once (:func:`detection_vs_size`).
     """
 
     classes: tuple[str, ...]
@@ -295,6 +300,33 @@ class Protocol:
     window: tuple[float, float]
     levels: np.ndarray
     noise_scale: float = 1.0
+    factors: tuple[float, ...] | None = None
+
+
+def realisation_factors(proto: Protocol, indices: np.ndarray) -> np.ndarray:
+    """(B,) magnitude factor of the realisations ``indices`` (ones when ``proto.factors`` is
+    None): ``factors[(i // len(classes)) % len(factors)]``, from the index alone like the
+    class."""
+    idx = np.asarray(indices)
+    if proto.factors is None:
+        return np.ones(idx.shape[0])
+    fac = np.asarray(proto.factors, dtype=float)
+    return fac[(idx // len(proto.classes)) % fac.size]
+
+
+def float_dtype(prep: Prepared):
+    """The floating dtype the prepared closed loop runs in (that of ``params.x0``)."""
+    return prep.built.params.x0.dtype
+
+
+def _cast_floating(tree, dtype):
+    """``tree`` with its floating leaves cast to ``dtype`` (other leaves unchanged)."""
+    def f(x):
+        if hasattr(x, "dtype") and jnp.issubdtype(x.dtype, jnp.floating) and x.dtype != dtype:
+            return jnp.asarray(x, dtype)
+        return x
+
+    return jax.tree_util.tree_map(f, tree)
 
 
 def realisation_inputs(prep: Prepared, proto: Protocol, base_key: jax.Array,
@@ -310,12 +342,19 @@ def realisation_inputs(prep: Prepared, proto: Protocol, base_key: jax.Array,
     code = np.array([prep.classes.index(c) for c in names], dtype=np.int32)
     f = jax.tree_util.tree_map(lambda a: a[code][:, None], proto.templates)
     f = dataclasses.replace(f, onset=onset[:, None])
+    if proto.factors is not None:
+        fac = jnp.asarray(realisation_factors(proto, idx))
+        f = dataclasses.replace(f, magnitude=f.magnitude * fac[:, None])
     a, b = (float(v) for v in proto.window)
     wins = jnp.stack([onset + a, onset + b], axis=-1)[:, None, :]
     lv = jnp.asarray(np.asarray(proto.levels, dtype=float) / prep.scale)
     B = idx.shape[0]
     red = Reductions(wins, jnp.broadcast_to(lv[None, :], (B, lv.shape[0])),
                      jnp.broadcast_to(onset[:, None], (B, lv.shape[0])))
+    # a closed loop cast to another precision (cast_prepared) gets its inputs in it too
+    # (a no-op in float64: the drawn values are those of the float64 draw, rounded)
+    dtype = float_dtype(prep)
+    f, red, onset = _cast_floating((f, red, onset), dtype)
     return keys, f, red, np.asarray(onset), code
 
 
@@ -343,22 +382,24 @@ def run_chunk(prep: Prepared, proto: Protocol, base_key: jax.Array, indices: np.
     params_b = dataclasses.replace(params, faults=f)
     pa = jax.tree_util.tree_map(lambda _: None, params)
     pa = dataclasses.replace(pa, faults=0)
-    pa_h, ra_h = _hashable_axes(pa), _hashable_axes(0)
+    ra_h = _hashable_axes(0)
     spec = prep.spec
     sh = _sharding(len(indices), shard)
     if sh is not None:
         keys = jax.device_put(keys, sh)
         params_b = dataclasses.replace(params_b, faults=jax.device_put(f, sh))
         red = jax.device_put(red, sh)
-    leaves, tdef = jax.tree_util.tree_flatten((params_b, keys, red))
-    ck = (spec, tdef, tuple((np.shape(x), str(x.dtype)) for x in leaves), sh is not None,
-          len(jax.devices()))
+    baked = Baked(params_b, pa)  # shared leaves folded into the program as constants
+    dyn = baked.dynamic_leaves(params_b)
+    leaves, tdef = jax.tree_util.tree_flatten((dyn, keys, red))
+    ck = (spec, baked, tdef, tuple((np.shape(x), str(x.dtype)) for x in leaves),
+          sh is not None, len(jax.devices()))
     compile_s = 0.0
     if ck not in _COMPILED:
         t0 = time.perf_counter()
-        _COMPILED[ck] = _mc_jit.lower(params_b, keys, spec, red, pa_h, ra_h).compile()
+        _COMPILED[ck] = _mc_baked_jit.lower(dyn, keys, red, spec, baked, ra_h).compile()
         compile_s = time.perf_counter() - t0
-    res = _COMPILED[ck](params_b, keys, red)
+    res = _COMPILED[ck](dyn, keys, red)
     mx = np.asarray(res.max_abs)[:, 0, :]
     sa = np.asarray(res.sumabs)[:, 0, :]
     cnt = np.asarray(res.count)[:, 0]
@@ -386,6 +427,11 @@ def _chunk_dataset(prep: Prepared, proto: Protocol, data: dict, indices: np.ndar
     import xarray as xr
 
     mags = np.asarray(proto.templates.magnitude)[data["code"]]
+    extra = {}
+    if proto.factors is not None:
+        fac = realisation_factors(proto, indices)
+        mags = mags * fac
+        extra["factor"] = ("realisation", fac)
     cls = np.array([prep.classes[c] for c in data["code"]], dtype=object).astype(str)
     ds = xr.Dataset(
         {
@@ -402,6 +448,7 @@ def _chunk_dataset(prep: Prepared, proto: Protocol, data: dict, indices: np.ndar
             "onset": ("realisation", data["onset"]),
             "magnitude": ("realisation", mags),
             "seed": ("realisation", np.full(len(indices), seed, dtype=np.int64)),
+            **extra,
         },
         attrs=attrs,
     )
@@ -454,7 +501,13 @@ def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: 
                        "levels": np.asarray(proto.levels).tolist(),
                        "noise_scale": proto.noise_scale, "spec": repr(prep.spec),
                        "templates": [np.asarray(x).tolist() for x in
-                                     jax.tree_util.tree_leaves(proto.templates)]})
+                                     jax.tree_util.tree_leaves(proto.templates)],
+                       # keys only where they differ from the defaults: the fingerprints of
+                       # the float64 studies without a factor grid stay as they were
+                       **({} if proto.factors is None else
+                          {"factors": [float(v) for v in proto.factors]}),
+                       **({} if float_dtype(prep) == np.float64 else
+                          {"dtype": str(float_dtype(prep))})})
     attrs = {"study": study, "scenario_toml": toml, "jaxftc_version": __version__,
              "fingerprint": fp, "chunk": C, "dt": prep.spec.dt, "t_final": prep.spec.t_final}
     folder = None
@@ -824,3 +877,689 @@ def plot_thresholds(s: Mapping, path: str | Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+# -- sensitivity studies: ROC, detection vs fault size, float32 vs float64 -------------------
+
+#: default magnitude factors of :func:`detection_vs_size` (9 log-spaced from 1e-2 to 1e2)
+DEFAULT_FACTORS = tuple(float(v) for v in np.geomspace(1e-2, 1e2, 9))
+#: fold_in offset of the threshold study's seed (as :func:`confusion`)
+THRESHOLD_SEED_OFFSET = 1000003
+
+
+def _channel_class(prep: Prepared) -> list[str]:
+    """The class that owns each residual channel (``fs1``, ``fs2`` -> ``fs``)."""
+    return [next(c for c, chs in prep.class_channels.items() if j in chs)
+            for j in range(len(prep.channels))]
+
+
+def channel_units(prep: Prepared) -> list[str]:
+    """Units of each residual channel: generalised force of the coordinate (N or N m) for
+    ``fa``, the output's unit for ``fs`` (a position or a velocity sensor)."""
+    b = prep.built
+    cu = list(b.units)
+    force = ["N m" if u == "rad" else "N" for u in cu]
+    out_u = cu + [f"{u}/s" for u in cu]
+    Ds = np.asarray(b.params.design.Ds)
+    rows = [r for r in range(Ds.shape[0]) if Ds[r, 0] != 0] if Ds.shape[1] == 1 else []
+    units = []
+    for j in range(len(prep.channels)):
+        if j < b.m:
+            units.append(force[j] if j < len(force) else "")
+        elif rows and j - b.m < len(rows) and rows[j - b.m] < len(out_u):
+            units.append(out_u[rows[j - b.m]])
+        else:
+            units.append("")
+    return units
+
+
+def roc_curve(stat_d: np.ndarray, stat_fa: np.ndarray,
+              thresholds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(P_D, P_FA)`` at each threshold: the fractions of ``stat_d`` (runs with the fault) and
+    of ``stat_fa`` (fault-free runs) strictly above it."""
+    d = np.sort(np.asarray(stat_d, dtype=float))
+    f = np.sort(np.asarray(stat_fa, dtype=float))
+    t = np.asarray(thresholds, dtype=float)
+    pd = (d.size - np.searchsorted(d, t, side="right")) / max(d.size, 1)
+    pfa = (f.size - np.searchsorted(f, t, side="right")) / max(f.size, 1)
+    return pd, pfa
+
+
+def auc_mann_whitney(stat_d: np.ndarray, stat_fa: np.ndarray) -> float:
+    """Area under the empirical ROC curve: ``P(stat_d > stat_fa) + P(tie) / 2`` (the
+    Mann-Whitney U statistic over ``n_d n_fa``)."""
+    from scipy.stats import rankdata
+
+    d = np.asarray(stat_d, dtype=float)
+    f = np.asarray(stat_fa, dtype=float)
+    if d.size == 0 or f.size == 0:
+        return math.nan
+    r = rankdata(np.concatenate([d, f]))
+    return float((r[: d.size].sum() - d.size * (d.size + 1) / 2) / (d.size * f.size))
+
+
+def threshold_grid(*stats: np.ndarray, n: int = 200) -> np.ndarray:
+    """``n`` log-spaced thresholds spanning the positive values of ``stats``: from just below
+    the smallest (P = 1 there) to the largest (P = 0)."""
+    v = np.concatenate([np.asarray(s, dtype=float).ravel() for s in stats])
+    v = v[np.isfinite(v) & (v > 0)]
+    if v.size == 0:
+        return np.geomspace(1e-12, 1.0, n)
+    lo, hi = float(v.min()) * (1 - 1e-6), float(v.max())
+    if not hi > lo:
+        hi = lo * 1.001
+    return np.geomspace(lo, hi, n)
+
+
+def summarize_roc(ds, prep: Prepared, n_thresholds: int = 200,
+                  pfa_levels: Sequence[float] = (0.01, 0.05, 0.1)) -> dict:
+    """ROC per residual channel from a confusion-style dataset (``mean_abs`` over the
+    decision window, ``class``, ``ok``): detections are the runs of the channel's class,
+    false alarms the runs of class ``none``; NaN runs excluded and counted.
+
+    Per channel: ``class, n_detect, n_false, thresholds`` (the grid), ``pd, pfa`` (at each),
+    ``auc`` (Mann-Whitney, exact), ``auc_grid`` (trapezoid on the grid) and ``pd_at_pfa``
+    ``{level: {threshold, pfa, pd}}`` at the false-alarm threshold of the ``none`` runs'
+    statistics (:func:`far_threshold`, exact, not on the grid)."""
+    ok = np.asarray(ds["ok"]).astype(bool)
+    stat = np.asarray(ds["mean_abs"], dtype=float)
+    cls = np.asarray(ds["class"]).astype(str)
+    owner = _channel_class(prep)
+    none = ok & (cls == "none")
+    out = {}
+    for j, ch in enumerate(prep.channels):
+        sd = stat[ok & (cls == owner[j]), j]
+        sf = stat[none, j]
+        grid = threshold_grid(sd, sf, n=n_thresholds)
+        pd, pfa = roc_curve(sd, sf, grid)
+        # thresholds decreasing: P_FA and P_D both non-decreasing, from (0, 0) to (1, 1)
+        gx, gy = np.r_[0.0, pfa[::-1], 1.0], np.r_[0.0, pd[::-1], 1.0]
+        auc_grid = (float(np.sum(np.diff(gx) * (gy[1:] + gy[:-1]) / 2))
+                    if sd.size and sf.size else math.nan)
+        at = {}
+        for a in pfa_levels:
+            if sf.size:
+                t = far_threshold(sf, float(a))["threshold"]
+                at[f"{a:g}"] = {"threshold": t, "pfa": float(np.mean(sf > t)),
+                                "pd": float(np.mean(sd > t)) if sd.size else math.nan}
+        out[ch] = {"class": owner[j], "n_detect": int(sd.size), "n_false": int(sf.size),
+                   "thresholds": grid, "pd": pd, "pfa": pfa,
+                   "auc": auc_mann_whitney(sd, sf), "auc_grid": auc_grid, "pd_at_pfa": at}
+    return {"channels": list(prep.channels), "roc": out, "n_thresholds": int(n_thresholds),
+            "runs": int(ok.size), "nan_runs": int((~ok).sum())}
+
+
+def roc(sc: Mapping, runs_per_class: int, *, seed: int = 0, chunk: int | None = None,
+        out: str | Path | None = None, t_final: float | None = None,
+        fault_specs: Mapping[str, Mapping] | None = None, onset: Sequence[float] | None = None,
+        window: Sequence[float] | None = None, noise_scale: float | None = None,
+        n_thresholds: int = 200, dataset=None, max_chunks: int | None = None,
+        progress: bool = False, shard: bool = True, prep: Prepared | None = None) -> dict:
+    """ROC study: detection vs false-alarm probability per residual channel over a grid of
+    ``n_thresholds`` log-spaced thresholds (:func:`summarize_roc`).
+
+    One confusion-style batch of ``runs_per_class`` runs per class (``fa1..``, ``fs``/``fs..``,
+    ``none``) with the confusion protocol (onset, window, noise scale, faults from the
+    [montecarlo] table or keywords; no exceed levels: the statistic is the decision's mean
+    ``|r_j|`` over ``[onset + a, onset + b)``), chunked and resumable with ``out`` (study
+    "roc"). ``dataset``: summarise an existing confusion/roc dataset instead of running.
+    """
+    t0 = time.perf_counter()
+    st = settings(sc, chunk=chunk, onset=None if onset is None else list(onset),
+                  window=None if window is None else list(window), noise_scale=noise_scale)
+    fspecs = dict(st.get("faults", {}) or {})
+    fspecs.update(fault_specs or {})
+    lo, hi = (float(v) for v in st["onset"])
+    if not 0 <= lo <= hi:
+        raise ValueError(f"onset range must satisfy 0 <= lo <= hi, got {st['onset']}")
+    tf = hi + float(st["horizon"]) if t_final is None else float(t_final)
+    prep = prep or prepare(sc, t_final=tf)
+    proto = Protocol(classes=prep.classes, templates=class_faults(prep, fspecs),
+                     onset=(lo, hi), window=tuple(float(v) for v in st["window"]),
+                     levels=np.full(len(prep.channels), np.inf),
+                     noise_scale=float(st["noise_scale"]))
+    if dataset is not None:
+        ds, timing = dataset, {"compile_s": 0.0, "run_s": 0.0, "chunks_done": 0,
+                               "chunks_loaded": 0}
+        if list(ds["channel"].values) != list(prep.channels):
+            raise ValueError(f"dataset channels {list(ds['channel'].values)} differ from the "
+                             f"scenario's {list(prep.channels)}")
+    else:
+        n = runs_per_class * len(prep.classes)
+        ds, timing = run_study(prep, proto, n, seed=seed, chunk=int(st["chunk"]), out=out,
+                               max_chunks=max_chunks, progress=progress, shard=shard,
+                               study="roc")
+        if ds is None:
+            return {"interrupted": True, **timing}
+    s = summarize_roc(ds, prep, n_thresholds)
+    s.update({"scenario": prep.scenario.get("name", ""), "seed": seed,
+              "runs_per_class": runs_per_class, "dt": prep.spec.dt,
+              "t_final": float(ds.attrs.get("t_final", prep.spec.t_final)),
+              "onset_range": [lo, hi], "window": list(proto.window),
+              "noise_scale": proto.noise_scale, "statistic": "mean |r_j| over the window",
+              "faults": {c: _spec_of(proto.templates, i) for i, c in enumerate(prep.classes)},
+              **timing})
+    s["wall_s"] = time.perf_counter() - t0
+    if dataset is None:
+        ds.attrs["summary_json"] = json.dumps(_jsonable(s))
+        if out is not None:
+            _write_atomic(ds, Path(out))
+            s["out"] = str(out)
+    s["dataset"] = ds
+    return s
+
+
+def _min_size(factors: np.ndarray, pd: np.ndarray, target: float) -> dict:
+    """Smallest factor from which ``pd`` stays >= ``target`` (grid point) and its
+    log-linear interpolation with the grid point below (``None``: never reached)."""
+    good = np.asarray(pd) >= target
+    ok_from = [k for k in range(len(pd)) if good[k:].all() and np.isfinite(pd[k:]).all()]
+    if not ok_from:
+        return {"factor": None, "factor_interp": None, "below_grid": False}
+    k = ok_from[0]
+    if k == 0:
+        return {"factor": float(factors[0]), "factor_interp": float(factors[0]),
+                "below_grid": True}
+    p0, p1 = float(pd[k - 1]), float(pd[k])
+    l0, l1 = math.log(factors[k - 1]), math.log(factors[k])
+    w = (target - p0) / (p1 - p0) if p1 > p0 else 1.0
+    return {"factor": float(factors[k]), "factor_interp": float(math.exp(l0 + w * (l1 - l0))),
+            "below_grid": False}
+
+
+def summarize_detection(ds, prep: Prepared, proto: Protocol, thr: Mapping[str, float], *,
+                        pd_target: float = 0.9, detect: str = "exceed",
+                        confidence: float = 0.95) -> dict:
+    """Detection probability per channel (and class) and fault size from a
+    :func:`detection_vs_size` dataset.
+
+    A run of class ``c`` is detected on channel ``j`` of ``c`` if ``|r_j| > T_j`` at some
+    time in ``[onset, onset + window[1])`` (``detect="exceed"``, the event whose per-run
+    probability the false-alarm threshold bounds) or if the decision statistic, mean ``|r_j|``
+    over the window, is above ``T_j`` (``detect="mean"``); a class is detected if any of its
+    channels is. Both are reported (``pd``, ``pd_mean``); ``min`` (the smallest size with
+    ``P_D >= pd_target`` from which it stays there) uses ``detect``."""
+    if detect not in ("exceed", "mean"):
+        raise ValueError(f"detect must be 'exceed' or 'mean', got {detect!r}")
+    ok = np.asarray(ds["ok"]).astype(bool)
+    cls = np.asarray(ds["class"]).astype(str)
+    fac = np.asarray(ds["factor"], dtype=float)
+    on = np.asarray(ds["onset"], dtype=float)
+    mean = np.asarray(ds["mean_abs"], dtype=float)
+    fe = np.asarray(ds["first_exceed"], dtype=float)
+    t = np.array([float(thr[c]) for c in prep.channels])
+    det_x = (fe - on[:, None]) < proto.window[1]
+    det_m = mean > t[None, :]
+    factors = np.unique(np.asarray(proto.factors, dtype=float))
+    owner = _channel_class(prep)
+    units = channel_units(prep)
+    nominal = {c: float(proto.templates.magnitude[prep.classes.index(c)])
+               for c in proto.classes}
+
+    def curve(sel_cls, cols, scale):
+        rows = []
+        for f in factors:
+            sel = ok & (cls == sel_cls) & (fac == f)
+            n = int(sel.sum())
+            kx = int(det_x[sel][:, cols].any(axis=1).sum())
+            km = int(det_m[sel][:, cols].any(axis=1).sum())
+            size = f * nominal[sel_cls] * scale
+            ratio = (float(np.median(mean[sel][:, cols[0]] / abs(size)))
+                     if n and size != 0 else math.nan)
+            rows.append({"factor": float(f), "size": float(size), "n": n,
+                         "nan_runs": int(((cls == sel_cls) & (fac == f) & ~ok).sum()),
+                         "pd": kx / n if n else math.nan,
+                         "pd_ci": list(clopper_pearson(kx, n, confidence)),
+                         "pd_mean": km / n if n else math.nan,
+                         "estimate_ratio": ratio})
+        pd = np.array([r["pd" if detect == "exceed" else "pd_mean"] for r in rows])
+        mn = _min_size(factors, pd, pd_target)
+        mn["size"] = None if mn["factor"] is None else mn["factor"] * nominal[sel_cls] * scale
+        mn["size_interp"] = (None if mn["factor_interp"] is None else
+                             mn["factor_interp"] * nominal[sel_cls] * scale)
+        return rows, mn
+
+    chans, classes = {}, {}
+    for j, ch in enumerate(prep.channels):
+        if owner[j] not in proto.classes:
+            continue
+        rows, mn = curve(owner[j], [j], float(prep.scale[j]))
+        chans[ch] = {"class": owner[j], "threshold": float(t[j]), "unit": units[j],
+                     "nominal": nominal[owner[j]] * float(prep.scale[j]), "points": rows,
+                     "min": mn}
+    for c in proto.classes:
+        cols = list(prep.class_channels[c])
+        rows, mn = curve(c, cols, 1.0)
+        classes[c] = {"channels": [prep.channels[j] for j in cols], "nominal": nominal[c],
+                      "points": rows, "min": mn}
+    return {"channels": chans, "classes": classes, "factors": factors.tolist(),
+            "pd_target": pd_target, "detect": detect, "runs": int(ok.size),
+            "nan_runs": int((~ok).sum()), "thresholds": {c: float(thr[c]) for c in thr}}
+
+
+def detection_vs_size(sc: Mapping, runs_per_point: int, *,
+                      factors: Sequence[float] | None = None, seed: int = 0,
+                      chunk: int | None = None, out: str | Path | None = None,
+                      thr: Mapping[str, float] | None = None, thresholds_runs: int = 100,
+                      thresholds_seed: int | None = None, alpha: float | None = None,
+                      threshold_t_final: float | None = None, t_final: float | None = None,
+                      fault_specs: Mapping[str, Mapping] | None = None,
+                      onset: Sequence[float] | None = None,
+                      window: Sequence[float] | None = None, noise_scale: float = 1.0,
+                      pd_target: float = 0.9, detect: str = "exceed",
+                      transient: float | None = None, max_chunks: int | None = None,
+                      progress: bool = False, shard: bool = True,
+                      prep: Prepared | None = None, thr_prep: Prepared | None = None) -> dict:
+    """Detection probability against fault size: one batch of ``runs_per_point`` runs per
+    (faulty class, factor); realisation ``i`` has class ``classes[i % K]`` and its fault the
+    class' nominal magnitude (:data:`DEFAULT_FAULTS`, or ``fault_specs`` / [montecarlo]
+    faults) times ``factors[(i // K) % F]`` (:data:`DEFAULT_FACTORS`: 1e-2 .. 1e2) — data in
+    the batched :class:`Faults`, one compiled program for every size.
+
+    Thresholds: ``thr`` if given, else the false-alarm thresholds at ``alpha`` (default the
+    [montecarlo] alpha, 1 %) of a threshold study of ``thresholds_runs`` fault-free runs
+    (seed ``seed + 1000003``, horizon ``threshold_t_final``, default the scenario's). The
+    detection runs have onset ``U(onset)``, horizon ``t_final`` (default ``onset[1] +
+    horizon``), noise scaled by ``noise_scale`` (default 1: the thresholds' noise, so the
+    false-alarm rate holds). Summary: :func:`summarize_detection`.
+    """
+    t0 = time.perf_counter()
+    st = settings(sc, chunk=chunk, onset=None if onset is None else list(onset),
+                  window=None if window is None else list(window), transient=transient,
+                  alpha=alpha)
+    fspecs = dict(st.get("faults", {}) or {})
+    fspecs.update(fault_specs or {})
+    factors = DEFAULT_FACTORS if factors is None else tuple(float(v) for v in factors)
+    if not factors or min(factors) <= 0:
+        raise ValueError(f"factors must be positive, got {list(factors)}")
+    if not 0 < pd_target <= 1:
+        raise ValueError(f"pd_target must be in (0, 1], got {pd_target}")
+    thr_info: dict[str, Any] = {}
+    if thr is None:
+        ts = thresholds(sc, thresholds_runs,
+                        seed=seed + THRESHOLD_SEED_OFFSET if thresholds_seed is None
+                        else thresholds_seed, chunk=st["chunk"],
+                        out=None if out is None else Path(str(out) + ".thresholds.nc"),
+                        t_final=threshold_t_final, transient=st["transient"],
+                        alpha=st["alpha"], progress=progress, shard=shard, prep=thr_prep,
+                        max_chunks=max_chunks)
+        if ts.get("interrupted"):
+            return {"interrupted": True, **{k: v for k, v in ts.items() if k != "interrupted"}}
+        thr = ts["far_thresholds"]
+        thr_info = {k: ts[k] for k in ("runs", "nan_runs", "t_final", "compile_s", "run_s",
+                                       "alpha", "far", "thresholds")}
+    lo, hi = (float(v) for v in st["onset"])
+    if not 0 <= lo <= hi:
+        raise ValueError(f"onset range must satisfy 0 <= lo <= hi, got {st['onset']}")
+    tf = hi + float(st["horizon"]) if t_final is None else float(t_final)
+    prep = prep or prepare(sc, t_final=tf)
+    missing = set(prep.channels) - set(thr)
+    if missing:
+        raise ValueError(f"thresholds missing for channel(s) {sorted(missing)}")
+    faulty = tuple(c for c in prep.classes if c != "none")
+    proto = Protocol(classes=faulty, templates=class_faults(prep, fspecs), onset=(lo, hi),
+                     window=tuple(float(v) for v in st["window"]),
+                     levels=np.array([float(thr[c]) for c in prep.channels]),
+                     noise_scale=float(noise_scale), factors=factors)
+    n = runs_per_point * len(faulty) * len(factors)
+    ds, timing = run_study(prep, proto, n, seed=seed, chunk=int(st["chunk"]), out=out,
+                           max_chunks=max_chunks, progress=progress, shard=shard,
+                           study="detection_vs_size")
+    if ds is None:
+        return {"interrupted": True, **timing}
+    s = summarize_detection(ds, prep, proto, {c: float(thr[c]) for c in prep.channels},
+                            pd_target=pd_target, detect=detect,
+                            confidence=float(st["confidence"]))
+    s.update({"scenario": prep.scenario.get("name", ""), "seed": seed,
+              "runs_per_point": runs_per_point, "dt": prep.spec.dt,
+              "t_final": prep.spec.t_final, "onset_range": [lo, hi],
+              "window": list(proto.window), "noise_scale": proto.noise_scale,
+              "alpha": float(st["alpha"]), "threshold_study": thr_info,
+              "faults": {c: _spec_of(proto.templates, prep.classes.index(c)) for c in faulty},
+              **timing})
+    s["compile_s"] = timing["compile_s"] + thr_info.get("compile_s", 0.0)
+    s["wall_s"] = time.perf_counter() - t0
+    ds.attrs["summary_json"] = json.dumps(_jsonable(s))
+    if out is not None:
+        _write_atomic(ds, Path(out))
+        s["out"] = str(out)
+    s["dataset"] = ds
+    return s
+
+
+def cast_prepared(prep: Prepared, dtype=jnp.float32) -> Prepared:
+    """``prep`` with every floating leaf of its :class:`LoopParams` cast to ``dtype``; the
+    studies then cast their per-realisation inputs (faults, windows, levels) to it too
+    (:func:`realisation_inputs`), so the closed loop runs in ``dtype`` although x64 is on."""
+    dtype = jnp.dtype(dtype)
+    params = _cast_floating(prep.built.params, dtype)
+    return dataclasses.replace(prep, built=dataclasses.replace(prep.built, params=params))
+
+
+def result_dtypes(prep: Prepared, proto: Protocol) -> dict:
+    """Dtypes of one realisation's :class:`SimResult` as the studies run it (traced with
+    ``jax.eval_shape``, nothing compiled): ``{"final": [...], "max_abs", "first_exceed"}``."""
+    from jaxftc.simulate import simulate
+
+    keys, f, red, _, _ = realisation_inputs(prep, proto, jax.random.key(0), np.arange(1))
+    first = lambda t: jax.tree_util.tree_map(lambda a: a[0], t)  # noqa: E731
+    params = dataclasses.replace(scaled_params(prep.built.params, proto.noise_scale),
+                                 faults=first(f))
+    r = jax.eval_shape(lambda p, k, rd: simulate(p, k, prep.spec, rd), params, keys[0],
+                       first(red))
+    return {"final": sorted({str(x.dtype) for x in jax.tree_util.tree_leaves(r.final)}),
+            "max_abs": str(r.max_abs.dtype), "first_exceed": str(r.first_exceed.dtype)}
+
+
+def _rel(a: float, b: float) -> float:
+    if not (math.isfinite(a) and math.isfinite(b)):
+        return math.nan
+    return abs(a - b) / abs(b) if b != 0 else (0.0 if a == 0 else math.inf)
+
+
+def noise_free(prep: Prepared) -> Prepared:
+    """``prep`` without randomness: measurement-noise std and current random-walk intensity
+    zero (the initial current ``dc0`` and the observers' ``dc_nom`` kept), so a run does not
+    depend on its key or on the dtype of the random draws."""
+    p = prep.built.params
+    params = dataclasses.replace(
+        p, noise=dataclasses.replace(p.noise, sigma=p.noise.sigma * 0),
+        current=dataclasses.replace(p.current, q_w=p.current.q_w * 0))
+    return dataclasses.replace(prep, built=dataclasses.replace(prep.built, params=params))
+
+
+def precision(sc: Mapping, runs: int, *, seed: int = 0, chunk: int | None = None,
+              out: str | Path | None = None, t_final: float | None = None,
+              transient: float | None = None, alpha: float | None = None, rtol: float = 1e-2,
+              ks_level: float = 0.01, deterministic: bool = True, progress: bool = False,
+              shard: bool = True, prep: Prepared | None = None) -> dict:
+    """The same fault-free threshold study (same seeds) in float64 and in float32
+    (:func:`cast_prepared`; the result dtypes of the float32 loop are checked, not assumed).
+
+    The random draws take the dtype of ``sigma`` / ``q_w``, so the same seed gives *other*
+    noise samples in float32 (32 random bits per normal instead of 64): per-run values differ
+    by sampling noise, and the thresholds' difference mixes sampling and rounding. Hence per
+    channel: both thresholds (max and FAR) and their relative difference, the median of the
+    per-run maxima in both, a two-sample Kolmogorov-Smirnov p-value of the per-run maxima
+    (a distribution shift), and with ``deterministic`` the rounding floor: max ``|r|`` after
+    the transient of one noise-free run (:func:`noise_free`) in both dtypes, relative to the
+    float64 threshold (``floor_diff = |floor32 - floor64|`` is a lower bound of the rounding
+    error of ``max |r|``; ``floor32`` also holds the deterministic residual). NaN/diverged
+    counts; compile and run times and the speed ratio
+    ``run_s(float64) / run_s(float32)``.
+
+    ``good_enough``: no more NaN runs in float32, every KS p-value >= ``ks_level`` and (with
+    ``deterministic``) every float32 rounding floor <= ``rtol`` times the threshold.
+    ``out``: the studies go to ``<out stem>.float64.nc`` and ``.float32.nc``.
+    """
+    from scipy.stats import ks_2samp
+
+    t0 = time.perf_counter()
+    prep64 = prep or prepare(sc, t_final=t_final)
+    if float_dtype(prep64) != np.float64:
+        raise ValueError(f"precision needs a float64 Prepared, got {float_dtype(prep64)}")
+    prep32 = cast_prepared(prep64, jnp.float32)
+    st = settings(sc, transient=transient)
+    dtypes = result_dtypes(prep32, threshold_protocol(prep32, float(st["transient"])))
+    if dtypes["final"] != ["float32"] or dtypes["max_abs"] != "float32":
+        raise RuntimeError(f"the float32 closed loop does not run in float32: {dtypes}")
+    res, floor = {}, {}
+    for name, p in (("float64", prep64), ("float32", prep32)):
+        o = None if out is None else Path(out).with_suffix(f".{name}.nc")
+        s = thresholds(sc, runs, seed=seed, chunk=chunk, out=o, transient=transient,
+                       alpha=alpha, progress=progress, shard=shard, prep=p)
+        if s.get("interrupted"):
+            return {"interrupted": True, "dtype": name}
+        res[name] = s
+        if deterministic:
+            floor[name] = thresholds(sc, 1, seed=seed, chunk=1, transient=transient,
+                                     alpha=alpha, shard=False, prep=noise_free(p))
+    a, b = res["float32"], res["float64"]
+    chans = {}
+    for j, ch in enumerate(a["channels"]):
+        x32 = np.asarray(a["dataset"]["max_abs"], dtype=float)[
+            np.asarray(a["dataset"]["ok"]).astype(bool), j]
+        x64 = np.asarray(b["dataset"]["max_abs"], dtype=float)[
+            np.asarray(b["dataset"]["ok"]).astype(bool), j]
+        med32 = float(np.median(x32)) if x32.size else math.nan
+        med64 = float(np.median(x64)) if x64.size else math.nan
+        c = {"float64": b["thresholds"][ch], "float32": a["thresholds"][ch],
+             "rel_diff": _rel(a["thresholds"][ch], b["thresholds"][ch]),
+             "far_float64": b["far_thresholds"][ch], "far_float32": a["far_thresholds"][ch],
+             "far_rel_diff": _rel(a["far_thresholds"][ch], b["far_thresholds"][ch]),
+             "median_float64": med64, "median_float32": med32,
+             "median_rel_diff": _rel(med32, med64),
+             "ks_pvalue": (float(ks_2samp(x32, x64).pvalue) if x32.size and x64.size
+                           else math.nan)}
+        if deterministic:
+            f64 = floor["float64"]["thresholds"][ch]
+            f32 = floor["float32"]["thresholds"][ch]
+            thr = b["thresholds"][ch]
+            c.update({"floor_float64": f64, "floor_float32": f32,
+                      "floor_diff": abs(f32 - f64),
+                      "floor_over_threshold": f32 / thr if thr > 0 else math.nan})
+        chans[ch] = c
+    worst = max((max(c["rel_diff"], c["far_rel_diff"]) for c in chans.values()),
+                default=math.nan)
+    ks_ok = all(c["ks_pvalue"] >= ks_level for c in chans.values())
+    floor_ok = (not deterministic) or all(c["floor_over_threshold"] <= rtol
+                                          for c in chans.values())
+    s = {"scenario": b["scenario"], "runs": runs, "seed": seed, "dt": b["dt"],
+         "t_final": b["t_final"], "transient": b["transient"], "alpha": b["alpha"],
+         "channels": chans, "max_rel_diff": worst, "rtol": rtol, "ks_level": ks_level,
+         "deterministic": deterministic,
+         "nan_runs": {"float64": b["nan_runs"], "float32": a["nan_runs"]},
+         "float32_dtypes": dtypes,
+         "compile_s": {"float64": b["compile_s"], "float32": a["compile_s"]},
+         "run_s": {"float64": b["run_s"], "float32": a["run_s"]},
+         "speed_ratio": b["run_s"] / a["run_s"] if a["run_s"] > 0 else math.nan,
+         "good_enough": bool(a["nan_runs"] <= b["nan_runs"] and ks_ok and floor_ok),
+         "note": "same seeds, other noise samples: the float32 draws use 32 random bits"}
+    if deterministic:
+        s["floor_nan_runs"] = {k: v["nan_runs"] for k, v in floor.items()}
+    if out is not None:
+        s["out"] = [b.get("out"), a.get("out")]
+    s["datasets"] = {"float64": b["dataset"], "float32": a["dataset"]}
+    s["wall_s"] = time.perf_counter() - t0
+    return s
+
+
+# -- sensitivity tables and figures ---------------------------------------------------------
+
+
+def roc_table(s: Mapping) -> str:
+    """Human summary of a :func:`roc` result: AUC and P_D at a few false-alarm levels."""
+    lines = [f"ROC of {s.get('scenario', '')}: {s['runs_per_class']} run(s) per class, "
+             f"statistic mean |r_j| over [onset + {s['window'][0]:g}, onset + "
+             f"{s['window'][1]:g}) s, onset U{tuple(s['onset_range'])} s, noise "
+             f"x{s['noise_scale']:g}; NaN runs {s['nan_runs']}"]
+    levels = list(next(iter(s["roc"].values()))["pd_at_pfa"]) if s["roc"] else []
+    lines.append(f"{'channel':8s} {'class':6s} {'n_D':>5s} {'n_FA':>5s} {'AUC':>7s}" +
+                 "".join(f" {'P_D@FA' + a:>12s}" for a in levels))
+    for ch, r in s["roc"].items():
+        lines.append(f"{ch:8s} {r['class']:6s} {r['n_detect']:5d} {r['n_false']:5d} "
+                     f"{r['auc']:7.3f}" +
+                     "".join(f" {r['pd_at_pfa'][a]['pd']:12.3f}" for a in levels))
+    lines.append("(P_D@FAa: detection probability at the threshold with false-alarm fraction "
+                 "<= a on the fault-free runs)")
+    lines.append(f"compile {s['compile_s']:.1f} s, run {s['run_s']:.1f} s, wall "
+                 f"{s['wall_s']:.1f} s")
+    return "\n".join(lines)
+
+
+def detection_table(s: Mapping) -> str:
+    """Human summary of a :func:`detection_vs_size` result: P_D per channel and factor and
+    the smallest detectable size."""
+    facs = s["factors"]
+    lines = [f"detection vs fault size of {s.get('scenario', '')}: {s['runs_per_point']} "
+             f"run(s) per (class, size), thresholds at false-alarm rate {s['alpha']:g}, "
+             f"detection '{s['detect']}', noise x{s['noise_scale']:g}, t_final "
+             f"{s['t_final']:g} s; NaN runs {s['nan_runs']}",
+             f"P_D per factor of the nominal fault: {'channel':8s} {'thr':>9s}" +
+             "".join(f"{f:>8.3g}" for f in facs)]
+    for ch, c in s["channels"].items():
+        lines.append(f"{'':36s}{ch:8s} {c['threshold']:9.3g}" +
+                     "".join(f"{p['pd']:8.2f}" for p in c["points"]))
+    lines.append(f"smallest size with P_D >= {s['pd_target']:g} (and beyond):")
+    for ch, c in s["channels"].items():
+        mn = c["min"]
+        if mn["factor"] is None:
+            txt = f"not reached up to {facs[-1]:g} x nominal"
+        else:
+            txt = (f"{mn['size']:.4g} {c['unit']} ({mn['factor']:.3g} x nominal "
+                   f"{c['nominal']:g}; interpolated {mn['size_interp']:.4g} {c['unit']}"
+                   f"{', at or below the grid' if mn['below_grid'] else ''})")
+        lines.append(f"  {ch:8s} {txt}")
+    lines.append(f"compile {s['compile_s']:.1f} s, run {s['run_s']:.1f} s, wall "
+                 f"{s['wall_s']:.1f} s")
+    return "\n".join(lines)
+
+
+def precision_table(s: Mapping) -> str:
+    """Human summary of a :func:`precision` result."""
+    det = s["deterministic"]
+    lines = [f"float32 vs float64 thresholds of {s.get('scenario', '')}: {s['runs']} "
+             f"fault-free run(s), t_final {s['t_final']:g} s, transient {s['transient']:g} s, "
+             f"seed {s['seed']}; float32 result dtypes {s['float32_dtypes']}",
+             f"({s['note']})",
+             f"{'channel':8s} {'max f64':>10s} {'max f32':>10s} {'rel':>8s} {'FAR f64':>10s} "
+             f"{'FAR f32':>10s} {'rel':>8s} {'median rel':>10s} {'KS p':>6s}" +
+             (f" {'floor f64':>10s} {'floor f32':>10s} {'f32/thr':>8s}" if det else "")]
+    for ch, c in s["channels"].items():
+        lines.append(f"{ch:8s} {c['float64']:10.5g} {c['float32']:10.5g} {c['rel_diff']:8.1e} "
+                     f"{c['far_float64']:10.5g} {c['far_float32']:10.5g} "
+                     f"{c['far_rel_diff']:8.1e} {c['median_rel_diff']:10.1e} "
+                     f"{c['ks_pvalue']:6.2f}" +
+                     (f" {c['floor_float64']:10.2e} {c['floor_float32']:10.2e} "
+                      f"{c['floor_over_threshold']:8.1e}" if det else ""))
+    if det:
+        lines.append("(floor: max |r| after the transient of one noise-free run: the rounding "
+                     "error of the residual; f32/thr: float32 floor over the float64 threshold)")
+    lines.append(f"NaN/diverged runs: float64 {s['nan_runs']['float64']}, float32 "
+                 f"{s['nan_runs']['float32']}")
+    lines.append(f"run time float64 {s['run_s']['float64']:.2f} s, float32 "
+                 f"{s['run_s']['float32']:.2f} s (speed ratio {s['speed_ratio']:.2f}); "
+                 f"compile {s['compile_s']['float64']:.1f} / {s['compile_s']['float32']:.1f} s")
+    verdict = "good enough" if s["good_enough"] else "NOT good enough"
+    crit = f"KS p >= {s['ks_level']:g}, no extra NaN runs"
+    if det:
+        crit += f", float32 floor <= {s['rtol']:g} x threshold"
+    lines.append(f"float32 is {verdict} for threshold sweeps ({crit}); largest threshold "
+                 f"difference {s['max_rel_diff']:.2e} (sampling noise included)")
+    return "\n".join(lines)
+
+
+def _save(fig, path: str | Path, dpi: int = 110) -> Path:
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
+def plot_roc(s: Mapping, path: str | Path) -> Path:
+    """One axes per channel: P_D against P_FA (log x axis; P_FA = 0 drawn at half of one
+    fault-free run's share), with the chance line and the AUC (PNG)."""
+    import matplotlib.pyplot as plt
+
+    chans = list(s["roc"])
+    fig, axes = plt.subplots(1, len(chans), figsize=(2.9 * len(chans), 2.9), squeeze=False)
+    for ax, ch in zip(axes[0], chans, strict=True):
+        r = s["roc"][ch]
+        floor = 0.5 / max(r["n_false"], 1)
+        pfa = np.maximum(np.asarray(r["pfa"], dtype=float), floor)
+        ax.step(pfa, r["pd"], where="post", color="C0")
+        xs = np.geomspace(floor, 1, 50)
+        ax.plot(xs, xs, color="0.6", ls=":", lw=1)
+        ax.set_xscale("log")
+        ax.set_xlim(floor * 0.8, 1.05)
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_title(f"{ch} (AUC {r['auc']:.3f})", fontsize=9)
+        ax.set_xlabel("P_FA")
+    axes[0][0].set_ylabel("P_D")
+    fig.suptitle(f"ROC, {s.get('scenario', '')}, {s['runs_per_class']} runs/class", fontsize=9)
+    return _save(fig, path)
+
+
+def plot_detection(s: Mapping, path: str | Path) -> Path:
+    """One axes per channel: P_D (Clopper-Pearson bars) against the fault size in channel
+    units (log x), the P_D target and the smallest detectable size (PNG)."""
+    import matplotlib.pyplot as plt
+
+    chans = list(s["channels"])
+    fig, axes = plt.subplots(1, len(chans), figsize=(2.9 * len(chans), 2.9), squeeze=False)
+    for ax, ch in zip(axes[0], chans, strict=True):
+        c = s["channels"][ch]
+        x = np.array([abs(p["size"]) for p in c["points"]])
+        y = np.array([p["pd"] for p in c["points"]])
+        ci = np.array([p["pd_ci"] for p in c["points"]], dtype=float)
+        ax.errorbar(x, y, yerr=[np.maximum(y - ci[:, 0], 0), np.maximum(ci[:, 1] - y, 0)],
+                    marker="o", ms=3, capsize=2, color="C0")
+        ax.axhline(s["pd_target"], color="C3", ls=":", lw=1)
+        ax.axvline(abs(c["nominal"]), color="0.6", ls="--", lw=1)
+        if c["min"]["size_interp"] is not None:
+            ax.axvline(abs(c["min"]["size_interp"]), color="C1", lw=1)
+        ax.set_xscale("log")
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_title(f"{ch} (thr {c['threshold']:.3g})", fontsize=9)
+        ax.set_xlabel(f"fault size ({c['unit']})" if c["unit"] else "fault size")
+    axes[0][0].set_ylabel("P_D")
+    fig.suptitle(f"detection vs size, {s.get('scenario', '')}, FAR {s['alpha']:g} thresholds "
+                 f"(dashed: nominal, orange: smallest with P_D >= {s['pd_target']:g})",
+                 fontsize=8)
+    return _save(fig, path)
+
+
+def accuracy_crossing(values: Sequence[float], acc: Sequence[float],
+                      target: float = THESIS_CONFUSION["accuracy"]) -> dict:
+    """Where an accuracy curve over a numeric grid meets ``target``: the grid values with
+    accuracy >= target and, between neighbours (sorted by value) on either side of it, the
+    log-linearly interpolated crossings (linear in the value if any is <= 0)."""
+    v = np.asarray(values, dtype=float)
+    a = np.asarray(acc, dtype=float)
+    o = np.argsort(v)
+    v, a = v[o], a[o]
+    reached = [float(x) for x, y in zip(v, a, strict=True) if y >= target]
+    cross = []
+    logx = bool(np.all(v > 0))
+    for k in range(len(v) - 1):
+        a0, a1 = a[k], a[k + 1]
+        if np.isfinite(a0) and np.isfinite(a1) and (a0 - target) * (a1 - target) < 0:
+            w = (target - a0) / (a1 - a0)
+            if logx:
+                cross.append(float(math.exp(math.log(v[k]) + w * (math.log(v[k + 1]) -
+                                                                   math.log(v[k])))))
+            else:
+                cross.append(float(v[k] + w * (v[k + 1] - v[k])))
+    return {"target": target, "reached_at": reached, "crossings": cross}
+
+
+def plot_sweep_accuracy(points: Sequence[Mapping], key: str, path: str | Path,
+                        target: float = THESIS_CONFUSION["accuracy"]) -> Path:
+    """Isolation accuracy (faulty classes, with Clopper-Pearson bars, and all classes)
+    against the swept value (log x when all are positive), with the thesis' 87.5 % (PNG).
+    ``points``: the rows of a confusion sweep (``value``, ``accuracy_faulty``,
+    ``accuracy_faulty_ci``, ``accuracy``)."""
+    import matplotlib.pyplot as plt
+
+    x = np.array([float(p["value"]) for p in points])
+    y = np.array([p["accuracy_faulty"] for p in points], dtype=float)
+    ci = np.array([p.get("accuracy_faulty_ci", [np.nan, np.nan]) for p in points], dtype=float)
+    ya = np.array([p["accuracy"] for p in points], dtype=float)
+    o = np.argsort(x)
+    fig, ax = plt.subplots(figsize=(5.0, 3.4))
+    ax.errorbar(x[o], y[o], yerr=[np.maximum(y - ci[:, 0], 0)[o],
+                                  np.maximum(ci[:, 1] - y, 0)[o]],
+                marker="o", capsize=3, label="faulty classes")
+    ax.plot(x[o], ya[o], marker="s", ms=3, ls="--", color="C2", label="all classes")
+    ax.axhline(target, color="C3", ls=":", label=f"thesis {target:.1%}")
+    if np.all(x > 0):
+        ax.set_xscale("log")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel(key)
+    ax.set_ylabel("isolation accuracy")
+    ax.legend(fontsize=7)
+    return _save(fig, path, dpi=120)

@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxftc.simulate import (
+    Baked,
     Reductions,
     SimResult,
     SimSpec,
@@ -27,14 +28,18 @@ from jaxftc.simulate import (
 )
 
 
-def _vinit(params, keys, spec, red, pa, ra):
-    return jax.vmap(init_carry, in_axes=(_unwrap(pa), 0, None, _unwrap(ra)))(params, keys, spec,
-                                                                            red)
+def _vinit(dyn, keys, spec, red, baked, ra):
+    def one(d, k, r):
+        return init_carry(baked.rebuild(d), k, spec, r)
+
+    return jax.vmap(one, in_axes=(0, 0, _unwrap(ra)))(dyn, keys, red)
 
 
-def _vadv(params, keys, red, carry, b0, spec, n_blocks, rem, pa, ra):
-    f = jax.vmap(advance, in_axes=(_unwrap(pa), 0, None, _unwrap(ra), 0, None, None, None))
-    return f(params, keys, spec, red, carry, b0, n_blocks, rem)
+def _vadv(dyn, keys, red, carry, b0, spec, n_blocks, rem, baked, ra):
+    def one(d, k, r, c):
+        return advance(baked.rebuild(d), k, spec, r, c, b0, n_blocks, rem)
+
+    return jax.vmap(one, in_axes=(0, 0, _unwrap(ra), 0))(dyn, keys, red, carry)
 
 
 def _vfin(carry, traj):
@@ -66,21 +71,23 @@ def run_batch(params: Any, keys: jax.Array, spec: SimSpec, red: Reductions | Non
     ``chunks``: split the horizon into about this many calls (a progress bar ticks per chunk).
     """
     red = no_reductions() if red is None else red
-    pa, ra = _hashable_axes(params_axes), _hashable_axes(red_axes)
+    ra = _hashable_axes(red_axes)
+    baked = Baked(params, params_axes)  # shared leaves folded in as constants
+    dyn = baked.dynamic_leaves(params)
     nb, rem = divmod(spec.n_steps, spec.hold_steps)
     C = _pick_chunk(nb, chunks)
     t0 = time.perf_counter()
-    init_c = _vinit_jit.lower(params, keys, spec, red, pa, ra).compile()
-    carry_shape = jax.eval_shape(lambda: init_c(params, keys, red))
+    init_c = _vinit_jit.lower(dyn, keys, spec, red, baked, ra).compile()
+    carry_shape = jax.eval_shape(lambda: init_c(dyn, keys, red))
     b0 = jnp.asarray(0)
-    adv_c = _vadv_jit.lower(params, keys, red, carry_shape, b0, spec, C, 0, pa, ra).compile() \
+    adv_c = _vadv_jit.lower(dyn, keys, red, carry_shape, b0, spec, C, 0, baked, ra).compile() \
         if C else None
-    rem_c = _vadv_jit.lower(params, keys, red, carry_shape, b0, spec, 0, rem, pa, ra).compile() \
+    rem_c = _vadv_jit.lower(dyn, keys, red, carry_shape, b0, spec, 0, rem, baked, ra).compile() \
         if rem else None
     compile_s = time.perf_counter() - t0
 
     t1 = time.perf_counter()
-    carry = init_c(params, keys, red)
+    carry = init_c(dyn, keys, red)
     trajs = []
     n_chunks = nb // C if C else 0
     bar = None
@@ -90,13 +97,13 @@ def run_batch(params: Any, keys: jax.Array, spec: SimSpec, red: Reductions | Non
         bar = tqdm(total=spec.n_steps, unit="step", desc=f"{keys.shape[0]} run(s)",
                    leave=False)
     for i in range(n_chunks):
-        carry, tr = adv_c(params, keys, red, carry, jnp.asarray(i * C))
+        carry, tr = adv_c(dyn, keys, red, carry, jnp.asarray(i * C))
         trajs.append(tr)
         if bar is not None:
             jax.block_until_ready(carry)
             bar.update(C * spec.hold_steps)
     if rem_c is not None:
-        carry, tr = rem_c(params, keys, red, carry, jnp.asarray(nb))
+        carry, tr = rem_c(dyn, keys, red, carry, jnp.asarray(nb))
         trajs.append(tr)
     if bar is not None:
         bar.close()

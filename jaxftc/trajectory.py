@@ -33,6 +33,30 @@ class Trajectory:
         xd_dd = -self.amp * self.freq**2 * c
         return xd, xd_d, xd_dd
 
+    def sv(self, t: Array) -> tuple[tuple, tuple, tuple]:
+        """:meth:`__call__` as tuples of m scalars (the closed loop's form)."""
+        from jaxftc.sv import times
+
+        def lin(a, b):  # a + b, skipping known zeros
+            return a if b is None else (b if times(a, 1.0) is None else a + b)
+
+        xd, xd_d, xd_dd = [], [], []
+        for i in range(self.offset.shape[-1]):
+            amp, w, slope = self.amp[i], self.freq[i], self.slope[i]
+            line = lin(self.offset[i], times(slope, t))
+            if times(amp, 1.0) is None:  # no cosine term (known at trace time)
+                zero = 0.0 * t
+                xd.append(line + zero)
+                xd_d.append(slope + zero)
+                xd_dd.append(zero)
+                continue
+            arg = lin(self.phase[i], times(w, t))
+            c, s = jnp.cos(arg), jnp.sin(arg)
+            xd.append(line + amp * c)
+            xd_d.append(slope - amp * w * s)
+            xd_dd.append(-amp * w * w * c)
+        return tuple(xd), tuple(xd_d), tuple(xd_dd)
+
 
 def trajectory(offset=0.0, slope=0.0, amp=0.0, freq=0.0, phase=0.0, *, m: int) -> Trajectory:
     """Build a :class:`Trajectory`; scalars broadcast to (m,)."""

@@ -10,7 +10,7 @@ import oracle
 import pytest
 from conftest import SHORT_FAULTS, oracle_design, oracle_gains, run_cached, short_scenario
 
-from jaxftc import scenarios
+from jaxftc import scenarios, sv
 from jaxftc.disturbances import noise_sample
 from jaxftc.observers import unit_injection
 from jaxftc.simulate import simulate_jit
@@ -64,11 +64,11 @@ def test_against_numpy_oracle(name, scheme):
 def test_sliding_term_value_and_gradient_finite_at_zero():
     e0 = jnp.zeros(3)
     P = jnp.eye(3) * 5.0
-    f = lambda e: jnp.sum(unit_injection(6.0, e, 0.02, P))  # noqa: E731
+    f = lambda e: jnp.sum(sv.arr(unit_injection(6.0, e, 0.02, P)))  # noqa: E731
     assert jnp.all(jnp.isfinite(jax.grad(f)(e0)))
-    J = jax.jacfwd(lambda e: unit_injection(6.0, e, 0.02, P))(e0)
+    J = jax.jacfwd(lambda e: sv.arr(unit_injection(6.0, e, 0.02, P)))(e0)
     np.testing.assert_allclose(np.asarray(J), 6.0 * 5.0 / 0.02 * np.eye(3), rtol=1e-12)
-    g = jax.grad(lambda r: jnp.sum(unit_injection(r, e0, 1e-3)))(0.5)
+    g = jax.grad(lambda r: jnp.sum(sv.arr(unit_injection(r, e0, 1e-3))))(0.5)
     assert np.isfinite(float(g))
 
 

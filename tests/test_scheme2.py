@@ -14,7 +14,7 @@ import oracle
 import pytest
 from conftest import oracle_design, oracle_gains, short_scenario
 
-from jaxftc import controllers, scenarios
+from jaxftc import controllers, scenarios, sv
 from jaxftc.closedloop import LoopState, evaluate, initial_state
 from jaxftc.design import DesignWarning
 from jaxftc.design.errors import DesignError
@@ -74,7 +74,7 @@ def test_sliding_term_uses_only_w2():
             out.append(controllers.ftc2_sliding_term(d, p.gains.rho_c, p.gains.delta_c, h2m,
                                                      xd, xd_d))
         (nu_a, v_a), (nu_b, v_b) = out
-        assert float(jnp.linalg.norm(v_a)) > 10 * float(p.gains.delta_c)
+        assert float(jnp.linalg.norm(sv.arr(v_a))) > 10 * float(p.gains.delta_c)
         np.testing.assert_allclose(np.asarray(v_b), np.asarray(v_a), rtol=0, atol=1e-12)
         np.testing.assert_allclose(np.asarray(nu_b), np.asarray(nu_a), rtol=0, atol=1e-12)
 
@@ -85,8 +85,8 @@ def test_sliding_term_uses_only_w2():
                                    rtol=0, atol=1e-12)
         np.testing.assert_allclose(np.asarray(dX_b.q1h), np.asarray(dX_a.q1h), rtol=0,
                                    atol=1e-12)
-        assert np.abs(np.asarray(dX_b.z - dX_a.z)).max() > 1e-3  # w1 does see Ds d
-        assert np.abs(np.asarray(s_b["tau"] - s_a["tau"])).max() > 1e-3  # x_hat does too
+        assert np.abs(np.asarray(dX_b.z) - np.asarray(dX_a.z)).max() > 1e-3  # w1 does see Ds d
+        assert np.abs(np.asarray(s_b["tau"]) - np.asarray(s_a["tau"])).max() > 1e-3  # x_hat does too
 
 
 def test_against_numpy_oracle():

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 from conftest import SHORT_FAULTS
 
-from jaxftc import scenarios, tuning
+from jaxftc import scenarios, sv, tuning
 
 T = 2.5
 #: SHORT_FAULTS (onsets 2-6 s, ramp 1 s) compressed 0.07x: ramp 0.14-0.21 s, steps at 0.28,
@@ -129,7 +129,7 @@ def test_no_nan_gradient_at_zero_sliding_error(prob, grad0):
     d = p.design
     X = closedloop.initial_state(p, cfg, jnp.zeros(n))
     assert np.all(np.asarray(X.z - X.q2h) == 0.0)  # sensor SMO error w3 - w3h [3.6]
-    w2 = (d.S @ closedloop.measure(p, X.x, jnp.zeros(()), jnp.zeros(n)))[d.Ds1.shape[0]:]
+    w2 = (d.S @ sv.arr(closedloop.measure(p, X.x, jnp.zeros(()), jnp.zeros(n))))[d.Ds1.shape[0]:]
     assert np.all(np.asarray(d.C4_inv @ w2 - X.h2h) == 0.0)  # actuator SMO error [3.7]
 
     def rhs(gains):
@@ -140,8 +140,9 @@ def test_no_nan_gradient_at_zero_sliding_error(prob, grad0):
     def terms(rho, delta):
         z3, zm = jnp.zeros(3), jnp.zeros(m)
         nu_c, _ = controllers.ftc2_sliding_term(d, rho, delta, zm, zm, zm)
-        return (jnp.sum(observers.unit_injection(rho, z3, delta, d.P02))
-                + jnp.sum(observers.actuator_injection(rho, delta, zm, zm)) + jnp.sum(nu_c))
+        return (jnp.sum(sv.arr(observers.unit_injection(rho, z3, delta, d.P02)))
+                + jnp.sum(sv.arr(observers.actuator_injection(rho, delta, zm, zm)))
+                + jnp.sum(sv.arr(nu_c)))
 
     zm = jnp.zeros(m)
     assert np.all(np.asarray(controllers.ftc2_sliding_term(d, 0.5, 0.01, zm, zm, zm)[1]) == 0)

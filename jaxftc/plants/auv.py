@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from jaxftc import sv
 from jaxftc._pytree import pytree_dataclass
 from jaxftc.linalg import mm, mv
 from jaxftc.plants.base import ELPlant
@@ -115,3 +116,30 @@ class AUV(ELPlant):
 
     def gravity(self, q: Array) -> Array:
         return jnp.zeros(3, dtype=q.dtype)
+
+    # closed forms on tuples (the hot path of the closed loop; equal to the array forms)
+    def mass_sv(self, q: sv.Vec) -> sv.Mat:
+        """``R MV R^T + Jm`` [1.13] on tuples."""
+        c, s = jnp.cos(q[2]), jnp.sin(q[2])
+        MVRt = sv.transpose(_rot_rows(c, s, sv.transpose(sv.mat(self.MV))))  # MV R^T
+        return sv.madd(_rot_rows(c, s, MVRt), sv.mat(self.Jm))
+
+    def bias_sv(self, q: sv.Vec, qd: sv.Vec) -> sv.Vec:
+        """``C q' + D q'`` = ``R ((CV(V) - MV S(r)) V + NV V) + B q'`` with ``V = R^T q'``."""
+        c, s = jnp.cos(q[2]), jnp.sin(q[2])
+        u, v, r = c * qd[0] + s * qd[1], -s * qd[0] + c * qd[1], qd[2]
+        a = self.m22 * v + self.m23 * r
+        b = self.m11 * u
+        cvV = (-a * r, b * r, a * u - b * v)  # CV(V) V [3.51]
+        msV = sv.mv(self.MV, (-r * v, r * u, jnp.zeros_like(r)))  # MV S(r) V
+        nV = sv.mv(self.NV, (u, v, r))
+        body = tuple(cvV[i] - msV[i] + nV[i] for i in range(3))
+        out = (c * body[0] - s * body[1], s * body[0] + c * body[1], body[2])
+        return sv.add(out, sv.mv(self.B, qd))
+
+
+def _rot_rows(c, s, X: sv.Mat) -> sv.Mat:
+    """``R(psi) X`` for a 3x3 tuple matrix ``X`` (``c = cos psi``, ``s = sin psi``)."""
+    r0, r1, r2 = X
+    return (tuple(c * a - s * b for a, b in zip(r0, r1, strict=True)),
+            tuple(s * a + c * b for a, b in zip(r0, r1, strict=True)), r2)

@@ -19,7 +19,7 @@ import abc
 import jax.numpy as jnp
 from jax import Array
 
-from jaxftc import linalg
+from jaxftc import linalg, sv
 
 
 class ELPlant(abc.ABC):
@@ -83,6 +83,31 @@ class ELPlant(abc.ABC):
     def inverse_dynamics(self, q: Array, qd: Array, qdd: Array) -> Array:
         """Force that produces acceleration ``qdd``: ``M qdd + C q' + D q' + G``, (m,)."""
         return linalg.mv(self.mass(q), qdd) + self.bias(q, qd)
+
+    # -- tuple-of-scalars forms used by the jitted closed loop (see :mod:`jaxftc.sv`) -------
+    # Subclasses may override ``mass_sv`` and ``bias_sv`` with closed forms (the AUV does);
+    # the defaults go through the array methods above.
+    def mass_sv(self, q: sv.Vec) -> sv.Mat:
+        """``M(q)`` as a tuple of rows, from ``q`` as a tuple of m scalars."""
+        return sv.mat(self.mass(sv.arr(q)))
+
+    def bias_sv(self, q: sv.Vec, qd: sv.Vec) -> sv.Vec:
+        """``C(q, q') q' + D(q, q') q' + G(q)`` as a tuple of m scalars."""
+        return sv.vec(self.bias(sv.arr(q), sv.arr(qd)))
+
+    def qddot_sv(self, q: sv.Vec, qd: sv.Vec, force: sv.Vec) -> sv.Vec:
+        """:meth:`qddot` on tuples."""
+        return sv.solve(self.mass_sv(q), sv.sub(force, self.bias_sv(q, qd)))
+
+    def f_sv(self, x: sv.Vec) -> sv.Vec:
+        """:meth:`f` on tuples: ``-M^-1 (C x2 + D x2 + G)`` [1.25]."""
+        m = self.m
+        q, qd = x[:m], x[m:]
+        return sv.neg(sv.solve(self.mass_sv(q), self.bias_sv(q, qd)))
+
+    def inverse_dynamics_sv(self, q: sv.Vec, qd: sv.Vec, qdd: sv.Vec) -> sv.Vec:
+        """:meth:`inverse_dynamics` on tuples."""
+        return sv.add(sv.mv(self.mass_sv(q), qdd), self.bias_sv(q, qd))
 
     def kinetic_energy(self, q: Array, qd: Array) -> Array:
         """``1/2 q'^T M(q) q'`` (J)."""
