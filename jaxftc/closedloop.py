@@ -137,7 +137,8 @@ class LoopState:
     """Closed-loop state integrated by RK4.
 
     Attributes: x (n) plant; z (n-m) exo-state [2.15]; q1h (m), q2h (n-m) sensor SMO [3.3];
-    h2h (m) actuator SMO [3.4]; rfa (m), rfs (p) residual filters.
+    h2h (m) actuator SMO [3.4]; rfa (m), rfs (p) residual filters. Each field is an array, or
+    inside the scan a tuple of scalars (:func:`as_tuples`, :mod:`jaxftc.sv`).
     """
 
     x: Array
