@@ -1032,13 +1032,17 @@ def roc(sc: Mapping, runs_per_class: int, *, seed: int = 0, chunk: int | None = 
         if ds is None:
             return {"interrupted": True, **timing}
     s = summarize_roc(ds, prep, n_thresholds)
-    s.update({"scenario": prep.scenario.get("name", ""), "seed": seed,
-              "runs_per_class": runs_per_class, "dt": prep.spec.dt,
-              "t_final": float(ds.attrs.get("t_final", prep.spec.t_final)),
-              "onset_range": [lo, hi], "window": list(proto.window),
-              "noise_scale": proto.noise_scale, "statistic": "mean |r_j| over the window",
-              "faults": {c: _spec_of(proto.templates, i) for i, c in enumerate(prep.classes)},
-              **timing})
+    meta = {"scenario": prep.scenario.get("name", ""), "seed": seed,
+            "runs_per_class": runs_per_class, "dt": prep.spec.dt,
+            "t_final": float(ds.attrs.get("t_final", prep.spec.t_final)),
+            "onset_range": [lo, hi], "window": list(proto.window),
+            "noise_scale": proto.noise_scale,
+            "faults": {c: _spec_of(proto.templates, i) for i, c in enumerate(prep.classes)}}
+    if dataset is not None:  # the protocol the dataset was made with, where it says
+        made = json.loads(ds.attrs.get("summary_json", "{}"))
+        meta.update({k: made[k] for k in meta if k in made})
+        meta["source"] = ds.attrs.get("study", "")
+    s.update({**meta, "statistic": "mean |r_j| over the window", **timing})
     s["wall_s"] = time.perf_counter() - t0
     if dataset is None:
         ds.attrs["summary_json"] = json.dumps(_jsonable(s))
@@ -1395,10 +1399,11 @@ def detection_table(s: Mapping) -> str:
              f"run(s) per (class, size), thresholds at false-alarm rate {s['alpha']:g}, "
              f"detection '{s['detect']}', noise x{s['noise_scale']:g}, t_final "
              f"{s['t_final']:g} s; NaN runs {s['nan_runs']}",
-             f"P_D per factor of the nominal fault: {'channel':8s} {'thr':>9s}" +
+             "P_D per channel (columns: factor of the nominal fault size)",
+             f"{'channel':8s} {'threshold':>9s} {'nominal':>8s}" +
              "".join(f"{f:>8.3g}" for f in facs)]
     for ch, c in s["channels"].items():
-        lines.append(f"{'':36s}{ch:8s} {c['threshold']:9.3g}" +
+        lines.append(f"{ch:8s} {c['threshold']:9.3g} {c['nominal']:8.3g}" +
                      "".join(f"{p['pd']:8.2f}" for p in c["points"]))
     lines.append(f"smallest size with P_D >= {s['pd_target']:g} (and beyond):")
     for ch, c in s["channels"].items():
@@ -1464,17 +1469,20 @@ def plot_roc(s: Mapping, path: str | Path) -> Path:
     """One axes per channel: P_D against P_FA (log x axis; P_FA = 0 drawn at half of one
     fault-free run's share), with the chance line and the AUC (PNG)."""
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import NullFormatter
 
     chans = list(s["roc"])
     fig, axes = plt.subplots(1, len(chans), figsize=(2.9 * len(chans), 2.9), squeeze=False)
     for ax, ch in zip(axes[0], chans, strict=True):
         r = s["roc"][ch]
         floor = 0.5 / max(r["n_false"], 1)
-        pfa = np.maximum(np.asarray(r["pfa"], dtype=float), floor)
-        ax.step(pfa, r["pd"], where="post", color="C0")
+        # thresholds decreasing: from (0, 0) to (1, 1); the dense grid draws the staircase
+        pfa = np.maximum(np.r_[0.0, np.asarray(r["pfa"], dtype=float)[::-1], 1.0], floor)
+        ax.plot(pfa, np.r_[0.0, np.asarray(r["pd"], dtype=float)[::-1], 1.0], color="C0")
         xs = np.geomspace(floor, 1, 50)
         ax.plot(xs, xs, color="0.6", ls=":", lw=1)
         ax.set_xscale("log")
+        ax.xaxis.set_minor_formatter(NullFormatter())
         ax.set_xlim(floor * 0.8, 1.05)
         ax.set_ylim(-0.02, 1.02)
         ax.set_title(f"{ch} (AUC {r['auc']:.3f})", fontsize=9)

@@ -1,4 +1,5 @@
-"""CLI subcommands of the Monte Carlo studies (thresholds, confusion, sweep)."""
+"""CLI subcommands of the Monte Carlo studies (thresholds, confusion, sweep) and the
+sensitivity studies (roc, detect-size, precision)."""
 
 from __future__ import annotations
 
@@ -150,15 +151,136 @@ def cmd_sweep(args) -> int:
                              thresholds_runs=int(cfg.get("thresholds_runs", 40)),
                              noise_scale=cfg.get("noise_scale"), **kw)
             row = {"point": label, "accuracy_faulty": s["accuracy_faulty"],
+                   "accuracy_faulty_ci": s["accuracy_faulty_ci"],
                    "accuracy": s["accuracy"], "matrix": s["matrix"],
                    "false_alarms_none": s["false_alarms_none"], "nan_runs": s["nan_runs"]}
             text = mc.confusion_table(s)
+        if key is not None:
+            row["key"], row["value"] = key, val
         row["wall_s"] = s["wall_s"]
         results.append(row)
         if not args.json:
             print(f"== {label}\n{text}")
+    summary = {"study": study, "scenario": cfg["scenario"], "points": results}
+    numeric = grid and all(isinstance(r["value"], int | float) and not isinstance(
+        r["value"], bool) for r in results)
+    if study == "confusion" and numeric:
+        key = next(iter(grid))
+        target = float(cfg.get("target_accuracy", mc.THESIS_CONFUSION["accuracy"]))
+        cross = mc.accuracy_crossing([r["value"] for r in results],
+                                     [r["accuracy_faulty"] for r in results], target)
+        summary["target_accuracy"] = cross
+        plot = args.plot or (f"{out_base}.png" if out_base else None)
+        if plot:
+            mc.plot_sweep_accuracy(results, key, plot, target)
+            summary["plot"] = str(plot)
+        if not args.json:
+            print(f"== isolation accuracy (faulty classes) against {key}:")
+            for r in results:
+                lo, hi = r["accuracy_faulty_ci"]
+                print(f"  {key} = {r['value']:<10g} {r['accuracy_faulty']:.3f} "
+                      f"[{lo:.3f}, {hi:.3f}]  (all classes {r['accuracy']:.3f})")
+            if cross["reached_at"]:
+                print(f"  {target:.1%} reached at {key} = " +
+                      ", ".join(f"{v:g}" for v in cross["reached_at"]) +
+                      ("; interpolated crossing(s) at " +
+                       ", ".join(f"{v:.3g}" for v in cross["crossings"])
+                       if cross["crossings"] else ""))
+            else:
+                print(f"  {target:.1%} not reached on this grid")
+            if plot:
+                print(f"figure: {plot}")
+    elif args.plot:
+        print("warning: --plot draws confusion sweeps over a numeric grid only",
+              file=sys.stderr)
     if args.json:
-        print(io.dumps({"study": study, "scenario": cfg["scenario"], "points": results}))
+        print(io.dumps(summary))
+    return 0
+
+
+def parse_factors(text: str) -> list[float]:
+    """``"0.01,0.1,1"`` (a list) or ``"1e-2:1e2:9"`` (``lo:hi:n``, log-spaced)."""
+    import numpy as np
+
+    try:
+        if ":" in text:
+            lo, hi, n = text.split(":")
+            return [float(v) for v in np.geomspace(float(lo), float(hi), int(n))]
+        return [float(v) for v in text.split(",") if v.strip()]
+    except ValueError as e:
+        raise ValueError(f"--factors takes a list a,b,c or lo:hi:n, got {text!r}") from e
+
+
+def _default_plot(args) -> str | None:
+    return args.plot or (str(Path(args.out).with_suffix(".png")) if args.out else None)
+
+
+def cmd_roc(args) -> int:
+    """`jaxftc roc`: P_D against P_FA per channel over a threshold grid, AUC (or JSON)."""
+    from jaxftc import montecarlo as mc
+
+    sc = _load(args)
+    ds = None
+    if args.dataset:
+        import xarray as xr
+
+        with xr.open_dataset(args.dataset, engine="h5netcdf") as f:
+            ds = f.load()
+    elif args.runs_per_class is None:
+        raise ValueError("roc needs --runs-per-class N (or --dataset FILE.nc)")
+    s = mc.roc(sc, args.runs_per_class or 0, seed=args.seed, chunk=args.chunk, out=args.out,
+               t_final=args.t_final, noise_scale=args.noise_scale,
+               n_thresholds=args.n_thresholds, dataset=ds, progress=_progress(args),
+               shard=not args.no_shard)
+    plot = _default_plot(args)
+    if plot:
+        mc.plot_roc(s, plot)
+        s["plot"] = plot
+    if s["nan_runs"]:
+        print(f"warning: {s['nan_runs']} of {s['runs']} runs went NaN or diverged; excluded",
+              file=sys.stderr)
+    _print(s, args, mc.roc_table)
+    return 0
+
+
+def cmd_detect_size(args) -> int:
+    """`jaxftc detect-size`: P_D against fault size per channel, smallest detectable size."""
+    from jaxftc import montecarlo as mc
+
+    sc = _load(args)
+    thr = None
+    if args.thresholds_file:
+        ts = _read_thresholds(args.thresholds_file)
+        thr = ts.get("far_thresholds", ts["thresholds"])
+    factors = parse_factors(args.factors) if args.factors else None
+    s = mc.detection_vs_size(sc, args.runs_per_point, factors=factors, seed=args.seed,
+                             chunk=args.chunk, out=args.out, thr=thr,
+                             thresholds_runs=args.thresholds_runs, alpha=args.alpha,
+                             t_final=args.t_final, noise_scale=args.noise_scale,
+                             pd_target=args.pd_target, detect=args.detect,
+                             progress=_progress(args), shard=not args.no_shard)
+    plot = _default_plot(args)
+    if plot:
+        mc.plot_detection(s, plot)
+        s["plot"] = plot
+    if s["nan_runs"]:
+        print(f"warning: {s['nan_runs']} of {s['runs']} runs went NaN or diverged; excluded",
+              file=sys.stderr)
+    _print(s, args, mc.detection_table)
+    return 0
+
+
+def cmd_precision(args) -> int:
+    """`jaxftc precision`: the threshold study in float32 and float64, compared."""
+    from jaxftc import montecarlo as mc
+
+    sc = _load(args)
+    s = mc.precision(sc, args.runs, seed=args.seed, chunk=args.chunk, out=args.out,
+                     t_final=args.t_final, transient=args.transient, alpha=args.alpha,
+                     rtol=args.rtol, deterministic=not args.no_deterministic,
+                     progress=_progress(args), shard=not args.no_shard)
+    s.pop("datasets", None)
+    _print(s, args, mc.precision_table)
     return 0
 
 
@@ -185,7 +307,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "confusion", help="Monte Carlo fault isolation: confusion matrix (Table 3.2)",
         description="One fault per run (classes fa1..fa3, fs, none), onset uniform in "
-                    "[20, 40] s, noise and current 10 %% larger; decision: the largest ratio "
+                    "[20, 40] s, noise and current 10 % larger; decision: the largest ratio "
                     "of mean |r_j| over [onset+5, onset+15] s to its threshold, 'none' if all "
                     "are below 1. Thresholds from a fault-free study at nominal noise.")
     _common(p)
@@ -202,8 +324,90 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                    help="heat map of the matrix (default FILE.png beside --out)")
     p.set_defaults(func=cmd_confusion)
 
-    p = sub.add_parser("sweep", help="run a sweep definition (sweeps/*.toml)")
+    p = sub.add_parser(
+        "sweep", help="run a sweep definition (sweeps/*.toml)",
+        description="Run one study per value of the sweep's [grid] key. A confusion sweep over "
+                    "a numeric grid also reports the isolation accuracy (faulty classes) per "
+                    "point, where it reaches target_accuracy (default the thesis' 87.5 %) and "
+                    "plots accuracy against the swept value.")
     p.add_argument("file", help="sweep TOML")
     p.add_argument("--out", default=None, help="results base name (.nc)")
+    p.add_argument("--plot", default=None, metavar="FILE.png",
+                   help="accuracy against the swept value (confusion sweeps; default "
+                        "OUT.png when an out base name is set)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser(
+        "roc", help="ROC per residual channel: detection vs false-alarm probability",
+        description="One confusion-style batch (classes fa1..fa3, fs, none; onset, window, "
+                    "noise scale and faults as in `confusion`). Per residual channel j the "
+                    "decision statistic mean |r_j| over [onset+5, onset+15) s of the runs of "
+                    "j's class (detections) and of class none (false alarms); over a grid of "
+                    "log-spaced thresholds spanning them P_D and P_FA, the area under the "
+                    "curve (Mann-Whitney) and P_D at P_FA <= 1, 5, 10 %.")
+    _common(p)
+    p.add_argument("--runs-per-class", type=int, default=None,
+                   help="runs of each class (required unless --dataset)")
+    p.add_argument("--noise-scale", type=float, default=None,
+                   help="noise and current scale (default [montecarlo] noise_scale, 1.1)")
+    p.add_argument("--n-thresholds", type=int, default=200,
+                   help="points of the threshold grid (default 200)")
+    p.add_argument("--dataset", default=None, metavar="FILE.nc",
+                   help="summarise an existing confusion/roc --out file instead of running")
+    p.add_argument("--plot", default=None, metavar="FILE.png",
+                   help="P_D vs P_FA per channel, log x (default FILE.png beside --out)")
+    p.set_defaults(func=cmd_roc)
+
+    p = sub.add_parser(
+        "detect-size", help="detection probability vs fault size; smallest detectable fault",
+        description="One batch: each faulty class (fa1..fa3, fs) at its nominal size times "
+                    "each factor of a log-spaced grid (per-realisation data, one compile). "
+                    "Thresholds: the false-alarm-rate thresholds at --alpha of a fault-free "
+                    "study. A run is detected on channel j if |r_j| passes T_j within "
+                    "[onset, onset+15) s (--detect exceed) or if mean |r_j| over the decision "
+                    "window does (--detect mean). Reports P_D per channel and size and the "
+                    "smallest size with P_D >= --pd-target.")
+    _common(p)
+    p.add_argument("--runs-per-point", type=int, required=True,
+                   help="runs per (class, factor)")
+    p.add_argument("--factors", default=None, metavar="LIST|LO:HI:N",
+                   help="magnitude factors: a,b,c or lo:hi:n log-spaced (default 1e-2:1e2:9)")
+    p.add_argument("--alpha", type=float, default=None,
+                   help="false-alarm rate of the thresholds (default 0.01)")
+    p.add_argument("--pd-target", type=float, default=0.9,
+                   help="detection probability of the smallest detectable size (default 0.9)")
+    p.add_argument("--detect", choices=["exceed", "mean"], default="exceed",
+                   help="detection rule (default exceed)")
+    p.add_argument("--thresholds-runs", type=int, default=100,
+                   help="fault-free runs for the thresholds (default 100)")
+    p.add_argument("--thresholds-file", default=None, metavar="FILE",
+                   help="take the thresholds (far_thresholds) from `thresholds --json` output "
+                        "or its .nc")
+    p.add_argument("--noise-scale", type=float, default=1.0,
+                   help="noise and current scale of the detection runs (default 1: the "
+                        "thresholds' noise)")
+    p.add_argument("--plot", default=None, metavar="FILE.png",
+                   help="P_D vs size per channel (default FILE.png beside --out)")
+    p.set_defaults(func=cmd_detect_size)
+
+    p = sub.add_parser(
+        "precision", help="float32 vs float64: the threshold study in both, compared",
+        description="The same fault-free threshold study (same seeds) with the closed loop "
+                    "in float64 and cast to float32. Per channel both thresholds and their "
+                    "relative difference, a Kolmogorov-Smirnov test of the per-run maxima "
+                    "(the same seed draws other noise in float32), the rounding floor of a "
+                    "noise-free run in both, NaN/diverged counts, run times and whether "
+                    "float32 is good enough for sweeps.")
+    _common(p)
+    p.add_argument("--runs", type=int, required=True, help="realisations per precision")
+    p.add_argument("--transient", type=float, default=None,
+                   help="s ignored at the start (default 10)")
+    p.add_argument("--alpha", type=float, default=None,
+                   help="target per-run false-alarm probability (default 0.01)")
+    p.add_argument("--rtol", type=float, default=1e-2,
+                   help="largest float32 rounding floor, relative to the threshold (default "
+                        "0.01)")
+    p.add_argument("--no-deterministic", action="store_true",
+                   help="skip the noise-free rounding-floor runs (two compiles fewer)")
+    p.set_defaults(func=cmd_precision)
