@@ -32,14 +32,14 @@ def _vinit(dyn, keys, spec, red, baked, ra):
     def one(d, k, r):
         return init_carry(baked.rebuild(d), k, spec, r)
 
-    return jax.vmap(one, in_axes=(0, 0, _unwrap(ra)))(dyn, keys, red)
+    return jax.vmap(one, in_axes=(baked.axes, 0, _unwrap(ra)))(dyn, keys, red)
 
 
 def _vadv(dyn, keys, red, carry, b0, spec, n_blocks, rem, baked, ra):
     def one(d, k, r, c):
         return advance(baked.rebuild(d), k, spec, r, c, b0, n_blocks, rem)
 
-    return jax.vmap(one, in_axes=(0, 0, _unwrap(ra), 0))(dyn, keys, red, carry)
+    return jax.vmap(one, in_axes=(baked.axes, 0, _unwrap(ra), 0))(dyn, keys, red, carry)
 
 
 def _vfin(carry, traj):

@@ -280,19 +280,29 @@ def realisation_keys(key: Array, indices: Array) -> Array:
     return jax.vmap(lambda i: jax.random.fold_in(key, i))(indices)
 
 
+#: LoopParams fields never folded into the program by :class:`Baked`
+KEEP_DYNAMIC = ("noise", "current")
+
+
 class Baked:
     """The shared (unbatched) leaves of a :class:`LoopParams` as NumPy constants, hashable so
     they can be a static argument of ``jit``: the compiled program then has them folded in
     (``C_out = I`` costs no arithmetic, a fault's zero channels are skipped, see
     :mod:`jaxftc.sv`): for scheme 1, 9.3k instead of 16.9k operations per step, 1.6x faster.
-    Batched leaves stay program inputs. Equal constants hash equal, so a repeated study
-    reuses its compiled program.
+    Batched leaves stay program inputs, and so do the leaves under :data:`KEEP_DYNAMIC`
+    (noise and current levels: a noise sweep changes only data, one program for all points).
+    Equal constants hash equal, so a repeated study reuses its compiled program.
     """
 
     def __init__(self, params: LoopParams, params_axes: Any = None):
+        paths = [jax.tree_util.keystr(k) for k, _ in
+                 jax.tree_util.tree_flatten_with_path(params)[0]]
         leaves, self.treedef = jax.tree_util.tree_flatten(params)
         axes = _leaf_axes(params, params_axes)
-        self.dynamic = [a is not None for a in axes]
+        keep = [any(path.startswith(f".{f}") for f in KEEP_DYNAMIC) for path in paths]
+        self.dynamic = [a is not None or k for a, k in zip(axes, keep, strict=True)]
+        #: vmap axis of each dynamic leaf (None: shared but kept as a program input)
+        self.axes = [a for a, dyn in zip(axes, self.dynamic, strict=True) if dyn]
         self.consts = [None if dyn else np.asarray(x) for x, dyn in zip(leaves, self.dynamic,
                                                                           strict=True)]
         h = hashlib.sha256(str(self.treedef).encode())
@@ -337,7 +347,7 @@ def _mc_baked(dyn, keys, red, spec, baked, red_axes):
     def one(d, k, r):
         return simulate(baked.rebuild(d), k, spec, r)
 
-    return jax.vmap(one, in_axes=(0, 0, _unwrap(red_axes)))(dyn, keys, red)
+    return jax.vmap(one, in_axes=(baked.axes, 0, _unwrap(red_axes)))(dyn, keys, red)
 
 
 _mc_baked_jit = jax.jit(_mc_baked, static_argnames=("spec", "baked", "red_axes"))
