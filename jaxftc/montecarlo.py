@@ -64,6 +64,14 @@ DEFAULT_FAULTS = {
     "fs": {"kind": "ramp_hold", "target": "sensor", "channel": 0, "magnitude": 3.0,
            "duration": 10.0},
 }
+#: reduction windows of every study, the dataset's ``window`` coordinate: the protocol's
+#: window (decision window, or ``[transient, t_final)`` for thresholds) and the BEFORE_S
+#: seconds before the onset (for thresholds: the transient itself)
+WINDOWS = ("decision", "before")
+BEFORE_S = 10.0
+#: part of the chunk fingerprint; bump when the per-chunk dataset layout changes (a re-run
+#: over chunk files of another format then stops with the fingerprint message)
+CHUNK_FORMAT = 2
 #: thesis Table 3.1 (scheme 1, 40 runs) and Table 4.1 (scheme 2, 30 runs)
 THESIS_THRESHOLDS = {
     "ftc1": {"fa1": 0.4, "fa2": 0.45, "fa3": 0.0004, "fs1": 0.25, "fs2": 0.26},
@@ -346,7 +354,10 @@ def realisation_inputs(prep: Prepared, proto: Protocol, base_key: jax.Array,
         fac = jnp.asarray(realisation_factors(proto, idx))
         f = dataclasses.replace(f, magnitude=f.magnitude * fac[:, None])
     a, b = (float(v) for v in proto.window)
-    wins = jnp.stack([onset + a, onset + b], axis=-1)[:, None, :]
+    # window 0: the protocol's (decision) window; 1: the BEFORE_S seconds before the onset
+    wins = jnp.stack([jnp.stack([onset + a, onset + b], axis=-1),
+                      jnp.stack([jnp.maximum(onset - BEFORE_S, 0.0), onset], axis=-1)],
+                     axis=1)
     lv = jnp.asarray(np.asarray(proto.levels, dtype=float) / prep.scale)
     B = idx.shape[0]
     red = Reductions(wins, jnp.broadcast_to(lv[None, :], (B, lv.shape[0])),
@@ -400,12 +411,23 @@ def run_chunk(prep: Prepared, proto: Protocol, base_key: jax.Array, indices: np.
         _COMPILED[ck] = _mc_baked_jit.lower(dyn, keys, red, spec, baked, ra_h).compile()
         compile_s = time.perf_counter() - t0
     res = _COMPILED[ck](dyn, keys, red)
-    mx = np.asarray(res.max_abs)[:, 0, :]
-    sa = np.asarray(res.sumabs)[:, 0, :]
-    cnt = np.asarray(res.count)[:, 0]
+    if jax.process_count() > 1:  # multi-host: every process gets the whole chunk
+        from jax.experimental import multihost_utils
+
+        res = multihost_utils.process_allgather(res, tiled=True)
+    wmx = np.asarray(res.max_abs)[:, :, prep.elem] * prep.scale[None, None, :]
+    wsa = np.asarray(res.sumabs)[:, :, prep.elem] * prep.scale[None, None, :]
+    wcnt = np.asarray(res.count)
+    wmean = wsa / np.maximum(wcnt, 1)[:, :, None]
+    cnt = wcnt[:, 0]
+    wins = np.asarray(red.windows)
     out = {
-        "max_abs": mx[:, prep.elem] * prep.scale[None, :],
-        "mean_abs": sa[:, prep.elem] * prep.scale[None, :] / np.maximum(cnt, 1)[:, None],
+        "max_abs": wmx[:, 0, :],
+        "mean_abs": wmean[:, 0, :],
+        "window_max_abs": wmx,
+        "window_mean_abs": wmean,
+        "window_start": wins[:, :, 0],
+        "window_end": wins[:, :, 1],
         "first_exceed": np.asarray(res.first_exceed),
         "count": cnt,
         "ok": np.asarray(res.ok),
@@ -438,12 +460,18 @@ def _chunk_dataset(prep: Prepared, proto: Protocol, data: dict, indices: np.ndar
             "max_abs": (("realisation", "channel"), data["max_abs"]),
             "mean_abs": (("realisation", "channel"), data["mean_abs"]),
             "first_exceed": (("realisation", "channel"), data["first_exceed"]),
+            "window_max_abs": (("realisation", "window", "channel"), data["window_max_abs"]),
+            "window_mean_abs": (("realisation", "window", "channel"),
+                                data["window_mean_abs"]),
             "count": ("realisation", data["count"]),
             "ok": ("realisation", data["ok"].astype(np.int8)),
         },
         coords={
             "realisation": np.asarray(indices, dtype=np.int64),
             "channel": list(prep.channels),
+            "window": list(WINDOWS),
+            "window_start": (("realisation", "window"), data["window_start"]),
+            "window_end": (("realisation", "window"), data["window_end"]),
             "class": ("realisation", cls),
             "onset": ("realisation", data["onset"]),
             "magnitude": ("realisation", mags),
@@ -456,6 +484,9 @@ def _chunk_dataset(prep: Prepared, proto: Protocol, data: dict, indices: np.ndar
 
 
 def _write_atomic(ds, path: Path) -> None:
+    """Write ``ds`` to ``path`` via a temporary file and a rename (multi-host: process 0)."""
+    if jax.process_index() != 0:
+        return
     tmp = path.with_name(path.name + f".tmp{os.getpid()}")
     ds.to_netcdf(tmp, engine="h5netcdf")
     os.replace(tmp, path)
@@ -496,14 +527,14 @@ def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: 
     n_chunks = -(-n // C)
     base_key = jax.random.key(seed)
     toml = scenarios.to_toml(prep.scenario)
-    fp = _fingerprint({"study": study, "scenario": toml, "seed": seed, "C": C,
+    fp = _fingerprint({"study": study, "format": CHUNK_FORMAT, "scenario": toml, "seed": seed,
+                       "C": C,
                        "classes": proto.classes, "onset": proto.onset, "window": proto.window,
                        "levels": np.asarray(proto.levels).tolist(),
                        "noise_scale": proto.noise_scale, "spec": repr(prep.spec),
                        "templates": [np.asarray(x).tolist() for x in
                                      jax.tree_util.tree_leaves(proto.templates)],
-                       # keys only where they differ from the defaults: the fingerprints of
-                       # the float64 studies without a factor grid stay as they were
+                       # keys only where they differ from the defaults
                        **({} if proto.factors is None else
                           {"factors": [float(v) for v in proto.factors]}),
                        **({} if float_dtype(prep) == np.float64 else

@@ -28,12 +28,28 @@ def _common(p: argparse.ArgumentParser, scenario: bool = True) -> None:
     p.add_argument("--t-final", type=float, default=None, help="override the horizon (s)")
     p.add_argument("--no-shard", action="store_true",
                    help="do not shard the batch over jax.devices()")
+    p.add_argument("--distributed", action="store_true",
+                   help="multi-host: call jax.distributed.initialize() first (cluster from "
+                        "the environment: SLURM, Open MPI, or JAX_COORDINATOR_ADDRESS with "
+                        "--num-processes/--process-id); every host runs the same command, "
+                        "the batch shards over all hosts' devices, process 0 writes --out")
+    p.add_argument("--num-processes", type=int, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--process-id", type=int, default=None, help=argparse.SUPPRESS)
     p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def _distributed(args) -> None:
+    """``jax.distributed.initialize`` when ``--distributed`` was given (before any JAX work)."""
+    if getattr(args, "distributed", False):
+        import jax
+
+        jax.distributed.initialize(num_processes=args.num_processes, process_id=args.process_id)
 
 
 def _load(args):
     from jaxftc import scenarios
 
+    _distributed(args)
     return scenarios.load(args.scenario, overlays=tuple(args.overlay), sets=tuple(args.sets))
 
 

@@ -110,6 +110,21 @@ def test_thresholds_match_single_runs(thr6, prep):
                                rtol=1e-9)
     assert s["far"]["fa1"]["exceed"] == 0  # 6 runs, alpha 1 %: the max
     assert s["thresholds"]["fs1"] == pytest.approx(s["thresholds"]["fs2"])  # |Ds[1]| = |Ds[4]|
+    # the window dimension: "decision" is the window above, "before" the transient [0, 2) s
+    assert ds["window_max_abs"].dims == ("realisation", "window", "channel")
+    assert list(ds["window"].values) == ["decision", "before"]
+    np.testing.assert_array_equal(ds["window_max_abs"].sel(window="decision").values,
+                                  ds["max_abs"].values)
+    np.testing.assert_allclose(ds["window_start"].values, [[2.0, 0.0]] * n)
+    np.testing.assert_allclose(ds["window_end"].values, [[TF, 2.0]] * n)
+    before = []
+    for i in range(2):
+        fault = {"kind": "step", "target": "actuator", "channel": 0, "magnitude": 0.0,
+                 "onset": 2.0}
+        before.append(_single(prep, fault, jax.random.fold_in(base, i), [0.0, 2.0],
+                              [np.inf] * 5)[0])
+    np.testing.assert_allclose(ds["window_max_abs"].sel(window="before").values[:2],
+                               np.array(before), rtol=1e-9)
 
 
 def test_confusion_matches_single_runs(sc, prep):
