@@ -225,11 +225,13 @@ def evaluate(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, nu,
     fa_hat = zero_m
     if cfg.observers and cfg.actuator_observer != "none":
         q_g = xx[:m] if cfg.actuator_observer == "smo" else sv.vec(p.q_lin)
-        M_g = _bar(model.mass_sv(q_g), t)  # g^-1 at the rebuilt (or frozen) state
+        M_g = model.mass_sv(q_g)  # g^-1 at the rebuilt (or frozen) state
+        M_g, g_g = _bar((M_g, sv.inv(M_g)), t)  # and g itself
         nu2 = observers.actuator_injection(g.rho2, g.delta2, h2m, X.h2h)
-        df_nom = sv.solve(M_g, dc_nom) if force else dc_nom
+        df_nom = sv.mv(g_g, dc_nom) if force else dc_nom
         fa_hat = observers.actuator_fault_estimate(M_g, nu2, df_nom)
-        fbar_val = observers.fbar(d, model, h1h, h2m, xx)
+        fbar_val = observers.fbar(d, model, h1h, h2m, xx,
+                                  g_g if cfg.actuator_observer == "smo" else None)
         fa_hat, fbar_val, nu2 = _bar((fa_hat, fbar_val, nu2), t)
 
     if cfg.controller in ("pd", "noreconf"):
@@ -256,7 +258,7 @@ def evaluate(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, nu,
     dx = sv.concat(qd, qdd)
 
     if cfg.observers and cfg.actuator_observer != "none":
-        dh2h = observers.actuator_smo_rhs(fbar_val, M_g, tau, nu2)
+        dh2h = observers.actuator_smo_rhs(fbar_val, M_g, tau, nu2, g_g)
     else:
         dh2h = (zero,) * len(X.h2h)
     drfa = observers.lowpass_rhs(X.rfa, fa_hat, g.tau_f)

@@ -56,10 +56,16 @@ def rebuild_state(d: Design, q1h, q2h, w2) -> tuple:
     return h1h, h2m, sv.concat(h1h, sv.sub(h2m, sv.mv(d.T3, h1h)))
 
 
-def fbar(d: Design, model: ELPlant, h1h, h2m, xx) -> sv.Vec:
-    """``fbar(h) = T3 h2 - T3^2 h1 + f(T^-1 h)`` [2.14], (m,)."""
-    return sv.add(sv.sub(sv.mv(d.T3, h2m), sv.mv(d.T3, sv.mv(d.T3, h1h))),
-                  model.f_sv(sv.vec(xx)))
+def fbar(d: Design, model: ELPlant, h1h, h2m, xx, Minv=None) -> sv.Vec:
+    """``fbar(h) = T3 h2 - T3^2 h1 + f(T^-1 h)`` [2.14], (m,). ``Minv``: the inverse mass
+    matrix at ``xx[:m]`` when the caller has it already (saves rebuilding and inverting M)."""
+    xx = sv.vec(xx)
+    if Minv is None:
+        f = model.f_sv(xx)
+    else:
+        m = model.m
+        f = sv.neg(sv.mv(Minv, model.bias_sv(xx[:m], xx[m:])))  # -M^-1 (C x2 + D x2 + G)
+    return sv.add(sv.sub(sv.mv(d.T3, h2m), sv.mv(d.T3, sv.mv(d.T3, h1h))), f)
 
 
 def actuator_injection(rho2: Array, delta2: Array, h2m, h2h) -> sv.Vec:
@@ -72,9 +78,11 @@ def actuator_fault_estimate(M_at, nu2, Delta_f_nom) -> sv.Vec:
     return sv.mv(M_at, sv.sub(nu2, Delta_f_nom))
 
 
-def actuator_smo_rhs(fbar_val, ginv, tau, nu2) -> sv.Vec:
-    """``h2h' = fbar(hh) + g(T^-1 hh) tau + nu2`` [3.4], with ``g = ginv^-1 = M^-1``."""
-    return sv.add(sv.add(fbar_val, sv.solve(ginv, tau)), nu2)
+def actuator_smo_rhs(fbar_val, ginv, tau, nu2, g=None) -> sv.Vec:
+    """``h2h' = fbar(hh) + g(T^-1 hh) tau + nu2`` [3.4], with ``g = ginv^-1 = M^-1`` (pass
+    ``g`` when it is at hand)."""
+    gtau = sv.solve(ginv, tau) if g is None else sv.mv(g, tau)
+    return sv.add(sv.add(fbar_val, gtau), nu2)
 
 
 def corrected_state(C_out_inv, Ds, y, fs_hat) -> sv.Vec:
