@@ -2,12 +2,11 @@
 
 The closed loop works with 2- to 6-element vectors and 3x3 matrices. Written with JAX arrays
 of shape (3,), a batched (``vmap``-ped) step lowers on CPU to hundreds of small kernels per
-step (every ``dot``, ``sum`` over a short axis, slice and concatenate ends an XLA fusion) and
-runs at a few 1e5 realisation-steps per second. Written as tuples of scalars, every operation
-is elementwise over the batch, XLA fuses a whole RK4 step into a handful of loop kernels, and
-the same step runs 10-20x faster (``benchmarks/throughput.py``; measured in the commit that
-introduced this module: 9 vs 70 kernels per step for the AUV with a PD controller, 6.8e6 vs
-1.5e6 realisation-steps/s at batch 1000).
+step (every ``dot``, ``sum`` over a short axis, slice and concatenate ends an XLA fusion).
+Written as tuples of scalars every operation is elementwise over the batch and fuses; with the
+shared numbers folded in as constants (:class:`jaxftc.simulate.Baked`, whose known zeros and
+ones :func:`times` skips) the scheme-1 step costs 7.8k instead of 16.9k operations and runs
+at 7.4e5-7.9e5 instead of 3.2e5 realisation-steps/s on one core (``benchmarks/README.md``).
 
 Conventions: a vector ``Vec`` is a tuple of scalars (0-d arrays, or Python/NumPy floats), a
 matrix ``Mat`` is a tuple of rows. Every function accepts JAX/NumPy arrays too (converted with
