@@ -51,6 +51,11 @@ _vadv_jit = jax.jit(_vadv, static_argnums=(5, 6, 7, 8, 9), donate_argnums=(3,))
 _vfin_jit = jax.jit(_vfin)
 
 
+#: compiled (init, advance, remainder) programs of recent run_batch configurations
+_COMPILED: dict = {}
+_CACHE_SIZE = 16
+
+
 def _pick_chunk(nb: int, target_chunks: int) -> int:
     """Largest divisor of ``nb`` not above ``nb / target_chunks`` (at least 1)."""
     if nb == 0:
@@ -69,6 +74,8 @@ def run_batch(params: Any, keys: jax.Array, spec: SimSpec, red: Reductions | Non
     chunk. Returns ``(SimResult with batch axis, {"compile_s", "run_s"})``.
 
     ``chunks``: split the horizon into about this many calls (a progress bar ticks per chunk).
+    The compiled programs are kept (16 configurations) and reused by a later call with the
+    same structure, constants and shapes; ``compile_s`` is then ~0.
     """
     red = no_reductions() if red is None else red
     ra = _hashable_axes(red_axes)
@@ -77,13 +84,20 @@ def run_batch(params: Any, keys: jax.Array, spec: SimSpec, red: Reductions | Non
     nb, rem = divmod(spec.n_steps, spec.hold_steps)
     C = _pick_chunk(nb, chunks)
     t0 = time.perf_counter()
-    init_c = _vinit_jit.lower(dyn, keys, spec, red, baked, ra).compile()
-    carry_shape = jax.eval_shape(lambda: init_c(dyn, keys, red))
-    b0 = jnp.asarray(0)
-    adv_c = _vadv_jit.lower(dyn, keys, red, carry_shape, b0, spec, C, 0, baked, ra).compile() \
-        if C else None
-    rem_c = _vadv_jit.lower(dyn, keys, red, carry_shape, b0, spec, 0, rem, baked, ra).compile() \
-        if rem else None
+    leaves, tdef = jax.tree_util.tree_flatten((dyn, keys, red))
+    ck = (spec, baked, ra, C, rem, tdef, tuple((np.shape(x), str(x.dtype)) for x in leaves))
+    if ck not in _COMPILED:
+        init_c = _vinit_jit.lower(dyn, keys, spec, red, baked, ra).compile()
+        carry_shape = jax.eval_shape(lambda: init_c(dyn, keys, red))
+        b0 = jnp.asarray(0)
+        adv_c = (_vadv_jit.lower(dyn, keys, red, carry_shape, b0, spec, C, 0, baked, ra)
+                 .compile() if C else None)
+        rem_c = (_vadv_jit.lower(dyn, keys, red, carry_shape, b0, spec, 0, rem, baked, ra)
+                 .compile() if rem else None)
+        if len(_COMPILED) >= _CACHE_SIZE:
+            _COMPILED.pop(next(iter(_COMPILED)))
+        _COMPILED[ck] = (init_c, adv_c, rem_c)
+    init_c, adv_c, rem_c = _COMPILED[ck]
     compile_s = time.perf_counter() - t0
 
     t1 = time.perf_counter()
