@@ -294,12 +294,13 @@ class Baked:
     Equal constants hash equal, so a repeated study reuses its compiled program.
     """
 
-    def __init__(self, params: LoopParams, params_axes: Any = None):
+    def __init__(self, params: LoopParams, params_axes: Any = None,
+                 keep_dynamic: tuple[str, ...] = KEEP_DYNAMIC):
         paths = [jax.tree_util.keystr(k) for k, _ in
                  jax.tree_util.tree_flatten_with_path(params)[0]]
         leaves, self.treedef = jax.tree_util.tree_flatten(params)
         axes = _leaf_axes(params, params_axes)
-        keep = [any(path.startswith(f".{f}") for f in KEEP_DYNAMIC) for path in paths]
+        keep = [any(path.startswith(f".{f}") for f in keep_dynamic) for path in paths]
         self.dynamic = [a is not None or k for a, k in zip(axes, keep, strict=True)]
         #: vmap axis of each dynamic leaf (None: shared but kept as a program input)
         self.axes = [a for a, dyn in zip(axes, self.dynamic, strict=True) if dyn]
