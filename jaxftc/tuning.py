@@ -53,6 +53,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import math
 import time
 import warnings
@@ -68,6 +69,7 @@ from jax.flatten_util import ravel_pytree
 from jaxftc._pytree import pytree_dataclass
 from jaxftc.closedloop import LoopParams
 from jaxftc.simulate import (
+    Baked,
     Reductions,
     SimResult,
     SimSpec,
@@ -80,9 +82,20 @@ from jaxftc.simulate import (
 )
 
 #: every parameter the tuner can move, in this order
-TUNABLE = ("K0", "K1", "rho1", "rho2", "lambda1", "delta1", "delta2", "tau_f")
-#: the default set (issue 7)
+TUNABLE = ("K0", "K1", "rho1", "rho2", "lambda1", "delta1", "delta2", "tau_f", "rho_c",
+           "delta_c")
+#: the default set (issue 7); scheme 2 (``ftc2``) uses :data:`DEFAULT_PARAMS_FTC2`
 DEFAULT_PARAMS = ("K0", "K1", "rho1", "rho2")
+#: the default set of scheme 2 (no actuator observer: the FTC2 sliding gain instead of rho2)
+DEFAULT_PARAMS_FTC2 = ("K0", "K1", "rho1", "rho_c")
+#: the default set of the isolation loss (the gains that shape the residuals), per controller
+ISOLATION_PARAMS = {"ftc1": ("rho2", "delta2", "tau_f"), "ftc2": ("rho_c", "delta_c", "tau_f")}
+#: the scalar gains (``Gains`` fields) the tuner can move
+_SCALARS = ("rho1", "rho2", "delta1", "delta2", "tau_f", "rho_c", "delta_c")
+#: the isolation decision window ``[onset + a, onset + b)`` s (jaxftc.montecarlo, SPEC 6)
+ISOLATION_WINDOW = (5.0, 15.0)
+#: floor of the squared capture in the isolation term (relative to the fault size squared)
+ISOLATION_FLOOR = 1e-12
 #: RK4 accuracy bound of SPEC 3 on (boundary-layer gain) * dt
 STIFF_MAX = 2.5
 #: signals reduced for the loss (order fixes the slices)
@@ -92,6 +105,9 @@ HELDOUT_SEED_OFFSET = 1_000_003
 #: start of the pre-fault (false-alarm surrogate) window, s
 PREFAULT_START = 1.0
 MODES = ("auto", "forward", "reverse")
+#: the named losses of ``jaxftc tune --loss`` (weights: :class:`LossWeights`,
+#: :data:`ISOLATION_WEIGHTS`)
+LOSSES = ("default", "isolation")
 #: ``mode="auto"`` uses forward mode up to this many scalar directions, reverse mode above
 #: (measured crossover on the 2-core CPU: benchmarks/tuning_cost.py, docs/tuning.md)
 FORWARD_MAX_DIRECTIONS = 4
@@ -115,6 +131,11 @@ class LossWeights:
     effort: float = 0.0
     residual: float = 0.0
     prefault: float = 0.0
+    isolation: float = 0.0
+
+
+#: the isolation-aimed loss (``--loss isolation``): only the log inverse SNR terms
+ISOLATION_WEIGHTS = LossWeights(tracking=0.0, estimate=0.0, isolation=1.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -124,7 +145,9 @@ class Parametrisation:
     Attributes:
         names: the tuned parameters (subset of :data:`TUNABLE`, in that order).
         m: coordinates. k: rows of ``Aq4`` (``n - m``). dt: step (s).
-        rho1_lo, rho2_lo: lower bounds (0: none declared). stiff_max: the bound on ``k dt``.
+        rho1_lo, rho2_lo, rho_c_lo: lower bounds (0: none declared). stiff_max: the bound on
+        ``k dt``. k1_lo: lower bound of each diagonal entry of ``K1`` (scheme 2: ``lambda_max``
+        of the symmetric part of ``T3``, the KYP condition ``K1 > T3``; else 0).
     """
 
     names: tuple[str, ...]
@@ -134,6 +157,8 @@ class Parametrisation:
     rho1_lo: float
     rho2_lo: float
     stiff_max: float = STIFF_MAX
+    rho_c_lo: float = 0.0
+    k1_lo: float = 0.0
 
 
 @pytree_dataclass
@@ -144,7 +169,9 @@ class LossData:
         scale: fault magnitude ``s_c`` (1 where none). est_mask: 1 where the estimate term
         counts. final: the fault's hold value after its ramp (residual term).
         res_mask: 1 where the residual term counts. pre_mask: 1 where the pre-fault window is
-        non-empty.
+        non-empty. iso_mask: 1 where the isolation term counts (a fault whose decision window
+        starts before ``t_final``); ``None`` without the isolation loss.
+        iso_final: the unit of the capture (the fault's hold value, signed); ``None`` likewise.
     """
 
     scale: jax.Array
@@ -152,6 +179,8 @@ class LossData:
     final: jax.Array
     res_mask: jax.Array
     pre_mask: jax.Array
+    iso_mask: jax.Array | None = None
+    iso_final: jax.Array | None = None
 
 
 # -- parametrisation --------------------------------------------------------------------------
@@ -183,7 +212,7 @@ def base_values(params: LoopParams) -> dict[str, jax.Array]:
     return {
         "K0": jnp.diagonal(g.K0), "K1": jnp.diagonal(g.K1), "rho1": g.rho1, "rho2": g.rho2,
         "lambda1": jnp.trace(d.L1 - d.Aq4) / k, "delta1": g.delta1, "delta2": g.delta2,
-        "tau_f": g.tau_f,
+        "tau_f": g.tau_f, "rho_c": g.rho_c, "delta_c": g.delta_c,
     }
 
 
@@ -195,7 +224,7 @@ def to_physical(u: Mapping[str, jax.Array], params: LoopParams,
     names, S, dt = pz.names, pz.stiff_max, pz.dt
     for name in ("K0", "K1", "tau_f"):
         if name in names:
-            v[name] = _sp(u[name])
+            v[name] = (pz.k1_lo if name == "K1" else 0.0) + _sp(u[name])
     if "lambda1" in names:
         lam_lo = 0.0
         if "delta1" not in names:
@@ -211,14 +240,16 @@ def to_physical(u: Mapping[str, jax.Array], params: LoopParams,
             v["rho1"] = pz.rho1_lo + (hi - pz.rho1_lo) * _sg(u["rho1"])
     if "delta1" in names:
         v["delta1"] = v["rho1"] * pmax * dt / (S * _sg(u["delta1"]))
-    if "rho2" in names:
-        if "delta2" in names:
-            v["rho2"] = pz.rho2_lo + _sp(u["rho2"])
-        else:
-            hi = S * v["delta2"] / dt
-            v["rho2"] = pz.rho2_lo + (hi - pz.rho2_lo) * _sg(u["rho2"])
-    if "delta2" in names:
-        v["delta2"] = v["rho2"] * dt / (S * _sg(u["delta2"]))
+    for rho, delta, lo in (("rho2", "delta2", pz.rho2_lo), ("rho_c", "delta_c", pz.rho_c_lo)):
+        # rho / delta * dt < S (SPEC 3) and rho > lo: the same map for both pairs
+        if rho in names:
+            if delta in names:
+                v[rho] = lo + _sp(u[rho])
+            else:
+                hi = S * v[delta] / dt
+                v[rho] = lo + (hi - lo) * _sg(u[rho])
+        if delta in names:
+            v[delta] = v[rho] * dt / (S * _sg(u[delta]))
     return v
 
 
@@ -231,15 +262,18 @@ def from_physical(values: Mapping[str, Any], params: LoopParams,
     base = {"K0": np.diagonal(np.asarray(g.K0)), "K1": np.diagonal(np.asarray(g.K1)),
             "lambda1": np.trace(np.asarray(d.L1) - np.asarray(d.Aq4)) / k,
             **{n: np.asarray(getattr(g, n), dtype=float)
-               for n in ("rho1", "rho2", "delta1", "delta2", "tau_f")}}
+               for n in _SCALARS}}
     v = {**base, **{k: np.asarray(values[k], dtype=float) for k in pz.names if k in values}}
     names, S, dt = pz.names, pz.stiff_max, pz.dt
     u: dict[str, jax.Array] = {}
     for name in ("K0", "K1", "tau_f"):
         if name in names:
-            a = np.atleast_1d(v[name]) if name != "tau_f" else v[name]
+            lo = pz.k1_lo if name == "K1" else 0.0
+            a = (np.atleast_1d(v[name]) if name != "tau_f" else v[name]) - lo
             if np.any(a <= 0):
-                raise ValueError(f"{name} must be positive to be tuned, got {a.tolist()}")
+                raise ValueError(f"{name} must be above {lo:g} to be tuned"
+                                 + (" (scheme 2: K1 > T3 for KYP)" if lo else "")
+                                 + f", got {(a + lo).tolist()}")
             u[name] = jnp.asarray(np.vectorize(_sp_inv)(a) if np.ndim(a) else _sp_inv(a))
     lam = float(v["lambda1"])
     if "lambda1" in names:
@@ -272,25 +306,28 @@ def from_physical(values: Mapping[str, Any], params: LoopParams,
         u["delta1"] = jnp.asarray(_logit(s, f"delta1 = {float(v['delta1']):.6g} (stiffness "
                                             f"rho1 lambda_max(P02) / delta1 * dt = {S * s:.4g}"
                                             f", must be < {S})"))
-    rho2 = float(v["rho2"])
-    if "rho2" in names:
-        if "delta2" in names:
-            if not rho2 > pz.rho2_lo:
-                raise ValueError(f"rho2 = {rho2:.6g} must be above its bound {pz.rho2_lo:.6g} "
-                                 "([3.17])")
-            u["rho2"] = jnp.asarray(_sp_inv(rho2 - pz.rho2_lo))
-        else:
-            hi = S * float(v["delta2"]) / dt
-            if not hi > pz.rho2_lo:
-                raise ValueError(f"rho2 cannot be tuned with delta2 = {float(v['delta2']):.4g} "
-                                 f"fixed: its RK4 ceiling {hi:.4g} is below its bound "
-                                 f"{pz.rho2_lo:.4g}; tune delta2 too")
-            u["rho2"] = jnp.asarray(_logit((rho2 - pz.rho2_lo) / (hi - pz.rho2_lo),
-                                           f"rho2 = {rho2:.6g} in ({pz.rho2_lo:.6g}, {hi:.6g})"))
-    if "delta2" in names:
-        s = rho2 * dt / (S * float(v["delta2"]))
-        u["delta2"] = jnp.asarray(_logit(s, f"delta2 = {float(v['delta2']):.6g} (stiffness "
-                                            f"rho2 / delta2 * dt = {S * s:.4g}, must be < {S})"))
+    pairs = (("rho2", "delta2", pz.rho2_lo, "[3.17]"),
+             ("rho_c", "delta_c", pz.rho_c_lo, "the FTC2 reaching condition, docs/tuning.md"))
+    for rho, delta, lo, why in pairs:
+        r = float(v[rho])
+        dv = float(v[delta])
+        if rho in names:
+            if delta in names:
+                if not r > lo:
+                    raise ValueError(f"{rho} = {r:.6g} must be above its bound {lo:.6g} ({why})")
+                u[rho] = jnp.asarray(_sp_inv(r - lo))
+            else:
+                hi = S * dv / dt
+                if not hi > lo:
+                    raise ValueError(f"{rho} cannot be tuned with {delta} = {dv:.4g} fixed: its "
+                                     f"RK4 ceiling {hi:.4g} is below its bound {lo:.4g}; tune "
+                                     f"{delta} too")
+                u[rho] = jnp.asarray(_logit((r - lo) / (hi - lo),
+                                            f"{rho} = {r:.6g} in ({lo:.6g}, {hi:.6g})"))
+        if delta in names:
+            s = r * dt / (S * dv)
+            u[delta] = jnp.asarray(_logit(s, f"{delta} = {dv:.6g} (stiffness {rho} / {delta} * "
+                                             f"dt = {S * s:.4g}, must be < {S})"))
     return canonical(u)
 
 
@@ -303,7 +340,7 @@ def inject(params: LoopParams, values: Mapping[str, jax.Array],
     for k in ("K0", "K1"):
         if k in names:
             ch[k] = jnp.diag(values[k])
-    for k in ("rho1", "rho2", "delta1", "delta2", "tau_f"):
+    for k in _SCALARS:
         if k in names:
             ch[k] = jnp.asarray(values[k], dtype=g.rho1.dtype)
     out = dataclasses.replace(params, gains=dataclasses.replace(g, **ch))
@@ -319,10 +356,15 @@ def inject(params: LoopParams, values: Mapping[str, jax.Array],
 # -- the loss ---------------------------------------------------------------------------------
 
 
-def component_names(channels: Sequence[str]) -> tuple[str, ...]:
-    """Names of the entries of the loss vector after ``total``."""
-    return ("tracking", *(f"estimate_{c}" for c in channels), "effort",
-            *(f"residual_{c}" for c in channels), *(f"prefault_{c}" for c in channels))
+def component_names(channels: Sequence[str], isolation: bool = False) -> tuple[str, ...]:
+    """Names of the entries of the loss vector after ``total`` (``isolation``: with the
+    ``capture_c``, ``level_c`` and ``isolation_c`` entries of the isolation loss)."""
+    out = ("tracking", *(f"estimate_{c}" for c in channels), "effort",
+           *(f"residual_{c}" for c in channels), *(f"prefault_{c}" for c in channels))
+    if isolation:
+        out += (*(f"capture_{c}" for c in channels), *(f"level_{c}" for c in channels),
+                *(f"isolation_{c}" for c in channels))
+    return out
 
 
 def _index(params: LoopParams, names: tuple[str, ...]) -> np.ndarray:
@@ -354,6 +396,46 @@ def _realisation_loss(res: SimResult, params: LoopParams, data: LossData,
     return jnp.concatenate([jnp.stack([total, tracking]), est, effort[None], resid, pre])
 
 
+def _isolation_parts(res: SimResult, free: SimResult, params: LoopParams,
+                     data: LossData) -> jax.Array:
+    """``[capture_c..., level_c...]`` of one realisation: ``capture_c`` the mean over the
+    decision window of ``r_c(faulty) - r_c(fault-free twin)`` (same noise and current) in units
+    of the fault's hold value; ``level_c`` the fault-free twin's mean square of ``r_c / s_c``
+    over ``[prefault_start, t_final]`` (the thresholds' fault-free runs)."""
+    K = data.scale.shape[0]
+    rf = _index(params, ("rfa", "rfs"))
+    iw = 2 + K + np.arange(K)
+    lw = 2 + 2 * K
+    msk = data.iso_mask
+    f_safe = jnp.where(msk > 0, data.iso_final, 1.0)
+    cap = msk * (res.sum[iw, rf] - free.sum[iw, rf]) / jnp.maximum(res.count[iw], 1.0) / f_safe
+    lev = msk * free.sumsq[lw, rf] / jnp.maximum(free.count[lw], 1.0) / data.scale ** 2
+    return jnp.concatenate([cap, lev])
+
+
+def _isolation_terms(parts: jax.Array, data: LossData) -> jax.Array:
+    """``isolation_c = 0.5 log(level_c / capture_c^2)`` from the realisation means (of
+    :func:`_isolation_parts`): the log of the inverse signal-to-noise ratio ``rms(fault-free
+    r_c) / abs(fault response of r_c over the decision window)``, 0 where masked."""
+    K = data.scale.shape[0]
+    cap, lev = parts[:K], parts[K:]
+    msk = data.iso_mask
+    ratio = jnp.where(msk > 0, lev, 1.0) / (jnp.where(msk > 0, cap * cap, 1.0)
+                                            + ISOLATION_FLOOR)
+    return msk * 0.5 * jnp.log(ratio)
+
+
+def _fault_free_axes(params: LoopParams) -> tuple[LoopParams, Any]:
+    """``params`` with a leading pair axis on the fault onsets (the scenario's, then +1e30:
+    no fault of any kind is active) and the matching ``vmap`` ``in_axes`` tree."""
+    f = params.faults
+    pair = dataclasses.replace(params, faults=dataclasses.replace(
+        f, onset=jnp.stack([f.onset, jnp.full_like(f.onset, 1e30)])))
+    axes = jax.tree_util.tree_map(lambda _: None, params)
+    axes = dataclasses.replace(axes, faults=dataclasses.replace(axes.faults, onset=0))
+    return pair, axes
+
+
 def _simulate_checkpointed(params: LoopParams, key: jax.Array, spec: SimSpec,
                            red: Reductions) -> SimResult:
     """:func:`jaxftc.simulate.simulate` with ``jax.checkpoint`` around every scan block (same
@@ -375,11 +457,30 @@ def _simulate_checkpointed(params: LoopParams, key: jax.Array, spec: SimSpec,
 
 def _loss_vector(u, params, keys, red, data, spec, pz, w, checkpoint):
     """Mean over the realisations ``keys`` of :func:`_realisation_loss` at ``u``."""
+    if isinstance(params, Baked):
+        params = params.rebuild([])
     p = inject(params, to_physical(u, params, pz), pz.names)
     sim = _simulate_checkpointed if checkpoint else simulate
-    res = jax.vmap(sim, in_axes=(None, 0, None, None))(p, keys, spec, red)
-    vec = jax.vmap(_realisation_loss, in_axes=(0, None, None, None))(res, p, data, w)
-    return jnp.mean(vec, axis=0), jnp.sum(~res.ok)
+    batch = jax.vmap(sim, in_axes=(None, 0, None, None))
+    if data.iso_mask is None:
+        res = batch(p, keys, spec, red)
+        vec = jnp.mean(jax.vmap(_realisation_loss, in_axes=(0, None, None, None))(res, p, data,
+                                                                                  w), axis=0)
+        return vec, jnp.sum(~res.ok)
+    # the isolation terms need a fault-free twin of every realisation (same key): one vmap
+    # over the pair (faulty, fault-free) of fault onsets
+    pair, axes = _fault_free_axes(p)
+    both = jax.vmap(lambda q: batch(q, keys, spec, red), in_axes=(axes,))(pair)
+    res = jax.tree_util.tree_map(lambda x: x[0], both)
+    free = jax.tree_util.tree_map(lambda x: x[1], both)
+    vec = jnp.mean(jax.vmap(_realisation_loss, in_axes=(0, None, None, None))(res, p, data, w),
+                   axis=0)
+    parts = jnp.mean(jax.vmap(_isolation_parts, in_axes=(0, 0, None, None))(res, free, p, data),
+                     axis=0)
+    # a function of the realisation means (not a mean of per-realisation logs)
+    iso = _isolation_terms(parts, data)
+    vec = jnp.concatenate([(vec[0] + w.isolation * jnp.sum(iso))[None], vec[1:], parts, iso])
+    return vec, jnp.sum(~res.ok) + jnp.sum(~free.ok)
 
 
 def _fwd(u, params, keys, red, data, spec, pz, w):
@@ -406,7 +507,10 @@ def _rev(u, params, keys, red, data, spec, pz, w):
     return vec, bad, grad
 
 
-_STATIC = ("spec", "pz", "w")
+# ``params`` is static: a :class:`~jaxftc.simulate.Baked` of the scenario's numbers, so the
+# untuned ones are constants of the program (known zeros skipped; about half the operations
+# and a several times shorter compilation than with every number an input)
+_STATIC = ("params", "spec", "pz", "w")
 loss_jit = jax.jit(_loss_vector, static_argnames=(*_STATIC, "checkpoint"))
 fwd_jit = jax.jit(_fwd, static_argnames=_STATIC)
 rev_jit = jax.jit(_rev, static_argnames=_STATIC)
@@ -451,7 +555,7 @@ class Problem:
 
     @property
     def components(self) -> tuple[str, ...]:
-        return component_names(self.channels)
+        return component_names(self.channels, self.data.iso_mask is not None)
 
     def u0(self) -> dict[str, jax.Array]:
         """The scenario's own values in the unconstrained space."""
@@ -470,8 +574,13 @@ class Problem:
         """Realisation keys ``fold_in(key(seed), i)``, ``i < batch``."""
         return realisation_keys(jax.random.key(seed), np.arange(batch))
 
+    @functools.cached_property
+    def baked(self) -> Baked:
+        """The scenario's numbers as program constants (see ``_STATIC``)."""
+        return Baked(self.params, keep_dynamic=())
+
     def _args(self, u, keys):
-        return (canonical(u), self.params, keys, self.red, self.data)
+        return (canonical(u), self.baked, keys, self.red, self.data)
 
     def loss(self, u, keys) -> tuple[float, dict[str, float], int]:
         """``(total, components, nan_runs)`` at ``u`` over the realisations ``keys``."""
@@ -547,17 +656,32 @@ def _check_names(names: Sequence[str]) -> tuple[str, ...]:
     return tuple(n for n in TUNABLE if n in names)
 
 
-def default_params(sc: Mapping) -> tuple[str, ...]:
-    """:data:`DEFAULT_PARAMS` less what the scenario's loop does not use (``rho2`` without an
-    actuator observer, e.g. scheme 2; only ``K0, K1`` without observers)."""
+def default_params(sc: Mapping, loss: str = "default") -> tuple[str, ...]:
+    """The default parameter set of a scenario: :data:`DEFAULT_PARAMS` (scheme 1),
+    :data:`DEFAULT_PARAMS_FTC2` for the ``ftc2`` controller (``rho_c`` instead of ``rho2``:
+    scheme 2 has no actuator observer), less what the loop does not use (``rho2`` without an
+    actuator observer; only ``K0, K1`` without observers). ``loss="isolation"``: the gains that
+    shape the residuals, :data:`ISOLATION_PARAMS` (``rho2, delta2, tau_f``; scheme 2:
+    ``rho_c, delta_c, tau_f``)."""
     from jaxftc.scenarios.loader import section
 
     loop = section(sc, "loop")
+    ftc2 = loop["controller"] == "ftc2"
+    if loss not in LOSSES:
+        raise ValueError(f"unknown loss {loss!r}; valid: {list(LOSSES)}")
     if not loop["observers"]:
+        if loss == "isolation":
+            raise ValueError("the isolation loss needs the observers (residuals)")
         return ("K0", "K1")
+    if loss == "isolation":
+        names = ISOLATION_PARAMS["ftc2" if ftc2 else "ftc1"]
+    else:
+        names = DEFAULT_PARAMS_FTC2 if ftc2 else DEFAULT_PARAMS
     if loop["actuator_observer"] == "none":
-        return tuple(n for n in DEFAULT_PARAMS if n != "rho2")
-    return DEFAULT_PARAMS
+        names = tuple(n for n in names if n not in ("rho2", "delta2"))
+    if not ftc2:
+        names = tuple(n for n in names if n not in ("rho_c", "delta_c"))
+    return names
 
 
 def parse_params(text: str) -> tuple[str, ...]:
@@ -566,10 +690,15 @@ def parse_params(text: str) -> tuple[str, ...]:
 
 
 def loss_reductions(fault_specs: list[dict], m: int, p: int, t_final: float,
-                    prefault_start: float = PREFAULT_START) -> Reductions:
+                    prefault_start: float = PREFAULT_START,
+                    isolation: bool = False,
+                    isolation_window: tuple[float, float] = ISOLATION_WINDOW) -> Reductions:
     """Windows of the loss: 0 = ``[0, t_final]`` (tracking, effort), ``1 + c`` = channel
     ``c``'s estimate window ``[end_c + 2 s, t_final]``, ``1 + K`` = ``[prefault_start, first
-    onset)``."""
+    onset)``; with ``isolation``, ``2 + K + c`` = channel ``c``'s decision window
+    ``[onset_c + a, onset_c + b)``, ``(a, b) = isolation_window`` (default
+    :data:`ISOLATION_WINDOW` = (5, 15) s, that of ``jaxftc confusion``; empty without a
+    fault), and ``2 + 2 K`` = ``[prefault_start, t_final]`` (the fault-free level)."""
     from jaxftc.metrics import channel_faults, settle_windows
 
     cf = channel_faults(fault_specs, m, p)
@@ -577,7 +706,39 @@ def loss_reductions(fault_specs: list[dict], m: int, p: int, t_final: float,
     wins = [[0.0, end], *settle_windows(cf, t_final)]
     first = float(np.min(cf.onset)) if np.isfinite(cf.onset).any() else end
     wins.append([prefault_start, first])
+    if isolation:
+        a, b = isolation_window
+        for on in cf.onset:
+            wins.append([on + a, on + b] if np.isfinite(on) else [end, end])
+        wins.append([prefault_start, end])
     return Reductions(jnp.asarray(np.array(wins, dtype=float)), jnp.zeros((0,)), jnp.zeros((0,)))
+
+
+def rho_c_bound(sc: Mapping, model, traj, d, t_final: float) -> float | None:
+    """Lower bound for the FTC2 sliding gain ``rho_c`` (none is declared in the code; the
+    choice of docs/tuning.md): the reaching condition of (4.6), ``rho_c > |M^-1 fa| + |Delta_f
+    - Delta_f_nom|``, over the declared ``[bounds] fa_max`` box and a current mismatch box
+    ``|dc0 - dc_nom| + 3 sqrt(q_w t_final)`` per component (3 sigma of the random walk over the
+    horizon), maximised over 200 samples of the reference as in :func:`rho_bounds` [3.17].
+    ``None`` when neither a fault bound nor a current is declared."""
+    from jaxftc.scenarios.loader import rho_bounds, section
+
+    b, cur = section(sc, "bounds"), section(sc, "current")
+    m = model.m
+    vec = lambda x: np.broadcast_to(np.asarray(x, dtype=float), (m,))  # noqa: E731
+    mis = np.zeros(m)
+    if cur["enabled"]:
+        dc0 = vec(cur["dc0"])
+        nom = dc0 if cur["dc_nom"] is None else vec(cur["dc_nom"])
+        mis = np.abs(dc0 - nom) + 3.0 * np.sqrt(vec(cur["q_w"]) * t_final)
+    if b["fa_max"] is None and not np.any(mis > 0):
+        return None
+    force = cur["mapping"] == "force"
+    sc2 = copy.deepcopy(dict(sc))
+    sc2["bounds"] = {"fs_max": None, "fa_max": b["fa_max"] if b["fa_max"] is not None else 0.0,
+                     "dc_max": mis.tolist() if force else 0.0}
+    out = rho_bounds(sc2, model, traj, d, t_final)["rho2"]
+    return float(out if force else out + np.linalg.norm(mis))
 
 
 def compress_faults(fault_specs: Sequence[Mapping], factor: float) -> list[dict]:
@@ -592,6 +753,36 @@ def compress_faults(fault_specs: Sequence[Mapping], factor: float) -> list[dict]
             if k in g:
                 g[k] = float(g[k]) * factor
         out.append(g)
+    return out
+
+
+def isolation_faults(channels: Sequence[str], m: int, *, start: float = 25.0,
+                     pulse: float = 15.0, gap: float = 5.0) -> list[dict]:
+    """One fault at a time, as in the confusion study (SPEC 6; sizes of
+    :data:`jaxftc.montecarlo.DEFAULT_FAULTS`: steps fa1 = 1, fa2 = 2, fa3 = 0.01, fs a 10 s
+    ramp to 3): each actuator fault a pulse of ``pulse`` s (kind ``intermittent`` with one
+    period), the next ``gap`` s after it ends, from ``start`` s; the sensor faults last, as
+    ramps that stay (a sensor ramp cannot be switched off). So every channel's decision window
+    ``[onset + 5, onset + 15)`` holds its own fault only; the pre-fault window ends at
+    ``start``. Horizon needed: ``start + m (pulse + gap) + 15 (p - 1) + 15`` s (100 s for the
+    AUV with one ``Ds`` column)."""
+    from jaxftc.montecarlo import DEFAULT_FAULTS
+
+    out, t = [], float(start)
+    period = 1e6
+    for i, c in enumerate(channels):
+        if i < m:
+            f = dict(DEFAULT_FAULTS.get(c, {"kind": "step", "target": "actuator", "channel": i,
+                                            "magnitude": 1.0}))
+            f.update(kind="intermittent", onset=t, period=period, duty=pulse / period)
+            t += pulse + gap
+        else:
+            f = dict(DEFAULT_FAULTS.get(c, {"kind": "ramp_hold", "target": "sensor",
+                                            "channel": i - m, "magnitude": 3.0,
+                                            "duration": 10.0}))
+            f["onset"] = t
+            t += 15.0
+        out.append(f)
     return out
 
 
@@ -615,11 +806,14 @@ def _hold_values(fault_specs: list[dict], m: int, p: int) -> tuple[np.ndarray, n
 
 def make_problem(sc: Mapping, *, params: Sequence[str] = DEFAULT_PARAMS,
                  t_final: float | None = None, weights: LossWeights | None = None,
-                 prefault_start: float = PREFAULT_START) -> Problem:
+                 prefault_start: float = PREFAULT_START,
+                 isolation_window: tuple[float, float] = ISOLATION_WINDOW) -> Problem:
     """Build a tuning :class:`Problem` from a loaded scenario (faults as in the scenario, the
     same for every realisation; noise and current differ by realisation key).
 
-    ``prefault_start``: start (s) of the window of the optional pre-fault term. Raises
+    ``prefault_start``: start (s) of the window of the pre-fault (and isolation) terms;
+    ``isolation_window``: ``(a, b)``, the isolation term's decision window ``[onset + a,
+    onset + b)`` s (only with ``weights.isolation``). Raises
     ``ValueError`` when a parameter cannot be tuned in this scenario (e.g. ``lambda1``
     with an explicit ``L1``, ``K0`` not diagonal, an initial value outside its admissible set).
     """
@@ -640,6 +834,13 @@ def make_problem(sc: Mapping, *, params: Sequence[str] = DEFAULT_PARAMS,
     if not cfg.observers and any(n in names for n in ("rho1", "rho2", "lambda1", "delta1",
                                                        "delta2", "tau_f")):
         raise ValueError("this scenario runs no observers: only K0, K1 can be tuned")
+    if cfg.controller != "ftc2":
+        drop = [n for n in ("rho_c", "delta_c") if n in names]
+        if drop:
+            raise ValueError(f"{drop} have no effect: they are the FTC2 sliding term's gains "
+                             f"and this scenario's controller is {cfg.controller!r}")
+    if w.isolation and not cfg.observers:
+        raise ValueError("the isolation loss needs the observers (residuals)")
     if cfg.actuator_observer == "none":
         drop = [n for n in ("rho2", "delta2") if n in names]
         if drop:
@@ -665,9 +866,27 @@ def make_problem(sc: Mapping, *, params: Sequence[str] = DEFAULT_PARAMS,
     for tf in {tf_sc, spec.t_final}:
         for kk, v in rho_bounds(sc, p0.model, p0.traj, p0.design, tf).items():
             bounds[kk] = max(bounds.get(kk, 0.0), v)
+    if cfg.controller == "ftc2":
+        # no actuator observer: rho2's bound [3.17] is not a condition; rho_c's is
+        bounds.pop("rho2", None)
+        for tf in {tf_sc, spec.t_final}:
+            bc = rho_c_bound(sc, p0.model, p0.traj, p0.design, tf)
+            if bc is not None:
+                bounds["rho_c"] = max(bounds.get("rho_c", 0.0), bc)
+    k1_lo = 0.0
+    if cfg.controller == "ftc2" and "K1" in names:
+        # KYP (4.26)-(4.27) needs K1 > T3 (design.scheme2): keep each diagonal entry above
+        # lambda_max(sym T3) by construction when the scenario's own K1 is (recertify
+        # re-solves the LMI at the end)
+        T3 = np.asarray(p0.design.T3)
+        lo = float(np.linalg.eigvalsh(0.5 * (T3 + T3.T)).max())
+        if lo > 0 and np.all(np.diagonal(np.asarray(p0.gains.K1)) > lo):
+            k1_lo = lo
+            bounds["K1"] = lo
     pz = Parametrisation(names=names, m=m, k=k, dt=float(spec.dt),
                          rho1_lo=float(bounds.get("rho1", 0.0)),
-                         rho2_lo=float(bounds.get("rho2", 0.0)))
+                         rho2_lo=float(bounds.get("rho2", 0.0)),
+                         rho_c_lo=float(bounds.get("rho_c", 0.0)), k1_lo=k1_lo)
     fs = built.fault_specs
     from jaxftc.metrics import channel_faults
 
@@ -683,17 +902,36 @@ def make_problem(sc: Mapping, *, params: Sequence[str] = DEFAULT_PARAMS,
                          " have other kinds: set its weight to 0")
     first = float(np.min(cf.onset)) if np.isfinite(cf.onset).any() else tfin + 1.0
     pre_mask = np.full(m + p, first > prefault_start + spec.dt) & has
+    iso = bool(w.isolation)
+    ia, ib = (float(x) for x in isolation_window)
+    if not 0.0 <= ia < ib:
+        raise ValueError(f"isolation_window must be (a, b) with 0 <= a < b, got {(ia, ib)}")
+    iso_mask = has & (cf.onset + ia < tfin) & (prefault_start < tfin)
+    if iso and not np.any(iso_mask):
+        raise ValueError("the isolation loss has no channel: it needs a fault whose decision "
+                         f"window [onset + {ia:g} s, onset + {ib:g} s) starts before t_final = "
+                         f"{tfin:g} s")
+    # capture is measured in units of the fault's hold value (its magnitude if not constant)
+    final_iso = np.where(const & (final != 0), final, np.where(has, cf.magnitude, 1.0))
     data = LossData(
         scale=jnp.asarray(np.where(has, cf.magnitude, 1.0)),
         est_mask=jnp.asarray(est_mask.astype(float)),
         final=jnp.asarray(final),
         res_mask=jnp.asarray(res_mask.astype(float)),
         pre_mask=jnp.asarray(pre_mask.astype(float)),
+        iso_mask=jnp.asarray(iso_mask.astype(float)) if iso else None,
+        iso_final=jnp.asarray(final_iso) if iso else None,
     )
-    red = loss_reductions(fs, m, p, tfin, prefault_start)
+    red = loss_reductions(fs, m, p, tfin, prefault_start, isolation=iso,
+                          isolation_window=(ia, ib))
     notes = [f"channel {built.channels[c]}: its fault ends at {cf.end[c]:g} s, so its estimate "
              f"window [{cf.end[c] + 2:g}, {tfin:g}] s is empty and its term is 0 (lengthen the "
-             "horizon or compress the faults)" for c in np.flatnonzero(has & ~est_mask)]
+             "horizon or compress the faults)" for c in np.flatnonzero(has & ~est_mask)
+             if w.estimate or w.residual]
+    if iso:
+        notes += [f"channel {built.channels[c]}: no isolation term (no fault, or its decision "
+                  "window starts after the horizon)"
+                  for c in np.flatnonzero(~iso_mask)]
     prob = Problem(sc, built, pz, w, data, red, built.channels, bounds, tuple(notes))
     prob.u0()  # validates the initial values against the admissible sets
     return prob
@@ -780,7 +1018,8 @@ def tune(prob: Problem, *, steps: int = 12, batch: int = 4, heldout: int | None 
         "loss_after": best[0],
         "heldout_before": hb,
         "heldout_after": ha,
-        "heldout_change": (ha - hb) / hb if hb else math.nan,
+        "heldout_change": (ha - hb) / hb if hb > 0 else math.nan,
+        "heldout_delta": ha - hb,
         "nan_runs": {"heldout_before": hbn, "heldout_after": han},
         "components": {"train_before": before["components"], "train_after": best[2],
                        "heldout_before": hbc, "heldout_after": hac},
@@ -839,9 +1078,10 @@ def recertify(sc: Mapping, values: Mapping[str, Any], names: Sequence[str], *,
     with the tuned ``lambda1``: ``Aq4 - L1`` Hurwitz, ``P02 > 0``, Lyapunov residual, ...),
     ``K0, K1`` positive definite, ``delta1, delta2, tau_f > 0``, ``rho1 > |Ds1| fs_max``,
     ``rho2 >`` its [3.17] bound (scenario horizon), the RK4 stiffness bounds ``k dt < 2.5``,
-    for ``ftc2`` :func:`jaxftc.design.check_scheme2` (errors refuse; the KYP condition refuses
-    only if it held with the scenario's own gains), and a warning-free build of the merged
-    scenario. Returns ``{"ok", "checks": {name: {ok, value, bound, note}}, "failures"}``;
+    for ``ftc2`` ``rho_c, delta_c > 0``, ``rho_c >`` :func:`rho_c_bound` (refuses a tuned
+    ``rho_c`` below it, or a scenario's value that held it) and
+    :func:`jaxftc.design.check_scheme2` (errors refuse; the KYP condition refuses only if it
+    held with the scenario's own gains), and a warning-free build of the merged scenario. Returns ``{"ok", "checks": {name: {ok, value, bound, note}}, "failures"}``;
     raises :class:`TuningRefused` on a failure unless ``raise_on_failure`` is False.
     """
     from jaxftc import design as dz
@@ -901,9 +1141,21 @@ def recertify(sc: Mapping, values: Mapping[str, Any], names: Sequence[str], *,
                 add("stiffness_actuator", k2 * dt < STIFF_MAX, k2 * dt, STIFF_MAX,
                     "rho2 / delta2 * dt (SPEC 3)")
         if cfg_sec["controller"] == "ftc2":
+            for kname in ("rho_c", "delta_c"):
+                add(f"{kname}_positive", float(gs[kname]) > 0, float(gs[kname]), 0.0)
             kc = float(gs["rho_c"]) / float(gs["delta_c"])
             add("stiffness_controller", kc * dt < STIFF_MAX, kc * dt, STIFF_MAX,
                 "rho_c / delta_c * dt (SPEC 3)")
+            bc = rho_c_bound(sc2, model, traj, d, tf)
+            if bc is not None:
+                rc_new = float(gs["rho_c"])
+                rc_own = float(section(sc, "gains")["rho_c"])
+                # like KYP: refuse a tuned rho_c below it, or a value that lost it
+                ok = rc_new > bc or (rc_own <= bc and "rho_c" not in names)
+                add("rho_c_bound", ok, rc_new, bc,
+                    "rho_c > |M^-1 fa| + |M^-1 (dc - dc_nom)| (reaching condition of (4.6), "
+                    "docs/tuning.md)" + ("" if rc_own > bc else
+                                         " (already failing with the scenario's own rho_c)"))
             allow = bool(section(sc2, "design")["allow_unverified_design"])
             try:
                 with warnings.catch_warnings(record=True):

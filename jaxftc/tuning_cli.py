@@ -7,28 +7,35 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 import time
+import warnings
 
 #: defaults sized to finish within 30 minutes on the 2-core development CPU (docs/tuning.md)
 DEFAULT_STEPS = 12
 DEFAULT_BATCH = 4
+#: pre-fault window start of the isolation loss: the thresholds' 10 s transient (SPEC 6)
+ISOLATION_PREFAULT_START = 10.0
 
 
 def add_parsers(sub) -> None:
     """Register ``tune`` on an ``argparse`` sub-parsers object."""
-    from jaxftc.tuning import DEFAULT_PARAMS, MODES, TUNABLE
+    from jaxftc.tuning import DEFAULT_PARAMS, DEFAULT_PARAMS_FTC2, LOSSES, MODES, TUNABLE
 
     p = sub.add_parser(
         "tune", help="tune gains by gradient descent through the simulated closed loop",
         description="Minimise the default loss (tracking mean square over the run + per fault "
                     "channel the mean square of (f_hat - f) / |f| after the fault settles; "
-                    "docs/tuning.md) over a batch of noise/current realisations with optax "
-                    "Adam, report it on held-out realisations (another seed), re-certify the "
-                    "tuned gains (design checks, rho bounds, RK4 stiffness bound, scheme-2 "
-                    "checks) and optionally write them as a scenario overlay. Exit status 3: "
-                    "the tuned gains were refused by the re-certification.",
+                    "docs/tuning.md) or the isolation loss (--loss isolation: per fault channel "
+                    "the log of rms(residual before the faults) / mean(residual over the "
+                    "decision window [onset + 5, onset + 15) s)) over a batch of noise/current "
+                    "realisations with optax Adam, report it on held-out realisations (another "
+                    "seed), re-certify the tuned gains (design checks, rho bounds, RK4 "
+                    "stiffness bound, scheme-2 checks) and optionally write them as a scenario "
+                    "overlay. Exit status 3: the tuned gains were refused by the "
+                    "re-certification.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("scenario", help="built-in scenario name or a .toml path")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
@@ -37,8 +44,14 @@ def add_parsers(sub) -> None:
                    help="partial scenario merged on top before tuning (repeatable)")
     p.add_argument("--params", default=None,
                    help=f"comma list of parameters to tune, from {','.join(TUNABLE)} "
-                        f"(default {','.join(DEFAULT_PARAMS)}, less rho2 when the scenario "
-                        "has no actuator observer)")
+                        f"(default {','.join(DEFAULT_PARAMS)}; {','.join(DEFAULT_PARAMS_FTC2)}"
+                        " for the ftc2 controller; --loss isolation: rho2,delta2,tau_f, for "
+                        "ftc2 rho_c,delta_c,tau_f)")
+    p.add_argument("--loss", choices=LOSSES, default="default",
+                   help="default: the fixed default loss (tracking + estimate terms); "
+                        "isolation: the log inverse signal-to-noise ratio of the residuals "
+                        "per fault channel, aimed at `jaxftc confusion` (docs/tuning.md); "
+                        "the --*-weight options add terms to either")
     p.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="optimiser steps")
     p.add_argument("--batch", type=int, default=DEFAULT_BATCH,
                    help="training realisations (seed S)")
@@ -57,6 +70,12 @@ def add_parsers(sub) -> None:
     p.add_argument("--mode", choices=MODES, default="auto",
                    help="differentiation mode (auto: forward for <= 4 scalar parameters, "
                         "checkpointed reverse above; the measured choice, docs/tuning.md)")
+    p.add_argument("--tracking-weight", type=float, default=None,
+                   help="weight of the tracking term (default 1; 0 with --loss isolation)")
+    p.add_argument("--estimate-weight", type=float, default=None,
+                   help="weight of the raw-estimate terms (default 1; 0 with --loss isolation)")
+    p.add_argument("--isolation-weight", type=float, default=None,
+                   help="weight of the isolation terms (default 0; 1 with --loss isolation)")
     p.add_argument("--effort-weight", type=float, default=0.0,
                    help="weight of the control-effort term (N^2)")
     p.add_argument("--residual-weight", type=float, default=0.0,
@@ -64,7 +83,16 @@ def add_parsers(sub) -> None:
     p.add_argument("--prefault-weight", type=float, default=0.0,
                    help="weight of the pre-fault residual term (false-alarm surrogate)")
     p.add_argument("--prefault-start", type=float, default=None,
-                   help="start (s) of the pre-fault window (default 1 s)")
+                   help="start (s) of the pre-fault window (default 1 s; 10 s with the "
+                        "isolation loss: the thresholds' transient)")
+    p.add_argument("--isolation-faults", action="store_true",
+                   help="replace the scenario's faults by one fault at a time with the "
+                        "confusion study's sizes (actuator steps as 15 s pulses 5 s apart from "
+                        "25 s, the sensor ramp last; tuning.isolation_faults), so each decision "
+                        "window sees its own fault only")
+    p.add_argument("--isolation-window", type=float, nargs=2, default=None, metavar=("A", "B"),
+                   help="decision window [onset + A, onset + B) s of the isolation terms "
+                        "(default 5 15, that of `jaxftc confusion`)")
     p.add_argument("--out", metavar="FILE.toml", default=None,
                    help="write the tuned gains as a scenario overlay ([gains], [design] "
                         "lambda1) for simulate/thresholds/confusion --overlay")
@@ -95,8 +123,10 @@ def _table(out: dict) -> str:
     lines.append(f"loss (train)    {out['loss_before']:.6g} -> {out['loss_after']:.6g}  "
                  f"(best step {out['best_step']})")
     ch = out["heldout_change"]
+    rel = f"({100 * ch:+.1f} %)" if math.isfinite(ch) and out["heldout_before"] > 0 else \
+        f"({out['heldout_after'] - out['heldout_before']:+.4g})"
     lines.append(f"loss (held-out) {out['heldout_before']:.6g} -> {out['heldout_after']:.6g}  "
-                 f"({100 * ch:+.1f} %)" if math.isfinite(ch) else "")
+                 + rel)
     c = out["components"]
     lines.append(f"{'component':18s} {'train before':>13s} {'train after':>13s} "
                  f"{'held before':>13s} {'held after':>13s}")
@@ -121,18 +151,31 @@ def cmd_tune(args) -> int:
 
     t0 = time.perf_counter()
     sc = _load(args)
-    names = tuning.default_params(sc) if args.params is None else \
+    names = tuning.default_params(sc, args.loss) if args.params is None else \
         tuning.parse_params(args.params)
+    if args.isolation_faults:
+        from jaxftc import scenarios
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            b = scenarios.build(sc, t_final=float(section(sc, "sim")["dt"]) * 2, decimate=0)
+        sc["faults"] = tuning.isolation_faults(b.channels, b.m)
     if args.compress_faults:
         if args.t_final is None:
             raise ValueError("--compress-faults needs --t-final")
         factor = args.t_final / float(section(sc, "sim")["t_final"])
         sc["faults"] = tuning.compress_faults(sc.get("faults", []), factor)
-    weights = tuning.LossWeights(effort=args.effort_weight, residual=args.residual_weight,
-                                 prefault=args.prefault_weight)
-    pre = tuning.PREFAULT_START if args.prefault_start is None else args.prefault_start
+    base = tuning.ISOLATION_WEIGHTS if args.loss == "isolation" else tuning.LossWeights()
+    given = {k: getattr(args, f"{k}_weight") for k in ("tracking", "estimate", "isolation")}
+    weights = dataclasses.replace(
+        base, effort=args.effort_weight, residual=args.residual_weight,
+        prefault=args.prefault_weight, **{k: v for k, v in given.items() if v is not None})
+    pre_default = ISOLATION_PREFAULT_START if weights.isolation else tuning.PREFAULT_START
+    pre = pre_default if args.prefault_start is None else args.prefault_start
+    iw = tuning.ISOLATION_WINDOW if args.isolation_window is None else \
+        tuple(args.isolation_window)
     prob = tuning.make_problem(sc, params=names, t_final=args.t_final, weights=weights,
-                               prefault_start=pre)
+                               prefault_start=pre, isolation_window=iw)
 
     def progress(rec):
         print(f"step {rec['step']:3d} loss {rec['loss']:.6g} |g| {rec['grad_norm']:.3g} "
@@ -143,6 +186,7 @@ def cmd_tune(args) -> int:
     out = tuning.tune(prob, steps=args.steps, batch=args.batch, heldout=args.heldout,
                       seed=args.seed, lr=args.lr, clip=args.clip, mode=args.mode,
                       progress=progress)
+    out["loss"] = args.loss
     out["notes"] = list(prob.notes)
     rc = 0
     try:
@@ -155,11 +199,12 @@ def cmd_tune(args) -> int:
         print(f"jaxftc tune: refused: {e}", file=sys.stderr)
         rc = 3
     if args.out and rc == 0:
-        header = (f"tuned by `jaxftc tune {args.scenario} --params {','.join(names)} --steps "
-                  f"{args.steps} --batch {args.batch} --seed {args.seed}` (t_final "
-                  f"{prob.spec.t_final} s)\nheld-out default loss {out['heldout_before']:.6g}"
-                  f" -> {out['heldout_after']:.6g}; re-certified: design checks, rho bounds, "
-                  "RK4 stiffness bound")
+        header = (f"tuned by `jaxftc tune {args.scenario} --loss {args.loss} --params "
+                  f"{','.join(names)} --steps {args.steps} --batch {args.batch} --seed "
+                  f"{args.seed}` (t_final {prob.spec.t_final} s)\nheld-out {args.loss} loss "
+                  f"{out['heldout_before']:.6g} -> {out['heldout_after']:.6g}; re-certified: "
+                  "design checks, rho bounds, RK4 stiffness bound"
+                  + (", scheme-2 checks" if prob.spec.loop.controller == "ftc2" else ""))
         tuning.write_overlay(args.out, out["all_params_after"], names, header=header)
         out["out"] = str(args.out)
     out["wall_s"] = time.perf_counter() - t0

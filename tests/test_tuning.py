@@ -2,8 +2,11 @@
 error, optimiser steps reduce the loss, re-certification, overlay round trip, CLI.
 
 One problem (thesis-ch3-noise, 2.5 s, the SHORT_FAULTS sequence compressed to start at 0.3 s,
-batch 2, every tunable parameter, every loss term on) is shared by all tests so its two
-programs (loss, forward-mode gradient) compile once.
+batch 2, every scheme-1 tunable parameter, every loss term on, the isolation term with a
+compressed decision window) is shared by all tests so its two programs (loss, forward-mode
+gradient) compile once. Scheme 2's ``rho_c, delta_c`` have a second, smaller problem
+(thesis-ch4-noise, 1 s, the same faults and keys; one program: forward mode, whose value also
+serves the central differences).
 """
 
 from __future__ import annotations
@@ -27,8 +30,15 @@ T = 2.5
 #: SHORT_FAULTS (onsets 2-6 s, ramp 1 s) compressed 0.07x: ramp 0.14-0.21 s, steps at 0.28,
 #: 0.35, 0.42 s, so every estimate window [end + 2 s, 2.5 s] holds 80-290 samples
 FAULTS = tuning.compress_faults([dict(f) for f in SHORT_FAULTS], 0.07)
-WEIGHTS = tuning.LossWeights(effort=1e-3, residual=1.0, prefault=1.0)
+WEIGHTS = tuning.LossWeights(effort=1e-3, residual=1.0, prefault=1.0, isolation=1.0)
 PREFAULT_START = 0.02
+#: the isolation decision window [onset + 0.1, onset + 1.0) s (5-15 s in the confusion study)
+ISO_WINDOW = (0.1, 1.0)
+#: the scheme-1 tunables (rho_c, delta_c belong to the FTC2 controller)
+SCHEME1 = tuple(n for n in tuning.TUNABLE if n not in ("rho_c", "delta_c"))
+#: scheme 2: horizon and parameters of the second problem
+T2 = 1.0
+SCHEME2 = ("rho_c", "delta_c")
 
 
 def _scenario():
@@ -39,7 +49,17 @@ def _scenario():
 
 @pytest.fixture(scope="module")
 def prob():
-    return tuning.make_problem(_scenario(), params=tuning.TUNABLE, t_final=T, weights=WEIGHTS,
+    return tuning.make_problem(_scenario(), params=SCHEME1, t_final=T, weights=WEIGHTS,
+                               prefault_start=PREFAULT_START, isolation_window=ISO_WINDOW)
+
+
+@pytest.fixture(scope="module")
+def prob2():
+    sc = scenarios.load("thesis-ch4-noise")
+    sc["faults"] = [dict(f) for f in FAULTS]
+    # the isolation term (a fault-free twin per realisation) is covered by ``prob``
+    return tuning.make_problem(sc, params=SCHEME2, t_final=T2,
+                               weights=dataclasses.replace(WEIGHTS, isolation=0.0),
                                prefault_start=PREFAULT_START)
 
 
@@ -57,15 +77,26 @@ def test_every_term_is_active(prob, grad0):
     total, comps, nan_runs, _ = grad0
     assert nan_runs == 0 and math.isfinite(total)
     for name, v in comps.items():
-        assert v > 0, f"loss term {name} is zero: the test would not exercise it"
+        assert v != 0, f"loss term {name} is zero: the test would not exercise it"
+        if not name.startswith(("capture_", "isolation_")):  # signed
+            assert v > 0, name
     assert prob.notes == ()
+    # the isolation term is log(fault-free rms / |fault response over the decision window|)
+    for c in prob.channels:
+        snr = abs(comps[f"capture_{c}"]) / math.sqrt(comps[f"level_{c}"])
+        assert comps[f"isolation_{c}"] == pytest.approx(-math.log(snr), rel=1e-9)
+    iso = sum(comps[f"isolation_{c}"] for c in prob.channels)
+    lin = (comps["tracking"] + sum(comps[f"estimate_{c}"] for c in prob.channels)
+           + 1e-3 * comps["effort"] + sum(comps[f"residual_{c}"] + comps[f"prefault_{c}"]
+                                          for c in prob.channels))
+    assert total == pytest.approx(lin + iso, rel=1e-12)
 
 
 def test_parametrisation_keeps_the_conditions(prob):
     u0 = prob.u0()
     base = {k: np.asarray(v) for k, v in tuning.base_values(prob.params).items()}
     ph = prob.all_physical(u0)
-    for k in tuning.TUNABLE:
+    for k in SCHEME1:
         np.testing.assert_allclose(ph[k], base[k], rtol=1e-12)
     rng = np.random.default_rng(0)
     dt, pz = prob.spec.dt, prob.pz
@@ -90,19 +121,19 @@ def test_parametrisation_keeps_the_conditions(prob):
     np.testing.assert_allclose(np.asarray(p.design.P02), np.asarray(ref.P02), atol=1e-12)
 
 
-def test_gradient_matches_central_differences(prob, keys, grad0):
-    """d loss / d (every physical parameter) by forward mode vs central differences with a
-    relative step of 1e-4 (float64)."""
+def _check_central_differences(prob, keys, grad, value):
+    """d loss / d (every tuned physical parameter) from ``grad`` (in u) vs central differences
+    of ``value(u)`` with a relative step of 1e-4 (float64): relative error < 1e-4."""
     u0 = prob.u0()
-    g = tuning.physical_gradient(prob, u0, grad0[3])
+    g = tuning.physical_gradient(prob, u0, grad)
     ph0 = prob.physical(u0)
-    for name in tuning.TUNABLE:
+    for name in prob.names:
         for i in range(np.size(ph0[name])):
             def at(s, name=name, i=i):
                 v = {k: np.array(x, dtype=float) for k, x in ph0.items()}
                 h = 1e-4 * abs(float(np.ravel(v[name])[i]))
                 np.ravel(v[name])[i] += s * h
-                return prob.loss(tuning.from_physical(v, prob.params, prob.pz), keys)[0], h
+                return value(tuning.from_physical(v, prob.params, prob.pz)), h
 
             (lp, h), (lm, _) = at(1.0), at(-1.0)
             fd = (lp - lm) / (2 * h)
@@ -110,6 +141,20 @@ def test_gradient_matches_central_differences(prob, keys, grad0):
             assert ad != 0.0, name
             rel = abs(ad - fd) / abs(fd)
             assert rel < 1e-4, f"{name}[{i}]: AD {ad:.10e} FD {fd:.10e} rel {rel:.2e}"
+
+
+def test_gradient_matches_central_differences(prob, keys, grad0):
+    """Scheme 1, every tunable parameter, every loss term (isolation included)."""
+    _check_central_differences(prob, keys, grad0[3], lambda u: prob.loss(u, keys)[0])
+
+
+def test_gradient_matches_central_differences_ftc2(prob2, keys):
+    """Scheme 2's sliding-term gains ``rho_c, delta_c`` (thesis-ch4-noise, 1 s; the forward-mode
+    program gives both the gradient and the values for the differences: one compile)."""
+    total, comps, nan_runs, grad = prob2.value_and_grad(prob2.u0(), keys, "forward")
+    assert nan_runs == 0 and math.isfinite(total) and comps["tracking"] > 0
+    _check_central_differences(prob2, keys, grad,
+                               lambda u: prob2.value_and_grad(u, keys, "forward")[0])
 
 
 def test_no_nan_gradient_at_zero_sliding_error(prob, grad0):
@@ -162,7 +207,7 @@ def test_optimiser_steps_reduce_the_training_loss(prob):
     assert out["mode"] == "forward" and out["loss_after"] < out["loss_before"]
     assert len(out["history"]) == 3 and out["history"][0]["loss"] == out["loss_before"]
     assert all(math.isfinite(h["loss"]) for h in out["history"])
-    assert set(out["params_after"]) == set(tuning.TUNABLE)
+    assert set(out["params_after"]) == set(SCHEME1)
     assert out["params_before"]["rho1"] == pytest.approx(6.0)
     for k in ("train_before", "train_after", "heldout_before", "heldout_after"):
         assert set(out["components"][k]) == set(prob.components)
@@ -183,6 +228,63 @@ def test_recertify_refuses_broken_conditions(prob):
     rep = tuning.recertify(prob.scenario, dict(good, lambda1=-0.1), prob.names,
                            raise_on_failure=False)
     assert not rep["ok"] and any(f.startswith("design") for f in rep["failures"])
+
+
+def test_scheme2_parameters(prob2):
+    """rho_c, delta_c: default sets, the parametrisation keeps rho_c above its bound and the
+    RK4 bound, the re-certification checks them (and refuses them for scheme 1)."""
+    sc4 = scenarios.load("thesis-ch4-noise")
+    assert tuning.default_params(sc4) == ("K0", "K1", "rho1", "rho_c")
+    assert tuning.default_params(sc4, "isolation") == ("rho_c", "delta_c", "tau_f")
+    sc3 = scenarios.load("thesis-ch3-noise")
+    assert tuning.default_params(sc3) == ("K0", "K1", "rho1", "rho2")
+    assert tuning.default_params(sc3, "isolation") == ("rho2", "delta2", "tau_f")
+    with pytest.raises(ValueError, match="no effect"):
+        tuning.make_problem(sc3, params=("rho_c",), t_final=0.01)
+    lo = prob2.pz.rho_c_lo
+    assert lo == pytest.approx(prob2.bounds["rho_c"]) and 0.05 < lo < 0.2  # 0.0709 here
+    dt = prob2.spec.dt
+    u0 = prob2.u0()
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        u = {k: v + 4.0 * jnp.asarray(rng.standard_normal(np.shape(v))) for k, v in u0.items()}
+        v = prob2.all_physical(u)
+        assert v["rho_c"] > lo and v["rho_c"] / v["delta_c"] * dt < tuning.STIFF_MAX
+        back = tuning.from_physical(v, prob2.params, prob2.pz)
+        for k in u:
+            np.testing.assert_allclose(np.asarray(back[k]), np.asarray(u[k]), rtol=1e-6,
+                                       atol=1e-6)
+    pz1 = dataclasses.replace(prob2.pz, names=("rho_c",))  # delta_c fixed: sigmoid map
+    v = tuning.to_physical({"rho_c": jnp.asarray(30.0)}, prob2.params, pz1)
+    assert lo < float(v["rho_c"]) < tuning.STIFF_MAX * 0.01 / dt
+    good = prob2.all_physical(u0)
+    assert tuning.recertify(prob2.scenario, good, prob2.names)["ok"]
+    with pytest.raises(tuning.TuningRefused, match="rho_c_bound"):
+        tuning.recertify(prob2.scenario, dict(good, rho_c=0.05), prob2.names)
+    with pytest.raises(tuning.TuningRefused, match="stiffness_controller"):
+        tuning.recertify(prob2.scenario, dict(good, delta_c=5e-5), prob2.names)
+
+
+def test_isolation_faults_one_at_a_time():
+    """--isolation-faults: the confusion study's sizes, one fault per decision window."""
+    fs = tuning.isolation_faults(("fa1", "fa2", "fa3", "fs"), 3)
+    assert [f["magnitude"] for f in fs] == [1.0, 2.0, 0.01, 3.0]
+    assert [f["onset"] for f in fs] == [25.0, 45.0, 65.0, 85.0]
+    sc = scenarios.load("thesis-ch3-noise")
+    sc["faults"] = fs
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        b = scenarios.build(sc, t_final=0.01, decimate=0)
+    from jaxftc import faults as fl
+
+    for t, want in ((30.0, [1, 0, 0, 0]), (41.0, [0, 0, 0, 0]), (55.0, [0, 1, 0, 0]),
+                    (75.0, [0, 0, 1, 0]), (95.0, [0, 0, 0, 1])):
+        lv = [float(fl._profile_k(b.params.faults, k, jnp.asarray(t))[0]) != 0 for k in range(4)]
+        assert lv == [bool(x) for x in want], t
+    red = tuning.loss_reductions(fs, 3, 1, 100.0, 10.0, isolation=True)
+    np.testing.assert_allclose(np.asarray(red.windows[6:10]),
+                               [[30, 40], [50, 60], [70, 80], [90, 100]])
+    np.testing.assert_allclose(np.asarray(red.windows[10]), [10, 101])
 
 
 def test_overlay_round_trips(prob, tmp_path):
@@ -212,9 +314,11 @@ def test_cli_tune_json_and_overlay(prob, tmp_path, capsys):
     tuning_cli.add_parsers(ap.add_subparsers())
     out = tmp_path / "tuned.toml"
     args = ap.parse_args(["tune", "thesis-ch3-noise", "--overlay", str(faults), "--params",
-                          ",".join(tuning.TUNABLE), "--steps", "0", "--batch", "2",
+                          ",".join(SCHEME1), "--steps", "0", "--batch", "2",
                           "--t-final", str(T), "--effort-weight", "1e-3",
                           "--residual-weight", "1", "--prefault-weight", "1",
+                          "--isolation-weight", "1", "--isolation-window",
+                          *(str(x) for x in ISO_WINDOW),
                           "--prefault-start", str(PREFAULT_START), "--json", "--out",
                           str(out)])
     assert args.func(args) == 0
@@ -223,6 +327,7 @@ def test_cli_tune_json_and_overlay(prob, tmp_path, capsys):
               "heldout_after", "components", "wall_s"):
         assert k in d
     assert d["certified"] and d["loss_after"] == pytest.approx(d["loss_before"])
+    assert d["loss"] == "default" and "isolation_fa1" in d["components"]["heldout_before"]
     sc = scenarios.load("thesis-ch3-noise", overlays=(str(out),))
     assert sc["gains"]["rho1"] == pytest.approx(6.0) and sc["design"]["lambda1"] == \
         pytest.approx(0.1)
