@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/tuning_cost.py [--scenario thesis-ch3-noise] [--t-final 5] [--batch 4]
+    python benchmarks/tuning_cost.py [--scenario thesis-ch3-noise] [--t-final 5] [--batch 4] [--unbaked]
         [--params K0,K1,rho1,rho2] [--repeat 2] [--plain-reverse-t 0.5]
         [--memory-horizons 10,50,100] [--json FILE]
 
@@ -78,18 +78,32 @@ def compressed(name: str, t_final: float) -> dict:
     return sc
 
 
-def programs(prob, keys, plain: bool = False):
-    """{mode: (lowered-callable factory)} for a problem and keys."""
+def programs(prob, keys, plain: bool = False, baked: bool = True):
+    """{mode: (jitted, lower_args, static_kwargs, call_args)} for a problem and keys.
+
+    ``baked`` (default, what ``jaxftc tune`` runs): the scenario's numbers are a static
+    :class:`~jaxftc.simulate.Baked` (``Problem.baked``), so the untuned ones are program
+    constants; ``baked=False``: every number is a program input (the measurement before the
+    baking). ``call_args`` are the arguments of the compiled program (static ones dropped)."""
     import jax
     import jax.numpy as jnp
     from jax.flatten_util import ravel_pytree
 
     from jaxftc import tuning
 
-    u = prob.u0()
-    args = (u, prob.params, keys, prob.red, prob.data)
+    u = tuning.canonical(prob.u0())
+    params = prob.baked if baked else prob.params
     st = {"spec": prob.spec, "pz": prob.pz, "w": prob.weights}
     flat, unravel = ravel_pytree(u)
+    stat = ("spec", "pz", "w") + (("params",) if baked else ())
+
+    def entry(fn, lead, static_extra=None):
+        """(jitted fn, args to lower, static kwargs, args of the compiled call)"""
+        tail = (keys, prob.red, prob.data)
+        kw = {**st, **(static_extra or {})}
+        if baked:
+            return (fn, (*lead, params, *tail), kw, (*lead, *tail))
+        return (fn, (*lead, params, *tail), kw, (*lead, params, *tail))
 
     def jvp1(v, t, params, keys, red, data, spec, pz, w):
         def f(x):
@@ -105,45 +119,44 @@ def programs(prob, keys, plain: bool = False):
 
         return jax.value_and_grad(f)(u)
 
-    stat = ("spec", "pz", "w")
     out = {
-        "forward": (jax.jit(tuning._loss_vector, static_argnames=(*stat, "checkpoint")),
-                    args, {**st, "checkpoint": False}),
+        "forward": entry(jax.jit(tuning._loss_vector, static_argnames=(*stat, "checkpoint")),
+                         (u,), {"checkpoint": False}),
     }
     if plain:
-        out["reverse_plain"] = (jax.jit(rev_plain, static_argnames=stat), args, st)
+        out["reverse_plain"] = entry(jax.jit(rev_plain, static_argnames=stat), (u,))
         return out
     t = jnp.zeros_like(flat).at[0].set(1.0)
-    out["jvp1"] = (jax.jit(jvp1, static_argnames=stat),
-                   (flat, t, prob.params, keys, prob.red, prob.data), st)
-    out["jacfwd"] = (jax.jit(tuning._fwd, static_argnames=stat), args, st)
-    out["reverse_ckpt"] = (jax.jit(tuning._rev, static_argnames=stat), args, st)
+    out["jvp1"] = entry(jax.jit(jvp1, static_argnames=stat), (flat, t))
+    out["jacfwd"] = entry(jax.jit(tuning._fwd, static_argnames=stat), (u,))
+    out["reverse_ckpt"] = entry(jax.jit(tuning._rev, static_argnames=stat), (u,))
     return out
 
 
 def run(name: str, t_final: float, batch: int, params: tuple[str, ...], repeat: int,
-        plain_t: float, mem_horizons: list[float], only: set[str] | None = None) -> dict:
+        plain_t: float, mem_horizons: list[float], only: set[str] | None = None,
+        baked: bool = True) -> dict:
     import jax
     import numpy as np
 
     from jaxftc import tuning
 
     res: dict = {"scenario": name, "t_final": t_final, "batch": batch, "params": list(params),
-                 "repeat": repeat}
+                 "repeat": repeat, "baked": baked}
     prob = tuning.make_problem(compressed(name, t_final), params=params, t_final=t_final)
     keys = prob.keys(0, batch)
     res["directions"] = int(sum(v.size for v in prob.u0().values()))
     res["n_steps"] = prob.spec.n_steps
     timing: dict = {}
     compiled = {}
-    for mode, (fn, args, st) in programs(prob, keys).items():
+    for mode, (fn, args, st, cargs) in programs(prob, keys, baked=baked).items():
         if only and mode not in only and mode != "forward":
             continue
         t0 = time.perf_counter()
-        compiled[mode] = (fn.lower(*args, **st).compile(), args)
+        compiled[mode] = (fn.lower(*args, **st).compile(), cargs)
         timing[mode] = {"compile_s": time.perf_counter() - t0, "runs_s": [], "cpu_s": [],
                         "memory": _mem(compiled[mode][0])}
-        jax.block_until_ready(compiled[mode][0](*args))  # warm up
+        jax.block_until_ready(compiled[mode][0](*cargs))  # warm up
     # interleaved rounds: a load change on a shared machine hits every mode alike
     for _ in range(repeat):
         for mode, (c, args) in compiled.items():
@@ -170,11 +183,11 @@ def run(name: str, t_final: float, batch: int, params: tuple[str, ...], repeat: 
         pp = tuning.make_problem(compressed(name, plain_t), params=params, t_final=plain_t)
         pk = pp.keys(0, batch)
         pt: dict = {"t_final": plain_t}
-        for mode, (fn, args, st) in programs(pp, pk, plain=True).items():
+        for mode, (fn, args, st, cargs) in programs(pp, pk, plain=True, baked=baked).items():
             t0 = time.perf_counter()
             c = fn.lower(*args, **st).compile()
             comp = time.perf_counter() - t0
-            pt[mode] = {"compile_s": comp, "run_s": _time(lambda c=c, args=args: c(*args),
+            pt[mode] = {"compile_s": comp, "run_s": _time(lambda c=c, a=cargs: c(*a),
                                                           repeat), "memory": _mem(c)}
             print(f"{mode:14s} (t {plain_t} s) compile {comp:7.1f} s run "
                   f"{pt[mode]['run_s']:8.3f} s", file=sys.stderr, flush=True)
@@ -185,7 +198,7 @@ def run(name: str, t_final: float, batch: int, params: tuple[str, ...], repeat: 
         ph = tuning.make_problem(compressed(name, h), params=params, t_final=h)
         hk = ph.keys(0, batch)
         mem[str(h)] = {}
-        for mode, (fn, args, st) in programs(ph, hk).items():
+        for mode, (fn, args, st, _) in programs(ph, hk, baked=baked).items():
             if mode == "jvp1" or (only and mode not in only and mode != "forward"):
                 continue
             mem[str(h)][mode] = _mem(fn.lower(*args, **st).compile())
@@ -208,6 +221,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="horizon (s) of the un-checkpointed reverse run (0: skip)")
     ap.add_argument("--memory-horizons", default="10,50,100")
     ap.add_argument("--only", default="", help="comma list of modes to run (default all)")
+    ap.add_argument("--unbaked", action="store_true",
+                    help="every scenario number a program input (before the baking); default: "
+                         "the untuned numbers baked in as constants, as jaxftc tune runs")
     ap.add_argument("--json", metavar="FILE", default=None)
     args = ap.parse_args(argv)
 
@@ -220,7 +236,7 @@ def main(argv: list[str] | None = None) -> int:
     mh = [float(x) for x in args.memory_horizons.split(",") if x.strip()]
     only = {x.strip() for x in args.only.split(",") if x.strip()} or None
     res = run(args.scenario, args.t_final, args.batch, params, args.repeat,
-              args.plain_reverse_t, mh, only)
+              args.plain_reverse_t, mh, only, baked=not args.unbaked)
     res["machine"] = {"platform": platform.platform(), "cpus": os.cpu_count(),
                       "jax": jax.__version__, "device": str(jax.devices()[0]),
                       "loadavg": os.getloadavg(),

@@ -22,17 +22,29 @@ the fault's hold value: needs step/ramp_hold faults) and ``prefault`` (a smooth 
 surrogate: per channel the mean square of ``r_c / s_c`` over ``[1 s, first onset)``). Only the
 residual terms depend on ``tau_f``.
 
+**Isolation loss** (``LossWeights(isolation=1)``, :data:`ISOLATION_WEIGHTS`, ``jaxftc tune
+--loss isolation``): every realisation also runs as a fault-free twin (same key); per fault
+channel ``isolation_c = 0.5 log(level_c / capture_c^2)``, ``capture_c`` the mean over the
+decision window ``[onset_c + 5, onset_c + 15)`` s of ``r_c - r_c(twin)`` in units of the fault
+and ``level_c`` the twin's mean square of ``r_c / s_c`` over ``[prefault_start, t_final]``: the
+log of the inverse signal-to-noise ratio that ``jaxftc confusion`` needs (docs/tuning.md).
+
 **Parameters** (any subset of :data:`TUNABLE`): ``K0, K1`` (diagonals, (m,)), ``rho1, rho2,
-lambda1, delta1, delta2, tau_f`` (scalars). They live in an unconstrained space ``u`` (a dict
-of arrays) and are mapped by :func:`to_physical` so that every condition of the proofs holds
-*by construction* (no penalty):
+lambda1, delta1, delta2, tau_f`` and, for the ``ftc2`` controller, ``rho_c, delta_c``
+(scalars). They live in an unconstrained space ``u`` (a dict of arrays) and are mapped by
+:func:`to_physical` so that every condition of the proofs holds *by construction* (no
+penalty):
 
 - ``K0, K1, tau_f, lambda1 = softplus(u)`` (positive; ``L1 = Aq4 + lambda1 I`` so
   ``As2 = -lambda1 I`` is Hurwitz and ``P02 = I / (2 lambda1)`` with ``Q02 = I`` [3.10]);
 - ``rho1 > |Ds1| fs_max`` [3.12] and ``rho2 >`` the bound of [3.17]
   (:func:`jaxftc.scenarios.loader.rho_bounds`): ``rho = bound + softplus(u)``;
+- ``rho_c >`` :func:`rho_c_bound` (the reaching condition of (4.6)) and, for ``ftc2``, each
+  ``K1_ii > lambda_max(sym T3)`` (the KYP condition ``K1 > T3``; the LMI is re-solved by
+  :func:`recertify`);
 - the RK4 stiffness bound of SPEC 3, ``k dt < 2.5`` for the boundary-layer gains
-  ``k1 = rho1 lambda_max(P02) / delta1`` and ``k2 = rho2 / delta2``: a tuned ``delta`` is
+  ``k1 = rho1 lambda_max(P02) / delta1``, ``k2 = rho2 / delta2``, ``kc = rho_c / delta_c``:
+  a tuned ``delta`` is
   ``delta = rho lambda_max dt / (2.5 sigmoid(v))`` (so ``k dt = 2.5 sigmoid(v) < 2.5``); with
   ``delta`` fixed, a tuned ``rho`` is ``bound + (rho_max - bound) sigmoid(u)`` with
   ``rho_max = 2.5 delta / (lambda_max dt)``, and a tuned ``lambda1`` is kept above
@@ -45,8 +57,8 @@ They are injected into :class:`~jaxftc.closedloop.LoopParams` with ``dataclasses
 ``D`` basis directions of ``u``: memory independent of the horizon) and ``"reverse"``
 (``jax.grad`` with ``jax.checkpoint`` around every scan block of ``hold_steps`` steps: memory
 grows with the number of blocks by one carry each). ``benchmarks/tuning_cost.py`` measures
-both; ``"auto"`` picks forward mode for at most 4 scalar parameters and reverse mode above
-(the measured crossover on the 2-core CPU; see ``docs/tuning.md``).
+both; ``"auto"`` picks forward mode for at most 16 scalar parameters and reverse mode above
+(forward mode measured 4x cheaper at 8 parameters on the 2-core CPU; ``docs/tuning.md``).
 """
 
 from __future__ import annotations
@@ -108,9 +120,11 @@ MODES = ("auto", "forward", "reverse")
 #: the named losses of ``jaxftc tune --loss`` (weights: :class:`LossWeights`,
 #: :data:`ISOLATION_WEIGHTS`)
 LOSSES = ("default", "isolation")
-#: ``mode="auto"`` uses forward mode up to this many scalar directions, reverse mode above
-#: (measured crossover on the 2-core CPU: benchmarks/tuning_cost.py, docs/tuning.md)
-FORWARD_MAX_DIRECTIONS = 4
+#: ``mode="auto"`` uses forward mode up to this many scalar directions, reverse mode above.
+#: Measured with the untuned numbers baked in (benchmarks/tuning_cost.py, docs/tuning.md):
+#: forward mode ~1.9 + 0.15 D forward passes (3.0x at D = 8, 100 s), checkpointed reverse ~13x;
+#: 16 covers every tunable set of the AUV (at most 14 directions)
+FORWARD_MAX_DIRECTIONS = 16
 
 
 class TuningRefused(ValueError):

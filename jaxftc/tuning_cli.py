@@ -68,7 +68,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--clip", type=float, default=1.0,
                    help="global-norm clip of the gradient of loss / loss_before")
     p.add_argument("--mode", choices=MODES, default="auto",
-                   help="differentiation mode (auto: forward for <= 4 scalar parameters, "
+                   help="differentiation mode (auto: forward for <= 16 scalar parameters, "
                         "checkpointed reverse above; the measured choice, docs/tuning.md)")
     p.add_argument("--tracking-weight", type=float, default=None,
                    help="weight of the tracking term (default 1; 0 with --loss isolation)")

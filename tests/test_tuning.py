@@ -335,7 +335,9 @@ def test_cli_tune_json_and_overlay(prob, tmp_path, capsys):
 
 def test_auto_mode_choice():
     assert tuning.choose_mode("auto", 4) == "forward"
-    assert tuning.choose_mode("auto", 8) == "reverse"  # the default K0, K1, rho1, rho2
+    assert tuning.choose_mode("auto", 8) == "forward"  # the default K0, K1, rho1, rho2
+    assert tuning.choose_mode("auto", 14) == "forward"  # every scheme-1 tunable of the AUV
+    assert tuning.choose_mode("auto", 17) == "reverse"
     assert tuning.choose_mode("forward", 12) == "forward"
     with pytest.raises(ValueError, match="unknown mode"):
         tuning.choose_mode("sideways", 2)
@@ -343,7 +345,7 @@ def test_auto_mode_choice():
 
 @pytest.mark.slow
 def test_reverse_mode_matches_forward_mode(prob, keys, grad0):
-    """Checkpointed reverse mode (the ``auto`` choice above 4 parameters) gives the forward-
+    """Checkpointed reverse mode (the ``auto`` choice above 16 parameters) gives the forward-
     mode gradient (slow: compiling the reverse program takes 20-60 s on 2 cores)."""
     total, _, _, g = prob.value_and_grad(prob.u0(), keys, "reverse")
     assert total == pytest.approx(grad0[0], rel=1e-12)
