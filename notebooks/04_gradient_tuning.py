@@ -52,20 +52,20 @@ print("start values:", {k: np.round(np.asarray(v), 4).tolist()
 #
 # Forward mode (`jax.jacfwd`) costs about one forward pass per parameter at constant memory;
 # reverse mode through a long `lax.scan` needs per-chunk checkpointing (see `docs/tuning.md`
-# for the measured costs). `tune` picks reverse mode for the 8 scalars here, so this check uses
+# for the measured costs). `tune` picks the mode (`mode="auto"`: forward for the 8 scalars here), so this check uses
 # it too (one compiled program for both). A central difference on one coordinate checks it.
 
 # %%
 keys = prob.keys(0, BATCH)
 u0 = prob.u0()
-loss0, _, _, grad0 = prob.value_and_grad(u0, keys, mode="reverse")
+loss0, _, _, grad0 = prob.value_and_grad(u0, keys, mode="auto")
 name = prob.names[-1]
 h = 1e-5
 up = {k: (v + h if k == name else v) for k, v in u0.items()}
 um = {k: (v - h if k == name else v) for k, v in u0.items()}
 fd = (prob.loss(up, keys)[0] - prob.loss(um, keys)[0]) / (2 * h)
 g = float(np.ravel(np.asarray(grad0[name]))[0]) if np.ndim(grad0[name]) else float(grad0[name])
-print(f"loss {float(loss0):.6g}; d loss / d u[{name}]: reverse mode {g:.6g}, "
+print(f"loss {float(loss0):.6g}; d loss / d u[{name}]: {tuning.choose_mode('auto', 8)} mode {g:.6g}, "
       f"central difference {float(np.ravel(fd)[0]):.6g}")
 
 # %% [markdown]
