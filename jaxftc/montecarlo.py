@@ -818,9 +818,13 @@ def thresholds_table(s: Mapping) -> str:
                      f"{f['threshold']:13.4g} {f['exceed']:7d} {f['upper']:10.3g}")
     lines.append(f"(FAR upper: one-sided {s['confidence']:.0%} Clopper-Pearson bound on the "
                  "per-run false-alarm probability at the FAR threshold)")
-    lines.append(f"compile {s['compile_s']:.1f} s, run {s['run_s']:.1f} s, wall "
-                 f"{s['wall_s']:.1f} s")
+    lines.append(_timing_line(s))
     return "\n".join(lines)
+
+
+def _timing_line(s: Mapping) -> str:
+    """The compile/run/wall line every study table ends with."""
+    return f"compile {s['compile_s']:.1f} s, run {s['run_s']:.1f} s, wall {s['wall_s']:.1f} s"
 
 
 def confusion_table(s: Mapping) -> str:
@@ -849,8 +853,7 @@ def confusion_table(s: Mapping) -> str:
     for r, row in zip(th["rows"], th["matrix"], strict=True):
         lines.append(f"{r:6s}" + "".join(f"{v:6d}" for v in row))
     lines.append(f"thesis accuracy {th['accuracy']:.3f} (175 of 200)")
-    lines.append(f"compile {s['compile_s']:.1f} s, run {s['run_s']:.1f} s, wall "
-                 f"{s['wall_s']:.1f} s")
+    lines.append(_timing_line(s))
     return "\n".join(lines)
 
 
@@ -1417,8 +1420,7 @@ def roc_table(s: Mapping) -> str:
                      "".join(f" {r['pd_at_pfa'][a]['pd']:12.3f}" for a in levels))
     lines.append("(P_D@FAa: detection probability at the threshold with false-alarm fraction "
                  "<= a on the fault-free runs)")
-    lines.append(f"compile {s['compile_s']:.1f} s, run {s['run_s']:.1f} s, wall "
-                 f"{s['wall_s']:.1f} s")
+    lines.append(_timing_line(s))
     return "\n".join(lines)
 
 
@@ -1446,8 +1448,7 @@ def detection_table(s: Mapping) -> str:
                    f"{c['nominal']:g}; interpolated {mn['size_interp']:.4g} {c['unit']}"
                    f"{', at or below the grid' if mn['below_grid'] else ''})")
         lines.append(f"  {ch:8s} {txt}")
-    lines.append(f"compile {s['compile_s']:.1f} s, run {s['run_s']:.1f} s, wall "
-                 f"{s['wall_s']:.1f} s")
+    lines.append(_timing_line(s))
     return "\n".join(lines)
 
 

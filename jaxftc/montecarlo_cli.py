@@ -57,6 +57,19 @@ def _progress(args) -> bool:
     return not args.json and sys.stderr.isatty()
 
 
+def _finish(s: dict, args, plot_fn, table) -> int:
+    """Plot (``--plot`` or beside ``--out``), warn about NaN/diverged runs, print the table."""
+    plot = _default_plot(args)
+    if plot:
+        plot_fn(s, plot)
+        s["plot"] = plot
+    if s["nan_runs"]:
+        print(f"warning: {s['nan_runs']} of {s['runs']} runs went NaN or diverged; excluded",
+              file=sys.stderr)
+    _print(s, args, table)
+    return 0
+
+
 def _print(s: dict, args, table) -> None:
     from jaxftc import io
 
@@ -248,15 +261,7 @@ def cmd_roc(args) -> int:
                t_final=args.t_final, noise_scale=args.noise_scale,
                n_thresholds=args.n_thresholds, dataset=ds, progress=_progress(args),
                shard=not args.no_shard)
-    plot = _default_plot(args)
-    if plot:
-        mc.plot_roc(s, plot)
-        s["plot"] = plot
-    if s["nan_runs"]:
-        print(f"warning: {s['nan_runs']} of {s['runs']} runs went NaN or diverged; excluded",
-              file=sys.stderr)
-    _print(s, args, mc.roc_table)
-    return 0
+    return _finish(s, args, mc.plot_roc, mc.roc_table)
 
 
 def cmd_detect_size(args) -> int:
@@ -275,15 +280,7 @@ def cmd_detect_size(args) -> int:
                              t_final=args.t_final, noise_scale=args.noise_scale,
                              pd_target=args.pd_target, detect=args.detect,
                              progress=_progress(args), shard=not args.no_shard)
-    plot = _default_plot(args)
-    if plot:
-        mc.plot_detection(s, plot)
-        s["plot"] = plot
-    if s["nan_runs"]:
-        print(f"warning: {s['nan_runs']} of {s['runs']} runs went NaN or diverged; excluded",
-              file=sys.stderr)
-    _print(s, args, mc.detection_table)
-    return 0
+    return _finish(s, args, mc.plot_detection, mc.detection_table)
 
 
 def cmd_precision(args) -> int:
