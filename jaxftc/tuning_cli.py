@@ -144,6 +144,36 @@ def _table(out: dict) -> str:
     return "\n".join(lines)
 
 
+def _command_line(args, names) -> str:
+    """The `jaxftc tune` command that reproduces this run (every option that shapes the
+    result: scenario edits, loss, weights, fault layout, optimiser), for the overlay header."""
+    import shlex
+
+    parts = ["jaxftc", "tune", args.scenario]
+    parts += [a for s in args.sets for a in ("--set", s)]
+    parts += [a for o in args.overlay for a in ("--overlay", o)]
+    parts += ["--loss", args.loss, "--params", ",".join(names), "--steps", str(args.steps),
+              "--batch", str(args.batch), "--seed", str(args.seed), "--lr", f"{args.lr:g}",
+              "--clip", f"{args.clip:g}", "--mode", args.mode]
+    if args.heldout is not None:
+        parts += ["--heldout", str(args.heldout)]
+    if args.t_final is not None:
+        parts += ["--t-final", f"{args.t_final:g}"]
+    if args.isolation_faults:
+        parts.append("--isolation-faults")
+    if args.compress_faults:
+        parts.append("--compress-faults")
+    if args.isolation_window is not None:
+        parts += ["--isolation-window", *(f"{v:g}" for v in args.isolation_window)]
+    if args.prefault_start is not None:
+        parts += ["--prefault-start", f"{args.prefault_start:g}"]
+    for k in ("tracking", "estimate", "isolation", "effort", "residual", "prefault"):
+        v = getattr(args, f"{k}_weight")
+        if v is not None and not (k in ("effort", "residual", "prefault") and v == 0.0):
+            parts += [f"--{k}-weight", f"{v:g}"]
+    return shlex.join(parts)
+
+
 def cmd_tune(args) -> int:
     """`jaxftc tune`: tune, report, re-certify (exit 3 if refused), write the overlay."""
     from jaxftc import io, tuning
@@ -199,11 +229,10 @@ def cmd_tune(args) -> int:
         print(f"jaxftc tune: refused: {e}", file=sys.stderr)
         rc = 3
     if args.out and rc == 0:
-        header = (f"tuned by `jaxftc tune {args.scenario} --loss {args.loss} --params "
-                  f"{','.join(names)} --steps {args.steps} --batch {args.batch} --seed "
-                  f"{args.seed}` (t_final {prob.spec.t_final} s)\nheld-out {args.loss} loss "
-                  f"{out['heldout_before']:.6g} -> {out['heldout_after']:.6g}; re-certified: "
-                  "design checks, rho bounds, RK4 stiffness bound"
+        header = (f"tuned by `{_command_line(args, names)}` (t_final {prob.spec.t_final} s)\n"
+                  f"held-out {args.loss} loss {out['heldout_before']:.6g} -> "
+                  f"{out['heldout_after']:.6g}; re-certified: design checks, rho bounds, RK4 "
+                  "stiffness bound"
                   + (", scheme-2 checks" if prob.spec.loop.controller == "ftc2" else ""))
         tuning.write_overlay(args.out, out["all_params_after"], names, header=header)
         out["out"] = str(args.out)

@@ -331,6 +331,11 @@ def test_cli_tune_json_and_overlay(prob, tmp_path, capsys):
     sc = scenarios.load("thesis-ch3-noise", overlays=(str(out),))
     assert sc["gains"]["rho1"] == pytest.approx(6.0) and sc["design"]["lambda1"] == \
         pytest.approx(0.1)
+    # the overlay's header is the command that reproduces it, scenario edits included
+    header = out.read_text().splitlines()[0]
+    for piece in (f"--overlay {faults}", "--t-final 2.5", "--effort-weight 0.001",
+                  "--isolation-window", "--prefault-start", "--steps 0 --batch 2"):
+        assert piece in header, (piece, header)
 
 
 def test_auto_mode_choice():
