@@ -1,5 +1,5 @@
-"""CLI subcommands of the Monte Carlo studies (thresholds, confusion, sweep) and the
-sensitivity studies (roc, detect-size, precision)."""
+"""CLI subcommands of the Monte Carlo studies (thresholds, confusion, sweep), the
+sensitivity studies (roc, detect-size, precision) and the detectability bound."""
 
 from __future__ import annotations
 
@@ -10,14 +10,18 @@ import tomllib
 from pathlib import Path
 
 
+def _scenario_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="built-in scenario name or a .toml path")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scenario value (repeatable), e.g. "
+                        "--set montecarlo.alpha=0.05")
+    p.add_argument("--overlay", action="append", default=[], metavar="FILE.toml",
+                   help="partial scenario merged on top (repeatable)")
+
+
 def _common(p: argparse.ArgumentParser, scenario: bool = True) -> None:
     if scenario:
-        p.add_argument("scenario", help="built-in scenario name or a .toml path")
-        p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
-                       help="override a scenario value (repeatable), e.g. "
-                            "--set montecarlo.alpha=0.05")
-        p.add_argument("--overlay", action="append", default=[], metavar="FILE.toml",
-                       help="partial scenario merged on top (repeatable)")
+        _scenario_args(p)
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0): realisation i "
                                                        "uses fold_in(key(seed), i)")
     p.add_argument("--chunk", type=int, default=None,
@@ -297,6 +301,23 @@ def cmd_precision(args) -> int:
     return 0
 
 
+def cmd_detectability(args) -> int:
+    """`jaxftc detectability`: the information-theoretic ceiling on the isolation study."""
+    from jaxftc import detectability as dt
+
+    sc = _load(args)
+    try:
+        onsets = ([float(v) for v in args.onsets.split(",") if v.strip()]
+                  if "," in args.onsets else int(args.onsets))
+    except ValueError:
+        raise ValueError(f"--onsets takes a count N or times T1,T2,.. (s), got "
+                         f"{args.onsets!r}") from None
+    s = dt.study(sc, noise_scale=args.noise_scale, outputs=args.outputs, onsets=onsets,
+                 t_dec=args.t_dec, alpha=args.alpha, target=args.target)
+    _print(s, args, dt.table)
+    return 0
+
+
 def add_parsers(sub: argparse._SubParsersAction) -> None:
     """Register the Monte Carlo subcommands on the ``jaxftc`` parser."""
     p = sub.add_parser(
@@ -424,3 +445,32 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-deterministic", action="store_true",
                    help="skip the noise-free rounding-floor runs (two compiles fewer)")
     p.set_defaults(func=cmd_precision)
+
+    p = sub.add_parser(
+        "detectability", help="what any detector could do: d' per class and accuracy ceilings",
+        description="Upper bound on the isolation study for a detector that knows the onset, "
+                    "the fault size, the input, the initial state and the current and sees "
+                    "the outputs once per noise hold: per faulty class the noise-free output "
+                    "difference with and without the fault under the same input, its "
+                    "Neyman-Pearson deflection d' over (onset, onset + 15] s, P_D at the "
+                    "false-alarm rate, the accuracy ceilings (at that rate, at the best rate, "
+                    "Bayes-optimal) and the noise at which they reach 87.5 % (the thesis).")
+    _scenario_args(p)
+    p.add_argument("--noise-scale", type=float, default=None,
+                   help="noise sigma and dc(0) scale (default [montecarlo] noise_scale, 1.1)")
+    p.add_argument("--outputs", default=None, metavar="I,J,..",
+                   help="1-based output rows the detector uses, e.g. 4,5,6 for the velocity "
+                        "sensors (default all)")
+    p.add_argument("--onsets", default="5", metavar="N|T1,T2,..",
+                   help="onsets: N evenly spaced over [montecarlo] onset (default 5) or a "
+                        "list of times (s)")
+    p.add_argument("--t-dec", type=float, default=None,
+                   help="s after the onset the detector sees (default the decision window's "
+                        "end, 15)")
+    p.add_argument("--alpha", type=float, default=None,
+                   help="false-alarm probability of P_D and of the ceilings (default "
+                        "[montecarlo] alpha, 0.01)")
+    p.add_argument("--target", type=float, default=0.875,
+                   help="accuracy whose noise level is reported (default 0.875)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_detectability)
