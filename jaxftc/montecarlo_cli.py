@@ -145,14 +145,31 @@ def cmd_confusion(args) -> int:
     return 0
 
 
+def _sweep_path(sweep_file: str, name: str) -> Path:
+    """An overlay named in a sweep file: relative to the sweep file's folder, else to the
+    working directory; a clear error when neither exists."""
+    p = Path(name)
+    if p.is_absolute():
+        cands = [p]
+    else:
+        cands = [Path(sweep_file).resolve().parent / p, Path.cwd() / p]
+    for c in cands:
+        if c.is_file():
+            return c
+    raise FileNotFoundError(f"sweep {sweep_file}: overlay {name!r} not found (looked in "
+                            + ", ".join(str(c) for c in cands) + ")")
+
+
 def cmd_sweep(args) -> int:
     """Run a sweep file: ``study`` thresholds|confusion, ``scenario``, run counts, ``chunk``,
-    ``seed``, ``sets`` (list of KEY=VALUE) and optionally a ``grid`` {dotted.key: [values]}
+    ``seed``, ``overlays`` (scenario overlay files, e.g. tuned gains; paths relative to the
+    sweep file), ``sets`` (list of KEY=VALUE) and optionally a ``grid`` {dotted.key: [values]}
     run one study per value (one compiled program serves all values that change only data)."""
     from jaxftc import io, scenarios
     from jaxftc import montecarlo as mc
 
     cfg = tomllib.loads(Path(args.file).read_text())
+    overlays = tuple(str(_sweep_path(args.file, o)) for o in cfg.get("overlays", []) or [])
     study = cfg.get("study", "thresholds")
     if study not in ("thresholds", "confusion"):
         raise ValueError(f"sweep study must be 'thresholds' or 'confusion', got {study!r}")
@@ -168,7 +185,7 @@ def cmd_sweep(args) -> int:
         if key is not None:
             sets.append(f"{key}={json.dumps(val)}")
             label = f"{key}={val}"
-        sc = scenarios.load(cfg["scenario"], sets=tuple(sets))
+        sc = scenarios.load(cfg["scenario"], overlays=overlays, sets=tuple(sets))
         out = None
         if out_base:
             out = f"{out_base}.{len(results):03d}.nc" if key is not None else out_base
@@ -194,7 +211,8 @@ def cmd_sweep(args) -> int:
         results.append(row)
         if not args.json:
             print(f"== {label}\n{text}")
-    summary = {"study": study, "scenario": cfg["scenario"], "points": results}
+    summary = {"study": study, "scenario": cfg["scenario"], "overlays": list(overlays),
+               "points": results}
     numeric = grid and all(isinstance(r["value"], int | float) and not isinstance(
         r["value"], bool) for r in results)
     if study == "confusion" and numeric:

@@ -240,3 +240,32 @@ def test_cli_roc_and_detect_size(roc_res, det, tmp_path, capsys):
     assert rc == 0
     out = capsys.readouterr().out
     assert "smallest size with P_D >= 0.9" in out and "fa1" in out
+
+
+def test_sweep_overlays(tmp_path, capsys):
+    """A sweep file's ``overlays`` (paths relative to the sweep file) reach every point: the
+    swept thresholds equal a direct study of the scenario loaded with the overlay, and differ
+    from those without it. 2 runs of 3 s (one compiled program per gain set)."""
+    from jaxftc.cli import main
+
+    (tmp_path / "gains").mkdir()
+    (tmp_path / "gains" / "tuned.toml").write_text("[gains]\nrho2 = 0.3\ntau_f = 0.5\n")
+    sets = ["sim.t_final=3.0", "montecarlo.transient=1.0"]
+    (tmp_path / "sweep.toml").write_text(
+        'study = "thresholds"\nscenario = "thesis-ch3-noise"\nruns = 2\nchunk = 2\n'
+        f'overlays = ["gains/tuned.toml"]\nsets = {json.dumps(sets)}\n')
+    assert main(["sweep", str(tmp_path / "sweep.toml"), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["overlays"] == [str((tmp_path / "gains" / "tuned.toml").resolve())]
+    swept = s["points"][0]["thresholds"]
+    direct = mc.thresholds(scenarios.load("thesis-ch3-noise", sets=tuple(sets), overlays=(
+        str(tmp_path / "gains" / "tuned.toml"),)), 2, chunk=2)["thresholds"]
+    plain = mc.thresholds(scenarios.load("thesis-ch3-noise", sets=tuple(sets)), 2,
+                          chunk=2)["thresholds"]
+    for ch in ("fa1", "fa2", "fa3"):
+        assert swept[ch] == pytest.approx(direct[ch], rel=1e-12)
+        assert abs(swept[ch] - plain[ch]) > 0.05 * plain[ch]
+    (tmp_path / "bad.toml").write_text('study = "thresholds"\nscenario = "thesis-ch3-noise"\n'
+                                       'overlays = ["missing.toml"]\n')
+    with pytest.raises(FileNotFoundError, match="overlay 'missing.toml' not found"):
+        main(["sweep", str(tmp_path / "bad.toml")])
