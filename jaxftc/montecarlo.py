@@ -1578,25 +1578,37 @@ def accuracy_crossing(values: Sequence[float], acc: Sequence[float],
 
 
 def plot_sweep_accuracy(points: Sequence[Mapping], key: str, path: str | Path,
-                        target: float = THESIS_CONFUSION["accuracy"]) -> Path:
+                        target: float = THESIS_CONFUSION["accuracy"],
+                        baseline: Sequence[Mapping] | None = None,
+                        labels: tuple[str, str] = ("", "baseline")) -> Path:
     """Isolation accuracy (faulty classes, with Clopper-Pearson bars, and all classes)
     against the swept value (log x when all are positive), with the thesis' 87.5 % (PNG).
     ``points``: the rows of a confusion sweep (``value``, ``accuracy_faulty``,
-    ``accuracy_faulty_ci``, ``accuracy``)."""
+    ``accuracy_faulty_ci``, ``accuracy``). ``baseline``: the rows of a second sweep (e.g. the
+    SPEC defaults beside tuned gains), drawn in grey; ``labels`` name the two series."""
     import matplotlib.pyplot as plt
 
-    x = np.array([float(p["value"]) for p in points])
-    y = np.array([p["accuracy_faulty"] for p in points], dtype=float)
-    ci = np.array([p.get("accuracy_faulty_ci", [np.nan, np.nan]) for p in points], dtype=float)
-    ya = np.array([p["accuracy"] for p in points], dtype=float)
-    o = np.argsort(x)
     fig, ax = plt.subplots(figsize=(5.0, 3.4))
-    ax.errorbar(x[o], y[o], yerr=[np.maximum(y - ci[:, 0], 0)[o],
-                                  np.maximum(ci[:, 1] - y, 0)[o]],
-                marker="o", capsize=3, label="faulty classes")
-    ax.plot(x[o], ya[o], marker="s", ms=3, ls="--", color="C2", label="all classes")
+    series = [(points, labels[0], "C0", "C2")]
+    if baseline:
+        series.append((baseline, labels[1], "0.45", "0.65"))
+    xs = []
+    for rows, name, col, col_all in series:
+        x = np.array([float(p["value"]) for p in rows])
+        y = np.array([p["accuracy_faulty"] for p in rows], dtype=float)
+        ci = np.array([p.get("accuracy_faulty_ci", [np.nan, np.nan]) for p in rows],
+                      dtype=float)
+        ya = np.array([p["accuracy"] for p in rows], dtype=float)
+        o = np.argsort(x)
+        pre = f"{name}: " if name else ""
+        ax.errorbar(x[o], y[o], yerr=[np.maximum(y - ci[:, 0], 0)[o],
+                                      np.maximum(ci[:, 1] - y, 0)[o]],
+                    marker="o", capsize=3, color=col, label=f"{pre}faulty classes")
+        ax.plot(x[o], ya[o], marker="s", ms=3, ls="--", color=col_all,
+                label=f"{pre}all classes")
+        xs.append(x)
     ax.axhline(target, color="C3", ls=":", label=f"thesis {target:.1%}")
-    if np.all(x > 0):
+    if np.all(np.concatenate(xs) > 0):
         ax.set_xscale("log")
     ax.set_ylim(-0.02, 1.02)
     ax.set_xlabel(key)

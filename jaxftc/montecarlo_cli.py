@@ -223,7 +223,16 @@ def cmd_sweep(args) -> int:
         summary["target_accuracy"] = cross
         plot = args.plot or (f"{out_base}.png" if out_base else None)
         if plot:
-            mc.plot_sweep_accuracy(results, key, plot, target)
+            base = None
+            if getattr(args, "compare", None):
+                base = [r for r in json.loads(Path(args.compare).read_text())["points"]
+                        if r.get("key") == key]
+                if not base:
+                    raise ValueError(f"--compare {args.compare}: no points of a sweep over "
+                                     f"{key!r} in it (give the --json output of one)")
+            mc.plot_sweep_accuracy(results, key, plot, target, baseline=base,
+                                   labels=(Path(args.file).stem,
+                                           Path(args.compare).stem if base else ""))
             summary["plot"] = str(plot)
         if not args.json:
             print(f"== isolation accuracy (faulty classes) against {key}:")
@@ -387,6 +396,9 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plot", default=None, metavar="FILE.png",
                    help="accuracy against the swept value (confusion sweeps; default "
                         "OUT.png when an out base name is set)")
+    p.add_argument("--compare", default=None, metavar="SWEEP.json",
+                   help="draw a second sweep over the same key (the --json output of an "
+                        "earlier run, e.g. the SPEC defaults) beside this one in the plot")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_sweep)
 

@@ -206,6 +206,10 @@ def test_plots_and_tables(roc_res, det, prec, tmp_path):
     rows = [{"value": v, "accuracy_faulty": a, "accuracy_faulty_ci": [a - 0.1, a + 0.05],
              "accuracy": a} for v, a in [(1e-6, 0.95), (1e-4, 0.9), (1e-2, 0.3)]]
     assert mc.plot_sweep_accuracy(rows, "noise.psd", tmp_path / "s.png").stat().st_size > 1000
+    base = [dict(r, accuracy_faulty=0.25, accuracy=0.4) for r in rows]
+    two = mc.plot_sweep_accuracy(rows, "noise.psd", tmp_path / "s2.png", baseline=base,
+                                 labels=("tuned", "defaults"))
+    assert two.stat().st_size > (tmp_path / "s.png").stat().st_size  # a second series drawn
     cross = mc.accuracy_crossing([1e-2, 1e-6, 1e-4], [0.3, 0.95, 0.9])
     assert cross["reached_at"] == [1e-6, 1e-4]
     assert len(cross["crossings"]) == 1 and 1e-4 < cross["crossings"][0] < 1e-2
