@@ -28,6 +28,10 @@ from jaxftc.plants.base import ELPlant
 from jaxftc.trajectory import Trajectory
 
 ACTUATOR_OBSERVERS = ("smo", "linearized", "none")
+#: residual generators of the actuator channels: ``"smo"`` (the SPEC-6 residual: the actuator
+#: SMO's estimate [3.19] through the low-pass filter) or ``"eso"`` (an extended-state observer on
+#: the measured positions, see :func:`jaxftc.observers.eso_rhs`)
+RESIDUALS = ("smo", "eso")
 
 #: per-step signals a simulation can record or reduce, with their meaning and length
 SIGNALS = {
@@ -42,7 +46,9 @@ SIGNALS = {
     "fs": "true sensor fault along the columns of Ds (p)",
     "fs_hat": "sensor-fault estimate, unfiltered (p)",
     "fs_err": "fs_hat - fs (p)",
-    "rfa": "low-pass filtered fa_hat: actuator residual (m)",
+    "rfa": "low-pass filtered fa_res: actuator residual (m)",
+    "fa_res": "actuator-fault estimate fed to the residual filter: fa_hat (residual 'smo') or "
+              "the ESO's M(q_e) a_e (residual 'eso') (m)",
     "rfs": "low-pass filtered fs_hat: sensor residual (p)",
     "x_hat": "fault-corrected state estimate (n)",
     "dc": "ocean-current force (m)",
@@ -61,12 +67,16 @@ class LoopConfig:
         actuator_observer: ``"smo"`` [3.4], ``"linearized"`` (input matrix frozen at
             ``LoopParams.q_lin``: the baseline of Figs 3.9-3.12) or ``"none"``.
         stochastic: draw measurement noise and current increments (False skips the draws).
+        residual: actuator residual generator (:data:`RESIDUALS`): ``"smo"`` (SPEC 6) or
+            ``"eso"`` (extended-state observer on the measured positions; the controller
+            still uses the SMO's ``fa_hat``).
     """
 
     controller: str = "ftc1"
     observers: bool = True
     actuator_observer: str = "smo"
     stochastic: bool = False
+    residual: str = "smo"
 
     def __post_init__(self):
         if self.controller not in controllers.CONTROLLERS:
@@ -77,6 +87,8 @@ class LoopConfig:
                              f"{list(ACTUATOR_OBSERVERS)}")
         if self.controller in ("ftc1", "ftc2") and not self.observers:
             raise ValueError(f"controller {self.controller!r} needs observers = true")
+        if self.residual not in RESIDUALS:
+            raise ValueError(f"unknown residual {self.residual!r}; valid: {list(RESIDUALS)}")
         if self.controller == "ftc1" and self.actuator_observer == "none":
             raise ValueError("controller 'ftc1' needs an actuator observer ('smo' or "
                              "'linearized')")
@@ -90,6 +102,8 @@ class Gains:
         K0, K1: (m, m) PD gains [3.27]. rho1, delta1: sensor SMO gain and boundary layer.
         rho2, delta2: actuator SMO. rho_c, delta_c: FTC2 sliding term [4.6].
         tau_f: residual filter time constant (s).
+        omega_e: bandwidth (rad/s) of the ESO residual (``LoopConfig.residual = "eso"``):
+            its error dynamics have a triple pole at ``-omega_e`` per coordinate.
     """
 
     K0: Array
@@ -101,6 +115,7 @@ class Gains:
     rho_c: Array
     delta_c: Array
     tau_f: Array
+    omega_e: Array
 
 
 @pytree_dataclass
@@ -137,8 +152,10 @@ class LoopState:
     """Closed-loop state integrated by RK4.
 
     Attributes: x (n) plant; z (n-m) exo-state [2.15]; q1h (m), q2h (n-m) sensor SMO [3.3];
-    h2h (m) actuator SMO [3.4]; rfa (m), rfs (p) residual filters. Each field is an array, or
-    inside the scan a tuple of scalars (:func:`as_tuples`, :mod:`jaxftc.sv`).
+    h2h (m) actuator SMO [3.4]; rfa (m), rfs (p) residual filters; eso (3m: position,
+    velocity, acceleration-disturbance estimates) the ESO residual, empty unless
+    ``LoopConfig.residual = "eso"``. Each field is an array, or inside the scan a tuple of
+    scalars (:func:`as_tuples`, :mod:`jaxftc.sv`).
     """
 
     x: Array
@@ -148,6 +165,7 @@ class LoopState:
     h2h: Array
     rfa: Array
     rfs: Array
+    eso: Array
 
 
 def _bar(tree, t):
@@ -261,7 +279,14 @@ def evaluate(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, nu,
         dh2h = observers.actuator_smo_rhs(fbar_val, M_g, tau, nu2, g_g)
     else:
         dh2h = (zero,) * len(X.h2h)
-    drfa = observers.lowpass_rhs(X.rfa, fa_hat, g.tau_f)
+    fa_res = fa_hat
+    if cfg.residual == "eso":
+        # raw positions: the sensor-fault correction x_hat [3.26] carries fs_hat's slow noise
+        deso, fa_res = observers.eso_rhs(model, g.omega_e, X.eso, x_meas[:m], tau, dc_nom,
+                                         force)
+    else:
+        deso = ()
+    drfa = observers.lowpass_rhs(X.rfa, fa_res, g.tau_f)
     drfs = observers.lowpass_rhs(X.rfs, fs_hat, g.tau_f)
 
     fa_true = sv.sub(tau_app, tau)
@@ -274,6 +299,7 @@ def evaluate(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, nu,
         "tau": tau,
         "fa": fa_true,
         "fa_hat": fa_hat,
+        "fa_res": fa_res,
         "fa_err": sv.sub(fa_hat, fa_true),
         "fs": fs_true,
         "fs_hat": fs_hat,
@@ -283,18 +309,22 @@ def evaluate(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, nu,
         "x_hat": x_hat,
         "dc": dc,
     }
-    return LoopState(dx, dz, dq1h, dq2h, dh2h, drfa, drfs), sig
+    return LoopState(dx, dz, dq1h, dq2h, dh2h, drfa, drfs, deso), sig
 
 
 def initial_state(p: LoopParams, cfg: LoopConfig, nu0: Array) -> LoopState:
     """Initial closed-loop state (SPEC 5), as arrays: observers start at the measured state,
-    ``z(0) = 0``, ``q1h(0) = x1_meas``, ``q2h(0) = 0``, ``h2h(0) = C4^-1 w2(0)``, filters 0."""
+    ``z(0) = 0``, ``q1h(0) = x1_meas``, ``q2h(0) = 0``, ``h2h(0) = C4^-1 w2(0)``, filters 0;
+    the ESO (residual ``"eso"``) at the measured position and velocity with ``a_e = 0``."""
     d = p.design
     m = p.model.m
     nm = d.Ds1.shape[0]
     y0 = sv.arr(measure(p, p.x0, jnp.zeros((), dtype=p.x0.dtype), nu0))
     w0 = d.S @ y0
     zn = jnp.zeros(nm, dtype=p.x0.dtype)
+    x_meas = p.C_out_inv @ y0
+    eso = (jnp.concatenate([x_meas, jnp.zeros(m, dtype=p.x0.dtype)]) if cfg.residual == "eso"
+           else jnp.zeros((0,), dtype=p.x0.dtype))
     return LoopState(
         x=p.x0,
         z=zn,
@@ -303,6 +333,7 @@ def initial_state(p: LoopParams, cfg: LoopConfig, nu0: Array) -> LoopState:
         h2h=d.C4_inv @ w0[nm:],
         rfa=jnp.zeros(m, dtype=p.x0.dtype),
         rfs=jnp.zeros(d.Ds.shape[1], dtype=p.x0.dtype),
+        eso=eso,
     )
 
 

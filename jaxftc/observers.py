@@ -94,3 +94,45 @@ def lowpass_rhs(r, u, tau_f: Array) -> sv.Vec:
     """First-order residual filter ``r' = (u - r) / tau_f`` (SPEC 6)."""
     k = 1.0 / tau_f
     return tuple((ui - ri) * k for ui, ri in zip(sv.vec(u), sv.vec(r), strict=True))
+
+
+def eso_rhs(model: ELPlant, omega: Array, xe, q_meas, tau, dc_nom, force: bool) -> tuple:
+    """Extended-state observer residual (an alternative to the SMO residual of SPEC 6).
+
+    A linear-gain observer of ``[q; q'; a]`` per coordinate, ``a`` the unknown acceleration
+    (actuator fault and unmodelled current), driven by the measured positions ``q_meas =
+    (C_out^-1 y)[:m]`` and the commanded input ``tau``, with the model evaluated at its own
+    estimate (so measurement noise does not enter the nonlinear terms). The raw positions, not
+    the fault-corrected ``x_hat`` [3.26]: the correction would add the sensor estimate's slow
+    noise (measured: thresholds 2-3x higher), and a sensor fault is the fs channel's to
+    decide (it shows here as a transient on the coordinates along ``Ds``)::
+
+        q_e' = v_e + l1 e,   v_e' = M(q_e)^-1 (tau + dc_nom - C v_e - D v_e - G) + a_e + l2 e,
+        a_e' = l3 e,         e = q_meas - q_e,
+
+    (``dc_nom`` enters as ``+dc_nom`` after ``M^-1`` for the "acceleration" current mapping),
+    ``l1, l2, l3 = 3 w, 3 w^2, w^3``: the error dynamics of a double integrator with a constant
+    disturbance have a triple pole at ``-w`` (``w = omega``, rad/s). It reads the positions,
+    where a force step grows as ``a s^2 / 2`` (the detectability bound of
+    :mod:`jaxftc.detectability`), while the actuator SMO [3.4] is driven by ``C4^-1 w2``.
+
+    Args:
+        xe: (3m,) ``[q_e; v_e; a_e]``. q_meas: (m,). tau: (m,) commanded input. dc_nom: (m,).
+    Returns:
+        ``(xe', fa_res)`` with ``fa_res = M(q_e) a_e`` (m,), the fault-force estimate.
+    """
+    m = model.m
+    xe = sv.vec(xe)
+    qe, ve, ae = xe[:m], xe[m:2 * m], xe[2 * m:]
+    e = sv.sub(q_meas, qe)
+    w = omega
+    l1, l2, l3 = 3.0 * w, 3.0 * w * w, w * w * w
+    M = model.mass_sv(qe)
+    rhs = sv.sub(sv.add(tau, dc_nom) if force else sv.vec(tau), model.bias_sv(qe, ve))
+    acc = sv.solve(M, rhs)
+    if not force:
+        acc = sv.add(acc, dc_nom)
+    dqe = tuple(vi + l1 * ei for vi, ei in zip(ve, e, strict=True))
+    dve = tuple(ai + bi + l2 * ei for ai, bi, ei in zip(acc, ae, e, strict=True))
+    dae = tuple(l3 * ei for ei in e)
+    return sv.concat(sv.concat(dqe, dve), dae), sv.mv(M, ae)

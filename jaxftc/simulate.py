@@ -257,7 +257,7 @@ def _signal_shapes(params: LoopParams) -> dict[str, int]:
     m = params.model.m
     n = params.x0.shape[-1]
     p = params.design.Ds.shape[-1]
-    return {"t": 1, "x": n, "e": m, "xd": m, "tau": m, "fa": m, "fa_hat": m, "fa_err": m,
+    return {"t": 1, "x": n, "e": m, "xd": m, "tau": m, "fa": m, "fa_hat": m, "fa_res": m, "fa_err": m,
             "fs": p, "fs_hat": p, "fs_err": p, "rfa": m, "rfs": p, "x_hat": n, "dc": m}
 
 

@@ -30,12 +30,13 @@ and ``level_c`` the twin's mean square of ``r_c / s_c`` over ``[prefault_start, 
 log of the inverse signal-to-noise ratio that ``jaxftc confusion`` needs (docs/tuning.md).
 
 **Parameters** (any subset of :data:`TUNABLE`): ``K0, K1`` (diagonals, (m,)), ``rho1, rho2,
-lambda1, delta1, delta2, tau_f`` and, for the ``ftc2`` controller, ``rho_c, delta_c``
-(scalars). They live in an unconstrained space ``u`` (a dict of arrays) and are mapped by
+lambda1, delta1, delta2, tau_f``, for the ``ftc2`` controller ``rho_c, delta_c`` and, with
+the ESO residual (``[loop] residual = "eso"``), its bandwidth ``omega_e`` (scalars). They
+live in an unconstrained space ``u`` (a dict of arrays) and are mapped by
 :func:`to_physical` so that every condition of the proofs holds *by construction* (no
 penalty):
 
-- ``K0, K1, tau_f, lambda1 = softplus(u)`` (positive; ``L1 = Aq4 + lambda1 I`` so
+- ``K0, K1, tau_f, omega_e, lambda1 = softplus(u)`` (positive; ``L1 = Aq4 + lambda1 I`` so
   ``As2 = -lambda1 I`` is Hurwitz and ``P02 = I / (2 lambda1)`` with ``Q02 = I`` [3.10]);
 - ``rho1 > |Ds1| fs_max`` [3.12] and ``rho2 >`` the bound of [3.17]
   (:func:`jaxftc.scenarios.loader.rho_bounds`): ``rho = bound + softplus(u)``;
@@ -95,15 +96,16 @@ from jaxftc.simulate import (
 
 #: every parameter the tuner can move, in this order
 TUNABLE = ("K0", "K1", "rho1", "rho2", "lambda1", "delta1", "delta2", "tau_f", "rho_c",
-           "delta_c")
+           "delta_c", "omega_e")
 #: the default set (issue 7); scheme 2 (``ftc2``) uses :data:`DEFAULT_PARAMS_FTC2`
 DEFAULT_PARAMS = ("K0", "K1", "rho1", "rho2")
 #: the default set of scheme 2 (no actuator observer: the FTC2 sliding gain instead of rho2)
 DEFAULT_PARAMS_FTC2 = ("K0", "K1", "rho1", "rho_c")
 #: the default set of the isolation loss (the gains that shape the residuals), per controller
-ISOLATION_PARAMS = {"ftc1": ("rho2", "delta2", "tau_f"), "ftc2": ("rho_c", "delta_c", "tau_f")}
+ISOLATION_PARAMS = {"ftc1": ("rho2", "delta2", "tau_f"), "ftc2": ("rho_c", "delta_c", "tau_f"),
+                    "eso": ("omega_e", "tau_f")}
 #: the scalar gains (``Gains`` fields) the tuner can move
-_SCALARS = ("rho1", "rho2", "delta1", "delta2", "tau_f", "rho_c", "delta_c")
+_SCALARS = ("rho1", "rho2", "delta1", "delta2", "tau_f", "rho_c", "delta_c", "omega_e")
 #: the isolation decision window ``[onset + a, onset + b)`` s (jaxftc.montecarlo, SPEC 6)
 ISOLATION_WINDOW = (5.0, 15.0)
 #: floor of the squared capture in the isolation term (relative to the fault size squared)
@@ -226,7 +228,7 @@ def base_values(params: LoopParams) -> dict[str, jax.Array]:
     return {
         "K0": jnp.diagonal(g.K0), "K1": jnp.diagonal(g.K1), "rho1": g.rho1, "rho2": g.rho2,
         "lambda1": jnp.trace(d.L1 - d.Aq4) / k, "delta1": g.delta1, "delta2": g.delta2,
-        "tau_f": g.tau_f, "rho_c": g.rho_c, "delta_c": g.delta_c,
+        "tau_f": g.tau_f, "rho_c": g.rho_c, "delta_c": g.delta_c, "omega_e": g.omega_e,
     }
 
 
@@ -236,7 +238,7 @@ def to_physical(u: Mapping[str, jax.Array], params: LoopParams,
     from ``params``). Differentiable; keeps the conditions of the module docstring."""
     v = base_values(params)
     names, S, dt = pz.names, pz.stiff_max, pz.dt
-    for name in ("K0", "K1", "tau_f"):
+    for name in ("K0", "K1", "tau_f", "omega_e"):
         if name in names:
             v[name] = (pz.k1_lo if name == "K1" else 0.0) + _sp(u[name])
     if "lambda1" in names:
@@ -280,10 +282,10 @@ def from_physical(values: Mapping[str, Any], params: LoopParams,
     v = {**base, **{k: np.asarray(values[k], dtype=float) for k in pz.names if k in values}}
     names, S, dt = pz.names, pz.stiff_max, pz.dt
     u: dict[str, jax.Array] = {}
-    for name in ("K0", "K1", "tau_f"):
+    for name in ("K0", "K1", "tau_f", "omega_e"):
         if name in names:
             lo = pz.k1_lo if name == "K1" else 0.0
-            a = (np.atleast_1d(v[name]) if name != "tau_f" else v[name]) - lo
+            a = (np.atleast_1d(v[name]) if name in ("K0", "K1") else v[name]) - lo
             if np.any(a <= 0):
                 raise ValueError(f"{name} must be above {lo:g} to be tuned"
                                  + (" (scheme 2: K1 > T3 for KYP)" if lo else "")
@@ -676,7 +678,7 @@ def default_params(sc: Mapping, loss: str = "default") -> tuple[str, ...]:
     scheme 2 has no actuator observer), less what the loop does not use (``rho2`` without an
     actuator observer; only ``K0, K1`` without observers). ``loss="isolation"``: the gains that
     shape the residuals, :data:`ISOLATION_PARAMS` (``rho2, delta2, tau_f``; scheme 2:
-    ``rho_c, delta_c, tau_f``)."""
+    ``rho_c, delta_c, tau_f``; the ESO residual: ``omega_e, tau_f``)."""
     from jaxftc.scenarios.loader import section
 
     loop = section(sc, "loop")
@@ -688,7 +690,8 @@ def default_params(sc: Mapping, loss: str = "default") -> tuple[str, ...]:
             raise ValueError("the isolation loss needs the observers (residuals)")
         return ("K0", "K1")
     if loss == "isolation":
-        names = ISOLATION_PARAMS["ftc2" if ftc2 else "ftc1"]
+        names = ISOLATION_PARAMS["eso" if loop["residual"] == "eso" else
+                                 "ftc2" if ftc2 else "ftc1"]
     else:
         names = DEFAULT_PARAMS_FTC2 if ftc2 else DEFAULT_PARAMS
     if loop["actuator_observer"] == "none":
@@ -855,6 +858,10 @@ def make_problem(sc: Mapping, *, params: Sequence[str] = DEFAULT_PARAMS,
                              f"and this scenario's controller is {cfg.controller!r}")
     if w.isolation and not cfg.observers:
         raise ValueError("the isolation loss needs the observers (residuals)")
+    if "omega_e" in names and cfg.residual != "eso":
+        raise ValueError("omega_e has no effect: it is the ESO residual's bandwidth and this "
+                         f"scenario's residual is {cfg.residual!r} (set loop.residual = "
+                         '"eso")')
     if cfg.actuator_observer == "none":
         drop = [n for n in ("rho2", "delta2") if n in names]
         if drop:
@@ -1047,7 +1054,8 @@ def tune(prob: Problem, *, steps: int = 12, batch: int = 4, heldout: int | None 
 
 
 def overlay_dict(values: Mapping[str, Any], names: Sequence[str]) -> dict:
-    """Scenario overlay (``[gains]``, ``[design] lambda1``) with the tuned values."""
+    """Scenario overlay (``[gains]``, ``[design] lambda1``) with the tuned values (a tuned
+    ``omega_e`` also sets ``[loop] residual = "eso"``, the residual it belongs to)."""
     gains = {}
     for k in names:
         if k == "lambda1":
@@ -1059,6 +1067,8 @@ def overlay_dict(values: Mapping[str, Any], names: Sequence[str]) -> dict:
         out["gains"] = gains
     if "lambda1" in names:
         out["design"] = {"lambda1": float(values["lambda1"])}
+    if "omega_e" in names:
+        out["loop"] = {"residual": "eso"}
     return out
 
 
@@ -1125,7 +1135,7 @@ def recertify(sc: Mapping, values: Mapping[str, Any], names: Sequence[str], *,
         Km = np.diag(K) if K.ndim == 1 else (K * np.eye(m) if K.ndim == 0 else K)
         ev = float(np.linalg.eigvalsh(0.5 * (Km + Km.T)).min())
         add(f"{kname}_posdef", ev > 0, ev, 0.0, f"min eig({kname})")
-    for kname in ("delta1", "delta2", "tau_f", "rho1", "rho2"):
+    for kname in ("delta1", "delta2", "tau_f", "rho1", "rho2", "omega_e"):
         add(f"{kname}_positive", float(gs[kname]) > 0, float(gs[kname]), 0.0)
     cfg_sec = section(sc2, "loop")
     dt = float(section(sc2, "sim")["dt"])

@@ -46,7 +46,7 @@ def add_parsers(sub) -> None:
                    help=f"comma list of parameters to tune, from {','.join(TUNABLE)} "
                         f"(default {','.join(DEFAULT_PARAMS)}; {','.join(DEFAULT_PARAMS_FTC2)}"
                         " for the ftc2 controller; --loss isolation: rho2,delta2,tau_f, for "
-                        "ftc2 rho_c,delta_c,tau_f)")
+                        "ftc2 rho_c,delta_c,tau_f, with loop.residual = \"eso\" omega_e,tau_f)")
     p.add_argument("--loss", choices=LOSSES, default="default",
                    help="default: the fixed default loss (tracking + estimate terms); "
                         "isolation: the log inverse signal-to-noise ratio of the residuals "

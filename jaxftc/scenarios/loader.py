@@ -43,12 +43,13 @@ SCHEMA: dict[str, dict[str, Any]] = {
               "NV": None, "m1": 1.0, "m2": 1.0, "l1": 1.0, "l2": 1.0, "lc1": 0.5, "lc2": 0.5,
               "I1": None, "I2": None, "g": 9.81, "damping": 0.0},
     "sim": {"dt": 1e-3, "t_final": 100.0, "decimate": 100, "hold_steps": None},
-    "loop": {"controller": "ftc1", "observers": True, "actuator_observer": "smo"},
+    "loop": {"controller": "ftc1", "observers": True, "actuator_observer": "smo",
+             "residual": "smo"},
     "design": {"method": "printed", "C_out": "identity", "Ds": [0, -1, 0, 0, 1, 0],
                "T3_des": None, "lambda1": 0.1, "S0": None, "L0": None,
                "allow_unverified_design": False},
     "gains": {"K0": 1.0, "K1": 1.0, "rho1": 6.0, "delta1": 0.02, "rho2": 0.5,
-              "delta2": 1e-3, "rho_c": 0.5, "delta_c": 0.01, "tau_f": 1.0},
+              "delta2": 1e-3, "rho_c": 0.5, "delta_c": 0.01, "tau_f": 1.0, "omega_e": 0.5},
     "trajectory": {"offset": 0.0, "slope": 0.0, "amp": 0.0, "freq": 0.0, "phase": 0.0},
     "noise": {"enabled": False, "psd": 0.01, "Ts": 0.1},
     "current": {"enabled": False, "dc0": 0.0, "q_w": 0.0, "dc_nom": None,
@@ -359,7 +360,8 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
     stochastic = bool(noise["enabled"]) or bool(cur["enabled"])
     try:
         cfg = LoopConfig(controller=loopsec["controller"], observers=bool(loopsec["observers"]),
-                         actuator_observer=loopsec["actuator_observer"], stochastic=stochastic)
+                         actuator_observer=loopsec["actuator_observer"], stochastic=stochastic,
+                         residual=loopsec["residual"])
     except ValueError as e:
         raise ScenarioError(f"[loop]: {e}") from None
     dec = int(simsec["decimate"] if decimate is None else decimate)
@@ -379,9 +381,9 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
         K0=jnp.asarray(_mat(gs["K0"], m, "gains.K0")),
         K1=jnp.asarray(_mat(gs["K1"], m, "gains.K1")),
         **{k: jnp.asarray(float(gs[k])) for k in ("rho1", "delta1", "rho2", "delta2", "rho_c",
-                                                  "delta_c", "tau_f")},
+                                                  "delta_c", "tau_f", "omega_e")},
     )
-    for k in ("rho1", "delta1", "rho2", "delta2", "rho_c", "delta_c", "tau_f"):
+    for k in ("rho1", "delta1", "rho2", "delta2", "rho_c", "delta_c", "tau_f", "omega_e"):
         if not float(gs[k]) > 0:
             raise ScenarioError(f"gains.{k} must be > 0, got {gs[k]}")
     for k in ("K0", "K1"):
