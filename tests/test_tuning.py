@@ -34,8 +34,9 @@ WEIGHTS = tuning.LossWeights(effort=1e-3, residual=1.0, prefault=1.0, isolation=
 PREFAULT_START = 0.02
 #: the isolation decision window [onset + 0.1, onset + 1.0) s (5-15 s in the confusion study)
 ISO_WINDOW = (0.1, 1.0)
-#: the scheme-1 tunables (rho_c, delta_c belong to the FTC2 controller)
-SCHEME1 = tuple(n for n in tuning.TUNABLE if n not in ("rho_c", "delta_c"))
+#: the scheme-1 tunables (rho_c, delta_c belong to the FTC2 controller, omega_e to the ESO
+#: residual)
+SCHEME1 = tuple(n for n in tuning.TUNABLE if n not in ("rho_c", "delta_c", "omega_e"))
 #: scheme 2: horizon and parameters of the second problem
 T2 = 1.0
 SCHEME2 = ("rho_c", "delta_c")
@@ -155,6 +156,19 @@ def test_gradient_matches_central_differences_ftc2(prob2, keys):
     assert nan_runs == 0 and math.isfinite(total) and comps["tracking"] > 0
     _check_central_differences(prob2, keys, grad,
                                lambda u: prob2.value_and_grad(u, keys, "forward")[0])
+
+
+def test_gradient_matches_central_differences_eso(keys):
+    """The ESO residual's bandwidth ``omega_e`` (``loop.residual = "eso"``, 1 s, every loss
+    term: the residual, pre-fault and isolation terms read the ESO's filtered estimate)."""
+    sc = _scenario()
+    sc["loop"] = {**sc.get("loop", {}), "residual": "eso"}
+    pe = tuning.make_problem(sc, params=("omega_e",), t_final=T2, weights=WEIGHTS,
+                             prefault_start=PREFAULT_START, isolation_window=ISO_WINDOW)
+    total, comps, nan_runs, grad = pe.value_and_grad(pe.u0(), keys, "forward")
+    assert nan_runs == 0 and math.isfinite(total)
+    _check_central_differences(pe, keys, grad,
+                               lambda u: pe.value_and_grad(u, keys, "forward")[0])
 
 
 def test_no_nan_gradient_at_zero_sliding_error(prob, grad0):
