@@ -328,7 +328,7 @@ def initial_state(p: LoopParams, cfg: LoopConfig, nu0: Array) -> LoopState:
     return LoopState(
         x=p.x0,
         z=zn,
-        q1h=(p.C_out_inv @ y0)[:m],
+        q1h=x_meas[:m],
         q2h=zn,
         h2h=d.C4_inv @ w0[nm:],
         rfa=jnp.zeros(m, dtype=p.x0.dtype),

@@ -170,6 +170,9 @@ def cmd_sweep(args) -> int:
 
     cfg = tomllib.loads(Path(args.file).read_text())
     overlays = tuple(str(_sweep_path(args.file, o)) for o in cfg.get("overlays", []) or [])
+    # read --compare before the (long) sweep, so a bad file fails at once
+    compare = (json.loads(Path(args.compare).read_text())["points"]
+               if getattr(args, "compare", None) else None)
     study = cfg.get("study", "thresholds")
     if study not in ("thresholds", "confusion"):
         raise ValueError(f"sweep study must be 'thresholds' or 'confusion', got {study!r}")
@@ -222,11 +225,13 @@ def cmd_sweep(args) -> int:
                                      [r["accuracy_faulty"] for r in results], target)
         summary["target_accuracy"] = cross
         plot = args.plot or (f"{out_base}.png" if out_base else None)
+        if compare is not None and not plot:
+            print("warning: --compare is drawn in the plot: give --plot or --out",
+                  file=sys.stderr)
         if plot:
             base = None
-            if getattr(args, "compare", None):
-                base = [r for r in json.loads(Path(args.compare).read_text())["points"]
-                        if r.get("key") == key]
+            if compare is not None:
+                base = [r for r in compare if r.get("key") == key]
                 if not base:
                     raise ValueError(f"--compare {args.compare}: no points of a sweep over "
                                      f"{key!r} in it (give the --json output of one)")
@@ -250,8 +255,8 @@ def cmd_sweep(args) -> int:
                 print(f"  {target:.1%} not reached on this grid")
             if plot:
                 print(f"figure: {plot}")
-    elif args.plot:
-        print("warning: --plot draws confusion sweeps over a numeric grid only",
+    elif args.plot or compare is not None:
+        print("warning: --plot/--compare draw confusion sweeps over a numeric grid only",
               file=sys.stderr)
     if args.json:
         print(io.dumps(summary))

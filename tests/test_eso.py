@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 
+import jax
 import numpy as np
 import pytest
 
@@ -24,7 +25,7 @@ def _run(residual: str):
                                             f"gains.omega_e={OMEGA}", f"sim.t_final={T}"))
     sc["faults"] = [dict(f) for f in FAULTS]
     b = scenarios.build(sc, record=("t", "x", "tau", "fa", "fa_hat", "fa_res"), decimate=100)
-    r = simulate_jit(b.params, __import__("jax").random.key(0), b.spec)
+    r = simulate_jit(b.params, jax.random.key(0), b.spec)
     return {k: np.asarray(v) for k, v in r.traj.items()}
 
 
