@@ -127,9 +127,17 @@ def run_scenario(sc: dict, *, runs: int = 1, seed: int = 0, record: bool = True,
 
 def cmd_simulate(args) -> int:
     """`jaxftc simulate`: run, summarise, optionally plot (PNG) and save (NetCDF)."""
-    from jaxftc import io, plotting, scenarios
+    from jaxftc import inputs, io, plotting, scenarios
 
+    inputs.count(args.runs, "--runs")
+    inputs.positive(args.t_final, "--t-final")
+    inputs.writable(args.out, "--out")
+    inputs.writable(args.plot, "--plot")
     sc = _load(args)
+    if args.t_final is not None:
+        # the stored scenario reproduces the run: the CLI's horizon folded in
+        sc = scenarios.merge(sc, {"sim": {"t_final": float(args.t_final)}})
+        scenarios.loader.validate(sc)
     t0 = time.perf_counter()
     want_traj = bool(args.plot or args.out)
     built, res, summary = run_scenario(sc, runs=args.runs, seed=args.seed, record=want_traj,
@@ -141,18 +149,19 @@ def cmd_simulate(args) -> int:
         print(f"warning: {summary['nan_runs']} of {args.runs} runs went NaN or diverged; they "
               "are excluded from the statistics", file=sys.stderr)
     traj = {k: np.asarray(v) for k, v in res.traj.items()}
+    if args.out:  # the data first: a failing figure never costs the result
+        summary["out"] = str(args.out)
+        ds = io.trajectories_dataset(traj, channels=built.channels, coords=built.coords,
+                                     seeds=list(range(args.runs)), ok=np.asarray(res.ok),
+                                     scenario_toml=scenarios.to_toml(sc), summary=summary,
+                                     units=built.units)
+        io.save_dataset(ds, args.out)
     if args.plot:
         ok = np.flatnonzero(np.asarray(res.ok))
         i = int(ok[0]) if ok.size else 0
         plotting.plot_run({k: v[i] for k, v in traj.items()}, built.channels, built.coords,
                           built.units, args.plot, title=summary["scenario"])
         summary["plot"] = str(args.plot)
-    if args.out:
-        ds = io.trajectories_dataset(traj, channels=built.channels, coords=built.coords,
-                                     seeds=list(range(args.runs)), ok=np.asarray(res.ok),
-                                     scenario_toml=scenarios.to_toml(sc), summary=summary)
-        io.save_dataset(ds, args.out)
-        summary["out"] = str(args.out)
     if args.json:
         print(io.dumps(summary))
     else:
@@ -161,13 +170,19 @@ def cmd_simulate(args) -> int:
             print(f"figure: {args.plot}")
         if args.out:
             print(f"trajectories: {args.out}")
+    if not np.asarray(res.ok).any():
+        print(f"jaxftc: error: every one of the {args.runs} run(s) went NaN or diverged (no "
+              "usable result); check the gains, sim.dt and the fault sizes", file=sys.stderr)
+        return 1
     return 0
 
 
 def cmd_figures(args) -> int:
     """`jaxftc figures ch3|ch4`: the chapter's figures and summary."""
-    from jaxftc import figures
+    from jaxftc import figures, inputs
 
+    inputs.positive(args.t_final, "--t-final", allow_none=False)
+    inputs.writable(Path(args.out) / "probe.png", "--out")
     if args.chapter == "ch3":
         out = figures.chapter3(args.out, t_final=args.t_final)
     else:
@@ -235,20 +250,36 @@ def make_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """Warnings on the command line: one plain line, no source location."""
+    print(f"jaxftc: warning: {message}", file=sys.stderr if file is None else file)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Console entry point; returns the exit status (2 on invalid input)."""
+    """Console entry point; returns the exit status.
+
+    Exit status: 0 done; 1 the run finished but gave no usable result (every realisation
+    went NaN or diverged); 2 invalid input (a bad argument, scenario value or path: the
+    message says which and how to fix it; argparse usage errors too); 3 ``tune``: the tuned
+    gains were refused by the re-certification; 130 interrupted (Ctrl-C; finished chunks are
+    kept and a re-run resumes).
+    """
     ap = make_parser()
     args = ap.parse_args(argv)
-    from jaxftc.scenarios import ScenarioError
-
+    show = warnings.showwarning
+    warnings.showwarning = _show_warning
     try:
         return args.func(args)
-    except ScenarioError as e:
+    except (ValueError, TypeError, OSError) as e:
+        # ScenarioError and DesignError are ValueErrors; OSError covers missing files
         print(f"jaxftc: error: {e}", file=sys.stderr)
         return 2
-    except ValueError as e:
-        print(f"jaxftc: error: {e}", file=sys.stderr)
-        return 2
+    except KeyboardInterrupt:
+        print("jaxftc: interrupted; finished chunks (--out FILE.nc.chunks/) are kept: the "
+              "same command resumes", file=sys.stderr)
+        return 130
+    finally:
+        warnings.showwarning = show
 
 
 if __name__ == "__main__":

@@ -33,10 +33,69 @@ def dumps(obj: Any) -> str:
     return json.dumps(jsonable(obj), indent=2)
 
 
+def _force_unit(unit: str) -> str:
+    """The generalised force conjugate to a coordinate of unit ``unit``."""
+    return {"m": "N", "rad": "N m"}.get(unit, f"N m / ({unit})" if unit else "1")
+
+
+def _joined(units: Sequence[str]) -> str:
+    """One unit if all components share it, else the list (``m, m, rad``)."""
+    return units[0] if len(set(units)) == 1 else ", ".join(units)
+
+
+#: (long_name, units) of the variables and coordinates of the result datasets; a unit list
+#: such as ``m, m, rad`` gives the unit of each component along the variable's last dimension
+TRAJECTORY_ATTRS: dict[str, tuple[str, str]] = {
+    "time": ("time", "s"),
+    "realisation": ("realisation index", "1"),
+    "seed": ("random seed (realisation i uses fold_in(key(seed), i))", "1"),
+    "ok": ("realisation finished without NaN or divergence (1) or not (0)", "1"),
+    "coord": ("generalised coordinate", "1"),
+    "actuator": ("actuator fault channel", "1"),
+    "input": ("control input", "1"),
+    "sensor_fault": ("sensor fault channel (column of Ds)", "1"),
+    "state": ("state component (q then q')", "1"),
+    "e": ("tracking error q - q_d", "{coord}"),
+    "xd": ("reference position q_d", "{coord}"),
+    "tau": ("commanded generalised force", "{force}"),
+    "fa": ("actuator fault", "{force}"),
+    "fa_hat": ("actuator fault estimate", "{force}"),
+    "fa_err": ("actuator fault estimation error f_hat - f", "{force}"),
+    "rfa": ("filtered actuator residual", "{force}"),
+    "dc": ("ocean current disturbance", "{force}"),
+    "fs": ("sensor fault", "unit of the measured output (Ds column)"),
+    "fs_hat": ("sensor fault estimate", "unit of the measured output (Ds column)"),
+    "fs_err": ("sensor fault estimation error", "unit of the measured output (Ds column)"),
+    "rfs": ("filtered sensor residual", "unit of the measured output (Ds column)"),
+    "x": ("plant state (q, q')", "{state}"),
+    "x_hat": ("estimated state", "{state}"),
+}
+
+
+def describe(ds, table: Mapping[str, tuple[str, str]], subs: Mapping[str, str] | None = None):
+    """Give every data variable and coordinate of ``ds`` ``long_name`` and ``units`` (CF
+    conventions) from ``table`` (``{name: (long_name, units)}``, ``{key}`` in a unit filled
+    from ``subs``); names not in the table keep what they have or get their own name and
+    ``1``. Returns ``ds``."""
+    subs = dict(subs or {})
+    for name in [*ds.data_vars, *ds.coords]:
+        long, unit = table.get(name, (None, None))
+        attrs = ds[name].attrs
+        if long is not None:
+            attrs["long_name"] = long
+            attrs["units"] = unit.format(**subs) if "{" in unit else unit
+        attrs.setdefault("long_name", str(name))
+        attrs.setdefault("units", "1")
+    return ds
+
+
 def trajectories_dataset(traj: Mapping[str, np.ndarray], *, channels: Sequence[str],
                          coords: Sequence[str], seeds: Sequence[int], ok: np.ndarray,
-                         scenario_toml: str, summary: Mapping[str, Any] | None = None):
-    """``xarray.Dataset`` of recorded trajectories with dims (realisation, time, ...)."""
+                         scenario_toml: str, summary: Mapping[str, Any] | None = None,
+                         units: Sequence[str] | None = None):
+    """``xarray.Dataset`` of recorded trajectories with dims (realisation, time, ...); every
+    variable and coordinate has ``long_name`` and ``units`` (``units``: those of the
+    coordinates, e.g. ``("m", "m", "rad")``)."""
     import xarray as xr
 
     t = np.asarray(traj["t"])[0, :, 0]
@@ -60,8 +119,17 @@ def trajectories_dataset(traj: Mapping[str, np.ndarray], *, channels: Sequence[s
             "sensor_fault": list(channels[m:]),
         },
         attrs={"scenario_toml": scenario_toml, "jaxftc_version": __version__,
-               "summary_json": json.dumps(jsonable(summary or {}))},
+               "summary_json": json.dumps(jsonable(summary or {})),
+               "Conventions": "CF-1.8"},
     )
+    if units is not None:
+        u = list(units)
+        force = [_force_unit(x) for x in u]
+        describe(ds, TRAJECTORY_ATTRS, {"coord": _joined(u), "force": _joined(force),
+                                        "state": _joined(u + [f"{x}/s" for x in u])})
+    else:
+        describe(ds, TRAJECTORY_ATTRS, {"coord": "unit of q", "force": "N or N m",
+                                        "state": "units of q and q'"})
     return ds
 
 
@@ -69,5 +137,7 @@ def save_dataset(ds, path: str | Path) -> Path:
     """Write an ``xarray.Dataset`` as NetCDF (h5netcdf engine); returns the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    ds.to_netcdf(path, engine="h5netcdf")
+    tmp = path.with_name(path.name + ".tmp")
+    ds.to_netcdf(tmp, engine="h5netcdf")  # a temporary file and a rename: never half a file
+    tmp.replace(path)
     return path

@@ -175,7 +175,43 @@ def settings(sc: Mapping, **overrides) -> dict:
     out.update({k: v for k, v in overrides.items() if v is not None})
     if out["threshold_kind"] not in ("max", "far"):
         raise ValueError(f"threshold_kind must be 'max' or 'far', got {out['threshold_kind']!r}")
+    _check_settings(out)
     return out
+
+
+def _check_settings(st: Mapping) -> None:
+    """Value checks of the Monte Carlo settings (from [montecarlo] or keywords), before any
+    build or compile; messages name the key."""
+    from jaxftc import inputs
+
+    inputs.real(st["transient"], "montecarlo.transient (--transient)", lo=0.0)
+    inputs.probability(st["alpha"], "montecarlo.alpha (--alpha)", allow_none=False)
+    inputs.probability(st["confidence"], "montecarlo.confidence", allow_none=False)
+    inputs.count(st["chunk"], "montecarlo.chunk (--chunk)")
+    inputs.positive(st["horizon"], "montecarlo.horizon", allow_none=False)
+    inputs.real(st["noise_scale"], "montecarlo.noise_scale (--noise-scale)", lo=0.0)
+    for k in ("onset", "window"):
+        v = st[k]
+        if not isinstance(v, list | tuple) or len(v) != 2:
+            raise ValueError(f"montecarlo.{k} must be a pair [a, b] of seconds, got {v!r}")
+        for x in v:
+            inputs.real(x, f"montecarlo.{k}", lo=0.0)
+        if v[0] > v[1]:
+            raise ValueError(f"montecarlo.{k} = {list(v)} must satisfy a <= b")
+    if st["window"][0] >= st["window"][1]:
+        raise ValueError(f"montecarlo.window = {list(st['window'])} must satisfy a < b")
+
+
+def _check_study(sc: Any, out: Any, t_final: Any, **counts: Any) -> None:
+    """The arguments every study takes, checked before anything is built."""
+    from jaxftc import inputs
+
+    inputs.scenario(sc)
+    for k, v in counts.items():
+        if v is not None:
+            inputs.count(v, k)
+    inputs.positive(t_final, "t_final")
+    inputs.writable(out, "out")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -483,6 +519,71 @@ def _chunk_dataset(prep: Prepared, proto: Protocol, data: dict, indices: np.ndar
     return ds
 
 
+#: (long_name, units) of the study datasets' variables and coordinates (``{res}``: the
+#: residual channels' units, :func:`channel_units`)
+STUDY_ATTRS: dict[str, tuple[str, str]] = {
+    "max_abs": ("largest |r| of the residual channel over the reduce window", "{res}"),
+    "mean_abs": ("mean |r| of the residual channel over the reduce window", "{res}"),
+    "first_exceed": ("first time |r| passes the exceed level (inf: never)", "s"),
+    "window_max_abs": ("largest |r| over each window (decision, before)", "{res}"),
+    "window_mean_abs": ("mean |r| over each window (decision, before)", "{res}"),
+    "count": ("samples in the reduce window", "1"),
+    "ok": ("realisation finished without NaN or divergence (1) or not (0)", "1"),
+    "decided": ("isolation decision (class of the largest mean |r_j| / T_j)", "1"),
+    "threshold": ("threshold per residual channel used or set by the study", "{res}"),
+    "far_threshold": ("false-alarm-rate threshold (alpha quantile of the per-run maxima)",
+                      "{res}"),
+    "realisation": ("realisation index i (key fold_in(key(seed), i))", "1"),
+    "channel": ("residual channel", "1"),
+    "window": ("reduce window: decision [onset + a, onset + b) or before the onset", "1"),
+    "window_start": ("start of the window", "s"),
+    "window_end": ("end of the window", "s"),
+    "class": ("fault class of the realisation", "1"),
+    "onset": ("fault onset", "s"),
+    "magnitude": ("fault magnitude (N or N m for fa classes, sensor unit for fs)", "mixed"),
+    "seed": ("random seed of the study", "1"),
+    "factor": ("fault-size factor of the realisation (times the class' nominal size)", "1"),
+}
+
+
+def describe_study(ds, prep: Prepared):
+    """``long_name`` and ``units`` on every variable and coordinate of a study dataset."""
+    from jaxftc import io
+
+    try:
+        units = channel_units(prep)
+        res = ", ".join(u or "1" for u in units) if len(set(units)) > 1 else (units[0] or "1")
+    except (AttributeError, IndexError, TypeError):
+        res = "N, N m or sensor unit (per channel)"
+    ds.attrs.setdefault("Conventions", "CF-1.8")
+    return io.describe(ds, STUDY_ATTRS, {"res": res})
+
+
+def _mismatch(old, attrs: Mapping, seed: int) -> str:
+    """Which argument differs between a stored chunk and this run (for the resume refusal)."""
+    diffs = []
+    a = old.attrs
+    if a.get("study") != attrs["study"]:
+        diffs.append(f"the study ({a.get('study')} vs {attrs['study']})")
+    if "chunk" in a and int(a["chunk"]) != int(attrs["chunk"]):
+        diffs.append(f"--chunk (realisations per chunk: {a['chunk']} vs {attrs['chunk']})")
+    if "seed" in old.coords and int(np.asarray(old["seed"])[0]) != int(seed):
+        diffs.append(f"--seed ({int(np.asarray(old['seed'])[0])} vs {seed})")
+    for k, flag in (("t_final", "--t-final / sim.t_final"), ("dt", "sim.dt")):
+        if k in a and float(a[k]) != float(attrs[k]):
+            diffs.append(f"{flag} ({float(a[k]):g} vs {float(attrs[k]):g} s)")
+    if "scenario_toml" in a and a["scenario_toml"] != attrs["scenario_toml"]:
+        import difflib
+
+        lines = [ln for ln in difflib.unified_diff(a["scenario_toml"].splitlines(),
+                                                   attrs["scenario_toml"].splitlines(),
+                                                   lineterm="", n=0)
+                 if ln[:1] in "+-" and not ln.startswith(("+++", "---"))]
+        diffs.append("the scenario (--set/--overlay/file: " + "; ".join(lines[:6]) + ")")
+    return ", ".join(diffs) or ("the study's settings (onset, window, noise scale, fault sizes "
+                                "or thresholds)")
+
+
 def _write_atomic(ds, path: Path) -> None:
     """Write ``ds`` to ``path`` via a temporary file and a rename (multi-host: process 0)."""
     if jax.process_index() != 0:
@@ -559,7 +660,9 @@ def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: 
             ds = _read(path)
             if ds.attrs.get("fingerprint") != fp:
                 raise ValueError(f"{path} was made with other arguments (fingerprint "
-                                 f"mismatch); delete {folder} or choose another --out")
+                                 f"mismatch: {_mismatch(ds, attrs, seed)} differs); run with "
+                                 f"the same arguments to resume, or delete {folder} or choose "
+                                 "another --out to start afresh")
             parts.append(ds)
             loaded += 1
         else:
@@ -571,7 +674,7 @@ def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: 
             idx = np.arange(k * C, (k + 1) * C)
             data, cs = run_chunk(prep, proto, base_key, idx, shard=shard)
             compile_s += cs
-            ds = _chunk_dataset(prep, proto, data, idx, seed, attrs)
+            ds = describe_study(_chunk_dataset(prep, proto, data, idx, seed, attrs), prep)
             if path is not None:
                 _write_atomic(ds, path)
             parts.append(ds)
@@ -583,6 +686,7 @@ def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: 
         bar.close()
     ds = xr.concat(parts, dim="realisation").isel(realisation=slice(0, n))
     ds.attrs = dict(attrs)
+    describe_study(ds, prep)
     timing = {"compile_s": compile_s, "run_s": time.perf_counter() - t0 - compile_s,
               "chunks_done": done, "chunks_loaded": loaded}
     return ds, timing
@@ -629,7 +733,15 @@ def thresholds(sc: Mapping, runs: int, *, seed: int = 0, chunk: int | None = Non
     ``{"interrupted": True, ...}`` when ``max_chunks`` stopped it.
     """
     t0 = time.perf_counter()
+    _check_study(sc, out, t_final, runs=runs)
     st = settings(sc, chunk=chunk, transient=transient, alpha=alpha)
+    if prep is None:
+        from jaxftc.scenarios.loader import section
+
+        tf = float(section(sc, "sim")["t_final"] if t_final is None else t_final)
+        if not float(st["transient"]) < tf:
+            raise ValueError(f"transient {st['transient']} s must lie in [0, t_final = {tf:g} "
+                             "s): lower --transient (montecarlo.transient) or raise the horizon")
     prep = prep or prepare(sc, t_final=t_final)
     proto = threshold_protocol(prep, float(st["transient"]))
     ds, timing = run_study(prep, proto, runs, seed=seed, chunk=int(st["chunk"]), out=out,
@@ -643,6 +755,11 @@ def thresholds(sc: Mapping, runs: int, *, seed: int = 0, chunk: int | None = Non
               "controller": prep.controller, "channels": list(prep.channels),
               "thesis": THESIS_THRESHOLDS.get(prep.controller), **timing})
     s["wall_s"] = time.perf_counter() - t0
+    # the thresholds as variables too (not only inside summary_json)
+    ds["threshold"] = ("channel", np.array([s["thresholds"][c] for c in prep.channels], float))
+    ds["far_threshold"] = ("channel", np.array([s["far_thresholds"][c] for c in prep.channels],
+                                               float))
+    describe_study(ds, prep)
     ds.attrs["summary_json"] = json.dumps(_jsonable(s))
     if out is not None:
         _write_atomic(ds, Path(out))
@@ -728,6 +845,15 @@ def confusion(sc: Mapping, runs_per_class: int, *, seed: int = 0, chunk: int | N
     last ``t_final`` (default ``onset[1] + horizon``) with noise scaled by ``noise_scale``.
     """
     t0 = time.perf_counter()
+    _check_study(sc, out, t_final, runs_per_class=runs_per_class,
+                 thresholds_runs=thresholds_runs if thr is None else None)
+    if threshold_t_final is not None:
+        from jaxftc import inputs
+
+        inputs.positive(threshold_t_final, "threshold_t_final")
+    if thr is not None and not isinstance(thr, Mapping):
+        raise TypeError(f"thr must be a mapping {{channel: threshold}}, got "
+                        f"{type(thr).__name__}")
     st = settings(sc, chunk=chunk, onset=None if onset is None else list(onset),
                   window=None if window is None else list(window), noise_scale=noise_scale,
                   threshold_kind=threshold_kind, transient=transient)
@@ -745,7 +871,8 @@ def confusion(sc: Mapping, runs_per_class: int, *, seed: int = 0, chunk: int | N
             return {"interrupted": True, **{k: v for k, v in ts.items() if k != "interrupted"}}
         thr = ts["thresholds"] if st["threshold_kind"] == "max" else ts["far_thresholds"]
         thr_info = {k: ts[k] for k in ("runs", "nan_runs", "t_final", "compile_s", "run_s",
-                                       "far_thresholds", "far")}
+                                       "far_thresholds", "far", "chunks_done",
+                                       "chunks_loaded")}
     lo, hi = (float(v) for v in st["onset"])
     if not 0 <= lo <= hi:
         raise ValueError(f"onset range must satisfy 0 <= lo <= hi, got {st['onset']}")
@@ -767,6 +894,8 @@ def confusion(sc: Mapping, runs_per_class: int, *, seed: int = 0, chunk: int | N
     s = summarize_confusion(ds, prep, {c: float(thr[c]) for c in prep.channels},
                             float(st["confidence"]))
     ds["decided"] = ("realisation", s.pop("decided"))
+    ds["threshold"] = ("channel", levels)
+    describe_study(ds, prep)
     s.update({"scenario": prep.scenario.get("name", ""), "seed": seed,
               "runs_per_class": runs_per_class, "dt": prep.spec.dt,
               "t_final": prep.spec.t_final, "onset_range": [lo, hi],
@@ -1039,6 +1168,8 @@ def roc(sc: Mapping, runs_per_class: int, *, seed: int = 0, chunk: int | None = 
     "roc"). ``dataset``: summarise an existing confusion/roc dataset instead of running.
     """
     t0 = time.perf_counter()
+    _check_study(sc, out, t_final, runs_per_class=None if dataset is not None else
+                 runs_per_class, n_thresholds=n_thresholds)
     st = settings(sc, chunk=chunk, onset=None if onset is None else list(onset),
                   window=None if window is None else list(window), noise_scale=noise_scale)
     fspecs = dict(st.get("faults", {}) or {})
@@ -1202,6 +1333,8 @@ def detection_vs_size(sc: Mapping, runs_per_point: int, *,
     false-alarm rate holds). Summary: :func:`summarize_detection`.
     """
     t0 = time.perf_counter()
+    _check_study(sc, out, t_final, runs_per_point=runs_per_point,
+                 thresholds_runs=thresholds_runs if thr is None else None)
     st = settings(sc, chunk=chunk, onset=None if onset is None else list(onset),
                   window=None if window is None else list(window), transient=transient,
                   alpha=alpha)
@@ -1333,6 +1466,8 @@ def precision(sc: Mapping, runs: int, *, seed: int = 0, chunk: int | None = None
     from scipy.stats import ks_2samp
 
     t0 = time.perf_counter()
+    _check_study(sc, out, t_final, runs=runs)
+    settings(sc, chunk=chunk, transient=transient, alpha=alpha)
     prep64 = prep or prepare(sc, t_final=t_final)
     if float_dtype(prep64) != np.float64:
         raise ValueError(f"precision needs a float64 Prepared, got {float_dtype(prep64)}")

@@ -42,6 +42,43 @@ def _common(p: argparse.ArgumentParser, scenario: bool = True) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
+def _check_common(args) -> None:
+    """The options every study shares, checked before anything is loaded or compiled."""
+    from jaxftc import inputs
+
+    if not getattr(args, "distributed", False) and (
+            getattr(args, "num_processes", None) is not None
+            or getattr(args, "process_id", None) is not None):
+        raise ValueError("--num-processes/--process-id take effect only with --distributed; "
+                         "add --distributed (or drop them)")
+    if getattr(args, "chunk", None) is not None:
+        inputs.count(args.chunk, "--chunk")
+    inputs.positive(getattr(args, "t_final", None), "--t-final")
+    inputs.writable(getattr(args, "out", None), "--out")
+    inputs.writable(getattr(args, "plot", None), "--plot")
+
+
+def _resumed(s: dict, label: str = "") -> str | None:
+    """``resumed: loaded 3 of 5 chunks from X.chunks`` when a run reused finished chunks."""
+    loaded = int(s.get("chunks_loaded", 0) or 0)
+    if not loaded:
+        return None
+    total = loaded + int(s.get("chunks_done", 0) or 0)
+    where = f" from {s['out']}.chunks/" if s.get("out") else ""
+    return (f"resumed{label}: loaded {loaded} of {total} chunks{where}, computed "
+            f"{total - loaded}")
+
+
+def _all_failed(s: dict) -> int:
+    """Exit status 1 (with a message) when every realisation went NaN or diverged."""
+    runs = int(s.get("runs", 0) or 0)
+    if runs and int(s.get("nan_runs", 0) or 0) >= runs:
+        print(f"jaxftc: error: every one of the {runs} runs went NaN or diverged: no usable "
+              "result (check the gains, sim.dt and the noise/fault sizes)", file=sys.stderr)
+        return 1
+    return 0
+
+
 def _distributed(args) -> None:
     """``jax.distributed.initialize`` when ``--distributed`` was given (before any JAX work)."""
     if getattr(args, "distributed", False):
@@ -71,7 +108,7 @@ def _finish(s: dict, args, plot_fn, table) -> int:
         print(f"warning: {s['nan_runs']} of {s['runs']} runs went NaN or diverged; excluded",
               file=sys.stderr)
     _print(s, args, table)
-    return 0
+    return _all_failed(s)
 
 
 def _print(s: dict, args, table) -> None:
@@ -80,6 +117,12 @@ def _print(s: dict, args, table) -> None:
     if args.json:
         print(io.dumps({k: v for k, v in s.items() if k != "dataset"}))
     else:
+        ts = s.get("threshold_study") or {}
+        for line in (_resumed({**ts, "out": f"{s['out']}.thresholds.nc" if s.get("out")
+                               else None}, " (threshold study)") if ts else None,
+                     _resumed(s)):
+            if line:
+                print(line)
         print(table(s))
         if s.get("out"):
             print(f"results: {s['out']}")
@@ -89,8 +132,13 @@ def _print(s: dict, args, table) -> None:
 
 def cmd_thresholds(args) -> int:
     """`jaxftc thresholds`: the threshold study and its table (or JSON)."""
+    from jaxftc import inputs
     from jaxftc import montecarlo as mc
 
+    _check_common(args)
+    inputs.count(args.runs, "--runs")
+    inputs.real(args.transient, "--transient", lo=0.0, allow_none=True)
+    inputs.probability(args.alpha, "--alpha")
     sc = _load(args)
     s = mc.thresholds(sc, args.runs, seed=args.seed, chunk=args.chunk, out=args.out,
                       t_final=args.t_final, transient=args.transient, alpha=args.alpha,
@@ -103,33 +151,59 @@ def cmd_thresholds(args) -> int:
         print(f"warning: {s['nan_runs']} of {s['runs']} runs went NaN or diverged; excluded",
               file=sys.stderr)
     _print(s, args, mc.thresholds_table)
-    return 0
+    return _all_failed(s)
 
 
 def _read_thresholds(path: str) -> dict:
     """Thresholds from a ``thresholds --json`` output or a thresholds .nc (its summary)."""
-    p = Path(path)
-    if p.suffix == ".nc":
-        import xarray as xr
+    from jaxftc import inputs
 
-        with xr.open_dataset(p, engine="h5netcdf") as ds:
-            s = json.loads(ds.attrs["summary_json"])
-    else:
-        s = json.loads(p.read_text())
-    if "thresholds" in s:
-        return s
-    return {"thresholds": s}
+    p = inputs.existing_file(path, "--thresholds-file")
+    try:
+        if p.suffix == ".nc":
+            import xarray as xr
+
+            with xr.open_dataset(p, engine="h5netcdf") as ds:
+                s = json.loads(ds.attrs["summary_json"])
+        else:
+            s = json.loads(p.read_text())
+    except (KeyError, OSError, ValueError) as e:
+        raise ValueError(f"--thresholds-file {path}: not a `jaxftc thresholds --json` output "
+                         f"or a thresholds .nc ({type(e).__name__}: {e})") from None
+    if not isinstance(s, dict):
+        raise ValueError(f"--thresholds-file {path}: expected a JSON object with "
+                         "'thresholds' {channel: value}")
+    if "thresholds" not in s:
+        s = {"thresholds": s}
+    for key in ("thresholds", "far_thresholds"):
+        vals = s.get(key)
+        if vals is None:
+            continue
+        if not isinstance(vals, dict) or not all(
+                isinstance(v, int | float) and not isinstance(v, bool) and v > 0
+                for v in vals.values()):
+            raise ValueError(f"--thresholds-file {path}: '{key}' must map each channel to a "
+                             f"positive number, got {vals!r}")
+    return s
 
 
 def cmd_confusion(args) -> int:
     """`jaxftc confusion`: the isolation study, confusion matrix (or JSON)."""
+    from jaxftc import inputs
     from jaxftc import montecarlo as mc
 
-    sc = _load(args)
+    _check_common(args)
+    inputs.count(args.runs_per_class, "--runs-per-class")
+    inputs.count(args.thresholds_runs, "--thresholds-runs")
+    inputs.real(args.noise_scale, "--noise-scale", lo=0.0, allow_none=True)
     thr = None
     if args.thresholds_file:
         ts = _read_thresholds(args.thresholds_file)
-        thr = ts["far_thresholds"] if args.threshold_kind == "far" else ts["thresholds"]
+        kind = "far_thresholds" if args.threshold_kind == "far" else "thresholds"
+        if ts.get(kind) is None:
+            raise ValueError(f"--thresholds-file {args.thresholds_file}: has no '{kind}'")
+        thr = ts[kind]
+    sc = _load(args)
     s = mc.confusion(sc, args.runs_per_class, seed=args.seed, chunk=args.chunk, out=args.out,
                      thresholds_runs=args.thresholds_runs, thr=thr, t_final=args.t_final,
                      noise_scale=args.noise_scale, threshold_kind=args.threshold_kind,
@@ -142,7 +216,7 @@ def cmd_confusion(args) -> int:
         print(f"warning: {s['nan_runs']} of {s['runs']} runs went NaN or diverged; excluded",
               file=sys.stderr)
     _print(s, args, mc.confusion_table)
-    return 0
+    return _all_failed(s)
 
 
 def _sweep_path(sweep_file: str, name: str) -> Path:
@@ -165,22 +239,30 @@ def cmd_sweep(args) -> int:
     ``seed``, ``overlays`` (scenario overlay files, e.g. tuned gains; paths relative to the
     sweep file), ``sets`` (list of KEY=VALUE) and optionally a ``grid`` {dotted.key: [values]}
     run one study per value (one compiled program serves all values that change only data)."""
-    from jaxftc import io, scenarios
+    from jaxftc import inputs, io, scenarios
     from jaxftc import montecarlo as mc
 
-    cfg = tomllib.loads(Path(args.file).read_text())
+    cfg = read_sweep(args.file)
     overlays = tuple(str(_sweep_path(args.file, o)) for o in cfg.get("overlays", []) or [])
     # read --compare before the (long) sweep, so a bad file fails at once
-    compare = (json.loads(Path(args.compare).read_text())["points"]
-               if getattr(args, "compare", None) else None)
+    compare = None
+    if getattr(args, "compare", None):
+        try:
+            compare = json.loads(inputs.existing_file(args.compare, "--compare")
+                                 .read_text())["points"]
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"--compare {args.compare}: not the --json output of a sweep "
+                             f"({type(e).__name__}: {e})") from None
     study = cfg.get("study", "thresholds")
-    if study not in ("thresholds", "confusion"):
-        raise ValueError(f"sweep study must be 'thresholds' or 'confusion', got {study!r}")
     grid = cfg.get("grid", {}) or {}
-    if len(grid) > 1:
-        raise ValueError("a sweep grid takes one key (several: not yet supported)")
     points = [(None, None)] if not grid else [(k, v) for k, vs in grid.items() for v in vs]
     out_base = args.out or cfg.get("out")
+    inputs.writable(f"{out_base}.000.nc" if out_base and grid else out_base, "--out")
+    inputs.writable(args.plot, "--plot")
+    # every point's scenario is loaded (and so validated) before the first study runs
+    for key, val in points:
+        scenarios.load(cfg["scenario"], overlays=overlays, sets=tuple(
+            [*cfg.get("sets", []), *([f"{key}={json.dumps(val)}"] if key else [])]))
     results = []
     for key, val in points:
         sets = list(cfg.get("sets", []))
@@ -211,9 +293,14 @@ def cmd_sweep(args) -> int:
         if key is not None:
             row["key"], row["value"] = key, val
         row["wall_s"] = s["wall_s"]
+        row["chunks_loaded"] = s.get("chunks_loaded", 0)
         results.append(row)
         if not args.json:
-            print(f"== {label}\n{text}")
+            resumed = [r for r in (_resumed({**(s.get("threshold_study") or {}),
+                                             "out": f"{out}.thresholds.nc" if out else None},
+                                            " (threshold study)")
+                                   if study == "confusion" else None, _resumed(s)) if r]
+            print(f"== {label}\n" + "".join(f"{r}\n" for r in resumed) + text)
     summary = {"study": study, "scenario": cfg["scenario"], "overlays": list(overlays),
                "points": results}
     numeric = grid and all(isinstance(r["value"], int | float) and not isinstance(
@@ -263,6 +350,59 @@ def cmd_sweep(args) -> int:
     return 0
 
 
+#: keys of a sweep file and their types (docs/montecarlo.md)
+SWEEP_KEYS: dict[str, tuple[type, ...]] = {
+    "study": (str,), "scenario": (str,), "description": (str,), "runs": (int,),
+    "runs_per_class": (int,), "thresholds_runs": (int,), "chunk": (int,), "seed": (int,),
+    "overlays": (list,), "sets": (list,), "grid": (dict,), "out": (str,),
+    "noise_scale": (int, float), "target_accuracy": (float, int),
+}
+
+
+def read_sweep(path: str) -> dict:
+    """Read and check a sweep file: known keys only (as scenario files), of the right types,
+    ``study`` thresholds|confusion, at most one grid key with a non-empty list of values."""
+    from jaxftc import inputs
+
+    p = inputs.existing_file(path, "sweep file")
+    try:
+        cfg = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"sweep file {path}: not valid TOML ({e})") from None
+    for k, v in cfg.items():
+        if k not in SWEEP_KEYS:
+            raise ValueError(f"sweep file {path}: unknown key {k!r}; valid keys: "
+                             f"{sorted(SWEEP_KEYS)}")
+        if not isinstance(v, SWEEP_KEYS[k]) or isinstance(v, bool):
+            raise ValueError(f"sweep file {path}: {k} must be "
+                             f"{' or '.join(t.__name__ for t in SWEEP_KEYS[k])}, got {v!r}")
+    if "scenario" not in cfg:
+        raise ValueError(f"sweep file {path}: needs scenario = \"name or file.toml\"")
+    for k in ("runs", "runs_per_class", "thresholds_runs", "chunk"):
+        if k in cfg:
+            inputs.count(cfg[k], f"sweep file {path}: {k}")
+    if "target_accuracy" in cfg:
+        inputs.probability(cfg["target_accuracy"], f"sweep file {path}: target_accuracy")
+    if "noise_scale" in cfg:
+        inputs.real(cfg["noise_scale"], f"sweep file {path}: noise_scale", lo=0.0)
+    for k in ("overlays", "sets"):
+        if not all(isinstance(x, str) for x in cfg.get(k, [])):
+            raise ValueError(f"sweep file {path}: {k} must be a list of strings")
+    study = cfg.get("study", "thresholds")
+    if study not in ("thresholds", "confusion"):
+        raise ValueError(f"sweep file {path}: study must be 'thresholds' or 'confusion', got "
+                         f"{study!r}")
+    grid = cfg.get("grid", {}) or {}
+    if len(grid) > 1:
+        raise ValueError(f"sweep file {path}: a sweep grid takes one key (several: not yet "
+                         f"supported), got {sorted(grid)}")
+    for k, vs in grid.items():
+        if not isinstance(vs, list) or not vs:
+            raise ValueError(f"sweep file {path}: grid.{k} must be a non-empty list of "
+                             f"values, got {vs!r}")
+    return cfg
+
+
 def parse_factors(text: str) -> list[float]:
     """``"0.01,0.1,1"`` (a list) or ``"1e-2:1e2:9"`` (``lo:hi:n``, log-spaced)."""
     import numpy as np
@@ -270,10 +410,17 @@ def parse_factors(text: str) -> list[float]:
     try:
         if ":" in text:
             lo, hi, n = text.split(":")
-            return [float(v) for v in np.geomspace(float(lo), float(hi), int(n))]
-        return [float(v) for v in text.split(",") if v.strip()]
-    except ValueError as e:
-        raise ValueError(f"--factors takes a list a,b,c or lo:hi:n, got {text!r}") from e
+            if int(n) < 1 or not float(lo) > 0 or not float(hi) > 0:
+                raise ValueError("lo, hi > 0 and n >= 1")
+            out = [float(v) for v in np.geomspace(float(lo), float(hi), int(n))]
+        else:
+            out = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise ValueError(f"--factors takes a list a,b,c or lo:hi:n (lo, hi > 0), got "
+                         f"{text!r}") from None
+    if not out or not all(np.isfinite(v) and v > 0 for v in out):
+        raise ValueError(f"--factors must be positive finite numbers, got {text!r}")
+    return out
 
 
 def _default_plot(args) -> str | None:
@@ -282,17 +429,28 @@ def _default_plot(args) -> str | None:
 
 def cmd_roc(args) -> int:
     """`jaxftc roc`: P_D against P_FA per channel over a threshold grid, AUC (or JSON)."""
+    from jaxftc import inputs
     from jaxftc import montecarlo as mc
 
-    sc = _load(args)
+    _check_common(args)
+    if args.runs_per_class is not None:
+        inputs.count(args.runs_per_class, "--runs-per-class")
+    inputs.count(args.n_thresholds, "--n-thresholds", minimum=2)
+    inputs.real(args.noise_scale, "--noise-scale", lo=0.0, allow_none=True)
     ds = None
     if args.dataset:
         import xarray as xr
 
-        with xr.open_dataset(args.dataset, engine="h5netcdf") as f:
-            ds = f.load()
+        inputs.existing_file(args.dataset, "--dataset")
+        try:
+            with xr.open_dataset(args.dataset, engine="h5netcdf") as f:
+                ds = f.load()
+        except (OSError, ValueError) as e:
+            raise ValueError(f"--dataset {args.dataset}: not a NetCDF file of a confusion/roc "
+                             f"--out ({type(e).__name__}: {e})") from None
     elif args.runs_per_class is None:
         raise ValueError("roc needs --runs-per-class N (or --dataset FILE.nc)")
+    sc = _load(args)
     s = mc.roc(sc, args.runs_per_class or 0, seed=args.seed, chunk=args.chunk, out=args.out,
                t_final=args.t_final, noise_scale=args.noise_scale,
                n_thresholds=args.n_thresholds, dataset=ds, progress=_progress(args),
@@ -302,14 +460,21 @@ def cmd_roc(args) -> int:
 
 def cmd_detect_size(args) -> int:
     """`jaxftc detect-size`: P_D against fault size per channel, smallest detectable size."""
+    from jaxftc import inputs
     from jaxftc import montecarlo as mc
 
-    sc = _load(args)
+    _check_common(args)
+    inputs.count(args.runs_per_point, "--runs-per-point")
+    inputs.count(args.thresholds_runs, "--thresholds-runs")
+    inputs.probability(args.alpha, "--alpha")
+    inputs.probability(args.pd_target, "--pd-target")
+    inputs.real(args.noise_scale, "--noise-scale", lo=0.0, allow_none=True)
     thr = None
     if args.thresholds_file:
         ts = _read_thresholds(args.thresholds_file)
-        thr = ts.get("far_thresholds", ts["thresholds"])
+        thr = ts.get("far_thresholds") or ts["thresholds"]
     factors = parse_factors(args.factors) if args.factors else None
+    sc = _load(args)
     s = mc.detection_vs_size(sc, args.runs_per_point, factors=factors, seed=args.seed,
                              chunk=args.chunk, out=args.out, thr=thr,
                              thresholds_runs=args.thresholds_runs, alpha=args.alpha,
@@ -321,8 +486,14 @@ def cmd_detect_size(args) -> int:
 
 def cmd_precision(args) -> int:
     """`jaxftc precision`: the threshold study in float32 and float64, compared."""
+    from jaxftc import inputs
     from jaxftc import montecarlo as mc
 
+    _check_common(args)
+    inputs.count(args.runs, "--runs")
+    inputs.real(args.transient, "--transient", lo=0.0, allow_none=True)
+    inputs.probability(args.alpha, "--alpha")
+    inputs.positive(args.rtol, "--rtol")
     sc = _load(args)
     s = mc.precision(sc, args.runs, seed=args.seed, chunk=args.chunk, out=args.out,
                      t_final=args.t_final, transient=args.transient, alpha=args.alpha,
@@ -336,7 +507,12 @@ def cmd_precision(args) -> int:
 def cmd_detectability(args) -> int:
     """`jaxftc detectability`: the information-theoretic ceiling on the isolation study."""
     from jaxftc import detectability as dt
+    from jaxftc import inputs
 
+    inputs.real(args.noise_scale, "--noise-scale", lo=0.0, allow_none=True)
+    inputs.probability(args.alpha, "--alpha")
+    inputs.probability(args.target, "--target")
+    inputs.positive(args.t_dec, "--t-dec")
     sc = _load(args)
     try:
         onsets = ([float(v) for v in args.onsets.split(",") if v.strip()]

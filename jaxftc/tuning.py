@@ -80,6 +80,13 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from jaxftc._pytree import pytree_dataclass
+from jaxftc._tuning_names import (  # noqa: F401  (re-exported: the CLI reads them without JAX)
+    DEFAULT_PARAMS,
+    DEFAULT_PARAMS_FTC2,
+    LOSSES,
+    MODES,
+    TUNABLE,
+)
 from jaxftc.closedloop import LoopParams
 from jaxftc.simulate import (
     Baked,
@@ -94,13 +101,6 @@ from jaxftc.simulate import (
     simulate,
 )
 
-#: every parameter the tuner can move, in this order
-TUNABLE = ("K0", "K1", "rho1", "rho2", "lambda1", "delta1", "delta2", "tau_f", "rho_c",
-           "delta_c", "omega_e")
-#: the default set (issue 7); scheme 2 (``ftc2``) uses :data:`DEFAULT_PARAMS_FTC2`
-DEFAULT_PARAMS = ("K0", "K1", "rho1", "rho2")
-#: the default set of scheme 2 (no actuator observer: the FTC2 sliding gain instead of rho2)
-DEFAULT_PARAMS_FTC2 = ("K0", "K1", "rho1", "rho_c")
 #: the default set of the isolation loss (the gains that shape the residuals), per controller
 ISOLATION_PARAMS = {"ftc1": ("rho2", "delta2", "tau_f"), "ftc2": ("rho_c", "delta_c", "tau_f"),
                     "eso": ("omega_e", "tau_f")}
@@ -118,10 +118,6 @@ LOSS_REDUCE = ("e", "tau", "fa_err", "fs_err", "rfa", "rfs")
 HELDOUT_SEED_OFFSET = 1_000_003
 #: start of the pre-fault (false-alarm surrogate) window, s
 PREFAULT_START = 1.0
-MODES = ("auto", "forward", "reverse")
-#: the named losses of ``jaxftc tune --loss`` (weights: :class:`LossWeights`,
-#: :data:`ISOLATION_WEIGHTS`)
-LOSSES = ("default", "isolation")
 #: ``mode="auto"`` uses forward mode up to this many scalar directions, reverse mode above.
 #: Measured with the untuned numbers baked in (benchmarks/tuning_cost.py, docs/tuning.md):
 #: forward mode ~1.9 + 0.15 D forward passes (3.0x at D = 8, 100 s), checkpointed reverse ~13x;

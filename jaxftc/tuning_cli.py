@@ -22,7 +22,7 @@ ISOLATION_PREFAULT_START = 10.0
 
 def add_parsers(sub) -> None:
     """Register ``tune`` on an ``argparse`` sub-parsers object."""
-    from jaxftc.tuning import DEFAULT_PARAMS, DEFAULT_PARAMS_FTC2, LOSSES, MODES, TUNABLE
+    from jaxftc._tuning_names import DEFAULT_PARAMS, DEFAULT_PARAMS_FTC2, LOSSES, MODES, TUNABLE
 
     p = sub.add_parser(
         "tune", help="tune gains by gradient descent through the simulated closed loop",
@@ -176,11 +176,38 @@ def _command_line(args, names) -> str:
 
 def cmd_tune(args) -> int:
     """`jaxftc tune`: tune, report, re-certify (exit 3 if refused), write the overlay."""
-    from jaxftc import io, tuning
+    from jaxftc import _tuning_names as tuning_names
+    from jaxftc import inputs, io, tuning
     from jaxftc.scenarios.loader import section
 
     t0 = time.perf_counter()
+    inputs.count(args.steps, "--steps", minimum=0)
+    inputs.count(args.batch, "--batch")
+    if args.heldout is not None:
+        inputs.count(args.heldout, "--heldout")
+    inputs.positive(args.t_final, "--t-final")
+    inputs.positive(args.lr, "--lr")
+    inputs.positive(args.clip, "--clip")
+    if args.compress_faults and args.t_final is None:
+        raise ValueError("--compress-faults needs --t-final")
+    for k in ("tracking", "estimate", "isolation", "effort", "residual", "prefault"):
+        inputs.real(getattr(args, f"{k}_weight"), f"--{k}-weight", lo=0.0, allow_none=True)
+    inputs.real(args.prefault_start, "--prefault-start", lo=0.0, allow_none=True)
+    if args.isolation_window is not None:
+        a, b = args.isolation_window
+        if not 0 <= a < b:
+            raise ValueError(f"--isolation-window A B needs 0 <= A < B, got {a:g} {b:g}")
+    if args.out is not None:
+        if not str(args.out).endswith(".toml"):
+            raise ValueError(f"--out {args.out}: the overlay is a scenario file; give a name "
+                             "ending in .toml")
+        inputs.writable(args.out, "--out")
     sc = _load(args)
+    if args.params is not None:
+        bad = [k for k in args.params.split(",") if k.strip() not in tuning_names.TUNABLE]
+        if bad:
+            raise ValueError(f"--params: unknown parameter(s) {bad}; valid: "
+                             f"{','.join(tuning_names.TUNABLE)}")
     names = tuning.default_params(sc, args.loss) if args.params is None else \
         tuning.parse_params(args.params)
     if args.isolation_faults:

@@ -271,5 +271,6 @@ def test_sweep_overlays(tmp_path, capsys):
         assert abs(swept[ch] - plain[ch]) > 0.05 * plain[ch]
     (tmp_path / "bad.toml").write_text('study = "thresholds"\nscenario = "thesis-ch3-noise"\n'
                                        'overlays = ["missing.toml"]\n')
-    with pytest.raises(FileNotFoundError, match="overlay 'missing.toml' not found"):
-        main(["sweep", str(tmp_path / "bad.toml")])
+    capsys.readouterr()
+    assert main(["sweep", str(tmp_path / "bad.toml")]) == 2
+    assert "overlay 'missing.toml' not found" in capsys.readouterr().err

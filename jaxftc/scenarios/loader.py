@@ -16,17 +16,16 @@ import tomllib
 import warnings
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import jax.numpy as jnp
 import numpy as np
 import tomli_w
 
-from jaxftc.closedloop import Gains, LoopConfig, LoopParams
-from jaxftc.disturbances import MAPPINGS, Current, Noise
-from jaxftc.faults import build_faults
-from jaxftc.simulate import SimSpec
-from jaxftc.trajectory import trajectory
+# JAX and the closed loop are imported where a scenario is built, so that listing, showing and
+# validating scenarios (``jaxftc list``/``show``) stays well under a second.
+if TYPE_CHECKING:  # pragma: no cover
+    from jaxftc.closedloop import Gains, LoopConfig, LoopParams
+    from jaxftc.simulate import SimSpec
 
 
 class ScenarioError(ValueError):
@@ -125,11 +124,22 @@ def load(source: str | Path, *, overlays: tuple[str | Path, ...] = (),
          sets: tuple[str, ...] = ()) -> dict:
     """Load a scenario by built-in name or path, apply overlay files and ``--set`` items, and
     validate its keys. Returns the merged scenario as a plain dict."""
+    for what, v in (("overlays", overlays), ("sets", sets)):
+        if isinstance(v, str | Path) or not isinstance(v, list | tuple):
+            raise TypeError(f"load({what}=...) takes a tuple of "
+                            + ("file paths" if what == "overlays" else "'key=value' strings")
+                            + f", got {type(v).__name__} {v!r}; write {what}=({str(v)!r},)")
+    if not isinstance(source, str | Path):
+        raise TypeError(f"scenario must be a built-in name or a .toml path, got "
+                        f"{type(source).__name__}")
     p = Path(source)
     if p.suffix == ".toml" and p.is_file():
-        raw = tomllib.loads(p.read_text())
+        raw = _read_toml(p, "scenario file")
     elif p.is_file():
         raise ScenarioError(f"scenario file {source} must end in .toml")
+    elif p.suffix == ".toml" or len(p.parts) > 1:
+        raise ScenarioError(f"scenario file {source} not found (and it is not a built-in "
+                            "name; see `jaxftc list`)")
     else:
         raw = _read_builtin(str(source))
         raw.setdefault("name", str(source))
@@ -138,11 +148,30 @@ def load(source: str | Path, *, overlays: tuple[str | Path, ...] = (),
         ovp = Path(ov)
         if not ovp.is_file():
             raise ScenarioError(f"overlay file {ov} not found")
-        sc = merge(sc, tomllib.loads(ovp.read_text()))
+        top = _read_toml(ovp, "overlay file")
+        if "extends" in top:
+            raise ScenarioError(f"overlay file {ov}: 'extends' is read only in a scenario "
+                                "file (an overlay is merged on top of the loaded scenario); "
+                                "remove it from the overlay")
+        sc = merge(sc, top)
     for s in sets:
-        sc = merge(sc, parse_set(s))
+        if not isinstance(s, str):
+            raise TypeError(f"each --set item must be a 'key=value' string, got {s!r}")
+        top = parse_set(s)
+        if "extends" in top:
+            raise ScenarioError("--set extends=... is not applied ('extends' is resolved when "
+                                "the scenario file is read); load the other scenario by name, "
+                                "or write a .toml file with extends = \"...\"")
+        sc = merge(sc, top)
     validate(sc)
     return sc
+
+
+def _read_toml(p: Path, what: str) -> dict:
+    try:
+        return tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(f"{what} {p}: not valid TOML ({e})") from None
 
 
 def validate(sc: Mapping) -> None:
@@ -166,6 +195,114 @@ def validate(sc: Mapping) -> None:
                                     f"{sorted(_SECTIONS_MODEL)}")
     if "faults" in sc and not isinstance(sc["faults"], list):
         raise ScenarioError("'faults' must be an array of tables ([[faults]])")
+    check_values(sc)
+
+
+#: value rules per key: "num" a number or a nested list of numbers (NaN never; inf where
+#: "inf" is allowed), "pos" a positive number, "int1" an integer >= 1, "bool", "str"
+_VALUE_RULES: dict[str, dict[str, str]] = {
+    "sim": {"dt": "pos", "t_final": "pos", "decimate": "int1", "hold_steps": "int1"},
+    "gains": {"K0": "num", "K1": "num", "rho1": "pos", "delta1": "pos", "rho2": "pos",
+              "delta2": "pos", "rho_c": "pos", "delta_c": "pos", "tau_f": "pos",
+              "omega_e": "pos"},
+    "trajectory": dict.fromkeys(("offset", "slope", "amp", "freq", "phase"), "num"),
+    "noise": {"enabled": "bool", "psd": "nonneg", "Ts": "pos"},
+    "current": {"enabled": "bool", "dc0": "num", "q_w": "nonneg", "dc_nom": "num",
+                "mapping": "str"},
+    "actuator": {"tau_max": "posinf"},
+    "initial": {"x0": "num", "q_lin": "num"},
+    "bounds": {"fs_max": "nonneg", "fa_max": "nonneg", "dc_max": "nonneg"},
+    "design": {"method": "str", "C_out": "matrix", "Ds": "num", "T3_des": "num",
+               "lambda1": "pos", "S0": "num", "L0": "num", "allow_unverified_design": "bool"},
+    "loop": {"controller": "str", "observers": "bool", "actuator_observer": "str",
+             "residual": "str"},
+    "plant": {**dict.fromkeys(("coriolis_m22", "Jm", "B", "MV", "NV", "m1", "m2", "l1", "l2",
+                               "lc1", "lc2", "I1", "I2", "g", "damping"), "num"),
+              "kind": "str"},
+}
+_FAULT_RULES = {"onset": "nonneg", "magnitude": "num", "duration": "nonneg", "period": "pos",
+                "duty": "num", "channel": "int0", "direction": "num", "kind": "str",
+                "target": "str"}
+
+
+def _numbers(v) -> list | None:
+    """The numbers of a number or a nested list of numbers; None if anything else is in it."""
+    if isinstance(v, bool):
+        return None
+    if isinstance(v, int | float):
+        return [float(v)]
+    if isinstance(v, list | tuple):
+        out: list = []
+        for x in v:
+            xs = _numbers(x)
+            if xs is None:
+                return None
+            out += xs
+        return out
+    return None
+
+
+def _check_value(key: str, v, rule: str) -> None:
+    if v is None:
+        return
+    if rule == "bool":
+        if not isinstance(v, bool):
+            raise ScenarioError(f"{key} must be true or false, got {v!r}")
+        return
+    if rule == "str":
+        if not isinstance(v, str):
+            raise ScenarioError(f"{key} must be a string, got {v!r}")
+        return
+    if rule == "matrix" and isinstance(v, str):
+        if v != "identity":
+            raise ScenarioError(f"{key} must be \"identity\" or a matrix, got {v!r}")
+        return
+    if rule in ("int1", "int0"):
+        if not isinstance(v, int) or isinstance(v, bool) or v < (1 if rule == "int1" else 0):
+            raise ScenarioError(f"{key} must be an integer >= {1 if rule == 'int1' else 0}, "
+                                f"got {v!r}")
+        return
+    xs = _numbers(v)
+    if xs is None:
+        hint = (" (a quoted string: write the number without quotes)" if isinstance(v, str)
+                else "")
+        raise ScenarioError(f"{key} must be a number{'' if rule == 'pos' else ' or a list of numbers'}"
+                            f", got {v!r}{hint}")
+    if any(math.isnan(x) for x in xs):
+        raise ScenarioError(f"{key} must not be nan, got {v!r}")
+    if rule != "posinf" and any(math.isinf(x) for x in xs):
+        raise ScenarioError(f"{key} must be finite, got {v!r}")
+    if rule in ("pos", "posinf") and any(x <= 0 for x in xs):
+        raise ScenarioError(f"{key} must be > 0, got {v!r}")
+    if rule == "nonneg" and any(x < 0 for x in xs):
+        raise ScenarioError(f"{key} must be >= 0, got {v!r}")
+
+
+def check_values(sc: Mapping) -> None:
+    """Raise :class:`ScenarioError` on a value of the wrong type or out of range (a string
+    where a number belongs, NaN/inf, a negative PSD, a horizon shorter than one step, ...)."""
+    for k in ("name", "description"):
+        if k in sc and not isinstance(sc[k], str):
+            raise ScenarioError(f"{k} must be a string, got {sc[k]!r}")
+    for sec, rules in _VALUE_RULES.items():
+        for name in ((sec, "model") if sec == "plant" else (sec,)):
+            tab = sc.get(name)
+            if not isinstance(tab, Mapping):
+                continue
+            for k, v in tab.items():
+                if k in rules:
+                    _check_value(f"{name}.{k}", v, rules[k])
+    sim = section(sc, "sim")
+    if sim["t_final"] < sim["dt"] / 2:
+        raise ScenarioError(f"sim.t_final = {sim['t_final']:g} s is shorter than one step "
+                            f"(sim.dt = {sim['dt']:g} s): n_steps = round(t_final / dt) must "
+                            "be >= 1; lower sim.dt or raise sim.t_final")
+    for i, f in enumerate(sc.get("faults", []) or []):
+        if not isinstance(f, Mapping):
+            raise ScenarioError(f"faults[{i}] must be a table ([[faults]]), got {f!r}")
+        for k, v in f.items():
+            if k in _FAULT_RULES:
+                _check_value(f"faults[{i}].{k}", v, _FAULT_RULES[k])
 
 
 def section(sc: Mapping, name: str) -> dict:
@@ -237,6 +374,8 @@ def build_plant(sec: Mapping):
 
 
 def _check_mass(plant, q0: np.ndarray, what: str) -> None:
+    import jax.numpy as jnp
+
     M = np.asarray(plant.mass(jnp.asarray(q0)))
     if not np.allclose(M, M.T, rtol=1e-10, atol=1e-12):
         raise ScenarioError(f"{what}: mass matrix at the initial state is not symmetric")
@@ -289,6 +428,15 @@ def build_design(sc: Mapping, m: int):
                             f"coordinates), got shape {Ds.shape}")
     method = sec["method"]
     lam = float(sec["lambda1"])
+    if method in ("printed", "printed_T3_identity"):
+        thesis_Ds = np.asarray(SCHEMA["design"]["Ds"], dtype=float)[:, None]
+        if m != 3 or Ds.shape != thesis_Ds.shape or not np.array_equal(Ds, thesis_Ds) or \
+                not (isinstance(sec["C_out"], str) or np.array_equal(C_out, np.eye(n))):
+            raise ScenarioError(
+                f"design.method = {method!r} uses the thesis' printed matrices, made for the "
+                f"AUV (m = 3), C_out = identity and Ds = {SCHEMA['design']['Ds']}; this "
+                f"scenario has m = {m}, Ds = {Ds[:, 0].tolist() if Ds.shape[1] == 1 else Ds.tolist()}"
+                "; set design.method = \"lmi\" to design for it")
     if method == "printed":
         return dz.thesis_printed_design(lambda1=lam)
     if method == "printed_T3_identity":
@@ -326,6 +474,14 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
     :class:`~jaxftc.plants.ELPlant` (e.g. a :class:`~jaxftc.plants.LagrangianPlant`); every
     check (mass matrix, design size, rho bounds) then runs on it.
     """
+    import jax.numpy as jnp
+
+    from jaxftc.closedloop import Gains, LoopConfig, LoopParams
+    from jaxftc.disturbances import MAPPINGS, Current, Noise
+    from jaxftc.faults import build_faults
+    from jaxftc.simulate import SimSpec
+    from jaxftc.trajectory import trajectory
+
     validate(sc)
     plant_sec = section(sc, "plant")
     if plant is None:
@@ -345,6 +501,17 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
     if not tf > 0:
         raise ScenarioError(f"sim.t_final must be > 0 s, got {tf}")
     n_steps = int(round(tf / dt))
+    if n_steps < 1:
+        raise ScenarioError(f"t_final = {tf:g} s is shorter than one step (sim.dt = {dt:g} s): "
+                            "n_steps = round(t_final / dt) must be >= 1; lower sim.dt or raise "
+                            "the horizon")
+    late = [i for i, f in enumerate(sc.get("faults", []) or [])
+            if float(f.get("onset", 0.0)) >= tf]
+    if late:
+        warnings.warn(f"fault(s) {late} start at or after t_final = {tf:g} s and never act in "
+                      "this run (onsets " + ", ".join(
+                          f"{float(sc['faults'][i].get('onset', 0.0)):g} s" for i in late)
+                      + "); raise the horizon to see them", stacklevel=2)
 
     noise = section(sc, "noise")
     Ts = float(noise["Ts"])
@@ -390,6 +557,21 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
         Kk = _mat(gs[k], m, f"gains.{k}")
         if np.linalg.eigvalsh(0.5 * (Kk + Kk.T)).min() <= 0:
             raise ScenarioError(f"gains.{k} must be positive definite, got {Kk.tolist()}")
+    # the scheme-2 conditions first: a refused design fails before the slower checks
+    if cfg.controller == "ftc2":
+        from jaxftc import design as dz
+
+        allow = bool(section(sc, "design")["allow_unverified_design"])
+        try:
+            dz.check_scheme2(dres, np.asarray(gains.K0), np.asarray(gains.K1),
+                             allow_unstable_T3=allow)
+        except dz.DesignError as e:
+            raise dz.DesignError(
+                f"{e}. To fix it in the scenario: design.method = \"printed_T3_identity\" or "
+                "\"lmi\" with design.T3_des = 1.0; to run it anyway (showing the failure): "
+                "--allow-unverified-design on the command line or design."
+                "allow_unverified_design = true", condition=e.condition, report=e.report,
+                status=e.status) from None
 
     tr = section(sc, "trajectory")
     traj = trajectory(tr["offset"], tr["slope"], tr["amp"], tr["freq"], tr["phase"], m=m)
@@ -431,12 +613,6 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
     )
     _check_stiffness(gains, dsg, dt, cfg)
     _check_rho(sc, model, traj, dsg, gains, cfg, tf)
-    if cfg.controller == "ftc2":
-        from jaxftc import design as dz
-
-        allow = bool(section(sc, "design")["allow_unverified_design"])
-        dz.check_scheme2(dres, np.asarray(gains.K0), np.asarray(gains.K1),
-                         allow_unstable_T3=allow)
     return Built(dict(sc), params, spec, dres, channel_names(m, p), plant.coordinate_names,
                  plant.coordinate_units)
 
@@ -466,6 +642,7 @@ def rho_bounds(sc: Mapping, model, traj, d, t_final: float) -> dict[str, float]:
     ``rho1 > |Ds1| |fs_max|`` [3.12] and ``rho2 > max_t max_{|f_i| <= fa_max_i} |M(xd(t))^-1 f|
     + (the same for dc_max)`` [3.17], over 200 samples of the reference trajectory."""
     import jax
+    import jax.numpy as jnp
 
     b = section(sc, "bounds")
     m = model.m

@@ -1,0 +1,108 @@
+"""Checks of user-given arguments, shared by the command line and the Python API.
+
+Every check runs before anything is built, compiled or simulated, and raises with a message
+that names the argument and says how to fix it: :class:`TypeError` for a value of the wrong
+type, :class:`ValueError` for a value out of range (the CLI prints either as ``jaxftc: error:
+...`` and exits with status 2). This module imports neither JAX nor cvxpy.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from collections.abc import Mapping
+from numbers import Integral, Real
+from pathlib import Path
+from typing import Any
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, Integral) and not isinstance(v, bool)
+
+
+def _is_real(v: Any) -> bool:
+    return isinstance(v, Real) and not isinstance(v, bool)
+
+
+def count(v: Any, name: str, *, minimum: int = 1) -> int:
+    """An integer ``>= minimum`` (run counts, chunk sizes)."""
+    if not _is_int(v):
+        raise TypeError(f"{name} must be an integer >= {minimum}, got {v!r} "
+                        f"({type(v).__name__})")
+    if v < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {v}")
+    return int(v)
+
+
+def real(v: Any, name: str, *, lo: float | None = None, hi: float | None = None,
+         lo_open: bool = False, hi_open: bool = False, allow_none: bool = False) -> Any:
+    """A finite real number in ``[lo, hi]`` (``lo_open``/``hi_open``: the open ends)."""
+    if v is None and allow_none:
+        return None
+    if not _is_real(v):
+        raise TypeError(f"{name} must be a number, got {v!r} ({type(v).__name__})")
+    x = float(v)
+    if not math.isfinite(x):
+        raise ValueError(f"{name} must be finite, got {x}")
+    lo_s = "(" if lo_open else "["
+    hi_s = ")" if hi_open else "]"
+    rng = f"{lo_s}{'-inf' if lo is None else f'{lo:g}'}, {'inf' if hi is None else f'{hi:g}'}{hi_s}"
+    if lo is not None and (x < lo or (lo_open and x == lo)):
+        raise ValueError(f"{name} must lie in {rng}, got {x:g}")
+    if hi is not None and (x > hi or (hi_open and x == hi)):
+        raise ValueError(f"{name} must lie in {rng}, got {x:g}")
+    return v
+
+
+def probability(v: Any, name: str, *, allow_none: bool = True) -> Any:
+    """A probability strictly between 0 and 1 (false-alarm rates, targets)."""
+    return real(v, name, lo=0.0, hi=1.0, lo_open=True, hi_open=True, allow_none=allow_none)
+
+
+def positive(v: Any, name: str, *, allow_none: bool = True) -> Any:
+    """A finite number > 0 (horizons, scales)."""
+    return real(v, name, lo=0.0, lo_open=True, allow_none=allow_none)
+
+
+def scenario(sc: Any, name: str = "sc") -> Mapping:
+    """A loaded scenario (a mapping), not a name or a path."""
+    if isinstance(sc, str | Path):
+        raise TypeError(f"{name} must be a loaded scenario (a dict), got {type(sc).__name__} "
+                        f"{str(sc)!r}: pass jaxftc.scenarios.load({str(sc)!r})")
+    if not isinstance(sc, Mapping):
+        raise TypeError(f"{name} must be a loaded scenario (a dict from "
+                        f"jaxftc.scenarios.load), got {type(sc).__name__}")
+    return sc
+
+
+def existing_file(path: Any, option: str) -> Path:
+    """A file that exists (inputs: thresholds files, datasets, sweep files)."""
+    p = Path(path)
+    if p.is_dir():
+        raise FileNotFoundError(f"{option} {path}: is a folder, not a file")
+    if not p.is_file():
+        raise FileNotFoundError(f"{option} {path}: no such file")
+    return p
+
+
+def writable(path: Any, option: str) -> Path | None:
+    """Check up front that ``path`` can be written (its folder is created if missing and a
+    probe file is made and removed there), so a finished result is never lost to a bad path.
+    ``None`` passes through."""
+    if path is None:
+        return None
+    p = Path(path)
+    if str(path) == "" or p.is_dir():
+        raise ValueError(f"{option} {str(path)!r}: is a folder or empty; give a file name "
+                         "(e.g. results.nc)")
+    folder = p.parent if str(p.parent) else Path(".")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".jaxftc-probe-", dir=folder)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise ValueError(f"{option} {path}: cannot write to {folder} ({e.strerror or e}); "
+                         "choose a writable path") from None
+    return p
