@@ -1,0 +1,232 @@
+"""The closed loop with the EKF + GLR detector in the same scan, one jitted ``vmap`` per batch.
+
+Per noise hold ``b`` (``hold_steps`` loop steps of ``dt``, ``Ts = hold_steps dt``):
+
+1. draw the hold's noise and current increments exactly as :func:`jaxftc.simulate._draws`
+   (the same realisation as :func:`jaxftc.simulate.simulate` and the Monte Carlo studies);
+2. sample the sensor once, ``y_b = measure(x(t_b), t_b, nu_b)`` at the start of the hold (the
+   value the loop itself reads there; values within a hold are never used);
+3. EKF update with ``y_b`` and the GLR bank's measurement step (skipped at ``b = 0``, where
+   the filter starts from ``y_0``);
+4. an inner ``lax.scan`` of :func:`jaxftc.closedloop.rk4_step` over the hold, summing the
+   commanded input ``tau`` (at every loop step, as the controller applied it);
+5. EKF prediction over the hold with the averaged input, the bank's time step.
+
+Outputs per hold (``nb = n_steps / hold_steps`` samples): ``glr``, ``llr``, ``age``,
+``nu_hat``, ``C_llr`` (nb, H) and ``nis`` (nb,), optionally the posterior state ``s`` (nb, 3m).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Mapping
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+from jax import Array  # noqa: E402
+
+from jaxftc import sv  # noqa: E402
+from jaxftc.closedloop import LoopParams, as_tuples, initial_state, measure, rk4_step  # noqa: E402
+from jaxftc.detectors import ekf, glr  # noqa: E402
+from jaxftc.simulate import Baked, SimSpec, _draws  # noqa: E402
+
+#: detector settings (all configurable by keyword)
+DEFAULTS = {
+    "window_s": 20.0,   # s, candidate onsets over the last window_s seconds (hold resolution)
+    "substeps": 1,      # RK4 steps per hold in the EKF prediction
+    "q_v": 0.0,         # extra velocity process noise intensity (model error)
+    "dc_rel0": 0.2,     # initial current std as a fraction of |dc_nom| ...
+    "dc_abs0": 1e-3,    # ... plus this (N)
+    "sigma": None,      # measurement std per output (None: the scenario's noise)
+    "q_w": None,        # current random-walk intensity (None: the scenario's)
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class DetectorSpec:
+    """Static description of a detector run (hashable: a jit static argument).
+
+    Attributes: sim (the loop's :class:`SimSpec`), ekf, glr (configs), n_blocks (holds
+    simulated), enabled (False: the loop alone, for cost comparisons), record_state.
+    """
+
+    sim: SimSpec
+    ekf: ekf.EKFConfig
+    glr: glr.GLRConfig
+    n_blocks: int
+    enabled: bool = True
+    record_state: bool = False
+
+
+def make_spec(params: LoopParams, spec: SimSpec, hypotheses: tuple, *,
+              window_s: float = DEFAULTS["window_s"], substeps: int = DEFAULTS["substeps"],
+              enabled: bool = True, record_state: bool = False,
+              t_final: float | None = None, ref_age_s: float = 15.0) -> DetectorSpec:
+    """:class:`DetectorSpec` for the loop ``(params, spec)`` (run over ``t_final``, default
+    the spec's; ``C_ref`` is reported for an onset ``ref_age_s`` ago); refuses a window longer than the run or a run not a whole number of holds."""
+    Ts = spec.hold_steps * spec.dt
+    tf = spec.t_final if t_final is None else float(t_final)
+    nb = int(round(tf / Ts))
+    if nb < 1 or abs(nb * Ts - tf) > 1e-9 * max(tf, 1.0):
+        raise ValueError(f"t_final = {tf} s must be a whole number (>= 1) of holds Ts = {Ts} s")
+    W = int(round(window_s / Ts))
+    if not window_s > 0 or W < 1:
+        raise ValueError(f"window_s must be at least one hold (Ts = {Ts} s), got {window_s}")
+    if W > nb:
+        raise ValueError(f"detector window {window_s} s is longer than the run ({tf} s)")
+    for h in hypotheses:
+        if not isinstance(h, glr.Hypothesis):
+            raise ValueError(f"unknown hypothesis {h!r}: expected a glr.Hypothesis")
+    Ds = np.asarray(params.design.Ds, dtype=float)
+    gcfg = glr.GLRConfig(tuple(hypotheses), W, Ts, int(params.model.m),
+                         tuple(tuple(float(v) for v in r) for r in Ds),
+                         min(int(round(ref_age_s / Ts)), W - 1))
+    ecfg = ekf.EKFConfig(Ts, int(substeps), params.current.mapping == "force")
+    sim = dataclasses.replace(spec, n_steps=nb * spec.hold_steps, reduce=(), exceed=(),
+                              record=(), decimate=0)
+    return DetectorSpec(sim, ecfg, gcfg, nb, enabled, record_state)
+
+
+def make_params(params: LoopParams, spec: SimSpec, **kw) -> ekf.EKFParams:
+    """:class:`EKFParams` from the (nominal) loop: the observers' model, ``C_out``, the
+    scenario's noise ``sigma`` and ``q_w`` (or ``sigma=``/``q_w=`` overrides), ``dc_nom``;
+    keywords of :data:`DEFAULTS`. Refuses negative covariances."""
+    st = {**DEFAULTS, **{k: v for k, v in kw.items() if v is not None}}
+    unknown = set(kw) - set(DEFAULTS)
+    if unknown:
+        raise ValueError(f"unknown detector setting(s) {sorted(unknown)}; valid: "
+                         f"{sorted(DEFAULTS)}")
+    m = params.model.m
+    dt = params.x0.dtype
+    sigma = params.noise.sigma if st["sigma"] is None else st["sigma"]
+    sigma = jnp.broadcast_to(jnp.asarray(sigma, dt), (2 * m,))
+    q_w = params.current.q_w if st["q_w"] is None else st["q_w"]
+    q_w = jnp.broadcast_to(jnp.asarray(q_w, dt), (m,))
+    dc_nom = jnp.asarray(params.current.dc_nom, dt)
+    ep = ekf.EKFParams(params.model, jnp.asarray(params.design.C_out, dt), sigma, q_w,
+                       jnp.broadcast_to(jnp.asarray(st["q_v"], dt), (m,)), dc_nom,
+                       float(st["dc_rel0"]) * jnp.abs(dc_nom) + float(st["dc_abs0"]))
+    ekf.check_params(ep)
+    return ep
+
+
+def simulate_one(params: LoopParams, ep: ekf.EKFParams, key: Array,
+                 ds: DetectorSpec) -> dict:
+    """One realisation with the detector (pure). Returns per-hold outputs (see module doc)
+    and ``ok`` () bool (finite loop state)."""
+    spec = ds.sim
+    dtype = params.x0.dtype
+    hold = spec.hold_steps
+    H = ekf.output_matrix(ep)
+    nu0, _ = _draws(params, spec, key, jnp.zeros((), jnp.int32), 1)
+    X0 = as_tuples(initial_state(params, spec.loop, nu0))
+    dc0 = sv.vec(params.current.dc0.astype(dtype))
+    y0 = sv.arr(measure(params, X0.x, jnp.zeros((), dtype), sv.vec(nu0)))
+    s0, P0 = ekf.initial(ep, y0)
+    bank0 = glr.init_state(ds.glr, s0.shape[0], dtype)
+
+    def block(c, b):
+        X, dc, s, P, bank = c
+        nu, incs = _draws(params, spec, key, b, hold)
+        nu = sv.vec(nu)
+        tb = (b * hold).astype(dtype) * spec.dt
+        out = {}
+        if ds.enabled:
+            y = sv.arr(measure(params, X.x, tb, nu))
+            upd = ekf.update(ep, s, P, y)
+            first = b == 0
+            s = jnp.where(first, s, upd["s"])
+            P = jnp.where(first, P, upd["P"])
+            K = jnp.where(first, 0.0, upd["K"])
+            bank, stats = glr.measurement_step(ds.glr, bank, upd["innov"], upd["Sinv"], K, H,
+                                               ~first)
+            out = {**stats, "nis": jnp.where(first, jnp.nan, upd["nis"])}
+            if ds.record_state:
+                out["s"] = s
+
+        def inner(ci, xs):
+            i, inc = xs
+            Xi, dci, usum = ci
+            t = (b * hold + i).astype(dtype) * spec.dt
+            Xn, sig = rk4_step(params, spec.loop, Xi, t, spec.dt, nu, dci)
+            return (Xn, sv.add(dci, sv.vec(inc)), usum + sv.arr(sig["tau"])), None
+
+        usum0 = jnp.zeros(params.model.m, dtype)
+        (X, dc, usum), _ = jax.lax.scan(inner, (X, dc, usum0), (jnp.arange(hold), incs))
+        if ds.enabled:
+            pr = ekf.predict(ep, ds.ekf, s, P, usum / hold)
+            s, P = pr["s"], pr["P"]
+            bank = glr.time_step(ds.glr, bank, pr["F"], pr["Gu"])
+        return (X, dc, s, P, bank), out
+
+    carry, outs = jax.lax.scan(block, (X0, dc0, s0, P0, bank0), jnp.arange(ds.n_blocks))
+    xs = jnp.stack([jnp.asarray(v) for v in sv.vec(carry[0].x)])
+    outs["ok"] = jnp.all(jnp.isfinite(xs)) & jnp.all(jnp.abs(xs) < 1e8)
+    return outs
+
+
+def _batch(dyn, ep, keys, ds: DetectorSpec, baked: Baked):
+    def one(d, k):
+        return simulate_one(baked.rebuild(d), ep, k, ds)
+
+    return jax.vmap(one, in_axes=(baked.axes, 0))(dyn, keys)
+
+
+_batch_jit = jax.jit(_batch, static_argnames=("ds", "baked"))
+_COMPILED: dict = {}
+
+
+def run_batch(params: LoopParams, ep: ekf.EKFParams, keys: Array, ds: DetectorSpec,
+              params_axes=None) -> tuple[dict, float, float]:
+    """Run a batch (keys (B,)) as one compiled program; shared leaves of ``params`` are
+    folded in as constants (:class:`jaxftc.simulate.Baked`), ``params_axes`` marks the
+    batched ones. Returns ``({name: np.ndarray (B, ...)}, compile_s, run_s)``."""
+    baked = Baked(params, params_axes)
+    dyn = baked.dynamic_leaves(params)
+    leaves, tdef = jax.tree_util.tree_flatten((dyn, ep, keys))
+    ck = (ds, baked, tdef, tuple((np.shape(x), str(x.dtype)) for x in leaves))
+    compile_s = 0.0
+    if ck not in _COMPILED:
+        t0 = time.perf_counter()
+        _COMPILED[ck] = _batch_jit.lower(dyn, ep, keys, ds, baked).compile()
+        compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    res = jax.block_until_ready(_COMPILED[ck](dyn, ep, keys))
+    run_s = time.perf_counter() - t0
+    return {k: np.asarray(v) for k, v in res.items()}, compile_s, run_s
+
+
+def hypotheses_from_faults(classes, templates) -> tuple:
+    """GLR hypotheses of the study's classes from montecarlo's class templates
+    (:func:`jaxftc.montecarlo.class_faults`, one row per class)."""
+    from jaxftc.faults import KINDS
+
+    specs = {}
+    for i, c in enumerate(classes):
+        if c == "none":
+            continue
+        act = np.asarray(templates.act_dir[i])
+        sens = np.asarray(templates.fs_col[i])
+        is_act = bool(np.any(act != 0))
+        specs[c] = {"kind": KINDS[int(templates.kind[i])],
+                    "target": "actuator" if is_act else "sensor",
+                    "channel": int(np.argmax(np.abs(act if is_act else sens))),
+                    "magnitude": float(templates.magnitude[i]),
+                    "duration": float(templates.duration[i])}
+    return glr.default_hypotheses(classes, specs)
+
+
+def select(hyps: tuple, names: Mapping | list | None) -> tuple:
+    """The hypotheses named in ``names`` (all when None); unknown names are refused."""
+    if names is None:
+        return hyps
+    known = {h.name: h for h in hyps}
+    bad = [n for n in names if n not in known]
+    if bad:
+        raise ValueError(f"unknown hypothesis {bad}; valid: {list(known)}")
+    return tuple(known[n] for n in names)

@@ -1,0 +1,365 @@
+"""Threshold and isolation studies of the EKF + GLR detector (the realisations of
+:func:`jaxftc.montecarlo.confusion`: same classes, onsets, fault sizes, noise scale, decision
+window and seeds).
+
+Variants: statistic ``glr`` (unknown size, ``d^2/C``) or ``llr`` (known size), each with
+thresholds in two senses:
+
+- ``decision``: the statistic at the decision time ``onset + window[1]`` (the last sample at or
+  before it); thresholds from fault-free runs at decision times on a 1 s grid over the
+  decisions' range, the false-alarm rate checked at each run's own drawn decision time.
+- ``run``: the maximum of the statistic over the whole run after ``transient`` (continuous
+  monitoring); in a confusion run, its maximum over the decision window ``[onset + a, onset +
+  b)`` against that threshold.
+
+Per variant the thresholds ``T_h`` share one tail probability chosen so that the fraction of
+fault-free decisions (runs) where *any* hypothesis exceeds is ``alpha`` (joint calibration).
+Decision: the hypothesis with the largest exceedance ``stat_h - T_h`` (log-likelihood
+units), ``none`` when no ``stat_h > T_h``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import jax
+import numpy as np
+
+from jaxftc import montecarlo as mc
+from jaxftc.detectors import run as R
+
+STATS = ("glr", "llr")
+MODES = ("decision", "run")
+VARIANTS = tuple(f"{s}_{m}" for s in STATS for m in MODES)
+
+
+@dataclasses.dataclass(frozen=True)
+class Setup:
+    """A prepared scenario with its detector.
+
+    Attributes: prep (:class:`jaxftc.montecarlo.Prepared`), templates (class faults),
+    hyps (GLR hypotheses, one per faulty class), ep (EKF numbers), ds (static spec).
+    """
+
+    prep: Any
+    templates: Any
+    hyps: tuple
+    ep: Any
+    ds: R.DetectorSpec
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(h.name for h in self.hyps)
+
+    @property
+    def Ts(self) -> float:
+        return self.ds.ekf.Ts
+
+
+def setup(sc: Mapping, t_final: float, *, fault_specs: Mapping | None = None,
+          hypotheses: Sequence[str] | None = None, enabled: bool = True,
+          ref_age_s: float = 15.0, **detector) -> Setup:
+    """Prepare ``sc`` (faults removed) over ``t_final`` with the detector (keywords of
+    :data:`jaxftc.detectors.run.DEFAULTS`, e.g. ``window_s``)."""
+    prep = mc.prepare(sc, t_final=t_final)
+    fspecs = dict(mc.settings(sc).get("faults") or {})
+    fspecs.update(fault_specs or {})
+    tmpl = mc.class_faults(prep, fspecs)
+    hyps = R.select(R.hypotheses_from_faults(prep.classes, tmpl), hypotheses)
+    p = prep.built.params
+    win = detector.pop("window_s", R.DEFAULTS["window_s"])
+    sub = detector.pop("substeps", R.DEFAULTS["substeps"])
+    ep = R.make_params(p, prep.spec, **detector)
+    ds = R.make_spec(p, prep.spec, hyps, window_s=win, substeps=sub, enabled=enabled,
+                     t_final=t_final, ref_age_s=ref_age_s)
+    return Setup(prep, tmpl, hyps, ep, ds)
+
+
+def run(su: Setup, proto: mc.Protocol, n: int, *, seed: int = 0, chunk: int = 100,
+        fields: Sequence[str] = ("glr", "llr", "C_ref", "nis")) -> dict:
+    """Realisations ``0 .. n-1`` of ``proto`` (montecarlo's keys, classes and onsets) in
+    chunks of equal shape. Returns ``{field: (n, nb, H) or (n, nb)}``, ``onset`` (n,) s,
+    ``code`` (n,) class index, ``ok`` (n,), ``compile_s``, ``run_s``."""
+    if n < 1:
+        raise ValueError(f"need at least one realisation, got {n}")
+    C = min(int(chunk), int(n))
+    base = jax.random.key(seed)
+    params = mc.scaled_params(su.prep.built.params, proto.noise_scale)
+    pa = dataclasses.replace(jax.tree_util.tree_map(lambda _: None, params), faults=0)
+    parts: dict[str, list] = {}
+    cs = rs = 0.0
+    for k in range(-(-n // C)):
+        idx = np.arange(k * C, (k + 1) * C)
+        keys, f, _, onset, code = mc.realisation_inputs(su.prep, proto, base, idx)
+        out, c1, r1 = R.run_batch(dataclasses.replace(params, faults=f), su.ep, keys, su.ds,
+                                  pa)
+        cs, rs = cs + c1, rs + r1
+        for name in (*fields, "ok"):
+            parts.setdefault(name, []).append(out[name])
+        parts.setdefault("onset", []).append(np.asarray(onset))
+        parts.setdefault("code", []).append(np.asarray(code))
+    res = {k: np.concatenate(v)[:n] for k, v in parts.items()}
+    res.update(compile_s=cs, run_s=rs)
+    return res
+
+
+def _k_dec(t: np.ndarray, Ts: float, nb: int) -> np.ndarray:
+    """Index of the last sample at or before the times ``t`` (s)."""
+    return np.clip(np.floor(np.asarray(t) / Ts + 1e-9).astype(int), 0, nb - 1)
+
+
+def joint_thresholds(S: np.ndarray, alpha: float) -> tuple[np.ndarray, float]:
+    """Thresholds (H,) from fault-free statistics ``S`` (N, H): each the ``1 - beta``
+    quantile of its column, with the largest common ``beta`` for which the fraction of rows
+    where any column exceeds its threshold is at most ``alpha``. Returns ``(T, beta)``."""
+    if not 0 < alpha < 1:
+        raise ValueError(f"alpha must be in (0, 1), got {alpha}")
+    S = np.asarray(S, float)
+
+    def thr(beta):
+        return np.array([np.quantile(S[:, h], 1.0 - beta, method="inverted_cdf")
+                         for h in range(S.shape[1])])
+
+    def rate(beta):
+        return float(np.mean(np.any(S > thr(beta)[None, :], axis=1)))
+
+    lo, hi = alpha / S.shape[1] / 10, alpha
+    if rate(hi) <= alpha:
+        return thr(hi), hi
+    for _ in range(50):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if rate(mid) <= alpha else (lo, mid)
+    return thr(lo), lo
+
+
+def _fa_summary(S: np.ndarray, T: np.ndarray, confidence: float) -> dict:
+    k = int(np.sum(np.any(S > T[None, :], axis=1)))
+    n = int(S.shape[0])
+    return {"exceed": k, "n": n, "rate": k / n if n else math.nan,
+            "ci": list(mc.clopper_pearson(k, n, confidence)),
+            "upper": mc.clopper_pearson_upper(k, n, confidence)}
+
+
+def threshold_stats(su: Setup, res: dict, *, onset: Sequence[float], window: Sequence[float],
+                    transient: float) -> dict:
+    """Fault-free samples of every variant: ``{variant: (N, H)}`` for calibration
+    (``decision``: a 1 s grid over ``[onset[0] + b, onset[1] + b]``; ``run``: the per-run
+    maxima after ``transient``) and ``{variant + "_own": (n, H)}`` at each run's own
+    decision time (its drawn onset + b)."""
+    nb = su.ds.n_blocks
+    ok = res["ok"].astype(bool)
+    b = float(window[1])
+    grid = np.arange(float(onset[0]) + b, float(onset[1]) + b + 1e-9, 1.0)
+    kg = _k_dec(grid, su.Ts, nb)
+    kown = _k_dec(res["onset"] + b, su.Ts, nb)
+    k0 = int(math.ceil(transient / su.Ts - 1e-9))
+    out = {}
+    for s in STATS:
+        X = res[s][ok]  # (n, nb, H)
+        out[f"{s}_decision"] = X[:, kg, :].reshape(-1, X.shape[-1])
+        out[f"{s}_decision_own"] = X[np.arange(X.shape[0]), kown[ok], :]
+        out[f"{s}_run"] = X[:, k0:, :].max(axis=1)
+        out[f"{s}_run_own"] = out[f"{s}_run"]
+    return out
+
+
+def thresholds(sc: Mapping, runs: int, *, seed: int = 0, alpha: float = 0.01,
+               confidence: float = 0.95, chunk: int = 100, su: Setup | None = None,
+               **kw) -> dict:
+    """Thresholds of every variant from ``runs`` fault-free runs at the nominal noise.
+
+    Returns ``{"thresholds": {variant: {hyp: T}}, "beta": {variant: tail}, "far": {variant:
+    {exceed, n, rate, ci, upper}} (at the runs' own decision times / over the run),
+    "far_pooled", "runs", "nan_runs", "compile_s", "run_s", "wall_s", "settings"}``."""
+    t0 = time.perf_counter()
+    st = _study_settings(sc, **kw)
+    su = su or setup(sc, st["t_final"], **st["detector"])
+    proto = mc.Protocol(classes=("none",), templates=su.templates, onset=tuple(st["onset"]),
+                        window=tuple(st["window"]), levels=np.full(len(su.prep.channels),
+                                                                   np.inf), noise_scale=1.0)
+    res = run(su, proto, runs, seed=seed, chunk=chunk)
+    return {**summarize_thresholds(su, res, alpha=alpha, confidence=confidence, **st["proto"]),
+            "runs": runs, "nan_runs": int((~res["ok"].astype(bool)).sum()),
+            "compile_s": res["compile_s"], "run_s": res["run_s"],
+            "wall_s": time.perf_counter() - t0, "settings": st, "seed": seed}
+
+
+def summarize_thresholds(su: Setup, res: dict, *, alpha: float, confidence: float,
+                         onset, window, transient) -> dict:
+    """Joint thresholds per variant and their false-alarm rates (see :func:`thresholds`)."""
+    S = threshold_stats(su, res, onset=onset, window=window, transient=transient)
+    thr, beta, far, pooled = {}, {}, {}, {}
+    for v in VARIANTS:
+        T, bt = joint_thresholds(S[v], alpha)
+        thr[v] = dict(zip(su.names, T.tolist(), strict=True))
+        beta[v] = bt
+        far[v] = _fa_summary(S[v + "_own"], T, confidence)
+        pooled[v] = _fa_summary(S[v], T, confidence)
+    return {"thresholds": thr, "beta": beta, "far": far, "far_pooled": pooled,
+            "alpha": alpha, "confidence": confidence, "hypotheses": list(su.names)}
+
+
+def false_alarm_check(su: Setup, res: dict, thr: Mapping, *, confidence: float = 0.95,
+                      onset, window, transient) -> dict:
+    """False-alarm rates of given thresholds on other (fresh) fault-free runs."""
+    S = threshold_stats(su, res, onset=onset, window=window, transient=transient)
+    return {v: _fa_summary(S[v + "_own"], np.array([thr[v][h] for h in su.names]), confidence)
+            for v in VARIANTS}
+
+
+def _study_settings(sc: Mapping, *, onset=None, window=None, transient=None,
+                    noise_scale=None, t_final=None, **detector) -> dict:
+    st = mc.settings(sc, onset=None if onset is None else list(onset),
+                     window=None if window is None else list(window), transient=transient,
+                     noise_scale=noise_scale)
+    lo, hi = (float(v) for v in st["onset"])
+    a, b = (float(v) for v in st["window"])
+    if not 0 <= lo <= hi or not 0 <= a < b:
+        raise ValueError(f"need 0 <= onset lo <= hi and 0 <= window a < b, got onset "
+                         f"{st['onset']}, window {st['window']}")
+    tf = hi + b if t_final is None else float(t_final)
+    return {"onset": [lo, hi], "window": [a, b], "transient": float(st["transient"]),
+            "noise_scale": float(st["noise_scale"]), "t_final": tf, "detector": detector,
+            "proto": {"onset": [lo, hi], "window": [a, b],
+                      "transient": float(st["transient"])}}
+
+
+def decide(stats: np.ndarray, T: np.ndarray, names: Sequence[str]) -> np.ndarray:
+    """Decisions (B,) from statistics (B, H) and thresholds (H,): the hypothesis with the
+    largest ``stat - T``, ``"none"`` when none is positive."""
+    ex = np.asarray(stats) - np.asarray(T)[None, :]
+    best = np.argmax(ex, axis=1)
+    dec = np.asarray(names, dtype=object)[best]
+    dec[np.max(ex, axis=1) <= 0] = "none"
+    return dec.astype(str)
+
+
+def confusion(sc: Mapping, runs_per_class: int, *, seed: int = 0, thr: Mapping | None = None,
+              thresholds_runs: int = 200, thresholds_seed: int | None = None,
+              alpha: float = 0.01, confidence: float = 0.95, chunk: int = 100,
+              fault_specs: Mapping | None = None, **kw) -> dict:
+    """Isolation study of the detector: ``runs_per_class`` runs per class of
+    :func:`jaxftc.montecarlo.confusion`'s protocol (seed ``seed``; thresholds from
+    ``thresholds_runs`` fault-free runs with seed ``seed + 1000003`` unless ``thr``).
+
+    Returns ``{"variants": {variant: {matrix, accuracy, accuracy_faulty, class_accuracy,
+    delay}}, "classes", "thresholds", "threshold_study", "d_prime", "timing"...}``."""
+    t0 = time.perf_counter()
+    st = _study_settings(sc, **kw)
+    su = setup(sc, st["t_final"], fault_specs=fault_specs, **st["detector"])
+    ts: dict = {}
+    if thr is None:
+        ts = thresholds(sc, thresholds_runs, seed=seed + mc.THRESHOLD_SEED_OFFSET
+                        if thresholds_seed is None else thresholds_seed, alpha=alpha,
+                        confidence=confidence, chunk=chunk, su=su, **kw)
+        thr = ts["thresholds"]
+    proto = mc.Protocol(classes=su.prep.classes, templates=su.templates,
+                        onset=tuple(st["onset"]), window=tuple(st["window"]),
+                        levels=np.full(len(su.prep.channels), np.inf),
+                        noise_scale=st["noise_scale"])
+    res = run(su, proto, runs_per_class * len(su.prep.classes), seed=seed, chunk=chunk)
+    s = summarize_confusion(su, res, thr, confidence=confidence, **st["proto"])
+    s.update(threshold_study={k: v for k, v in ts.items() if k != "settings"},
+             runs_per_class=runs_per_class, seed=seed, settings=st,
+             compile_s=res["compile_s"] + ts.get("compile_s", 0.0),
+             run_s=res["run_s"] + ts.get("run_s", 0.0), wall_s=time.perf_counter() - t0)
+    return s
+
+
+def summarize_confusion(su: Setup, res: dict, thr: Mapping, *, confidence: float = 0.95,
+                        onset, window, transient) -> dict:
+    """Confusion matrices of the four variants, accuracies with Clopper-Pearson intervals,
+    detection delays (first sample after the onset where any hypothesis exceeds its
+    whole-run threshold), false alarms before the onset, and the realistic ``d'``."""
+    classes = list(su.prep.classes)
+    names = list(su.names)
+    ok = res["ok"].astype(bool)
+    nb = su.ds.n_blocks
+    true = np.array(classes, dtype=object)[res["code"]].astype(str)
+    a, b = (float(v) for v in window)
+    on = res["onset"]
+    kdec = _k_dec(on + b, su.Ts, nb)
+    tk = np.arange(nb) * su.Ts
+    inwin = (tk[None, :] >= (on + a)[:, None]) & (tk[None, :] < (on + b)[:, None])
+    out: dict[str, Any] = {"classes": classes, "hypotheses": names, "thresholds": dict(thr),
+                           "variants": {}, "runs": int(ok.size), "nan_runs": int((~ok).sum())}
+    for v in VARIANTS:
+        s, mode = v.split("_")
+        X = res[s]
+        T = np.array([thr[v][h] for h in names])
+        if mode == "decision":
+            stat = X[np.arange(X.shape[0]), kdec, :]
+        else:
+            stat = np.where(inwin[:, :, None], X, -np.inf).max(axis=1)
+        dec = decide(stat, T, names)
+        M = np.zeros((len(classes), len(classes)), dtype=int)
+        for t_, d_ in zip(true[ok], dec[ok], strict=True):
+            M[classes.index(t_), classes.index(d_)] += 1
+        out["variants"][v] = _scores(M, classes, confidence)
+        if mode == "run":
+            out["variants"][v]["delay_s"] = _delays(X, T, names, true, ok, on, tk, classes,
+                                                    transient)
+    Cd = res["C_ref"][np.arange(ok.size), kdec, :][ok]  # at each run's decision time
+    d = np.sqrt(np.maximum(np.nanmedian(Cd, axis=0), 0.0))
+    out["d_prime"] = {h.name: float(abs(h.magnitude) * dv) for h, dv in
+                      zip(su.hyps, d, strict=True)}
+    out["d_prime_age_s"] = su.ds.glr.ref_age * su.Ts
+    return out
+
+
+def _scores(M: np.ndarray, classes: list, confidence: float) -> dict:
+    cls = {}
+    for i, c in enumerate(classes):
+        n, k = int(M[i].sum()), int(M[i, i])
+        cls[c] = {"accuracy": k / n if n else math.nan, "correct": k, "n": n,
+                  "ci": list(mc.clopper_pearson(k, n, confidence))}
+    faulty = [i for i, c in enumerate(classes) if c != "none"]
+    nf, kf = int(M[faulty].sum()), int(sum(M[i, i] for i in faulty))
+    nt = int(M.sum())
+    return {"matrix": M.tolist(), "accuracy": float(np.trace(M)) / nt if nt else math.nan,
+            "accuracy_ci": list(mc.clopper_pearson(int(np.trace(M)), nt, confidence)),
+            "accuracy_faulty": kf / nf if nf else math.nan,
+            "accuracy_faulty_ci": list(mc.clopper_pearson(kf, nf, confidence)),
+            "class_accuracy": cls}
+
+
+def _delays(X, T, names, true, ok, onset, tk, classes, transient) -> dict:
+    """Per class: median / p90 delay (s) from the onset to the first sample where any
+    hypothesis (``any``) or the true one (``own``) exceeds; early alarms in [transient,
+    onset)."""
+    exc = X > T[None, None, :]
+    after = tk[None, :] >= onset[:, None]
+    before = (tk[None, :] >= transient) & ~after
+    first_any = np.where(exc.any(axis=2) & after, tk[None, :], np.inf).min(axis=1) - onset
+    early = (exc.any(axis=2) & before).any(axis=1)
+    out = {}
+    for c in classes:
+        sel = ok & (true == c)
+        row = {"early_alarm_runs": int(early[sel].sum()), "n": int(sel.sum())}
+        if c != "none":
+            h = names.index(c)
+            first_own = np.where(exc[:, :, h] & after, tk[None, :], np.inf).min(axis=1) - onset
+            for lab, dd in (("any", first_any[sel]), ("own", first_own[sel])):
+                fin = dd[np.isfinite(dd)]
+                row[lab] = {"detected": int(fin.size),
+                            "median": float(np.median(fin)) if fin.size else math.nan,
+                            "p90": float(np.quantile(fin, 0.9)) if fin.size else math.nan}
+        out[c] = row
+    return out
+
+
+def table(s: Mapping) -> str:
+    """Markdown table of the four variants: per-class accuracy, faulty and overall."""
+    classes = s["classes"]
+    head = "| variant | " + " | ".join(classes) + " | faulty | overall |"
+    lines = [head, "|" + "---|" * (len(classes) + 3)]
+    for v, r in s["variants"].items():
+        ca = r["class_accuracy"]
+        lines.append(f"| {v} | " + " | ".join(f"{100 * ca[c]['accuracy']:.1f}"
+                                             for c in classes)
+                     + f" | {100 * r['accuracy_faulty']:.1f} | {100 * r['accuracy']:.1f} |")
+    return "\n".join(lines)

@@ -1,0 +1,263 @@
+"""EKF + Willsky-Jones GLR detector (jaxftc.detectors): consistency, oracle, signatures,
+thresholds and refused settings. One compiled closed-loop program shared by the module."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxftc import montecarlo as mc
+from jaxftc import scenarios
+from jaxftc._pytree import pytree_dataclass
+from jaxftc.detectors import ekf, glr
+from jaxftc.detectors import run as R
+from jaxftc.detectors import study as S
+from jaxftc.plants.base import ELPlant
+
+jax.config.update("jax_enable_x64", True)
+
+T_FINAL = 16.0
+PROTO = {"onset": (8.0, 11.0), "window": (1.0, 2.0), "transient": 4.0}
+N_RUNS = 32
+
+
+@pytree_dataclass
+class DoubleIntegrator(ELPlant):
+    """``m0 q'' = force``: no damping, no gravity (m = 1)."""
+
+    m0: jax.Array
+    m = 1
+
+    def mass(self, q):
+        return self.m0 * jnp.eye(1, dtype=q.dtype)
+
+    def coriolis(self, q, qd):
+        return jnp.zeros((1, 1), q.dtype)
+
+    def damping(self, q, qd):
+        return jnp.zeros((1, 1), q.dtype)
+
+    def gravity(self, q):
+        return jnp.zeros(1, q.dtype)
+
+
+@pytest.fixture(scope="module")
+def noisy():
+    """Fault-free thesis-ch3-noise runs (nominal noise) with the detector: one compile."""
+    sc = scenarios.load("thesis-ch3-noise")
+    su = S.setup(sc, T_FINAL, window_s=4.0)
+    proto = mc.Protocol(classes=("none",), templates=su.templates, onset=PROTO["onset"],
+                        window=PROTO["window"], levels=np.full(len(su.prep.channels), np.inf))
+    res = S.run(su, proto, N_RUNS, seed=11, chunk=N_RUNS)
+    return su, res
+
+
+def test_ekf_nis_consistent(noisy):
+    """Normalised innovation squared averages n_y = 6 within 5 % after the transient."""
+    su, res = noisy
+    k0 = int(PROTO["transient"] / su.Ts)
+    nis = res["nis"][:, k0:]
+    assert res["ok"].all()
+    assert np.all(np.isfinite(nis))
+    n_y = su.ep.sigma.shape[0]
+    assert abs(nis.mean() / n_y - 1.0) < 0.05, nis.mean()
+
+
+def test_thresholds_false_alarm_on_fresh_seeds(noisy):
+    """Joint thresholds from half the runs; on the other half (fresh seeds) the false-alarm
+    rate's 99 % Clopper-Pearson interval contains the target, for every variant."""
+    su, res = noisy
+    half = N_RUNS // 2
+    cal = {k: v[:half] for k, v in res.items() if isinstance(v, np.ndarray)}
+    fresh = {k: v[half:] for k, v in res.items() if isinstance(v, np.ndarray)}
+    alpha = 0.2
+    s = S.summarize_thresholds(su, cal, alpha=alpha, confidence=0.99, **PROTO)
+    for v in S.VARIANTS:
+        assert s["far_pooled"][v]["rate"] <= alpha + 1e-12
+        assert all(np.isfinite(t) and t > 0 for t in s["thresholds"][v].values())
+    chk = S.false_alarm_check(su, fresh, s["thresholds"], confidence=0.99, **PROTO)
+    for v, c in chk.items():
+        assert c["n"] == N_RUNS - half
+        lo, hi = c["ci"]
+        assert lo <= alpha <= hi, (v, c)
+
+
+def test_joint_thresholds_rate():
+    rng = np.random.default_rng(0)
+    X = rng.chisquare(1, size=(4000, 3))
+    T, beta = S.joint_thresholds(X, 0.05)
+    rate = np.mean(np.any(X > T, axis=1))
+    assert rate <= 0.05 and rate > 0.045
+    assert 0.05 / 3 * 0.9 < beta < 0.05
+    with pytest.raises(ValueError, match="alpha"):
+        S.joint_thresholds(X, 1.5)
+
+
+def _oracle(cfg, seq, H):
+    """Willsky-Jones sums per onset by explicit loops (NumPy): max over the window of the
+    GLR d^2/C and of the known-size LLR, per sample and hypothesis."""
+    A = cfg.arrays()
+    T = len(seq)
+    Hn, W = len(cfg.hypotheses), cfg.window
+    out_g, out_l = np.zeros((T, Hn)), np.zeros((T, Hn))
+    for h in range(Hn):
+        for th in range(T):
+            delta = np.zeros(H.shape[1])
+            d = C = 0.0
+            for k in range(th, T):
+                innov, Sinv, K, F, Gu = seq[k]
+                age = k - th
+                G = H @ delta + A["sens"][h] * (A["l_meas"][h, age] if age < W else 0.0)
+                d += G @ Sinv @ innov
+                C += G @ Sinv @ G
+                if age < W:
+                    g = d * d / C if C > 0 else 0.0
+                    nu0 = A["nu0"][h]
+                    out_g[k, h] = max(out_g[k, h], g)
+                    out_l[k, h] = max(out_l[k, h], nu0 * d - 0.5 * nu0 ** 2 * C)
+                delta = delta - K @ G
+                la = A["l_act"][h, age] if age < W else 0.0
+                delta = F @ delta + (Gu @ A["act"][h]) * la
+    return out_g, out_l
+
+
+def test_glr_against_numpy_oracle():
+    rng = np.random.default_rng(3)
+    m, n, ns, T = 2, 4, 6, 9
+    D = ((1.0,), (0.0,), (0.0,), (-1.0,))
+    hyps = (glr.Hypothesis("a1", "actuator", 0, magnitude=0.7),
+            glr.Hypothesis("a2", "actuator", 1, "ramp_hold", 0.3, magnitude=-1.2),
+            glr.Hypothesis("s", "sensor", 0, "ramp_hold", 0.25, magnitude=2.0))
+    cfg = glr.GLRConfig(hyps, window=4, Ts=0.1, m=m, D=D)
+    H = rng.normal(size=(n, ns))
+    seq = []
+    for _ in range(T):
+        L = rng.normal(size=(n, n))
+        Sinv = L @ L.T + n * np.eye(n)
+        seq.append((rng.normal(size=n), Sinv, 0.3 * rng.normal(size=(ns, n)),
+                    np.eye(ns) + 0.2 * rng.normal(size=(ns, ns)), rng.normal(size=(ns, m))))
+    st = glr.init_state(cfg, ns)
+    g_j, l_j = [], []
+    for innov, Sinv, K, F, Gu in seq:
+        st, stats = glr.measurement_step(cfg, st, jnp.asarray(innov), jnp.asarray(Sinv),
+                                         jnp.asarray(K), jnp.asarray(H), jnp.asarray(True))
+        st = glr.time_step(cfg, st, jnp.asarray(F), jnp.asarray(Gu))
+        g_j.append(np.asarray(stats["glr"]))
+        l_j.append(np.asarray(stats["llr"]))
+    og, ol = _oracle(cfg, seq, H)
+    np.testing.assert_allclose(np.array(g_j), og, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(np.array(l_j), np.maximum(ol, 0.0), rtol=1e-9, atol=1e-12)
+
+
+def _di_filter(m0=2.0, Ts=0.1, sigma=(0.1, 0.05)):
+    plant = DoubleIntegrator(jnp.asarray(m0))
+    ep = ekf.EKFParams(plant, jnp.eye(2), jnp.asarray(sigma), jnp.asarray([1e-3]),
+                       jnp.asarray([0.0]), jnp.asarray([0.0]), jnp.asarray([0.1]))
+    return plant, ep, ekf.EKFConfig(Ts)
+
+
+def test_signature_double_integrator_analytic():
+    """With no filter feedback (K = 0) the signature of a unit step force is the double
+    integrator's response: position (a Ts)^2 / (2 m0), velocity a Ts / m0 after a holds; the
+    RK4 Jacobians are the exact discretisation."""
+    m0, Ts = 2.0, 0.1
+    plant, ep, cfg = _di_filter(m0, Ts)
+    s = jnp.asarray([0.3, -0.2, 0.0])
+    _, F, Gu = ekf.jacobians(plant, cfg, s, jnp.asarray([0.5]))
+    np.testing.assert_allclose(F, [[1, Ts, Ts ** 2 / (2 * m0)], [0, 1, Ts / m0], [0, 0, 1]],
+                               atol=1e-14)
+    np.testing.assert_allclose(Gu[:, 0], [Ts ** 2 / (2 * m0), Ts / m0, 0.0], atol=1e-14)
+    W = 6
+    gcfg = glr.GLRConfig((glr.Hypothesis("fa1", "actuator", 0),), W, Ts, 1, ((0.0,), (0.0,)))
+    H = ekf.output_matrix(ep)
+    st = glr.init_state(gcfg, 3)
+    meas = jax.jit(glr.measurement_step, static_argnums=0)
+    tstep = jax.jit(glr.time_step, static_argnums=0)
+    for k in range(W):
+        st, _ = meas(gcfg, st, jnp.zeros(2), jnp.eye(2), jnp.zeros((3, 2)), H, jnp.asarray(True))
+        st = tstep(gcfg, st, F, Gu)
+        a = (np.arange(k + 1) + 1) * Ts  # slot i: onset i samples before sample k
+        np.testing.assert_allclose(st.delta[0, :k + 1, 0], a ** 2 / (2 * m0), atol=1e-14)
+        np.testing.assert_allclose(st.delta[0, :k + 1, 1], a / m0, atol=1e-14)
+
+
+def test_signature_matches_filter_response():
+    """Through the real Kalman filter (a linear plant): the innovations of a step of size
+    nu from sample theta minus the fault-free ones are nu G_k(theta), so the bank estimates
+    nu exactly at the true onset."""
+    m0, Ts, nu, theta, T = 2.0, 0.1, 0.7, 3, 12
+    plant, ep, cfg = _di_filter(m0, Ts)
+    gcfg = glr.GLRConfig((glr.Hypothesis("fa1", "actuator", 0),), 10, Ts, 1, ((0.0,), (0.0,)))
+    H = ekf.output_matrix(ep)
+    update = jax.jit(ekf.update)
+    predict = jax.jit(lambda ep, s, P, u: ekf.predict(ep, cfg, s, P, u))
+    meas = jax.jit(glr.measurement_step, static_argnums=0)
+    tstep = jax.jit(glr.time_step, static_argnums=0)
+
+    def truth(fault):
+        x, ys = np.array([0.1, 0.2]), []
+        for k in range(T):
+            ys.append(x.copy())
+            f = nu if (fault and k >= theta) else 0.0
+            x = np.array([x[0] + Ts * x[1] + Ts ** 2 / (2 * m0) * (0.3 + f),
+                          x[1] + Ts / m0 * (0.3 + f)])
+        return ys
+
+    def filt(ys):
+        s, P = ekf.initial(ep, jnp.asarray(ys[0]))
+        recs = []
+        for k, y in enumerate(ys):
+            rec = {}
+            if k:
+                rec = update(ep, s, P, jnp.asarray(y))
+                s, P = rec["s"], rec["P"]
+            pr = predict(ep, s, P, jnp.asarray([0.3]))
+            s, P = pr["s"], pr["P"]
+            recs.append({**rec, "F": pr["F"], "Gu": pr["Gu"]})
+        return recs
+
+    f0, f1 = filt(truth(False)), filt(truth(True))
+    st = glr.init_state(gcfg, 3)
+    for k in range(T):
+        if k == 0:  # the initialising sample, as in the driver
+            st, _ = meas(gcfg, st, jnp.zeros(2), jnp.eye(2), jnp.zeros((3, 2)), H,
+                         jnp.asarray(False))
+        else:
+            st, stats = meas(gcfg, st, f1[k]["innov"] - f0[k]["innov"],
+                                             f0[k]["Sinv"], f0[k]["K"], H, jnp.asarray(True))
+            if k > theta + 1:
+                assert int(stats["age"][0]) == k - theta
+                np.testing.assert_allclose(float(stats["nu_hat"][0]), nu, rtol=1e-8)
+                np.testing.assert_allclose(float(stats["glr"][0]),
+                                           nu ** 2 * float(st.C[0, k - theta]), rtol=1e-8)
+        st = tstep(gcfg, st, f0[k]["F"], f0[k]["Gu"])
+
+
+def test_bad_settings_refused(noisy):
+    su, _ = noisy
+    p, spec = su.prep.built.params, su.prep.spec
+    with pytest.raises(ValueError, match="longer than the run"):
+        R.make_spec(p, spec, su.hyps, window_s=30.0, t_final=T_FINAL)
+    with pytest.raises(ValueError, match="unknown hypothesis"):
+        R.select(su.hyps, ["fa1", "fa9"])
+    with pytest.raises(ValueError, match="unknown hypothesis"):
+        R.make_spec(p, spec, ("fa1",), window_s=4.0, t_final=T_FINAL)
+    with pytest.raises(ValueError, match="covariance"):
+        R.make_params(p, spec, q_w=-1e-3)
+    with pytest.raises(ValueError, match="covariance"):
+        R.make_params(p, spec, sigma=[-0.3] * 6)
+    with pytest.raises(ValueError, match="unknown detector setting"):
+        R.make_params(p, spec, q_x=1.0)
+    with pytest.raises(ValueError, match="whole number"):
+        R.make_spec(p, spec, su.hyps, t_final=T_FINAL + 0.05)
+    with pytest.raises(ValueError, match="target"):
+        glr.Hypothesis("x", "valve", 0)
+    with pytest.raises(ValueError, match="out of range"):
+        glr.GLRConfig((glr.Hypothesis("fa4", "actuator", 3),), 5, 0.1, 3, ((0.0,),) * 6)
+    with pytest.raises(ValueError, match="step and ramp_hold"):
+        glr.default_hypotheses(["fa1"], {"fa1": {"kind": "drift"}})
+    assert dataclasses.is_dataclass(su.ds)
