@@ -684,7 +684,14 @@ def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: 
             bar.set_postfix(realisations=min((k + 1) * C, n))
     if bar is not None:
         bar.close()
+    # class names as objects while concatenating: a chunk read back from disk and a new one
+    # may hold strings of other widths ("fa1" vs "none"), and a fixed width would truncate
+    parts = [p.assign_coords({"class": ("realisation", np.asarray(p["class"].values,
+                                                                  dtype=object))})
+             for p in parts]
     ds = xr.concat(parts, dim="realisation").isel(realisation=slice(0, n))
+    ds = ds.assign_coords({"class": ("realisation", np.asarray(ds["class"].values)
+                                     .astype(str))})
     ds.attrs = dict(attrs)
     describe_study(ds, prep)
     timing = {"compile_s": compile_s, "run_s": time.perf_counter() - t0 - compile_s,
