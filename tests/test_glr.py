@@ -261,3 +261,38 @@ def test_bad_settings_refused(noisy):
     with pytest.raises(ValueError, match="step and ramp_hold"):
         glr.default_hypotheses(["fa1"], {"fa1": {"kind": "drift"}})
     assert dataclasses.is_dataclass(su.ds)
+
+
+def test_accommodation_step(noisy):
+    """Sequential-fault accommodation: fires after ``confirm`` samples of the same largest
+    exceedance, corrects the estimate by nu delta, records (nu, onset), restarts the bank;
+    the compensation follows the hypothesis' profile."""
+    su, _ = noisy
+    ds = dataclasses.replace(su.ds, confirm=2)
+    Hn, W, ns = len(su.hyps), ds.glr.window, 9
+    rng = np.random.default_rng(5)
+    bank = glr.BankState(jnp.asarray(rng.normal(size=(Hn, W, ns))),
+                         jnp.asarray(rng.normal(size=(Hn, W))),
+                         jnp.asarray(rng.uniform(1, 2, size=(Hn, W))), jnp.asarray(7))
+    thr = jnp.asarray([10.0, 10.0, 10.0, 10.0])
+    stats = {"glr": jnp.asarray([1.0, 30.0, 2.0, 12.0]), "age": jnp.asarray([0, 5, 0, 3]),
+             "nu_hat": jnp.asarray([0.0, 1.7, 0.0, 2.0])}
+    s, P = jnp.zeros(ns), jnp.eye(ns)
+    z = jnp.zeros(Hn)
+    acc = (z, z, jnp.asarray(0), jnp.asarray(0))
+    tb = jnp.asarray(20.0)
+    s1, P1, b1, acc1, fired, _ = R._accommodate(ds, thr, stats, s, P, bank, acc, tb)
+    assert int(fired) == -1 and int(acc1[2]) == 1 and np.array_equal(s1, s)
+    s2, P2, b2, acc2, fired, fnu = R._accommodate(ds, thr, stats, s1, P1, bank, acc1, tb)
+    assert int(fired) == 1 and float(fnu) == 1.7
+    np.testing.assert_allclose(s2, 1.7 * bank.delta[1, 5])
+    d = np.asarray(bank.delta[1, 5])
+    np.testing.assert_allclose(P2, np.eye(ns) + np.outer(d, d) / float(bank.C[1, 5]))
+    assert float(acc2[0][1]) == 1.7 and abs(float(acc2[1][1]) - (20.0 - 5 * su.Ts)) < 1e-12
+    assert float(jnp.abs(b2.delta).max()) == 0.0 and int(b2.k) == 0
+    # the sensor ramp (fs: 10 s to 3) half-way, along Ds
+    nu = jnp.zeros(Hn).at[3].set(3.0)
+    on = jnp.zeros(Hn).at[3].set(10.0)
+    comp = R._compensation(ds, nu, on, jnp.asarray(15.0), "sens", 6)
+    np.testing.assert_allclose(comp, 1.5 * np.asarray(su.prep.built.params.design.Ds)[:, 0])
+    assert float(jnp.abs(R._compensation(ds, nu, on, jnp.asarray(15.0), "act", 3)).max()) == 0

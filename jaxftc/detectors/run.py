@@ -52,7 +52,9 @@ class DetectorSpec:
     """Static description of a detector run (hashable: a jit static argument).
 
     Attributes: sim (the loop's :class:`SimSpec`), ekf, glr (configs), n_blocks (holds
-    simulated), enabled (False: the loop alone, for cost comparisons), record_state.
+    simulated), enabled (False: the loop alone, for cost comparisons), record_state;
+    accommodate_stat (``"glr"``/``"llr"``) and confirm (samples) of the sequential-fault
+    accommodation (used only when thresholds are given to :func:`simulate_one`).
     """
 
     sim: SimSpec
@@ -61,6 +63,8 @@ class DetectorSpec:
     n_blocks: int
     enabled: bool = True
     record_state: bool = False
+    accommodate_stat: str = "glr"
+    confirm: int = 10
 
 
 def make_spec(params: LoopParams, spec: SimSpec, hypotheses: tuple, *,
@@ -115,13 +119,40 @@ def make_params(params: LoopParams, spec: SimSpec, **kw) -> ekf.EKFParams:
     return ep
 
 
-def simulate_one(params: LoopParams, ep: ekf.EKFParams, key: Array,
-                 ds: DetectorSpec) -> dict:
+def _level(h: glr.Hypothesis, age_s: Array) -> Array:
+    """Profile of hypothesis ``h`` at ``age_s`` s after its onset (JAX, 0 before)."""
+    if h.profile == "step" or h.duration == 0:
+        return (age_s >= 0).astype(age_s.dtype)
+    return jnp.clip(age_s / h.duration, 0.0, 1.0)
+
+
+def _compensation(ds: DetectorSpec, acc_nu: Array, acc_on: Array, t: Array, what: str,
+                  n: int) -> Array:
+    """Accommodated faults' effect at time ``t``: the input (m,) (``what = "act"``) or the
+    output (n,) (``"sens"``) to add / remove."""
+    A = ds.glr.arrays()
+    out = jnp.zeros(n, t.dtype)
+    for i, h in enumerate(ds.glr.hypotheses):
+        if (h.target == "actuator") == (what == "act"):
+            out = out + acc_nu[i] * jnp.asarray(A[what][i]) * _level(h, t - acc_on[i])
+    return out
+
+
+def simulate_one(params: LoopParams, ep: ekf.EKFParams, key: Array, ds: DetectorSpec,
+                 thr: Array | None = None) -> dict:
     """One realisation with the detector (pure). Returns per-hold outputs (see module doc)
-    and ``ok`` () bool (finite loop state)."""
+    and ``ok`` () bool (finite loop state).
+
+    With ``thr`` (H,) (thresholds of the statistic ``ds.accommodate``), sequential faults
+    are accommodated (W-J's direct incorporation): when hypothesis ``h`` has had the largest
+    positive exceedance for ``ds.confirm`` samples, its estimate ``(nu_hat, theta_hat)`` is
+    added to the filter's model (input ``+ nu b l_a``, or output ``- nu D l_s``), the state
+    estimate corrected by ``nu delta`` and ``P`` by ``delta delta^T / C``, and the bank
+    restarted; outputs ``fired`` (nb,) (hypothesis index or -1) and ``fired_nu``."""
     spec = ds.sim
     dtype = params.x0.dtype
     hold = spec.hold_steps
+    m, Hn = params.model.m, len(ds.glr.hypotheses)
     H = ekf.output_matrix(ep)
     nu0, _ = _draws(params, spec, key, jnp.zeros((), jnp.int32), 1)
     X0 = as_tuples(initial_state(params, spec.loop, nu0))
@@ -129,15 +160,20 @@ def simulate_one(params: LoopParams, ep: ekf.EKFParams, key: Array,
     y0 = sv.arr(measure(params, X0.x, jnp.zeros((), dtype), sv.vec(nu0)))
     s0, P0 = ekf.initial(ep, y0)
     bank0 = glr.init_state(ds.glr, s0.shape[0], dtype)
+    z = jnp.zeros(Hn, dtype)
+    acc0 = (z, z, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+    accommodate = thr is not None and ds.enabled
 
     def block(c, b):
-        X, dc, s, P, bank = c
+        X, dc, s, P, bank, acc = c
         nu, incs = _draws(params, spec, key, b, hold)
         nu = sv.vec(nu)
         tb = (b * hold).astype(dtype) * spec.dt
         out = {}
         if ds.enabled:
             y = sv.arr(measure(params, X.x, tb, nu))
+            if accommodate:
+                y = y - _compensation(ds, acc[0], acc[1], tb, "sens", y.shape[0])
             upd = ekf.update(ep, s, P, y)
             first = b == 0
             s = jnp.where(first, s, upd["s"])
@@ -146,6 +182,9 @@ def simulate_one(params: LoopParams, ep: ekf.EKFParams, key: Array,
             bank, stats = glr.measurement_step(ds.glr, bank, upd["innov"], upd["Sinv"], K, H,
                                                ~first)
             out = {**stats, "nis": jnp.where(first, jnp.nan, upd["nis"])}
+            if accommodate:
+                s, P, bank, acc, fired, fnu = _accommodate(ds, thr, stats, s, P, bank, acc, tb)
+                out.update(fired=fired, fired_nu=fnu)
             if ds.record_state:
                 out["s"] = s
 
@@ -156,23 +195,52 @@ def simulate_one(params: LoopParams, ep: ekf.EKFParams, key: Array,
             Xn, sig = rk4_step(params, spec.loop, Xi, t, spec.dt, nu, dci)
             return (Xn, sv.add(dci, sv.vec(inc)), usum + sv.arr(sig["tau"])), None
 
-        usum0 = jnp.zeros(params.model.m, dtype)
+        usum0 = jnp.zeros(m, dtype)
         (X, dc, usum), _ = jax.lax.scan(inner, (X, dc, usum0), (jnp.arange(hold), incs))
         if ds.enabled:
-            pr = ekf.predict(ep, ds.ekf, s, P, usum / hold)
+            u = usum / hold
+            if accommodate:
+                u = u + _compensation(ds, acc[0], acc[1], tb + 0.5 * ds.ekf.Ts, "act", m)
+            pr = ekf.predict(ep, ds.ekf, s, P, u)
             s, P = pr["s"], pr["P"]
             bank = glr.time_step(ds.glr, bank, pr["F"], pr["Gu"])
-        return (X, dc, s, P, bank), out
+        return (X, dc, s, P, bank, acc), out
 
-    carry, outs = jax.lax.scan(block, (X0, dc0, s0, P0, bank0), jnp.arange(ds.n_blocks))
+    carry, outs = jax.lax.scan(block, (X0, dc0, s0, P0, bank0, acc0), jnp.arange(ds.n_blocks))
     xs = jnp.stack([jnp.asarray(v) for v in sv.vec(carry[0].x)])
     outs["ok"] = jnp.all(jnp.isfinite(xs)) & jnp.all(jnp.abs(xs) < 1e8)
     return outs
 
 
-def _batch(dyn, ep, keys, ds: DetectorSpec, baked: Baked):
+def _accommodate(ds: DetectorSpec, thr: Array, stats: dict, s: Array, P: Array,
+                 bank: glr.BankState, acc: tuple, tb: Array):
+    """The confirmation and incorporation step of :func:`simulate_one` (all ``where``)."""
+    acc_nu, acc_on, streak, cand = acc
+    ex = stats[ds.accommodate_stat] - thr
+    h = jnp.argmax(ex)
+    pos = ex[h] > 0
+    streak = jnp.where(pos, jnp.where(h == cand, streak + 1, 1), 0)
+    fire = streak >= ds.confirm
+    age = stats["age"][h]
+    nu = stats["nu_hat"][h]
+    delta = bank.delta[h, age]
+    C = bank.C[h, age]
+    s = jnp.where(fire, s + nu * delta, s)
+    P = jnp.where(fire, P + jnp.outer(delta, delta) / jnp.where(C > 0, C, 1.0), P)
+    onset = tb - age.astype(tb.dtype) * ds.ekf.Ts
+    new_on = jnp.where(acc_nu[h] == 0, onset, acc_on[h])
+    acc_on = jnp.where(fire, acc_on.at[h].set(new_on), acc_on)
+    acc_nu = jnp.where(fire, acc_nu.at[h].add(nu), acc_nu)
+    fresh = glr.init_state(ds.glr, s.shape[0], s.dtype)
+    bank = jax.tree_util.tree_map(lambda a, f: jnp.where(fire, f, a), bank, fresh)
+    streak = jnp.where(fire, 0, streak)
+    return (s, P, bank, (acc_nu, acc_on, streak, h.astype(jnp.int32)),
+            jnp.where(fire, h, -1), jnp.where(fire, nu, 0.0))
+
+
+def _batch(dyn, ep, keys, thr, ds: DetectorSpec, baked: Baked):
     def one(d, k):
-        return simulate_one(baked.rebuild(d), ep, k, ds)
+        return simulate_one(baked.rebuild(d), ep, k, ds, thr)
 
     return jax.vmap(one, in_axes=(baked.axes, 0))(dyn, keys)
 
@@ -182,21 +250,24 @@ _COMPILED: dict = {}
 
 
 def run_batch(params: LoopParams, ep: ekf.EKFParams, keys: Array, ds: DetectorSpec,
-              params_axes=None) -> tuple[dict, float, float]:
+              params_axes=None, thr=None) -> tuple[dict, float, float]:
     """Run a batch (keys (B,)) as one compiled program; shared leaves of ``params`` are
     folded in as constants (:class:`jaxftc.simulate.Baked`), ``params_axes`` marks the
-    batched ones. Returns ``({name: np.ndarray (B, ...)}, compile_s, run_s)``."""
+    batched ones; ``thr`` (H,) turns on the accommodation of :func:`simulate_one`.
+    Returns ``({name: np.ndarray (B, ...)}, compile_s, run_s)``."""
     baked = Baked(params, params_axes)
     dyn = baked.dynamic_leaves(params)
-    leaves, tdef = jax.tree_util.tree_flatten((dyn, ep, keys))
+    if thr is not None:
+        thr = jnp.asarray(thr, params.x0.dtype)
+    leaves, tdef = jax.tree_util.tree_flatten((dyn, ep, keys, thr))
     ck = (ds, baked, tdef, tuple((np.shape(x), str(x.dtype)) for x in leaves))
     compile_s = 0.0
     if ck not in _COMPILED:
         t0 = time.perf_counter()
-        _COMPILED[ck] = _batch_jit.lower(dyn, ep, keys, ds, baked).compile()
+        _COMPILED[ck] = _batch_jit.lower(dyn, ep, keys, thr, ds, baked).compile()
         compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    res = jax.block_until_ready(_COMPILED[ck](dyn, ep, keys))
+    res = jax.block_until_ready(_COMPILED[ck](dyn, ep, keys, thr))
     run_s = time.perf_counter() - t0
     return {k: np.asarray(v) for k, v in res.items()}, compile_s, run_s
 

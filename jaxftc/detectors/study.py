@@ -169,8 +169,9 @@ def threshold_stats(su: Setup, res: dict, *, onset: Sequence[float], window: Seq
 
 def thresholds(sc: Mapping, runs: int, *, seed: int = 0, alpha: float = 0.01,
                confidence: float = 0.95, chunk: int = 100, su: Setup | None = None,
-               **kw) -> dict:
-    """Thresholds of every variant from ``runs`` fault-free runs at the nominal noise.
+               threshold_noise_scale: float = 1.0, **kw) -> dict:
+    """Thresholds of every variant from ``runs`` fault-free runs at the nominal noise (times
+    ``threshold_noise_scale``: 1 as in :func:`jaxftc.montecarlo.confusion`).
 
     Returns ``{"thresholds": {variant: {hyp: T}}, "beta": {variant: tail}, "far": {variant:
     {exceed, n, rate, ci, upper}} (at the runs' own decision times / over the run),
@@ -180,12 +181,14 @@ def thresholds(sc: Mapping, runs: int, *, seed: int = 0, alpha: float = 0.01,
     su = su or setup(sc, st["t_final"], **st["detector"])
     proto = mc.Protocol(classes=("none",), templates=su.templates, onset=tuple(st["onset"]),
                         window=tuple(st["window"]), levels=np.full(len(su.prep.channels),
-                                                                   np.inf), noise_scale=1.0)
+                                                                   np.inf),
+                        noise_scale=float(threshold_noise_scale))
     res = run(su, proto, runs, seed=seed, chunk=chunk)
     return {**summarize_thresholds(su, res, alpha=alpha, confidence=confidence, **st["proto"]),
             "runs": runs, "nan_runs": int((~res["ok"].astype(bool)).sum()),
             "compile_s": res["compile_s"], "run_s": res["run_s"],
-            "wall_s": time.perf_counter() - t0, "settings": st, "seed": seed}
+            "wall_s": time.perf_counter() - t0, "settings": st, "seed": seed,
+            "noise_scale": float(threshold_noise_scale)}
 
 
 def summarize_thresholds(su: Setup, res: dict, *, alpha: float, confidence: float,
@@ -241,7 +244,8 @@ def decide(stats: np.ndarray, T: np.ndarray, names: Sequence[str]) -> np.ndarray
 def confusion(sc: Mapping, runs_per_class: int, *, seed: int = 0, thr: Mapping | None = None,
               thresholds_runs: int = 200, thresholds_seed: int | None = None,
               alpha: float = 0.01, confidence: float = 0.95, chunk: int = 100,
-              fault_specs: Mapping | None = None, **kw) -> dict:
+              fault_specs: Mapping | None = None, threshold_noise_scale: float = 1.0,
+              **kw) -> dict:
     """Isolation study of the detector: ``runs_per_class`` runs per class of
     :func:`jaxftc.montecarlo.confusion`'s protocol (seed ``seed``; thresholds from
     ``thresholds_runs`` fault-free runs with seed ``seed + 1000003`` unless ``thr``).
@@ -255,7 +259,8 @@ def confusion(sc: Mapping, runs_per_class: int, *, seed: int = 0, thr: Mapping |
     if thr is None:
         ts = thresholds(sc, thresholds_runs, seed=seed + mc.THRESHOLD_SEED_OFFSET
                         if thresholds_seed is None else thresholds_seed, alpha=alpha,
-                        confidence=confidence, chunk=chunk, su=su, **kw)
+                        confidence=confidence, chunk=chunk, su=su,
+                        threshold_noise_scale=threshold_noise_scale, **kw)
         thr = ts["thresholds"]
     proto = mc.Protocol(classes=su.prep.classes, templates=su.templates,
                         onset=tuple(st["onset"]), window=tuple(st["window"]),
