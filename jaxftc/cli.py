@@ -182,11 +182,12 @@ def cmd_figures(args) -> int:
     from jaxftc import figures, inputs
 
     inputs.positive(args.t_final, "--t-final", allow_none=False)
-    inputs.writable(Path(args.out) / "probe.png", "--out")
+    inputs.writable_dir(args.out, "--out")
+    progress = sys.stderr.isatty()
     if args.chapter == "ch3":
-        out = figures.chapter3(args.out, t_final=args.t_final)
+        out = figures.chapter3(args.out, t_final=args.t_final, progress=progress)
     else:
-        out = figures.chapter4(args.out, t_final=args.t_final)
+        out = figures.chapter4(args.out, t_final=args.t_final, progress=progress)
     print(out["summary_text"])
     print(f"figures in {args.out}: " + ", ".join(Path(f).name for f in out["files"]))
     return 0

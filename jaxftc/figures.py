@@ -3,6 +3,7 @@ with a JSON and markdown summary of the numbers behind them."""
 
 from __future__ import annotations
 
+import functools
 import json
 import time
 from pathlib import Path
@@ -14,20 +15,45 @@ from jaxftc import io, plotting, scenarios
 SIZES = {1: (1, 1, 0.005), 2: (2, 2, 0.01), 3: (5, 5, 0.025), 4: (10, 10, 0.05)}
 
 
-def _run(name: str, t_final: float, runs: int = 1, **over):
+def complete(summary: dict, channels, coords) -> dict:
+    """Fill the per-channel numbers of a run summary that have no data (a fault that starts
+    after the horizon, no fault at all) with NaN, so tables and figures of a short horizon
+    mark them instead of failing; ``summary["no_data"]`` lists the channels."""
+    nan = float("nan")
+    est = summary.setdefault("estimate_error", {})
+    missing = [ch for ch in channels if ch not in est]
+    for ch in missing:
+        est[ch] = {"mean": nan, "max": nan}
+    for key in ("pre_fault_max", "settle_s"):
+        d = summary.setdefault(key, {})
+        for ch in channels:
+            d.setdefault(ch, nan if key == "pre_fault_max" else None)
+    for key in ("tracking_max", "tracking_rms", "control_rms"):
+        d = summary.setdefault(key, {})
+        for c in coords:
+            if d.get(c) is None:
+                d[c] = nan
+    summary["no_data"] = missing
+    return summary
+
+
+def _run_one(name: str, t_final: float, runs: int = 1, progress: bool = False, **over):
     from jaxftc.cli import run_scenario
 
     sc = scenarios.load(name)
     if over:
         sc = scenarios.merge(sc, over)
-    built, res, summary = run_scenario(sc, runs=runs, t_final=t_final)
+    built, res, summary = run_scenario(sc, runs=runs, t_final=t_final, progress=progress)
+    complete(summary, built.channels, built.coords)
     traj = {k: np.asarray(v)[0] for k, v in res.traj.items()}
     return built, traj, summary
 
 
-def chapter3(out: str | Path, t_final: float = 100.0) -> dict:
+def chapter3(out: str | Path, t_final: float = 100.0, progress: bool = False) -> dict:
     """Figs 3.3, 3.4, 3.7, 3.8, 3.9-3.12, 3.13, 3.14 as PNGs in ``out``, plus
-    ``summary_ch3.json`` and ``summary_ch3.md``. Returns ``{"files", "summary", ...}``."""
+    ``summary_ch3.json`` and ``summary_ch3.md``. Returns ``{"files", "summary", ...}``.
+    ``progress``: a progress bar per run (11 runs)."""
+    _run = functools.partial(_run_one, progress=progress)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -135,11 +161,11 @@ def _ch3_markdown(s: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def chapter4(out: str | Path, t_final: float = 100.0) -> dict:
+def chapter4(out: str | Path, t_final: float = 100.0, progress: bool = False) -> dict:
     """Chapter 4 figures (scheme 2); see :mod:`jaxftc.figures_ch4`."""
     from jaxftc.figures_ch4 import chapter4 as ch4
 
-    return ch4(out, t_final=t_final)
+    return ch4(out, t_final=t_final, progress=progress)
 
 
 def _settle(v) -> str:

@@ -21,6 +21,7 @@ Summary: ``summary_ch4.json`` and ``summary_ch4.md``.
 
 from __future__ import annotations
 
+import functools
 import time
 import warnings
 from pathlib import Path
@@ -35,13 +36,14 @@ from jaxftc.design.errors import DesignError
 #: signals recorded by the chapter-4 runs (velocities and the current need x, x_hat, dc)
 RECORD = ("e", "x", "x_hat", "tau", "fa", "fa_hat", "fs", "fs_hat", "rfa", "rfs", "dc")
 COORDS = ("x", "y", "psi")
-#: SPEC 4 / issue 5 targets for thesis-ch4 (noise-free, 100 s)
+#: reference §4 / issue 5 targets for thesis-ch4 (noise-free, 100 s)
 TRACK_TARGET = 2e-3
 FA_TARGET = {"fa1": 0.1, "fa2": 0.1, "fa3": 0.005}
 ALLOW = ("design.allow_unverified_design=true",)
 
 
-def _run(name: str, t_final: float, sets: tuple[str, ...] = (), seed: int = 0):
+def _run_one(name: str, t_final: float, sets: tuple[str, ...] = (), seed: int = 0,
+             progress: bool = False):
     """One realisation of a built-in scenario: ``(built, traj {name: (T, k)}, summary)``;
     the summary also holds the warnings raised while building (``"warnings"``)."""
     from jaxftc.runner import run_batch
@@ -56,11 +58,15 @@ def _run(name: str, t_final: float, sets: tuple[str, ...] = (), seed: int = 0):
     p = len(built.channels) - built.m
     red = metrics.reductions_for(built.fault_specs, built.m, p, spec.t_final)
     keys = realisation_keys(jax.random.key(seed), np.arange(1))
-    res, timing = run_batch(built.params, keys, spec, red)
+    res, timing = run_batch(built.params, keys, spec, red, chunks=20 if progress else 1,
+                            progress=progress)
     summary = metrics.summarize(res, built.params, built.fault_specs, built.channels,
                                 built.coords, spec.t_final, spec.dt)
     summary.update(timing)
     summary["warnings"] = sorted({str(w.message) for w in caught})
+    from jaxftc.figures import complete
+
+    complete(summary, built.channels, built.coords)
     traj = {k: np.asarray(v)[0] for k, v in res.traj.items()}
     return built, traj, summary
 
@@ -87,7 +93,17 @@ def _sensor_pair(built, v: np.ndarray) -> np.ndarray:
 
 def _window_mean_abs(t: np.ndarray, v: np.ndarray, t0: float) -> list[float]:
     w = t >= t0
-    return [float(np.mean(np.abs(v[w, i]))) for i in range(v.shape[1])]
+    return [_mean(np.abs(v[w, i])) for i in range(v.shape[1])]
+
+
+def _mean(v: np.ndarray) -> float:
+    """Mean, NaN for no samples (a horizon that ends before the window)."""
+    return float(np.mean(v)) if np.size(v) else float("nan")
+
+
+def _absmax0(v: np.ndarray) -> np.ndarray:
+    """``max |v|`` over axis 0, NaN for no samples."""
+    return np.abs(v).max(0) if len(v) else np.full(np.shape(v)[1:], np.nan)
 
 
 def _pd_share(built, tr: dict) -> np.ndarray:
@@ -104,7 +120,7 @@ def _pd_share(built, tr: dict) -> np.ndarray:
     return np.einsum("tij,tj->ti", Mq, a)
 
 
-def chapter4(out: str | Path, t_final: float = 100.0) -> dict:
+def chapter4(out: str | Path, t_final: float = 100.0, progress: bool = False) -> dict:
     """Figs 4.2, 4.3, 4.6-4.15 counterparts and the printed-vs-repaired figure as PNGs in
     ``out``, plus ``summary_ch4.json`` and ``summary_ch4.md``.
 
@@ -113,7 +129,9 @@ def chapter4(out: str | Path, t_final: float = 100.0) -> dict:
             the fault windows of the summary assume the thesis' fault times).
     Returns:
         ``{"files": [paths], "summary": dict, "summary_text": markdown str}``.
+        ``progress``: a progress bar per run.
     """
+    _run = functools.partial(_run_one, progress=progress)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -144,9 +162,9 @@ def chapter4(out: str | Path, t_final: float = 100.0) -> dict:
                                        for ch, tol in FA_TARGET.items()
                                        if ch in s["estimate_error"]},
     }
-    s["fa_err_mean_signed"] = {ch: float(np.mean((tr["fa_hat"] - tr["fa"])[t >= t1, i]))
+    s["fa_err_mean_signed"] = {ch: _mean((tr["fa_hat"] - tr["fa"])[t >= t1, i])
                                for i, (ch, t1) in enumerate(onsets.items())}
-    s["pd_share_mean"] = {ch: float(np.mean(-share[t >= t1, i]))
+    s["pd_share_mean"] = {ch: _mean(-share[t >= t1, i])
                           for i, (ch, t1) in enumerate(onsets.items())}
     summary["thesis-ch4"] = s
 
@@ -211,8 +229,8 @@ def chapter4(out: str | Path, t_final: float = 100.0) -> dict:
     sn["residual_error_mean"]["fs"] = _window_mean_abs(tn, trn["rfs"] - trn["fs"], 52.0)[0]
     sn["residual_prefault_max_10_40"] = dict(zip(
         ("fa1", "fa2", "fa3", "fs"),
-        map(float, np.concatenate([np.abs(trn["rfa"][pre]).max(0),
-                                   np.abs(trn["rfs"][pre]).max(0)])), strict=True))
+        map(float, np.concatenate([_absmax0(trn["rfa"][pre]),
+                                   _absmax0(trn["rfs"][pre])])), strict=True))
     summary["thesis-ch4-noise"] = sn
 
     # -- large disturbance: Figs 4.10-4.15 ---------------------------------------------------
@@ -235,7 +253,7 @@ def chapter4(out: str | Path, t_final: float = 100.0) -> dict:
                                     for i, t1 in enumerate(onsets.values())], strict=True))
         ve = _vel_error(bk, trk)
         sk["velocity_tracking_max"] = dict(zip(
-            COORDS, map(float, np.abs(ve[tk >= 40.0]).max(0)), strict=True))
+            COORDS, map(float, _absmax0(ve[tk >= 40.0])), strict=True))
         summary[f"large-disturbance-{k}"] = sk
     (b1, tr1, s1), (b2, tr2, s2) = runs["ftc1"], runs["ftc2"]
     tl = tr1["t"][:, 0]
@@ -283,7 +301,7 @@ def _ch4_markdown(s: dict) -> str:
               f"Design check without the override refuses: \"{p['refusal']}\" (names 0.175: "
               f"{p['refusal_names_0.175']}).", "",
               f"Yaw tracking error at t = {p['yaw_error_final_t']:.2f} s: "
-              f"{p['yaw_error_final']:.4f} rad (SPEC 4: about 0.3); final errors "
+              f"{p['yaw_error_final']:.4f} rad (reference §4: about 0.3); final errors "
               + _fmt(p["e_final"], ".4f") + "; growth rate of |yaw error| over the last 20 %: "
               f"{p.get('yaw_growth_rate_last_20pct', float('nan')):.3f} /s (eig(-T3) = "
               "+0.175)."]

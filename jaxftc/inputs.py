@@ -47,6 +47,8 @@ def real(v: Any, name: str, *, lo: float | None = None, hi: float | None = None,
         raise ValueError(f"{name} must be finite, got {x}")
     lo_s = "(" if lo_open else "["
     hi_s = ")" if hi_open else "]"
+    lo_s = "(" if lo is None else lo_s
+    hi_s = ")" if hi is None else hi_s
     rng = f"{lo_s}{'-inf' if lo is None else f'{lo:g}'}, {'inf' if hi is None else f'{hi:g}'}{hi_s}"
     if lo is not None and (x < lo or (lo_open and x == lo)):
         raise ValueError(f"{name} must lie in {rng}, got {x:g}")
@@ -83,6 +85,23 @@ def existing_file(path: Any, option: str) -> Path:
         raise FileNotFoundError(f"{option} {path}: is a folder, not a file")
     if not p.is_file():
         raise FileNotFoundError(f"{option} {path}: no such file")
+    return p
+
+
+def writable_dir(path: Any, option: str) -> Path:
+    """A folder that exists or can be made, and can be written (a probe file is made and
+    removed there)."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ValueError(f"{option} {path}: is a file, not a folder")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".jaxftc-probe-", dir=p)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise ValueError(f"{option} {path}: cannot write there ({e.strerror or e}); choose a "
+                         "writable folder") from None
     return p
 
 

@@ -128,8 +128,8 @@ CLI_CASES = [
     ("detect-size-runs-0", ["detect-size", N3, "--runs-per-point", "0"], "--runs-per-point", 2),
     ("detect-size-factors-word", ["detect-size", N3, "--runs-per-point", "2", "--factors",
                                   "abc"], "--factors", 2),
-    ("detect-size-factors-negative", ["detect-size", N3, "--runs-per-point", "2", "--factors",
-                                      "-1,2"], "--factors", 2),
+    ("detect-size-factors-negative", ["detect-size", N3, "--runs-per-point", "2",
+                                      "--factors=-1,2"], "--factors", 2),
     ("detect-size-pd-target", ["detect-size", N3, "--runs-per-point", "2", "--pd-target",
                                "1.5"], "--pd-target", 2),
     ("detect-size-alpha-0", ["detect-size", N3, "--runs-per-point", "2", "--alpha", "0"],
@@ -296,3 +296,30 @@ def test_console_no_traceback(argv, text):
     assert r.returncode == 2, r
     assert "Traceback" not in r.stdout + r.stderr
     assert text in r.stderr and r.stderr.startswith("jaxftc: error:")
+
+
+def test_all_diverged_exits_1(capsys):
+    """A run that finishes with every realisation NaN/diverged is not a silent success."""
+    rc, out, err = _run_cli(["simulate", "thesis-ch3", "--t-final", "0.2", "--set",
+                             "gains.K1=1e5", "--json"], capsys)
+    assert rc == 1
+    assert "every one of the 1 run(s) went NaN or diverged" in err
+    assert json.loads(out)["nan_runs"] == 1
+
+
+def test_stored_scenario_has_the_cli_horizon(tmp_path, capsys):
+    """``simulate --t-final 0.2 --out`` stores t_final = 0.2 in the file's scenario."""
+    import tomllib
+
+    import xarray as xr
+
+    rc, out, err = _run_cli(["simulate", "thesis-ch3", "--t-final", "0.2", "--out",
+                             str(tmp_path / "s.nc"), "--json"], capsys)
+    assert rc == 0, err
+    with xr.open_dataset(tmp_path / "s.nc", engine="h5netcdf") as ds:
+        sc = tomllib.loads(ds.attrs["scenario_toml"])
+        assert sc["sim"]["t_final"] == 0.2
+        for name in [*ds.data_vars, *ds.coords]:
+            assert ds[name].attrs.get("units") and ds[name].attrs.get("long_name"), name
+        assert ds["e"].attrs["units"] == "m, m, rad"
+        assert ds["time"].attrs["units"] == "s"

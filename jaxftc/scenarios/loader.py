@@ -264,8 +264,7 @@ def _check_value(key: str, v, rule: str) -> None:
         return
     xs = _numbers(v)
     if xs is None:
-        hint = (" (a quoted string: write the number without quotes)" if isinstance(v, str)
-                else "")
+        hint = (" (a string: write a number, without quotes)" if isinstance(v, str) else "")
         raise ScenarioError(f"{key} must be a number{'' if rule == 'pos' else ' or a list of numbers'}"
                             f", got {v!r}{hint}")
     if any(math.isnan(x) for x in xs):
@@ -618,7 +617,7 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
 
 
 def _check_stiffness(g: Gains, d, dt: float, cfg: LoopConfig) -> None:
-    """Warn when a boundary-layer gain times dt exceeds the RK4 accuracy bound (SPEC 3)."""
+    """Warn when a boundary-layer gain times dt exceeds the RK4 accuracy bound (reference §3)."""
     if not cfg.observers:
         return
     lam_min = float(np.linalg.eigvalsh(np.asarray(d.P02)).min())
@@ -638,7 +637,7 @@ def _check_stiffness(g: Gains, d, dt: float, cfg: LoopConfig) -> None:
 
 
 def rho_bounds(sc: Mapping, model, traj, d, t_final: float) -> dict[str, float]:
-    """Sufficient lower bounds on the SMO gains from the declared [bounds] (SPEC 3):
+    """Sufficient lower bounds on the SMO gains from the declared [bounds] (reference §3):
     ``rho1 > |Ds1| |fs_max|`` [3.12] and ``rho2 > max_t max_{|f_i| <= fa_max_i} |M(xd(t))^-1 f|
     + (the same for dc_max)`` [3.17], over 200 samples of the reference trajectory."""
     import jax
