@@ -1,4 +1,4 @@
-"""What any detector could do: an information-theoretic ceiling on the isolation study (SPEC 6).
+"""What any detector could do: an information-theoretic ceiling on the isolation study (reference §6).
 
 The isolation study (``jaxftc confusion``) asks our observers to tell the classes ``fa1..fam``,
 ``fs`` and ``none`` apart from noisy outputs. This module bounds what *any* detector could
@@ -9,7 +9,7 @@ Model (every assumption makes the detector stronger, so the results are upper bo
 
 - The detector sees the outputs sampled once per noise hold, ``y_k = y(t_k) + n_k`` with
   ``t_k = k Ts`` and ``n_k ~ N(0, diag(sigma^2))`` independent: the zero-order-held noise of
-  SPEC 1.2 is constant within a hold, so one sample per hold *is* the sampled-data sensor. (A
+  reference §1.2 is constant within a hold, so one sample per hold *is* the sampled-data sensor. (A
   continuous-time detector could also exploit the differences of the noise-free signal within
   a hold, where the noise does not change; that is why the bound is stated per sample.)
 - It knows the onset, the fault's kind and size, the input applied, the plant, the initial

@@ -1,4 +1,4 @@
-"""Measurement noise and ocean current as data [thesis 1.18-1.20, SPEC 1.2].
+"""Measurement noise and ocean current as data [thesis 1.18-1.20, reference §1.2].
 
 - Band-limited white noise as Simulink makes it: a zero-order-held Gaussian sequence of
   variance ``PSD / Ts`` (sample time ``Ts``), per output channel.

@@ -1,4 +1,4 @@
-"""Fault signals as data [thesis 3.59-3.62, SPEC 1.3].
+"""Fault signals as data [thesis 3.59-3.62, reference §1.3].
 
 A scenario's faults are one :class:`Faults` pytree of arrays with a leading fault axis ``K``,
 so thousands of fault draws (onsets, sizes, channels) vmap without code branches: every kind

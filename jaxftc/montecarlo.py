@@ -1,4 +1,4 @@
-"""Monte Carlo studies as one jitted batch per chunk [thesis 3.5, Tables 3.1, 3.2, 4.1; SPEC 6].
+"""Monte Carlo studies as one jitted batch per chunk [thesis 3.5, Tables 3.1, 3.2, 4.1; reference §6].
 
 Two studies share one compiled program (``jit(vmap(scan))`` of :func:`jaxftc.simulate.simulate`
 with running reductions only, never trajectories):
@@ -12,7 +12,7 @@ with running reductions only, never trajectories):
   ``fs1..fsp`` when ``Ds`` has several columns) and ``none``; onset uniform in ``onset_range``
   (drawn from the realisation's key), noise and current scaled (10 % larger by default); the
   decision is the channel with the largest ratio of mean ``|r_j|`` over ``[onset + 5, onset +
-  15)`` to its threshold, ``none`` if all ratios are below 1 (SPEC 6).
+  15)`` to its threshold, ``none`` if all ratios are below 1 (reference §6).
 
 Residual channels: ``fa1..fam`` are the filtered actuator-fault estimates ``rfa``; with one
 ``Ds`` column the sensor channels are the filtered estimate ``rfs`` seen on every output row
@@ -56,7 +56,7 @@ from jaxftc.simulate import Baked, Reductions, SimSpec, _hashable_axes, _mc_bake
 
 #: fold_in index of the fault-onset draw (noise and current use 0 and 1)
 ONSET_STREAM = 7
-#: default fault per class (SPEC 6): steps fa1 = 1, fa2 = 2, fa3 = 0.01; fs a 10 s ramp to 3
+#: default fault per class (reference §6): steps fa1 = 1, fa2 = 2, fa3 = 0.01; fs a 10 s ramp to 3
 DEFAULT_FAULTS = {
     "fa1": {"kind": "step", "target": "actuator", "channel": 0, "magnitude": 1.0},
     "fa2": {"kind": "step", "target": "actuator", "channel": 1, "magnitude": 2.0},
@@ -732,7 +732,7 @@ def thresholds(sc: Mapping, runs: int, *, seed: int = 0, chunk: int | None = Non
                transient: float | None = None, alpha: float | None = None,
                max_chunks: int | None = None, progress: bool = False, shard: bool = True,
                prep: Prepared | None = None) -> dict:
-    """Threshold study (SPEC 6, Tables 3.1/4.1) of scenario ``sc`` (its faults removed).
+    """Threshold study (reference §6, Tables 3.1/4.1) of scenario ``sc`` (its faults removed).
 
     Returns a dict with ``runs, dt, t_final, thresholds {channel: value}, far_thresholds,
     far {channel: {threshold, rank, exceed, rate, upper, ci}}, nan_runs, compile_s, run_s,
@@ -776,7 +776,7 @@ def thresholds(sc: Mapping, runs: int, *, seed: int = 0, chunk: int | None = Non
 
 
 def decide(mean_abs: np.ndarray, thr: np.ndarray, prep: Prepared) -> np.ndarray:
-    """Decision per run (SPEC 6): class of the channel with the largest ``mean |r_j| / T_j``;
+    """Decision per run (reference §6): class of the channel with the largest ``mean |r_j| / T_j``;
     ``"none"`` when all ratios are below 1. ``mean_abs`` (B, c), ``thr`` (c,)."""
     ratio = mean_abs / thr[None, :]
     ch_cls = [next(c for c, chs in prep.class_channels.items() if j in chs)
@@ -843,7 +843,7 @@ def confusion(sc: Mapping, runs_per_class: int, *, seed: int = 0, chunk: int | N
               transient: float | None = None, max_chunks: int | None = None,
               progress: bool = False, shard: bool = True, prep: Prepared | None = None,
               thr_prep: Prepared | None = None) -> dict:
-    """Isolation study (SPEC 6, Table 3.2): ``runs_per_class`` runs of each class.
+    """Isolation study (reference §6, Table 3.2): ``runs_per_class`` runs of each class.
 
     Thresholds: ``thr`` if given, else a threshold study of ``thresholds_runs`` fault-free
     runs at the scenario's nominal noise over ``threshold_t_final`` (default the scenario's
@@ -1727,7 +1727,7 @@ def plot_sweep_accuracy(points: Sequence[Mapping], key: str, path: str | Path,
     against the swept value (log x when all are positive), with the thesis' 87.5 % (PNG).
     ``points``: the rows of a confusion sweep (``value``, ``accuracy_faulty``,
     ``accuracy_faulty_ci``, ``accuracy``). ``baseline``: the rows of a second sweep (e.g. the
-    SPEC defaults beside tuned gains), drawn in grey; ``labels`` name the two series."""
+    the default gains beside tuned ones), drawn in grey; ``labels`` name the two series."""
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(5.0, 3.4))

@@ -579,7 +579,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                         "OUT.png when an out base name is set)")
     p.add_argument("--compare", default=None, metavar="SWEEP.json",
                    help="draw a second sweep over the same key (the --json output of an "
-                        "earlier run, e.g. the SPEC defaults) beside this one in the plot")
+                        "earlier run, e.g. with the default gains) beside this one in the plot")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_sweep)
 

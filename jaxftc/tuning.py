@@ -1,4 +1,4 @@
-"""Gradient-based tuning of the gains through the differentiable closed loop (SPEC 7, issue 7).
+"""Gradient-based tuning of the gains through the differentiable closed loop (reference §7, issue 7).
 
 The whole closed loop (plant + observers + controller + residual filters, RK4 at ``dt``) is
 differentiated over a batch of noise/fault realisations. Nothing is stored per time step: the
@@ -17,7 +17,7 @@ squares over time windows kept in the scan carry).
 
 Optional terms (weight 0 by default, see :class:`LossWeights`): ``effort`` (``sum_i mean_t
 tau_i^2`` over the run, N^2), ``residual`` (per channel the mean square of ``(r_c - f_c) / s_c``
-over the estimate window, ``r`` the low-pass filtered estimate ``rfa``/``rfs`` of SPEC 6, ``f_c``
+over the estimate window, ``r`` the low-pass filtered estimate ``rfa``/``rfs`` of reference §6, ``f_c``
 the fault's hold value: needs step/ramp_hold faults) and ``prefault`` (a smooth false-alarm
 surrogate: per channel the mean square of ``r_c / s_c`` over ``[1 s, first onset)``). Only the
 residual terms depend on ``tau_f``.
@@ -43,7 +43,7 @@ penalty):
 - ``rho_c >`` :func:`rho_c_bound` (the reaching condition of (4.6)) and, for ``ftc2``, each
   ``K1_ii > lambda_max(sym T3)`` (the KYP condition ``K1 > T3``; the LMI is re-solved by
   :func:`recertify`);
-- the RK4 stiffness bound of SPEC 3, ``k dt < 2.5`` for the boundary-layer gains
+- the RK4 stiffness bound of reference §3, ``k dt < 2.5`` for the boundary-layer gains
   ``k1 = rho1 lambda_max(P02) / delta1``, ``k2 = rho2 / delta2``, ``kc = rho_c / delta_c``:
   a tuned ``delta`` is
   ``delta = rho lambda_max dt / (2.5 sigmoid(v))`` (so ``k dt = 2.5 sigmoid(v) < 2.5``); with
@@ -106,11 +106,11 @@ ISOLATION_PARAMS = {"ftc1": ("rho2", "delta2", "tau_f"), "ftc2": ("rho_c", "delt
                     "eso": ("omega_e", "tau_f")}
 #: the scalar gains (``Gains`` fields) the tuner can move
 _SCALARS = ("rho1", "rho2", "delta1", "delta2", "tau_f", "rho_c", "delta_c", "omega_e")
-#: the isolation decision window ``[onset + a, onset + b)`` s (jaxftc.montecarlo, SPEC 6)
+#: the isolation decision window ``[onset + a, onset + b)`` s (jaxftc.montecarlo, reference §6)
 ISOLATION_WINDOW = (5.0, 15.0)
 #: floor of the squared capture in the isolation term (relative to the fault size squared)
 ISOLATION_FLOOR = 1e-12
-#: RK4 accuracy bound of SPEC 3 on (boundary-layer gain) * dt
+#: RK4 accuracy bound of reference §3 on (boundary-layer gain) * dt
 STIFF_MAX = 2.5
 #: signals reduced for the loss (order fixes the slices)
 LOSS_REDUCE = ("e", "tau", "fa_err", "fs_err", "rfa", "rfs")
@@ -253,7 +253,7 @@ def to_physical(u: Mapping[str, jax.Array], params: LoopParams,
     if "delta1" in names:
         v["delta1"] = v["rho1"] * pmax * dt / (S * _sg(u["delta1"]))
     for rho, delta, lo in (("rho2", "delta2", pz.rho2_lo), ("rho_c", "delta_c", pz.rho_c_lo)):
-        # rho / delta * dt < S (SPEC 3) and rho > lo: the same map for both pairs
+        # rho / delta * dt < S (reference §3) and rho > lo: the same map for both pairs
         if rho in names:
             if delta in names:
                 v[rho] = lo + _sp(u[rho])
@@ -771,7 +771,7 @@ def compress_faults(fault_specs: Sequence[Mapping], factor: float) -> list[dict]
 
 def isolation_faults(channels: Sequence[str], m: int, *, start: float = 25.0,
                      pulse: float = 15.0, gap: float = 5.0) -> list[dict]:
-    """One fault at a time, as in the confusion study (SPEC 6; sizes of
+    """One fault at a time, as in the confusion study (reference §6; sizes of
     :data:`jaxftc.montecarlo.DEFAULT_FAULTS`: steps fa1 = 1, fa2 = 2, fa3 = 0.01, fs a 10 s
     ramp to 3): each actuator fault a pulse of ``pulse`` s (kind ``intermittent`` with one
     period), the next ``gap`` s after it ends, from ``start`` s; the sensor faults last, as
@@ -1092,7 +1092,7 @@ def _kyp_ok(dres, K0, K1) -> tuple[bool, list[str]]:
 
 def recertify(sc: Mapping, values: Mapping[str, Any], names: Sequence[str], *,
               raise_on_failure: bool = True) -> dict:
-    """Re-run the design checks on the scenario with the tuned values merged in (SPEC 2-4).
+    """Re-run the design checks on the scenario with the tuned values merged in (reference §2-4).
 
     Checks: the design (``from_matrices``/``check_design`` via the scenario's design method,
     with the tuned ``lambda1``: ``Aq4 - L1`` Hurwitz, ``P02 > 0``, Lyapunov residual, ...),
@@ -1155,17 +1155,17 @@ def recertify(sc: Mapping, values: Mapping[str, Any], names: Sequence[str], *,
             pmax = float(np.linalg.eigvalsh(np.asarray(d.P02)).max())
             k1 = float(gs["rho1"]) * pmax / float(gs["delta1"])
             add("stiffness_sensor", k1 * dt < STIFF_MAX, k1 * dt, STIFF_MAX,
-                "rho1 lambda_max(P02) / delta1 * dt (SPEC 3)")
+                "rho1 lambda_max(P02) / delta1 * dt (reference §3)")
             if act:
                 k2 = float(gs["rho2"]) / float(gs["delta2"])
                 add("stiffness_actuator", k2 * dt < STIFF_MAX, k2 * dt, STIFF_MAX,
-                    "rho2 / delta2 * dt (SPEC 3)")
+                    "rho2 / delta2 * dt (reference §3)")
         if cfg_sec["controller"] == "ftc2":
             for kname in ("rho_c", "delta_c"):
                 add(f"{kname}_positive", float(gs[kname]) > 0, float(gs[kname]), 0.0)
             kc = float(gs["rho_c"]) / float(gs["delta_c"])
             add("stiffness_controller", kc * dt < STIFF_MAX, kc * dt, STIFF_MAX,
-                "rho_c / delta_c * dt (SPEC 3)")
+                "rho_c / delta_c * dt (reference §3)")
             bc = rho_c_bound(sc2, model, traj, d, tf)
             if bc is not None:
                 rc_new = float(gs["rho_c"])

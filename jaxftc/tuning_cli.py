@@ -1,4 +1,4 @@
-"""CLI subcommand ``jaxftc tune``: gradient tuning of the gains (issue 7, SPEC 7).
+"""CLI subcommand ``jaxftc tune``: gradient tuning of the gains (issue 7, reference §7).
 
 ``add_parsers(sub)`` registers the subcommand on the ``jaxftc`` sub-parsers (called from
 :func:`jaxftc.cli.make_parser`).
@@ -16,7 +16,7 @@ import warnings
 #: defaults sized to finish within 30 minutes on the 2-core development CPU (docs/tuning.md)
 DEFAULT_STEPS = 12
 DEFAULT_BATCH = 4
-#: pre-fault window start of the isolation loss: the thresholds' 10 s transient (SPEC 6)
+#: pre-fault window start of the isolation loss: the thresholds' 10 s transient (reference §6)
 ISOLATION_PREFAULT_START = 10.0
 
 

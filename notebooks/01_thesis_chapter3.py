@@ -62,7 +62,7 @@ print(f"jaxftc {jaxftc.__version__}, JAX {jax.__version__} on {jax.devices()[0].
 # method has to freeze it (section 5).
 
 # %%
-auv = AUV.thesis()  # (3.49)-(3.51); coriolis_m22 = 80.041 as printed (SPEC: 50.041 in (1.11))
+auv = AUV.thesis()  # (3.49)-(3.51); coriolis_m22 = 80.041 as printed (reference §1.1: 50.041 in (1.11))
 np.set_printoptions(precision=4, suppress=True)
 for psi in (0.0, np.pi / 6):
     print(f"M(q) at psi = {psi:.4f} rad (kg, kg m^2):\n{np.asarray(auv.mass(jnp.array([0.0, 0.0, psi])))}")
@@ -97,7 +97,7 @@ print(design.design_report_text(dres))
 # `thesis-ch3` is the scenario of section 3.5: the zig-zag (3.58) `xd = [9 cos(t/9), t/3,
 # pi/6]`, the sensor ramp (3.59) on `fs` from 40 s to 50 s up to 3, actuator steps (3.60)-(3.62)
 # `fa1 = 1` N at 45 s, `fa2 = 2` N at 55 s, `fa3 = 0.01` N m at 65 s, RK4 at `dt = 1e-3` s,
-# `K0 = K1 = I`, observer gains of SPEC 3 (the thesis does not print them).
+# `K0 = K1 = I`, observer gains of reference §3 (the thesis does not print them).
 
 # %%
 def compress(faults):
@@ -180,7 +180,7 @@ plt.show()
 # - before the first fault the estimates are zero to round-off (2.0e-10 at 100 s);
 # - the sensor estimate settles with a constant bias: the boundary layer `delta1` of the
 #   continuous injection `rho1 P02 e / (|P02 e| + delta1)` leaves `|fs_hat - fs| = sqrt(2)
-#   lambda1^2 delta1 u / (rho1 - u)` with `u = |Ds1 fs|` (SPEC 3), 6.8e-4 at the defaults;
+#   lambda1^2 delta1 u / (rho1 - u)` with `u = |Ds1 fs|` (reference §3), 6.8e-4 at the defaults;
 #   measured 6.82e-4 at both sizes, so the formula is the whole error;
 # - the actuator estimates are accurate to 1e-5 and better (mean `|fa1_hat - 1|` 1.7e-6, max
 #   `|fa2_hat - 2|` 1.8e-5, max `|fa3_hat - 0.01|` 2.0e-11 over 100 s).
@@ -209,7 +209,7 @@ rows.append(("max |fa2_hat - fa2|", f"{err[after[1], 1].max():.1e}", "visually e
 rows.append(("max |fa3_hat - fa3|", f"{err[after[2], 2].max():.1e}", "visually exact"))
 display(pd.DataFrame(rows, columns=["quantity", f"jaxftc ({SIZE})", "thesis"]))
 if abs(err[after[3], 3].mean() - bias) > 0.05 * bias:
-    raise RuntimeError("the sensor-fault bias is not the boundary-layer bias of SPEC 3")
+    raise RuntimeError("the sensor-fault bias is not the boundary-layer bias of reference §3")
 
 # %% [markdown]
 # ## 4. Tracking with and without reconfiguration (Figs 3.13, 3.14)
@@ -255,7 +255,7 @@ display(track.map(lambda v: f"{v:.3g}"))
 # The baseline (the method of the thesis' reference [60]) is the same actuator observer with
 # `g(x)` replaced by its value at the origin, `psi = 0` (`loop.actuator_observer =
 # "linearized"`, `initial.q_lin = 0`). The trajectory holds `psi = pi/6`, so `g(q_lin) != g(x)`
-# all the time, not only when a fault acts. Fault sizes (SPEC 3): `fa = [1, 1, 0.005]`,
+# all the time, not only when a fault acts. Fault sizes (reference §3): `fa = [1, 1, 0.005]`,
 # `[2, 2, 0.01]`, `[5, 5, 0.025]`, `[10, 10, 0.05]` (scenarios `thesis-ch3-size-i` and
 # `thesis-ch3-baseline-i`).
 

@@ -188,7 +188,7 @@ print(f"yaw error at {t[-1]:.0f} s: printed {trp['e'][-1, 2]:.3g} rad, repaired 
 
 # %% [markdown]
 # The yaw error of the printed design is zero to round-off until the faults disturb the
-# loop, then grows exponentially; over 100 s it reaches 0.24 rad (SPEC 4 says "about 0.3")
+# loop, then grows exponentially; over 100 s it reaches 0.24 rad (reference §4 says "about 0.3")
 # with a growth rate over 80-100 s of 0.156 /s, close to +0.175 (in a short run the faults'
 # transients still add to it); the `x` error drifts (eigenvalue 0). The repaired design tracks
 # to 1e-4.
@@ -239,7 +239,7 @@ display(pd.DataFrame(rows).set_index("channel").map(lambda v: f"{v:+.4f}"))
 # bias exactly: inside the boundary layer `v != 0`, the tracking error settles at a small value
 # and the PD terms carry part of the fault, `fa_hat - fa = -M(x1h) (K0 e + K1 e')` (with `e` on
 # `x_hat`). A smaller `delta_c` or a larger `rho_c` shrinks it (it scales with
-# `delta_c / (rho_c - |nu_eq|)`). 100 s values (targets of SPEC 4 in brackets): mean
+# `delta_c / (rho_c - |nu_eq|)`). 100 s values (targets of reference §4 in brackets): mean
 # `|fa_hat - fa|` 0.021 (< 0.1), 0.055 (< 0.1), 7.0e-4 (< 0.005).
 #
 # ## 4. The large disturbance: FTC1 vs FTC2 (Figs 4.10-4.15)

@@ -10,7 +10,7 @@
 # correct). `jaxftc.montecarlo` runs each study as one `jit(vmap(scan))` batch with running
 # reductions in the scan (no trajectories are stored), writes per-realisation results to
 # NetCDF, and reports thresholds with false-alarm bounds, the confusion matrix with
-# confidence intervals, and detection delays (protocol: SPEC 6, `docs/montecarlo.md`).
+# confidence intervals, and detection delays (protocol: reference §6, `docs/montecarlo.md`).
 #
 # **Size.** `JAXFTC_NB_SIZE=small` runs toy batches (10 fault-free runs, 2 runs per class,
 # 10 s horizons, onsets in [3, 5] s): the numbers show how to use the tools, not the
@@ -56,7 +56,7 @@ print(f"size {SIZE!r}; results in {OUT}")
 # every output, held over `Ts = 0.1` s: standard deviation 0.32) and the current `dc(0) = [1,
 # 1, 0]` N drifting as a random walk. The residuals are the fault estimates through a
 # first-order low-pass filter (`tau_f = 1` s): the raw estimates are useless under this noise
-# (SPEC 6). Residual channels: `fa1..fa3` (N, N, N m) and the sensor-fault estimate as seen
+# (reference §6). Residual channels: `fa1..fa3` (N, N, N m) and the sensor-fault estimate as seen
 # on position sensor 2 (`fs1`, m) and velocity sensor 5 (`fs2`, m/s) — one estimate, two
 # views, so `fs1 = fs2` and the isolation classes are `fa1, fa2, fa3, fs, none`.
 #
@@ -184,7 +184,7 @@ a.grid(alpha=0.3)
 plt.show()
 
 # %% [markdown]
-# ## 3. The honest comparison (SPEC 6)
+# ## 3. The honest comparison (reference §6)
 #
 # | | jaxftc, 40 runs of 100 s (`docs/results.md`) | thesis |
 # |---|---|---|

@@ -1,10 +1,10 @@
 """Independent plain-NumPy reference ("oracle") of the jaxftc closed loop.
 
 This module deliberately imports nothing from ``jaxftc``: it restates the closed-loop
-equations of the thesis (SPEC sections 1, 3, 4, 5) in a straightforward Python loop so that
+equations of the thesis (docs/reference.md §1, §3, §4, §5) in a straightforward Python loop so that
 the test suite can check the JAX implementation against it (to about 1e-9 in float64).
 
-Equation numbers in brackets refer to the thesis, as in ``/work/shared/SPEC.md``.
+Equation numbers in brackets refer to the thesis, as in ``docs/reference.md``.
 
 State of the closed loop (integrated together with classical RK4, step ``dt``)::
 
@@ -97,7 +97,7 @@ def auv_f(x1, x2, *, m22: float = M22_PRINTED) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------
-# Faults [3.59-3.62], SPEC 1.3
+# Faults [3.59-3.62], reference §1.3
 # ---------------------------------------------------------------------------------------------
 
 
@@ -138,7 +138,7 @@ def fault_values(faults: Sequence[dict] | None, t: float, m: int, p: int):
 
 
 def thesis_faults() -> list[dict]:
-    """The thesis scenario (SPEC 1.3): fs ramp 40->50 s to 3; fa1=1 @45, fa2=2 @55, fa3=0.01 @65."""
+    """The thesis scenario (reference §1.3): fs ramp 40->50 s to 3; fa1=1 @45, fa2=2 @55, fa3=0.01 @65."""
     return [
         dict(
             kind="ramp_hold", target="sensor", channel=0, onset=40.0, magnitude=3.0, duration=10.0
@@ -163,7 +163,7 @@ def zigzag(t: float):
 
 
 # ---------------------------------------------------------------------------------------------
-# The printed design of the thesis (3.52-3.57) and working gains (SPEC 3)
+# The printed design of the thesis (3.52-3.57) and working gains (reference §3)
 # ---------------------------------------------------------------------------------------------
 
 
@@ -173,7 +173,7 @@ def thesis_printed_design_numpy(lambda1: float = 0.1) -> dict:
     Cs = S0 C_out = [[CS01, CS02], [CS03, C4]];  S1 = [[I, -CS02 C4^-1], [0, I]]  [2.9];
     S = S1 S0;  C1 = CS01 - CS02 C4^-1 CS03;  T3 = C4^-1 CS03  [2.11];  Ds1 = (S0 Ds)[:m];
     Aq1 = -T3 + L0 C1, Aq2 = T3 L0 - L0 C1 L0, Aq3 = C1, Aq4 = -C1 L0  [2.27-2.28];
-    L1 = Aq4 + lambda1 I, P02 = I / (2 lambda1)  (Q02 = I, SPEC 3 working defaults).
+    L1 = Aq4 + lambda1 I, P02 = I / (2 lambda1)  (Q02 = I, reference §3 working defaults).
     """
     m = 3
     n = 2 * m
@@ -235,7 +235,7 @@ def thesis_printed_design_numpy(lambda1: float = 0.1) -> dict:
 
 
 def thesis_default_gains_numpy() -> dict:
-    """Working defaults of SPEC 3/4 (noise-free values)."""
+    """Working defaults of reference §3/4 (noise-free values)."""
     return dict(
         K0=np.eye(3),
         K1=np.eye(3),
@@ -411,7 +411,7 @@ def _closed_loop(ctx: _Ctx, X, t, nu, dc, dc_nom):
     h2m, Mxx, fbar, nu2, fa_hat_smo = _actuator_smo(ctx, q1h, q2h, h2h, w2, dc_nom)
     tau, fa_hat = _controller(ctx, t, x_hat, y, h2m, fa_hat_smo, dc_nom)
     dh2h = fbar + np.linalg.solve(Mxx, tau) + nu2  # [3.4]
-    drfa = (fa_hat - rfa) / ctx.tau_f  # residual filters (SPEC 6)
+    drfa = (fa_hat - rfa) / ctx.tau_f  # residual filters (reference §6)
     drfs = (fs_hat - rfs) / ctx.tau_f
     dx = _plant(ctx, x, tau + fa, dc)
     dX = np.concatenate([dx, dz, dq1h, dq2h, dh2h, drfa, drfs])
@@ -420,7 +420,7 @@ def _closed_loop(ctx: _Ctx, X, t, nu, dc, dc_nom):
 
 
 def _initial_state(ctx: _Ctx, x0, nu0):
-    """SPEC 5: z(0)=0, q1h(0)=(C_out^-1 y0)[:m], q2h(0)=0, h2h(0)=C4^-1 (S y0)[n-m:], filters 0."""
+    """reference §5: z(0)=0, q1h(0)=(C_out^-1 y0)[:m], q2h(0)=0, h2h(0)=C4^-1 (S y0)[n-m:], filters 0."""
     n, m, p = ctx.n, ctx.m, ctx.p
     _, fs0 = fault_values(ctx.faults, 0.0, m, p)
     y0 = ctx.C_out @ x0 + ctx.Ds @ fs0 + nu0

@@ -146,7 +146,7 @@ def test_printed_design_eigenvalues(printed):
     np.testing.assert_allclose(ev_T3, [-0.175, 0.0, 1.0], atol=5e-4)
     # the eigenvalue -1 of Aq1 is fixed by Ds (T3 e2 = e2) and 0 of Aq4 by Aq4 Ds1 = 0
     np.testing.assert_allclose(M["Aq4"] @ M["Ds1"], 0, atol=1e-12)
-    # default L1 = Aq4 + 0.1 I  =>  P02 = I / (2 * 0.1) [SPEC 3]
+    # default L1 = Aq4 + 0.1 I  =>  P02 = I / (2 * 0.1) [reference §3]
     np.testing.assert_allclose(M["P02"], 5.0 * I3, atol=1e-12)
     assert any("-T3 is not Hurwitz" in w for w in printed.warnings)
 

@@ -160,7 +160,7 @@ def test_thesis_noise_numbers(study):
     assert ce["bayes_all"] <= ce["max_alpha"] + 5e-3
     assert ce["faulty_alpha"] == pytest.approx(np.mean([v["pd_alpha"] for v in c.values()]))
     nt = study["noise_for_target"]["max_alpha"]
-    assert nt["noise_scale"] > 1.1  # 87.5 % is within the bound at the SPEC-6 noise
+    assert nt["noise_scale"] > 1.1  # 87.5 % is within the bound at the reference-§6 noise
     at = {k: v * 1.1 / nt["noise_scale"] for k, v in d.items()}
     assert dt.accuracy_ceiling(at, None) == pytest.approx(0.875, abs=1e-6)
     json.dumps(study)

@@ -1,4 +1,4 @@
-"""Fault signals, noise and current as data (SPEC 1.2-1.3): analytic values of every kind."""
+"""Fault signals, noise and current as data (reference §1.2-1.3): analytic values of every kind."""
 
 from __future__ import annotations
 

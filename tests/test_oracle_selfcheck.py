@@ -58,7 +58,7 @@ def gains():
 
 
 def test_printed_design_consistency(design):
-    """The printed matrices are mutually consistent (SPEC 2) as the oracle builds them."""
+    """The printed matrices are mutually consistent (reference §2) as the oracle builds them."""
     d = design
     np.testing.assert_allclose((d["S0"] @ d["Ds"]).ravel(), [0, -1, 1, 0, 0, 0], atol=1e-12)
     np.testing.assert_allclose(d["L0"] @ d["Ds1"], 0.0, atol=1e-12)
@@ -127,7 +127,7 @@ def test_ftc1_fault_free_estimates_vanish(design, gains):
 def test_ftc1_shortened_fault_scenario(design, gains):
     """Sensor ramp 0.5->1.5 s to 3, fa1 = 1 from 2 s: both estimates converge.
 
-    Seen: max |fs_hat - fs| after 1.6 s = 6.8e-4 (the boundary-layer bias of SPEC 3,
+    Seen: max |fs_hat - fs| after 1.6 s = 6.8e-4 (the boundary-layer bias of reference §3,
     sqrt(2) lambda1^2 delta1 u/(rho1 - u) with u = sqrt(2)*3), and |fa_hat - fa| ~ 5e-9 over the
     last second; tracking error stays below 1e-4.
     """

@@ -272,7 +272,7 @@ def auv_coriolis_forces(auv, q, qd):
 
 
 def test_auv_coriolis_is_christoffel_only_with_structural_m22():
-    """C(q, q') q' of the AUV is the Lagrangian one for m22 = 50.041 (SPEC 1.1), not 80.041.
+    """C(q, q') q' of the AUV is the Lagrangian one for m22 = 50.041 (reference §1.1), not 80.041.
 
     The matrices themselves differ (C is not unique); their product with q' must not.
     """

@@ -79,7 +79,7 @@ def test_short_scenario_claims(ch3_short):
     assert max(pre.values()) < 1e-6, pre
     est = s["estimate_error"]
     assert est["fs"]["max"] < 2e-3
-    # the boundary-layer bias of SPEC 3: sqrt(2) lambda1^2 delta1 u / (rho1 - u), u = sqrt(2) 3
+    # the boundary-layer bias of reference §3: sqrt(2) lambda1^2 delta1 u / (rho1 - u), u = sqrt(2) 3
     u = np.sqrt(2) * 3
     bias = np.sqrt(2) * 0.1**2 * 0.02 * u / (6 - u)
     assert abs(est["fs"]["mean"] - bias) < 0.05 * bias

@@ -133,7 +133,7 @@ def check_scheme2(
 
     ev_T3 = sorted_eigvals(T3)
     rmax = float(np.linalg.eigvals(-T3).real.max())
-    out["minus_T3_hurwitz"] = Check(rmax < 0, rmax, -rmax, "max Re eig(-T3) [4.5, SPEC 4]")
+    out["minus_T3_hurwitz"] = Check(rmax < 0, rmax, -rmax, "max Re eig(-T3) [4.5, reference §4]")
     if rmax >= 0:
         bad = [fmt_num(-z) for z in ev_T3 if -z.real >= 0]
         msg = (

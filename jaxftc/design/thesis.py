@@ -18,7 +18,7 @@ The printed ``S0`` is consistent with the rest to the 4 printed decimals of (3.5
 and its lower-left block ``CS03 = [[0, 0, 0], [0, 1.15, -0.15], [0, -0.15, -0.25]]`` differs
 from ``C4 = [[1.43, 0, 0], [0, 1.15, -0.15], [0, -0.15, 1.56]]`` in two entries only: setting
 ``S0[3, 0] = 1.43`` and ``S0[5, 2] = 1.56`` makes ``CS03 = C4`` and so ``T3 = I`` exactly,
-without touching ``S0 Ds`` (those entries multiply zeros of ``Ds``) — the repair of SPEC 4.
+without touching ``S0 Ds`` (those entries multiply zeros of ``Ds``) — the repair of reference §4.
 """
 
 from __future__ import annotations
@@ -90,7 +90,7 @@ PRINTED_TOL = 5e-3
 
 def repaired_thesis_S0() -> np.ndarray:
     """The printed ``S0`` (3.52) with ``S0[3, 0] = 1.43`` and ``S0[5, 2] = 1.56`` (0-indexed):
-    then ``CS03 = C4`` and ``T3 = I`` exactly, ``S0 Ds`` unchanged (SPEC 4)."""
+    then ``CS03 = C4`` and ``T3 = I`` exactly, ``S0 Ds`` unchanged (reference §4)."""
     S0 = THESIS_S0.copy()
     S0[3, 0] = 1.43
     S0[5, 2] = 1.56
@@ -118,7 +118,7 @@ def thesis_printed_design(
 def repaired_thesis_design(
     *, lambda1: float = 0.1, L1: np.ndarray | None = None, decay: float | None = None
 ) -> DesignResult:
-    """The repaired design for scheme 2 (SPEC 4): :func:`repaired_thesis_S0` (``T3 = I``)
+    """The repaired design for scheme 2 (reference §4): :func:`repaired_thesis_S0` (``T3 = I``)
     with ``L0`` re-solved by the LMI (2.32)-(2.33); checked at 1e-9."""
     return from_matrices(
         THESIS_C_OUT,

@@ -1,4 +1,4 @@
-"""The checked design handed to the jitted observers and controllers (SPEC 2-4)."""
+"""The checked design handed to the jitted observers and controllers (reference §2-4)."""
 
 from __future__ import annotations
 
