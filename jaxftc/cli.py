@@ -160,7 +160,9 @@ def cmd_simulate(args) -> int:
         ok = np.flatnonzero(np.asarray(res.ok))
         i = int(ok[0]) if ok.size else 0
         plotting.plot_run({k: v[i] for k, v in traj.items()}, built.channels, built.coords,
-                          built.units, args.plot, title=summary["scenario"])
+                          built.units, args.plot, title=summary["scenario"],
+                          fs_units=plotting.sensor_fault_units(built.params.design.Ds,
+                                                               built.units))
         summary["plot"] = str(args.plot)
     if args.json:
         print(io.dumps(summary))

@@ -760,6 +760,7 @@ def thresholds(sc: Mapping, runs: int, *, seed: int = 0, chunk: int | None = Non
     s.update({"scenario": prep.scenario.get("name", ""), "seed": seed, "dt": prep.spec.dt,
               "t_final": prep.spec.t_final, "transient": float(st["transient"]),
               "controller": prep.controller, "channels": list(prep.channels),
+              "units": dict(zip(prep.channels, channel_units(prep), strict=True)),
               "thesis": THESIS_THRESHOLDS.get(prep.controller), **timing})
     s["wall_s"] = time.perf_counter() - t0
     # the thresholds as variables too (not only inside summary_json)
@@ -1039,7 +1040,9 @@ def plot_thresholds(s: Mapping, path: str | Path) -> Path:
         if tv is not None:
             ax.axvline(tv, color="C3", ls=":", label="thesis")
         ax.set_title(ch)
-        ax.set_xlabel("max |r| after transient")
+        unit = (s.get("units") or {}).get(ch)
+        ax.set_xlabel("max |r| after transient" + (f" ({unit})" if unit else ""))
+    np.atleast_1d(axes)[0].set_ylabel("runs")
     np.atleast_1d(axes)[0].legend(fontsize=7)
     fig.tight_layout()
     path = Path(path)
@@ -1719,6 +1722,14 @@ def accuracy_crossing(values: Sequence[float], acc: Sequence[float],
     return {"target": target, "reached_at": reached, "crossings": cross}
 
 
+#: units of swept scenario keys (axis labels); the noise PSD is the height of the two-sided
+#: spectrum of each output: its unit squared times s (m^2 s on a position sensor)
+SWEEP_KEY_UNITS = {"noise.psd": "output unit^2 s", "noise.Ts": "s", "sim.dt": "s",
+                   "sim.t_final": "s", "gains.tau_f": "s", "gains.delta1": "1",
+                   "montecarlo.noise_scale": "1", "current.q_w": "N^2 / s",
+                   "current.dc0": "N"}
+
+
 def plot_sweep_accuracy(points: Sequence[Mapping], key: str, path: str | Path,
                         target: float = THESIS_CONFUSION["accuracy"],
                         baseline: Sequence[Mapping] | None = None,
@@ -1727,7 +1738,7 @@ def plot_sweep_accuracy(points: Sequence[Mapping], key: str, path: str | Path,
     against the swept value (log x when all are positive), with the thesis' 87.5 % (PNG).
     ``points``: the rows of a confusion sweep (``value``, ``accuracy_faulty``,
     ``accuracy_faulty_ci``, ``accuracy``). ``baseline``: the rows of a second sweep (e.g. the
-    the default gains beside tuned ones), drawn in grey; ``labels`` name the two series."""
+    default gains beside tuned ones), drawn in grey; ``labels`` name the two series."""
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(5.0, 3.4))
@@ -1753,7 +1764,8 @@ def plot_sweep_accuracy(points: Sequence[Mapping], key: str, path: str | Path,
     if np.all(np.concatenate(xs) > 0):
         ax.set_xscale("log")
     ax.set_ylim(-0.02, 1.02)
-    ax.set_xlabel(key)
-    ax.set_ylabel("isolation accuracy")
+    unit = SWEEP_KEY_UNITS.get(key, SWEEP_KEY_UNITS.get(key.split(".")[0] + ".*"))
+    ax.set_xlabel(f"{key} ({unit})" if unit else key)
+    ax.set_ylabel("isolation accuracy (fraction of runs)")
     ax.legend(fontsize=7)
     return _save(fig, path, dpi=120)

@@ -22,10 +22,24 @@ def _save(fig, path: str | Path) -> Path:
     return path
 
 
+def sensor_fault_units(Ds, units: Sequence[str]) -> list[str]:
+    """Axis unit of each sensor-fault channel (a column of ``Ds``): the unit of every output
+    it enters, e.g. ``"m on y2, m/s on y5"`` for the thesis' ``Ds = [0 -1 0 0 1 0]'``."""
+    out_u = [*units, *(f"{u}/s" for u in units)]
+    Ds = np.asarray(Ds, dtype=float)
+    Ds = Ds[:, None] if Ds.ndim == 1 else Ds
+    return [", ".join(f"{out_u[r]} on y{r + 1}" for r in np.flatnonzero(Ds[:, j])
+                      if r < len(out_u)) or "output units" for j in range(Ds.shape[1])]
+
+
 def plot_run(traj: Mapping[str, np.ndarray], channels: Sequence[str], coords: Sequence[str],
-             units: Sequence[str], path: str | Path, title: str = "") -> Path:
+             units: Sequence[str], path: str | Path, title: str = "",
+             fs_units: Sequence[str] | None = None) -> Path:
     """One run: actual vs estimated fault per channel (left) and tracking error per
-    coordinate (right). ``traj`` holds (T, k) arrays ``t, fa, fa_hat, fs, fs_hat, e``."""
+    coordinate (right). ``traj`` holds (T, k) arrays ``t, fa, fa_hat, fs, fs_hat, e``;
+    ``units`` are the coordinates' (the actuator channels get the conjugate force, N or N m);
+    ``fs_units`` label the sensor channels (from :func:`sensor_fault_units`; default
+    "output units")."""
     t = np.asarray(traj["t"])[:, 0]
     m = len(coords)
     k = len(channels)
@@ -34,9 +48,11 @@ def plot_run(traj: Mapping[str, np.ndarray], channels: Sequence[str], coords: Se
     for c, name in enumerate(channels):
         a = ax[c, 0]
         if c < m:
-            f, fh, unit = traj["fa"][:, c], traj["fa_hat"][:, c], "N" if c < 2 else "N m"
+            f, fh = traj["fa"][:, c], traj["fa_hat"][:, c]
+            unit = "N m" if units[c] == "rad" else "N"
         else:
-            f, fh, unit = traj["fs"][:, c - m], traj["fs_hat"][:, c - m], "sensor units"
+            f, fh = traj["fs"][:, c - m], traj["fs_hat"][:, c - m]
+            unit = fs_units[c - m] if fs_units else "output units"
         a.plot(t, f, "k-", lw=1.6, label="actual fault")
         a.plot(t, fh, "r--", lw=1.2, label="estimate")
         a.set_ylabel(f"{name} ({unit})")

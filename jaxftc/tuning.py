@@ -1197,7 +1197,9 @@ def recertify(sc: Mapping, values: Mapping[str, Any], names: Sequence[str], *,
             err = None
         except ValueError as e:
             err = str(e)
+    # the probe build is 2 steps long: every fault lies beyond it, which is no failure
     msgs = [str(c.message) for c in caught if issubclass(c.category, UserWarning)
+            and not issubclass(c.category, scenarios.FaultOutsideHorizonWarning)
             and "KYP" not in str(c.message)]
     add("build", err is None and not msgs, None, None, err or "; ".join(msgs) or
         "the merged scenario builds without warnings")

@@ -234,15 +234,29 @@ def cmd_tune(args) -> int:
     prob = tuning.make_problem(sc, params=names, t_final=args.t_final, weights=weights,
                                prefault_start=pre, isolation_window=iw)
 
-    def progress(rec):
-        print(f"step {rec['step']:3d} loss {rec['loss']:.6g} |g| {rec['grad_norm']:.3g} "
-              f"({rec['wall_s']:.1f} s) " + " ".join(
-                  f"{k}={_fmt(v)}" for k, v in rec["params"].items()),
-              file=sys.stderr, flush=True)
+    bar = None
+    if sys.stderr.isatty() and not args.json and args.steps:
+        from tqdm import tqdm
 
-    out = tuning.tune(prob, steps=args.steps, batch=args.batch, heldout=args.heldout,
-                      seed=args.seed, lr=args.lr, clip=args.clip, mode=args.mode,
-                      progress=progress)
+        bar = tqdm(total=args.steps, unit="step", desc="tune", file=sys.stderr)
+
+    def progress(rec):
+        line = (f"step {rec['step']:3d} loss {rec['loss']:.6g} |g| {rec['grad_norm']:.3g} "
+                f"({rec['wall_s']:.1f} s) " + " ".join(
+                    f"{k}={_fmt(v)}" for k, v in rec["params"].items()))
+        if bar is not None:
+            bar.write(line, file=sys.stderr)
+            bar.update(1)
+        else:
+            print(line, file=sys.stderr, flush=True)
+
+    try:
+        out = tuning.tune(prob, steps=args.steps, batch=args.batch, heldout=args.heldout,
+                          seed=args.seed, lr=args.lr, clip=args.clip, mode=args.mode,
+                          progress=progress)
+    finally:
+        if bar is not None:
+            bar.close()
     out["loss"] = args.loss
     out["notes"] = list(prob.notes)
     rc = 0

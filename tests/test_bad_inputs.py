@@ -275,7 +275,7 @@ def test_resume_refusal_names_the_argument(tmp_path, tripwire, capsys):
 def test_late_fault_is_warned(capsys):
     """A fault whose onset is after t_final is named in a warning (not silently dropped)."""
     sc = scenarios.load("thesis-ch3")
-    with pytest.warns(UserWarning, match=r"never act"):
+    with pytest.warns(scenarios.FaultOutsideHorizonWarning, match=r"never act"):
         scenarios.build(sc, t_final=5.0, decimate=0)
 
 

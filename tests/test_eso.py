@@ -66,9 +66,9 @@ def test_residual_does_not_change_the_loop(runs):
 def test_bad_input():
     with pytest.raises(ValueError, match="unknown residual 'kalman'"):
         closedloop.LoopConfig(residual="kalman")
-    sc = scenarios.load("thesis-ch3", sets=('loop.residual="eso"', "gains.omega_e=0.0"))
+    # refused when the scenario is loaded (issue 16: values are checked before any build)
     with pytest.raises(scenarios.ScenarioError, match="gains.omega_e must be > 0"):
-        scenarios.build(sc, t_final=0.01)
+        scenarios.load("thesis-ch3", sets=('loop.residual="eso"', "gains.omega_e=0.0"))
 
 
 def test_omega_e_is_tunable_only_with_the_eso():

@@ -2,6 +2,7 @@
 
 from jaxftc.scenarios.loader import (
     Built,
+    FaultOutsideHorizonWarning,
     ScenarioError,
     build,
     builtin_names,
@@ -11,5 +12,5 @@ from jaxftc.scenarios.loader import (
     to_toml,
 )
 
-__all__ = ["Built", "ScenarioError", "build", "builtin_names", "load", "merge", "parse_set",
-           "to_toml"]
+__all__ = ["Built", "FaultOutsideHorizonWarning", "ScenarioError", "build", "builtin_names",
+           "load", "merge", "parse_set", "to_toml"]

@@ -32,6 +32,11 @@ class ScenarioError(ValueError):
     """A scenario file or override is invalid; the message says which key and how to fix."""
 
 
+class FaultOutsideHorizonWarning(UserWarning):
+    """A fault starts at or after the horizon, so it never acts in the run (a short
+    ``t_final`` is legitimate: a probe build, a quick look; the warning says what is lost)."""
+
+
 #: valid keys per section, with their defaults (None: required or computed)
 SCHEMA: dict[str, dict[str, Any]] = {
     "": {"name": "", "description": "", "extends": None, "plant": None, "model": None,
@@ -510,7 +515,8 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
         warnings.warn(f"fault(s) {late} start at or after t_final = {tf:g} s and never act in "
                       "this run (onsets " + ", ".join(
                           f"{float(sc['faults'][i].get('onset', 0.0)):g} s" for i in late)
-                      + "); raise the horizon to see them", stacklevel=2)
+                      + "); raise the horizon to see them", FaultOutsideHorizonWarning,
+                      stacklevel=2)
 
     noise = section(sc, "noise")
     Ts = float(noise["Ts"])
