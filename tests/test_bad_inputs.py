@@ -10,6 +10,7 @@ import json
 import os
 import subprocess
 import sys
+import textwrap
 import time
 from pathlib import Path
 
@@ -323,3 +324,30 @@ def test_stored_scenario_has_the_cli_horizon(tmp_path, capsys):
             assert ds[name].attrs.get("units") and ds[name].attrs.get("long_name"), name
         assert ds["e"].attrs["units"] == "m, m, rad"
         assert ds["time"].attrs["units"] == "s"
+
+
+def test_list_show_help_version_stay_light():
+    """``list``/``show``/``--help``/``--version`` import neither the closed loop nor cvxpy,
+    xarray or matplotlib (and not JAX, once ``jaxftc/__init__`` does not import it)."""
+    code = textwrap.dedent("""
+        import sys
+        import jaxftc
+        jax_by_init = "jax" in sys.modules
+        from jaxftc.cli import main
+        for argv in (["list"], ["show", "thesis-ch3-noise"], ["--help"], ["--version"],
+                     ["thresholds", "--help"]):
+            try:
+                main(argv)
+            except SystemExit:
+                pass
+        heavy = [m for m in ("cvxpy", "xarray", "matplotlib", "scipy", "jaxftc.simulate",
+                             "jaxftc.closedloop", "jaxftc.montecarlo", "jaxftc.tuning")
+                 if m in sys.modules]
+        if not jax_by_init:
+            heavy += [m for m in ("jax",) if m in sys.modules]
+        print("HEAVY", heavy)
+    """)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert "HEAVY []" in r.stdout, r.stdout[-500:]
