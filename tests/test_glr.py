@@ -102,37 +102,39 @@ def _oracle(cfg, seq, H):
     GLR d^2/C and of the known-size LLR, per sample and hypothesis."""
     A = cfg.arrays()
     T = len(seq)
-    Hn, W = len(cfg.hypotheses), cfg.window
+    Hn, W, st = len(cfg.hypotheses), cfg.window, cfg.stride
     out_g, out_l = np.zeros((T, Hn)), np.zeros((T, Hn))
     for h in range(Hn):
-        for th in range(T):
+        hyp = cfg.hypotheses[h]
+        for th in range(0, T, st):  # candidate onsets every `stride` samples
             delta = np.zeros(H.shape[1])
             d = C = 0.0
             for k in range(th, T):
                 innov, Sinv, K, F, Gu = seq[k]
                 age = k - th
-                G = H @ delta + A["sens"][h] * (A["l_meas"][h, age] if age < W else 0.0)
+                G = H @ delta + A["sens"][h] * hyp.level(age * cfg.Ts)
                 d += G @ Sinv @ innov
                 C += G @ Sinv @ G
-                if age < W:
+                if age < W * st:
                     g = d * d / C if C > 0 else 0.0
                     nu0 = A["nu0"][h]
                     out_g[k, h] = max(out_g[k, h], g)
                     out_l[k, h] = max(out_l[k, h], nu0 * d - 0.5 * nu0 ** 2 * C)
                 delta = delta - K @ G
-                la = A["l_act"][h, age] if age < W else 0.0
+                la = hyp.level((age + 0.5) * cfg.Ts) if hyp.target == "actuator" else 0.0
                 delta = F @ delta + (Gu @ A["act"][h]) * la
     return out_g, out_l
 
 
-def test_glr_against_numpy_oracle():
+@pytest.mark.parametrize("stride", [1, 2])
+def test_glr_against_numpy_oracle(stride):
     rng = np.random.default_rng(3)
-    m, n, ns, T = 2, 4, 6, 9
+    m, n, ns, T = 2, 4, 6, 11
     D = ((1.0,), (0.0,), (0.0,), (-1.0,))
     hyps = (glr.Hypothesis("a1", "actuator", 0, magnitude=0.7),
             glr.Hypothesis("a2", "actuator", 1, "ramp_hold", 0.3, magnitude=-1.2),
             glr.Hypothesis("s", "sensor", 0, "ramp_hold", 0.25, magnitude=2.0))
-    cfg = glr.GLRConfig(hyps, window=4, Ts=0.1, m=m, D=D)
+    cfg = glr.GLRConfig(hyps, window=4 if stride == 1 else 3, Ts=0.1, m=m, D=D, stride=stride)
     H = rng.normal(size=(n, ns))
     seq = []
     for _ in range(T):
@@ -142,10 +144,12 @@ def test_glr_against_numpy_oracle():
                     np.eye(ns) + 0.2 * rng.normal(size=(ns, ns)), rng.normal(size=(ns, m))))
     st = glr.init_state(cfg, ns)
     g_j, l_j = [], []
+    meas = jax.jit(glr.measurement_step, static_argnums=0)
+    tstep = jax.jit(glr.time_step, static_argnums=0)
     for innov, Sinv, K, F, Gu in seq:
-        st, stats = glr.measurement_step(cfg, st, jnp.asarray(innov), jnp.asarray(Sinv),
+        st, stats = meas(cfg, st, jnp.asarray(innov), jnp.asarray(Sinv),
                                          jnp.asarray(K), jnp.asarray(H), jnp.asarray(True))
-        st = glr.time_step(cfg, st, jnp.asarray(F), jnp.asarray(Gu))
+        st = tstep(cfg, st, jnp.asarray(F), jnp.asarray(Gu))
         g_j.append(np.asarray(stats["glr"]))
         l_j.append(np.asarray(stats["llr"]))
     og, ol = _oracle(cfg, seq, H)
@@ -273,9 +277,11 @@ def test_accommodation_step(noisy):
     rng = np.random.default_rng(5)
     bank = glr.BankState(jnp.asarray(rng.normal(size=(Hn, W, ns))),
                          jnp.asarray(rng.normal(size=(Hn, W))),
-                         jnp.asarray(rng.uniform(1, 2, size=(Hn, W))), jnp.asarray(7))
+                         jnp.asarray(rng.uniform(1, 2, size=(Hn, W))), jnp.asarray(7),
+                         jnp.asarray(7), jnp.asarray(0))
     thr = jnp.asarray([10.0, 10.0, 10.0, 10.0])
     stats = {"glr": jnp.asarray([1.0, 30.0, 2.0, 12.0]), "age": jnp.asarray([0, 5, 0, 3]),
+             "slot": jnp.asarray([0, 5, 0, 3]),
              "nu_hat": jnp.asarray([0.0, 1.7, 0.0, 2.0])}
     s, P = jnp.zeros(ns), jnp.eye(ns)
     z = jnp.zeros(Hn)

@@ -94,7 +94,9 @@ class GLRConfig:
             last ``window * Ts`` seconds). Ts: sample time (s). m: actuator channels.
         D: (n, p) sensor-fault directions (``Ds``) as a tuple of rows (hashable).
         ref_age: slot whose ``C`` is reported as ``C_ref`` (the signature energy of an onset
-            ``ref_age`` samples ago, for ``d' = |nu0| sqrt(C_ref)``); -1: the oldest.
+            ``ref_age * stride`` samples ago, for ``d' = |nu0| sqrt(C_ref)``); -1: the oldest.
+        stride: samples between candidate onsets (1: hold resolution); the window covers
+            ``window * stride`` samples.
     """
 
     hypotheses: tuple[Hypothesis, ...]
@@ -103,8 +105,11 @@ class GLRConfig:
     m: int
     D: tuple[tuple[float, ...], ...]
     ref_age: int = -1
+    stride: int = 1
 
     def __post_init__(self):
+        if self.stride < 1:
+            raise ValueError(f"stride must be >= 1 sample, got {self.stride}")
         if not self.hypotheses:
             raise ValueError("the GLR bank needs at least one hypothesis")
         if self.window < 1:
@@ -149,20 +154,39 @@ class BankState:
     """Carry of the bank (one realisation).
 
     Attributes: delta (H, W, ns) error-state signature per hypothesis and candidate onset
-    (prior, at the next sample); d, C (H, W) the W-J sums; k () int, samples seen.
+    (prior, at the next sample); d, C (H, W) the W-J sums; k () int, samples accumulated;
+    n () int, samples seen; phase () int, samples since the newest slot's onset.
     """
 
     delta: Array
     d: Array
     C: Array
     k: Array
+    n: Array
+    phase: Array
 
 
 def init_state(cfg: GLRConfig, ns: int, dtype=jnp.float64) -> BankState:
     """Empty bank: no candidate onsets yet."""
     Hn, W = len(cfg.hypotheses), cfg.window
+    z = jnp.zeros((), jnp.int32)
     return BankState(jnp.zeros((Hn, W, ns), dtype), jnp.zeros((Hn, W), dtype),
-                     jnp.zeros((Hn, W), dtype), jnp.zeros((), jnp.int32))
+                     jnp.zeros((Hn, W), dtype), z, z, z)
+
+
+def levels(cfg: GLRConfig, age: Array, target: str) -> Array:
+    """Profiles (H, W) at the slots' ages ``age`` (W,) in samples for the hypotheses on
+    ``target`` (zero rows for the others)."""
+    rows = []
+    for h in cfg.hypotheses:
+        a = age * cfg.Ts
+        if h.target != target:
+            rows.append(jnp.zeros_like(a))
+        elif h.profile == "step" or h.duration == 0:
+            rows.append((a >= 0).astype(a.dtype))
+        else:
+            rows.append(jnp.clip(a / h.duration, 0.0, 1.0))
+    return jnp.stack(rows)
 
 
 def _shift(a: Array) -> Array:
@@ -171,29 +195,42 @@ def _shift(a: Array) -> Array:
 
 
 def measurement_step(cfg: GLRConfig, st: BankState, innov: Array, Sinv: Array, K: Array,
-                     H: Array, active: Array) -> tuple[BankState, dict]:
-    """Sample ``k``: a new candidate onset, signatures, W-J sums and statistics.
+                     H: Array, active: Array, sample: Array | None = None
+                     ) -> tuple[BankState, dict]:
+    """Sample ``k``: a new candidate onset (every ``cfg.stride`` samples), signatures, W-J
+    sums and statistics.
 
     Args:
         innov: (n,) innovation. Sinv: (n, n) inverse innovation covariance. K: (ns, n) gain
             (zero when the filter did not update). H: (n, ns) output matrix. active: ()
-            bool, accumulate this sample (False on the initialising sample).
+            bool, accumulate this sample (False on the initialising sample). sample: ()
+            int, the sample index if known outside a ``vmap`` (then the slot shift is a
+            real branch); default the bank's own count.
     Returns:
         (state with ``delta`` after the update, stats): ``glr``, ``llr`` (H,) maxima over the
-        window (0 when empty); ``age`` (H,) int slots of the GLR maximum (onset ``age`` samples
-        ago); ``nu_hat`` (H,) size estimate there; ``C_llr`` (H,) ``C`` at the LLR maximum; ``C_ref`` (H,) ``C`` of the slot
-        ``cfg.ref_age``.
+        window (0 when empty); ``age`` (H,) int, samples since the onset of the GLR maximum,
+        ``slot`` (H,) its slot; ``nu_hat`` (H,) size estimate there; ``C_llr`` (H,) ``C`` at
+        the LLR maximum; ``C_ref`` (H,) ``C`` of the slot ``cfg.ref_age``.
     """
     A = cfg.arrays()
-    delta, d, C = _shift(st.delta), _shift(st.d), _shift(st.C)
+    n_seen = st.n if sample is None else sample
+    new = (n_seen % cfg.stride) == 0
+    if cfg.stride == 1:
+        delta, d, C = _shift(st.delta), _shift(st.d), _shift(st.C)
+    else:
+        delta, d, C = jax.lax.cond(new, lambda t: tuple(_shift(a) for a in t),
+                                   lambda t: t, (st.delta, st.d, st.C))
+    phase = jnp.where(new, 0, st.phase + 1).astype(jnp.int32)
+    age = jnp.arange(cfg.window) * cfg.stride + phase
+    l_meas = levels(cfg, age, "sensor") if cfg.stride > 1 else jnp.asarray(A["l_meas"])
     G = jnp.einsum("ij,hwj->hwi", H, delta) + (jnp.asarray(A["sens"])[:, None, :]
-                                              * jnp.asarray(A["l_meas"])[:, :, None])
+                                              * l_meas[:, :, None])
     SG = jnp.einsum("hwi,ij->hwj", G, Sinv)
     act = active.astype(d.dtype)
     d = d + act * jnp.einsum("hwi,i->hw", SG, innov)
     C = C + act * jnp.einsum("hwi,hwi->hw", SG, G)
     delta = delta - jnp.einsum("ji,hwi->hwj", K, G)
-    valid = (jnp.arange(cfg.window) <= st.k)[None, :]
+    valid = (age <= st.k)[None, :]
     ok = valid & (C > 1e-300)
     glr = jnp.where(ok, d * d / jnp.where(ok, C, 1.0), 0.0)
     nu0 = jnp.asarray(A["nu0"])[:, None]
@@ -202,11 +239,12 @@ def measurement_step(cfg: GLRConfig, st: BankState, innov: Array, Sinv: Array, K
     il = jnp.argmax(llr, axis=1)
     take = lambda a, i: jnp.take_along_axis(a, i[:, None], axis=1)[:, 0]  # noqa: E731
     Cg = take(C, ig)
-    stats = {"glr": take(glr, ig), "llr": jnp.maximum(take(llr, il), 0.0), "age": ig,
+    stats = {"glr": take(glr, ig), "llr": jnp.maximum(take(llr, il), 0.0),
+             "age": ig * cfg.stride + phase, "slot": ig,
              "nu_hat": jnp.where(Cg > 1e-300, take(d, ig) / jnp.where(Cg > 1e-300, Cg, 1.0),
                                  0.0),
              "C_llr": take(C, il), "C_ref": C[:, cfg.ref_age]}
-    return BankState(delta, d, C, st.k + active.astype(jnp.int32)), stats
+    return BankState(delta, d, C, st.k + active.astype(jnp.int32), st.n + 1, phase), stats
 
 
 def time_step(cfg: GLRConfig, st: BankState, F: Array, Gu: Array) -> BankState:
@@ -216,7 +254,11 @@ def time_step(cfg: GLRConfig, st: BankState, F: Array, Gu: Array) -> BankState:
     A = cfg.arrays()
     delta = jnp.einsum("ij,hwj->hwi", F, st.delta)
     gb = jnp.asarray(A["act"]) @ Gu.T  # (H, ns)
-    delta = delta + gb[:, None, :] * jnp.asarray(A["l_act"])[:, :, None]
+    if cfg.stride == 1:
+        l_act = jnp.asarray(A["l_act"])
+    else:
+        l_act = levels(cfg, jnp.arange(cfg.window) * cfg.stride + st.phase + 0.5, "actuator")
+    delta = delta + gb[:, None, :] * l_act[:, :, None]
     return dataclasses.replace(st, delta=delta)
 
 

@@ -39,6 +39,7 @@ from jaxftc.simulate import Baked, SimSpec, _draws  # noqa: E402
 DEFAULTS = {
     "window_s": 20.0,   # s, candidate onsets over the last window_s seconds (hold resolution)
     "substeps": 1,      # RK4 steps per hold in the EKF prediction
+    "stride": 1,        # holds between candidate onsets (1: hold resolution)
     "q_v": 0.0,         # extra velocity process noise intensity (model error)
     "dc_rel0": 0.2,     # initial current std as a fraction of |dc_nom| ...
     "dc_abs0": 1e-3,    # ... plus this (N)
@@ -70,7 +71,8 @@ class DetectorSpec:
 def make_spec(params: LoopParams, spec: SimSpec, hypotheses: tuple, *,
               window_s: float = DEFAULTS["window_s"], substeps: int = DEFAULTS["substeps"],
               enabled: bool = True, record_state: bool = False,
-              t_final: float | None = None, ref_age_s: float = 15.0) -> DetectorSpec:
+              t_final: float | None = None, ref_age_s: float = 15.0,
+              stride: int = 1) -> DetectorSpec:
     """:class:`DetectorSpec` for the loop ``(params, spec)`` (run over ``t_final``, default
     the spec's; ``C_ref`` is reported for an onset ``ref_age_s`` ago); refuses a window longer than the run or a run not a whole number of holds."""
     Ts = spec.hold_steps * spec.dt
@@ -78,10 +80,12 @@ def make_spec(params: LoopParams, spec: SimSpec, hypotheses: tuple, *,
     nb = int(round(tf / Ts))
     if nb < 1 or abs(nb * Ts - tf) > 1e-9 * max(tf, 1.0):
         raise ValueError(f"t_final = {tf} s must be a whole number (>= 1) of holds Ts = {Ts} s")
-    W = int(round(window_s / Ts))
+    if stride < 1:
+        raise ValueError(f"stride must be >= 1 hold, got {stride}")
+    W = int(round(window_s / Ts / stride))
     if not window_s > 0 or W < 1:
         raise ValueError(f"window_s must be at least one hold (Ts = {Ts} s), got {window_s}")
-    if W > nb:
+    if W * stride > nb:
         raise ValueError(f"detector window {window_s} s is longer than the run ({tf} s)")
     for h in hypotheses:
         if not isinstance(h, glr.Hypothesis):
@@ -89,7 +93,7 @@ def make_spec(params: LoopParams, spec: SimSpec, hypotheses: tuple, *,
     Ds = np.asarray(params.design.Ds, dtype=float)
     gcfg = glr.GLRConfig(tuple(hypotheses), W, Ts, int(params.model.m),
                          tuple(tuple(float(v) for v in r) for r in Ds),
-                         min(int(round(ref_age_s / Ts)), W - 1))
+                         min(int(round(ref_age_s / Ts / stride)), W - 1), int(stride))
     ecfg = ekf.EKFConfig(Ts, int(substeps), params.current.mapping == "force")
     sim = dataclasses.replace(spec, n_steps=nb * spec.hold_steps, reduce=(), exceed=(),
                               record=(), decimate=0)
@@ -102,6 +106,7 @@ def make_params(params: LoopParams, spec: SimSpec, **kw) -> ekf.EKFParams:
     keywords of :data:`DEFAULTS`. Refuses negative covariances."""
     st = {**DEFAULTS, **{k: v for k, v in kw.items() if v is not None}}
     unknown = set(kw) - set(DEFAULTS)
+    st.pop("window_s"), st.pop("substeps"), st.pop("stride")
     if unknown:
         raise ValueError(f"unknown detector setting(s) {sorted(unknown)}; valid: "
                          f"{sorted(DEFAULTS)}")
@@ -180,7 +185,7 @@ def simulate_one(params: LoopParams, ep: ekf.EKFParams, key: Array, ds: Detector
             P = jnp.where(first, P, upd["P"])
             K = jnp.where(first, 0.0, upd["K"])
             bank, stats = glr.measurement_step(ds.glr, bank, upd["innov"], upd["Sinv"], K, H,
-                                               ~first)
+                                               ~first, b)
             out = {**stats, "nis": jnp.where(first, jnp.nan, upd["nis"])}
             if accommodate:
                 s, P, bank, acc, fired, fnu = _accommodate(ds, thr, stats, s, P, bank, acc, tb)
@@ -221,10 +226,10 @@ def _accommodate(ds: DetectorSpec, thr: Array, stats: dict, s: Array, P: Array,
     pos = ex[h] > 0
     streak = jnp.where(pos, jnp.where(h == cand, streak + 1, 1), 0)
     fire = streak >= ds.confirm
-    age = stats["age"][h]
+    age, slot = stats["age"][h], stats["slot"][h]
     nu = stats["nu_hat"][h]
-    delta = bank.delta[h, age]
-    C = bank.C[h, age]
+    delta = bank.delta[h, slot]
+    C = bank.C[h, slot]
     s = jnp.where(fire, s + nu * delta, s)
     P = jnp.where(fire, P + jnp.outer(delta, delta) / jnp.where(C > 0, C, 1.0), P)
     onset = tb - age.astype(tb.dtype) * ds.ekf.Ts

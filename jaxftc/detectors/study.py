@@ -73,9 +73,10 @@ def setup(sc: Mapping, t_final: float, *, fault_specs: Mapping | None = None,
     p = prep.built.params
     win = detector.pop("window_s", R.DEFAULTS["window_s"])
     sub = detector.pop("substeps", R.DEFAULTS["substeps"])
+    stride = detector.pop("stride", R.DEFAULTS["stride"])
     ep = R.make_params(p, prep.spec, **detector)
     ds = R.make_spec(p, prep.spec, hyps, window_s=win, substeps=sub, enabled=enabled,
-                     t_final=t_final, ref_age_s=ref_age_s)
+                     t_final=t_final, ref_age_s=ref_age_s, stride=stride)
     return Setup(prep, tmpl, hyps, ep, ds)
 
 
@@ -312,7 +313,7 @@ def summarize_confusion(su: Setup, res: dict, thr: Mapping, *, confidence: float
     d = np.sqrt(np.maximum(np.nanmedian(Cd, axis=0), 0.0))
     out["d_prime"] = {h.name: float(abs(h.magnitude) * dv) for h, dv in
                       zip(su.hyps, d, strict=True)}
-    out["d_prime_age_s"] = su.ds.glr.ref_age * su.Ts
+    out["d_prime_age_s"] = su.ds.glr.ref_age * su.ds.glr.stride * su.Ts
     return out
 
 
