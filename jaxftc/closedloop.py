@@ -168,6 +168,13 @@ class LoopState:
     eso: Array
 
 
+#: materialise the per-configuration trigonometry and the RK4 stage derivatives between
+#: kernels (:func:`_cut`). The values are the same either way (a test compares both bit for
+#: bit); without the cuts XLA:CPU recomputes them in every kernel that uses them (measured
+#: 206 vs 48 sin/cos and 2.1-2.4x the time per step, ``benchmarks/README.md``).
+CUTS = True
+
+
 def _bar(tree, t):
     """Materialise ``tree`` between XLA kernels.
 
@@ -180,6 +187,17 @@ def _bar(tree, t):
     """
     return jax.lax.cond(t > -1.0, lambda v: v, lambda v: jax.tree_util.tree_map(
         lambda e: e + 0.0, v), tree)
+
+
+def _cut(tree, t):
+    """:func:`_bar` where :data:`CUTS` is on (read at trace time), else the identity."""
+    return _bar(tree, t) if CUTS else tree
+
+
+def _trig(plant: ELPlant, q, t) -> tuple:
+    """``plant.trig_sv(q)``, computed once and materialised (see :meth:`ELPlant.trig_sv`)."""
+    trig = plant.trig_sv(q)
+    return _cut(trig, t) if trig else trig
 
 
 def as_tuples(X: LoopState) -> LoopState:
@@ -242,25 +260,29 @@ def evaluate(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, nu,
 
     fa_hat = zero_m
     if cfg.observers and cfg.actuator_observer != "none":
-        q_g = xx[:m] if cfg.actuator_observer == "smo" else sv.vec(p.q_lin)
-        M_g = model.mass_sv(q_g)  # g^-1 at the rebuilt (or frozen) state
+        smo = cfg.actuator_observer == "smo"
+        trig_x = _trig(model, xx[:m], t)  # the model at the rebuilt state
+        q_g = xx[:m] if smo else sv.vec(p.q_lin)
+        M_g = model.mass_sv(q_g, trig_x if smo else None)  # g^-1 at the rebuilt (or frozen) state
         M_g, g_g = _bar((M_g, sv.inv(M_g)), t)  # and g itself
         nu2 = observers.actuator_injection(g.rho2, g.delta2, h2m, X.h2h)
         df_nom = sv.mv(g_g, dc_nom) if force else dc_nom
         fa_hat = observers.actuator_fault_estimate(M_g, nu2, df_nom)
-        fbar_val = observers.fbar(d, model, h1h, h2m, xx,
-                                  g_g if cfg.actuator_observer == "smo" else None)
+        fbar_val = observers.fbar(d, model, h1h, h2m, xx, g_g if smo else None, trig_x)
         fa_hat, fbar_val, nu2 = _bar((fa_hat, fbar_val, nu2), t)
 
     if cfg.controller in ("pd", "noreconf"):
         a = controllers.pd_acceleration(g.K0, g.K1, x_meas[:m], x_meas[m:], *ref)
-        tau = controllers.inverse_dynamics(model, x_meas[:m], x_meas[m:], a)
+        tau = controllers.inverse_dynamics(model, x_meas[:m], x_meas[m:], a,
+                                           _trig(model, x_meas[:m], t))
     elif cfg.controller == "ftc1":
-        tau = controllers.ftc1(model, g.K0, g.K1, x_hat, fa_hat, ref)
+        tau = controllers.ftc1(model, g.K0, g.K1, x_hat, fa_hat, ref,
+                               _trig(model, x_hat[:m], t))
     else:  # ftc2
+        trig_c = _trig(model, x_hat[:m], t)
         nu_c, _ = controllers.ftc2_sliding_term(d, g.rho_c, g.delta_c, h2m, xd, xd_d)
-        tau = controllers.ftc2(model, g.K0, g.K1, x_hat, nu_c, ref)
-        M_c = model.mass_sv(x_hat[:m])
+        tau = controllers.ftc2(model, g.K0, g.K1, x_hat, nu_c, ref, trig_c)
+        M_c = model.mass_sv(x_hat[:m], trig_c)
         df_nom = sv.solve(M_c, dc_nom) if force else dc_nom
         fa_hat = observers.actuator_fault_estimate(M_c, nu_c, df_nom)  # [4.37-4.39]
 
@@ -269,10 +291,11 @@ def evaluate(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, nu,
     tau_app = actuator_faults_sv(p.faults, t, tau)
     tau, tau_app = _bar((tau, tau_app), t)
     q, qd = X.x[:m], X.x[m:]
+    trig_p = _trig(p.plant, q, t)
     if force:
-        qdd = p.plant.qddot_sv(q, qd, sv.add(tau_app, dc))  # Delta_f = M^-1 dc
+        qdd = p.plant.qddot_sv(q, qd, sv.add(tau_app, dc), trig_p)  # Delta_f = M^-1 dc
     else:
-        qdd = sv.add(p.plant.qddot_sv(q, qd, tau_app), dc)
+        qdd = sv.add(p.plant.qddot_sv(q, qd, tau_app, trig_p), dc)
     dx = sv.concat(qd, qdd)
 
     if cfg.observers and cfg.actuator_observer != "none":
@@ -348,10 +371,14 @@ def rk4_step(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, dt: float, 
     signals at the start of the step. State and signals are tuples of scalars
     (:func:`as_tuples`)."""
     X = as_tuples(X)
-    bar = jax.lax.optimization_barrier
-    k1, sig = bar(evaluate(p, cfg, X, t, nu, dc))
-    k2, _ = bar(evaluate(p, cfg, _axpy(0.5 * dt, k1, X), t + 0.5 * dt, nu, dc))
-    k3, _ = bar(evaluate(p, cfg, _axpy(0.5 * dt, k2, X), t + 0.5 * dt, nu, dc))
+    # the stage derivatives are cut (materialised): each is used by the next stage and the
+    # final combination, which XLA:CPU would otherwise each recompute
+    k1, sig = evaluate(p, cfg, X, t, nu, dc)
+    k1 = _cut(k1, t)
+    k2, _ = evaluate(p, cfg, _axpy(0.5 * dt, k1, X), t + 0.5 * dt, nu, dc)
+    k2 = _cut(k2, t)
+    k3, _ = evaluate(p, cfg, _axpy(0.5 * dt, k2, X), t + 0.5 * dt, nu, dc)
+    k3 = _cut(k3, t)
     k4, _ = evaluate(p, cfg, _axpy(dt, k3, X), t + dt, nu, dc)
     Xn = jax.tree_util.tree_map(
         lambda x, a, b, c, e: x + dt / 6.0 * (a + 2.0 * b + 2.0 * c + e), X, k1, k2, k3, k4

@@ -20,19 +20,20 @@ def pd_acceleration(K0: Array, K1: Array, x1, x2, xd, xd_d, xd_dd) -> sv.Vec:
     return sv.sub(sv.sub(xd_dd, sv.mv(K0, sv.sub(x1, xd))), sv.mv(K1, sv.sub(x2, xd_d)))
 
 
-def inverse_dynamics(model: ELPlant, x1, x2, a) -> sv.Vec:
-    """``tau = M(x1) a + C(x1, x2) x2 + D(x1) x2 + G(x1)`` [3.20], (m,)."""
-    return model.inverse_dynamics_sv(sv.vec(x1), sv.vec(x2), sv.vec(a))
+def inverse_dynamics(model: ELPlant, x1, x2, a, trig=None) -> sv.Vec:
+    """``tau = M(x1) a + C(x1, x2) x2 + D(x1) x2 + G(x1)`` [3.20], (m,). ``trig``:
+    ``model.trig_sv(x1)`` when the caller has it (see :meth:`ELPlant.trig_sv`)."""
+    return model.inverse_dynamics_sv(sv.vec(x1), sv.vec(x2), sv.vec(a), trig)
 
 
-def ftc1(model: ELPlant, K0: Array, K1: Array, x_hat, fa_hat, ref) -> sv.Vec:
+def ftc1(model: ELPlant, K0: Array, K1: Array, x_hat, fa_hat, ref, trig=None) -> sv.Vec:
     """Reconfigured inverse dynamics FTC1 [3.27]: inverse dynamics on the fault-corrected
     state ``x_hat`` (n,) minus the actuator-fault estimate ``fa_hat`` (m,)."""
     m = model.m
     x_hat = sv.vec(x_hat)
     x1, x2 = x_hat[:m], x_hat[m:]
     a = pd_acceleration(K0, K1, x1, x2, *ref)
-    return sv.sub(inverse_dynamics(model, x1, x2, a), fa_hat)
+    return sv.sub(inverse_dynamics(model, x1, x2, a, trig), fa_hat)
 
 
 def ftc2_sliding_term(d: Design, rho_c: Array, delta_c: Array, h2m, xd, xd_d) -> tuple:
@@ -45,10 +46,10 @@ def ftc2_sliding_term(d: Design, rho_c: Array, delta_c: Array, h2m, xd, xd_d) ->
     return unit_injection(rho_c, v, delta_c), v
 
 
-def ftc2(model: ELPlant, K0: Array, K1: Array, x_hat, nu_c, ref) -> sv.Vec:
+def ftc2(model: ELPlant, K0: Array, K1: Array, x_hat, nu_c, ref, trig=None) -> sv.Vec:
     """FTC2 [4.5]: inverse dynamics with ``a = xd'' - K0 e - K1 e' - nu_c``."""
     m = model.m
     x_hat = sv.vec(x_hat)
     x1, x2 = x_hat[:m], x_hat[m:]
     a = sv.sub(pd_acceleration(K0, K1, x1, x2, *ref), nu_c)
-    return inverse_dynamics(model, x1, x2, a)
+    return inverse_dynamics(model, x1, x2, a, trig)

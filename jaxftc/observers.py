@@ -56,15 +56,16 @@ def rebuild_state(d: Design, q1h, q2h, w2) -> tuple:
     return h1h, h2m, sv.concat(h1h, sv.sub(h2m, sv.mv(d.T3, h1h)))
 
 
-def fbar(d: Design, model: ELPlant, h1h, h2m, xx, Minv=None) -> sv.Vec:
+def fbar(d: Design, model: ELPlant, h1h, h2m, xx, Minv=None, trig=None) -> sv.Vec:
     """``fbar(h) = T3 h2 - T3^2 h1 + f(T^-1 h)`` [2.14], (m,). ``Minv``: the inverse mass
-    matrix at ``xx[:m]`` when the caller has it already (saves rebuilding and inverting M)."""
+    matrix at ``xx[:m]`` when the caller has it already (saves rebuilding and inverting M);
+    ``trig``: ``model.trig_sv(xx[:m])`` when the caller has it."""
     xx = sv.vec(xx)
     if Minv is None:
-        f = model.f_sv(xx)
+        f = model.f_sv(xx, trig)
     else:
         m = model.m
-        f = sv.neg(sv.mv(Minv, model.bias_sv(xx[:m], xx[m:])))  # -M^-1 (C x2 + D x2 + G)
+        f = sv.neg(sv.mv(Minv, model.bias_sv(xx[:m], xx[m:], trig)))  # -M^-1 (C x2 + D x2 + G)
     return sv.add(sv.sub(sv.mv(d.T3, h2m), sv.mv(d.T3, sv.mv(d.T3, h1h))), f)
 
 
@@ -127,8 +128,9 @@ def eso_rhs(model: ELPlant, omega: Array, xe, q_meas, tau, dc_nom, force: bool) 
     e = sv.sub(q_meas, qe)
     w = omega
     l1, l2, l3 = 3.0 * w, 3.0 * w * w, w * w * w
-    M = model.mass_sv(qe)
-    rhs = sv.sub(sv.add(tau, dc_nom) if force else sv.vec(tau), model.bias_sv(qe, ve))
+    trig = model.trig_sv(qe)
+    M = model.mass_sv(qe, trig)
+    rhs = sv.sub(sv.add(tau, dc_nom) if force else sv.vec(tau), model.bias_sv(qe, ve, trig))
     acc = sv.solve(M, rhs)
     if not force:
         acc = sv.add(acc, dc_nom)

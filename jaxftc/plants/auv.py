@@ -118,15 +118,19 @@ class AUV(ELPlant):
         return jnp.zeros(3, dtype=q.dtype)
 
     # closed forms on tuples (the hot path of the closed loop; equal to the array forms)
-    def mass_sv(self, q: sv.Vec) -> sv.Mat:
+    def trig_sv(self, q: sv.Vec) -> tuple:
+        """``(cos psi, sin psi)``, the only trigonometry of ``M`` and the bias [1.8]."""
+        return jnp.cos(q[2]), jnp.sin(q[2])
+
+    def mass_sv(self, q: sv.Vec, trig: tuple | None = None) -> sv.Mat:
         """``R MV R^T + Jm`` [1.13] on tuples."""
-        c, s = jnp.cos(q[2]), jnp.sin(q[2])
+        c, s = self.trig_sv(q) if trig is None else trig
         MVRt = sv.transpose(_rot_rows(c, s, sv.transpose(sv.mat(self.MV))))  # MV R^T
         return sv.madd(_rot_rows(c, s, MVRt), sv.mat(self.Jm))
 
-    def bias_sv(self, q: sv.Vec, qd: sv.Vec) -> sv.Vec:
+    def bias_sv(self, q: sv.Vec, qd: sv.Vec, trig: tuple | None = None) -> sv.Vec:
         """``C q' + D q'`` = ``R ((CV(V) - MV S(r)) V + NV V) + B q'`` with ``V = R^T q'``."""
-        c, s = jnp.cos(q[2]), jnp.sin(q[2])
+        c, s = self.trig_sv(q) if trig is None else trig
         u, v, r = c * qd[0] + s * qd[1], -s * qd[0] + c * qd[1], qd[2]
         a = self.m22 * v + self.m23 * r
         b = self.m11 * u

@@ -85,29 +85,45 @@ class ELPlant(abc.ABC):
         return linalg.mv(self.mass(q), qdd) + self.bias(q, qd)
 
     # -- tuple-of-scalars forms used by the jitted closed loop (see :mod:`jaxftc.sv`) -------
-    # Subclasses may override ``mass_sv`` and ``bias_sv`` with closed forms (the AUV does);
-    # the defaults go through the array methods above.
-    def mass_sv(self, q: sv.Vec) -> sv.Mat:
+    # Subclasses may override ``trig_sv``, ``mass_sv`` and ``bias_sv`` with closed forms (the
+    # AUV does); the defaults go through the array methods above.
+    #
+    # ``trig`` is what :meth:`trig_sv` returns for the same ``q``: the cosines and sines the
+    # closed forms need. The closed loop computes it once per configuration and RK4 stage and
+    # materialises it (``closedloop._bar``): XLA:CPU lowers each batched sin/cos to a scalar
+    # libm call and, without multi-output fusion, recomputes it in every kernel that uses it.
+    # ``trig=None`` computes it from ``q``; the results are the same either way.
+    def trig_sv(self, q: sv.Vec) -> tuple:
+        """The trigonometric functions of ``q`` that :meth:`mass_sv` and :meth:`bias_sv`
+        use, as a tuple of scalars (empty by default: nothing to share)."""
+        return ()
+
+    def mass_sv(self, q: sv.Vec, trig: tuple | None = None) -> sv.Mat:
         """``M(q)`` as a tuple of rows, from ``q`` as a tuple of m scalars."""
         return sv.mat(self.mass(sv.arr(q)))
 
-    def bias_sv(self, q: sv.Vec, qd: sv.Vec) -> sv.Vec:
+    def bias_sv(self, q: sv.Vec, qd: sv.Vec, trig: tuple | None = None) -> sv.Vec:
         """``C(q, q') q' + D(q, q') q' + G(q)`` as a tuple of m scalars."""
         return sv.vec(self.bias(sv.arr(q), sv.arr(qd)))
 
-    def qddot_sv(self, q: sv.Vec, qd: sv.Vec, force: sv.Vec) -> sv.Vec:
+    def qddot_sv(self, q: sv.Vec, qd: sv.Vec, force: sv.Vec,
+                 trig: tuple | None = None) -> sv.Vec:
         """:meth:`qddot` on tuples."""
-        return sv.solve(self.mass_sv(q), sv.sub(force, self.bias_sv(q, qd)))
+        trig = self.trig_sv(q) if trig is None else trig
+        return sv.solve(self.mass_sv(q, trig), sv.sub(force, self.bias_sv(q, qd, trig)))
 
-    def f_sv(self, x: sv.Vec) -> sv.Vec:
+    def f_sv(self, x: sv.Vec, trig: tuple | None = None) -> sv.Vec:
         """:meth:`f` on tuples: ``-M^-1 (C x2 + D x2 + G)`` [1.25]."""
         m = self.m
         q, qd = x[:m], x[m:]
-        return sv.neg(sv.solve(self.mass_sv(q), self.bias_sv(q, qd)))
+        trig = self.trig_sv(q) if trig is None else trig
+        return sv.neg(sv.solve(self.mass_sv(q, trig), self.bias_sv(q, qd, trig)))
 
-    def inverse_dynamics_sv(self, q: sv.Vec, qd: sv.Vec, qdd: sv.Vec) -> sv.Vec:
+    def inverse_dynamics_sv(self, q: sv.Vec, qd: sv.Vec, qdd: sv.Vec,
+                            trig: tuple | None = None) -> sv.Vec:
         """:meth:`inverse_dynamics` on tuples."""
-        return sv.add(sv.mv(self.mass_sv(q), qdd), self.bias_sv(q, qd))
+        trig = self.trig_sv(q) if trig is None else trig
+        return sv.add(sv.mv(self.mass_sv(q, trig), qdd), self.bias_sv(q, qd, trig))
 
     def kinetic_energy(self, q: Array, qd: Array) -> Array:
         """``1/2 q'^T M(q) q'`` (J)."""
