@@ -1,9 +1,10 @@
 """jaxftc: fault detection, isolation, estimation and fault-tolerant control of Euler-Lagrange
 systems, as pure JAX functions (jit, vmap, scan, grad)."""
 
-import jax
+from jaxftc import runtime as _runtime
 
-# Double precision by default: the exo-state z grows as the integral of the outputs.
-jax.config.update("jax_enable_x64", True)
+# Double precision (the exo-state z grows as the integral of the outputs), one host device per
+# usable core and the persistent compilation cache, set before JAX starts (jaxftc.runtime).
+_runtime.configure()
 
 __version__ = "0.1.0"

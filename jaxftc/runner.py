@@ -1,8 +1,10 @@
 """Batched runs of the closed loop with separate compile timing and time-chunked progress.
 
 ``run_batch`` is :func:`jaxftc.simulate.monte_carlo` split into time chunks (blocks of the
-scan), so a long run can show progress and report compile and run time apart. The results are
-identical: the chunks advance the same carry with the same per-block random draws.
+scan), so a long run can show progress and report compile and run time apart, and sharded over
+the devices (:mod:`jaxftc.sharding`: one host device per core on CPU). The results are
+identical: the chunks advance the same carry with the same per-block random draws, and each
+realisation runs the same program on whichever device holds it.
 """
 
 from __future__ import annotations
@@ -14,12 +16,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxftc import sharding as shd
 from jaxftc.simulate import (
     Baked,
     Reductions,
     SimResult,
     SimSpec,
     _hashable_axes,
+    _leaf_axes,
     _unwrap,
     advance,
     finalize,
@@ -46,9 +50,18 @@ def _vfin(carry, traj):
     return jax.vmap(finalize)(carry, traj)
 
 
-_vinit_jit = jax.jit(_vinit, static_argnums=(2, 4, 5))
-_vadv_jit = jax.jit(_vadv, static_argnums=(5, 6, 7, 8, 9), donate_argnums=(3,))
 _vfin_jit = jax.jit(_vfin)
+
+
+def _jits(sh) -> tuple:
+    """The init and advance programs, their outputs (the carry, the trajectory chunk) placed
+    explicitly on the batch sharding ``sh`` (None: one device)."""
+    kw = {} if sh is None else {"out_shardings": sh}
+    return (jax.jit(_vinit, static_argnums=(2, 4, 5), **kw),
+            jax.jit(_vadv, static_argnums=(5, 6, 7, 8, 9), donate_argnums=(3,), **kw))
+
+
+_JITS = {None: _jits(None)}
 
 
 #: compiled (init, advance, remainder) programs of recent run_batch configurations
@@ -69,11 +82,13 @@ def _pick_chunk(nb: int, target_chunks: int) -> int:
 
 def run_batch(params: Any, keys: jax.Array, spec: SimSpec, red: Reductions | None = None, *,
               params_axes: Any = None, red_axes: Any = None, chunks: int = 1,
-              progress: bool = False) -> tuple[SimResult, dict]:
+              progress: bool = False, shard: bool = True) -> tuple[SimResult, dict]:
     """Run a batch of realisations (leading axis of ``keys``) as one compiled program per time
-    chunk. Returns ``(SimResult with batch axis, {"compile_s", "run_s"})``.
+    chunk. Returns ``(SimResult with batch axis, {"compile_s", "run_s", "devices"})``.
 
     ``chunks``: split the horizon into about this many calls (a progress bar ticks per chunk).
+    ``shard``: split the batch over every device (padded to a multiple of their number with
+    copies of the last realisation, which are dropped from the result).
     The compiled programs are kept (16 configurations) and reused by a later call with the
     same structure, constants and shapes; ``compile_s`` is then ~0.
     """
@@ -81,18 +96,34 @@ def run_batch(params: Any, keys: jax.Array, spec: SimSpec, red: Reductions | Non
     ra = _hashable_axes(red_axes)
     baked = Baked(params, params_axes)  # shared leaves folded in as constants
     dyn = baked.dynamic_leaves(params)
+    B = keys.shape[0]
+    sh = shd.batch_sharding(shard and B > 1)
+    if sh is not None:
+        Bp = shd.padded_size(B, sh)
+        dyn = shd.put_batched(dyn, baked.axes, Bp, sh)
+        keys = shd.put_batched([keys], [0], Bp, sh)[0]
+        rl, rdef = jax.tree_util.tree_flatten(red)
+        red = jax.tree_util.tree_unflatten(rdef, shd.put_batched(rl, _leaf_axes(red, red_axes),
+                                                                 Bp, sh))
     nb, rem = divmod(spec.n_steps, spec.hold_steps)
     C = _pick_chunk(nb, chunks)
     t0 = time.perf_counter()
     leaves, tdef = jax.tree_util.tree_flatten((dyn, keys, red))
-    ck = (spec, baked, ra, C, rem, tdef, tuple((np.shape(x), str(x.dtype)) for x in leaves))
+    ck = (spec, baked, ra, C, rem, tdef, tuple((np.shape(x), str(x.dtype)) for x in leaves),
+          sh)
     if ck not in _COMPILED:
-        init_c = _vinit_jit.lower(dyn, keys, spec, red, baked, ra).compile()
+        if sh not in _JITS:
+            _JITS[sh] = _jits(sh)
+        vinit, vadv = _JITS[sh]
+        init_c = vinit.lower(dyn, keys, spec, red, baked, ra).compile()
         carry_shape = jax.eval_shape(lambda: init_c(dyn, keys, red))
+        if sh is not None:
+            carry_shape = jax.tree_util.tree_map(
+                lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sh), carry_shape)
         b0 = jnp.asarray(0)
-        adv_c = (_vadv_jit.lower(dyn, keys, red, carry_shape, b0, spec, C, 0, baked, ra)
+        adv_c = (vadv.lower(dyn, keys, red, carry_shape, b0, spec, C, 0, baked, ra)
                  .compile() if C else None)
-        rem_c = (_vadv_jit.lower(dyn, keys, red, carry_shape, b0, spec, 0, rem, baked, ra)
+        rem_c = (vadv.lower(dyn, keys, red, carry_shape, b0, spec, 0, rem, baked, ra)
                  .compile() if rem else None)
         if len(_COMPILED) >= _CACHE_SIZE:
             _COMPILED.pop(next(iter(_COMPILED)))
@@ -130,8 +161,11 @@ def run_batch(params: Any, keys: jax.Array, spec: SimSpec, red: Reductions | Non
     res = SimResult(res.final, traj, *[getattr(res, f) for f in
                                         ("max_abs", "sum", "sumabs", "sumsq", "count",
                                          "first_exceed", "last_exceed", "ok")])
+    if sh is not None:
+        res = shd.unpad(res, B)
     jax.block_until_ready(res)
-    return res, {"compile_s": compile_s, "run_s": time.perf_counter() - t1}
+    return res, {"compile_s": compile_s, "run_s": time.perf_counter() - t1,
+                 "devices": 1 if sh is None else sh.mesh.size}
 
 
 def to_numpy(tree: Any) -> Any:

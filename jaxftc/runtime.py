@@ -1,0 +1,158 @@
+"""How jaxftc sets up JAX: double precision, one host device per usable core, and the
+persistent compilation cache.
+
+:func:`configure` runs when ``jaxftc`` is imported and does not import JAX itself (``import
+jax`` takes 1-2 s, and ``jaxftc list`` must not pay it). Before JAX starts it sets JAX's own
+environment variables, which JAX reads once when it is imported; if JAX is already imported it
+updates ``jax.config`` instead, as far as that is still possible.
+
+- **Double precision** (``jax_enable_x64``), always: the exo-state ``z`` of the sensor
+  observer grows as the integral of the outputs.
+- **Host devices** (``jax_num_cpu_devices``): on CPU, XLA runs one program on one core; with
+  one host device per core, the batched entry points (``run_batch``, the studies, sweeps,
+  tuning batches) shard their realisations over every core. The number is
+  ``JAXFTC_CPU_DEVICES`` if set (an integer, or ``auto``), else ``JAX_NUM_CPU_DEVICES`` if set,
+  else the cores this process may run on (``os.sched_getaffinity``). It only applies to the
+  CPU backend: on a GPU the accelerator devices are used as they are. It cannot change once
+  JAX has created its CPU backend (the first computation).
+- **Persistent compilation cache** (``jax_compilation_cache_dir``): a compiled program is
+  written to disk and a later process of the same program skips compilation. The directory is
+  ``JAXFTC_COMPILE_CACHE`` if set (``0``/``off``/``none`` disables it), else
+  ``JAX_COMPILATION_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/jaxftc/xla`` (by default
+  ``~/.cache/jaxftc/xla``). :func:`cache_stats` counts the hits and misses of this process.
+
+The command line has ``--cpu-devices N`` and ``--no-compile-cache`` for the same settings.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+#: settings of the last :func:`configure` call: {"cpu_devices": int, "compile_cache": str|None}
+SETTINGS: dict = {}
+_OFF = ("0", "off", "none", "false", "no", "")
+_STATS = {"hits": 0, "misses": 0, "requests": 0}
+_LISTENING = False
+
+
+def usable_cores() -> int:
+    """Cores this process may run on (its CPU affinity), at least 1."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def default_cache_dir() -> Path:
+    """``$XDG_CACHE_HOME/jaxftc/xla`` (``~/.cache/jaxftc/xla``)."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "jaxftc" / "xla"
+
+
+def _cpu_devices(cpu_devices: int | str | None) -> int:
+    if cpu_devices is None:
+        cpu_devices = os.environ.get("JAXFTC_CPU_DEVICES")
+    if cpu_devices is None and os.environ.get("JAX_NUM_CPU_DEVICES"):
+        cpu_devices = os.environ["JAX_NUM_CPU_DEVICES"]
+    if cpu_devices is None or str(cpu_devices).strip().lower() == "auto":
+        return usable_cores()
+    try:
+        n = int(str(cpu_devices).strip())
+    except ValueError:
+        raise ValueError(f"the number of CPU devices must be a positive integer or 'auto', got "
+                         f"{cpu_devices!r} (--cpu-devices / JAXFTC_CPU_DEVICES)") from None
+    if n < 1:
+        raise ValueError(f"the number of CPU devices must be >= 1, got {n} (--cpu-devices / "
+                         f"JAXFTC_CPU_DEVICES)")
+    return n
+
+
+def _cache_dir(compile_cache: str | os.PathLike | bool | None) -> str | None:
+    if compile_cache is False:
+        return None
+    if compile_cache is None or compile_cache is True:
+        env = os.environ.get("JAXFTC_COMPILE_CACHE")
+        if env is not None:
+            return None if env.strip().lower() in _OFF else env
+        if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+            return os.environ["JAX_COMPILATION_CACHE_DIR"]
+        return str(default_cache_dir())
+    text = os.fspath(compile_cache)
+    return None if text.strip().lower() in _OFF else text
+
+
+def _backend_started() -> bool:
+    from jax._src import xla_bridge
+
+    return bool(getattr(xla_bridge, "_backends", None))
+
+
+def configure(cpu_devices: int | str | None = None,
+              compile_cache: str | os.PathLike | bool | None = None) -> dict:
+    """Set up JAX for jaxftc (see the module docstring); safe to call again before the first
+    JAX computation (the command line calls it with its flags).
+
+    Args:
+        cpu_devices: host devices on CPU (an int >= 1 or ``"auto"``); ``None``: the
+            environment, else every usable core.
+        compile_cache: a directory, ``False`` (off) or ``None`` (the environment, else
+            ``~/.cache/jaxftc/xla``).
+    Returns:
+        The settings in force: ``{"cpu_devices": int, "compile_cache": str | None}``.
+    """
+    n = _cpu_devices(cpu_devices)
+    cache = _cache_dir(compile_cache)
+    if "jax" not in sys.modules:
+        os.environ["JAX_ENABLE_X64"] = "1"
+        os.environ["JAX_NUM_CPU_DEVICES"] = str(n)
+        if cache is None:
+            os.environ.pop("JAX_COMPILATION_CACHE_DIR", None)
+        else:
+            os.environ["JAX_COMPILATION_CACHE_DIR"] = cache
+    else:
+        import jax
+
+        jax.config.update("jax_enable_x64", True)
+        if not _backend_started():
+            jax.config.update("jax_num_cpu_devices", n)
+        elif cpu_devices is not None and jax.device_count("cpu") != n:
+            import warnings
+
+            warnings.warn(f"JAX has already started with {jax.device_count('cpu')} CPU "
+                          f"device(s); the requested {n} apply only in a new process",
+                          stacklevel=2)
+        if compile_cache is not None or not jax.config.jax_compilation_cache_dir:
+            jax.config.update("jax_compilation_cache_dir", cache)
+    SETTINGS.update(cpu_devices=n, compile_cache=cache)
+    return dict(SETTINGS)
+
+
+def _listener(event: str, **kwargs) -> None:
+    if event == "/jax/compilation_cache/cache_hits":
+        _STATS["hits"] += 1
+    elif event == "/jax/compilation_cache/cache_misses":
+        _STATS["misses"] += 1
+    elif event == "/jax/compilation_cache/compile_requests_use_cache":
+        _STATS["requests"] += 1
+
+
+def watch_cache() -> None:
+    """Start counting persistent-cache hits and misses (:func:`cache_stats`); idempotent."""
+    global _LISTENING
+    if not _LISTENING:
+        import jax
+
+        jax.monitoring.register_event_listener(_listener)
+        _LISTENING = True
+
+
+def cache_stats() -> dict:
+    """``{"dir", "hits", "misses", "requests"}`` of the persistent compilation cache in this
+    process since :func:`watch_cache` (``dir`` None: the cache is off). A hit is a program
+    loaded from disk instead of compiled; programs that compile in under
+    ``jax_persistent_cache_min_compile_time_secs`` (1 s) are neither written nor counted."""
+    import jax
+
+    return {"dir": jax.config.jax_compilation_cache_dir, **_STATS}

@@ -1,0 +1,78 @@
+"""Sharding a batch of realisations over the devices (one host device per core on CPU, see
+:mod:`jaxftc.runtime`; the GPUs on an accelerator machine).
+
+Realisations are independent, so a batch splits along its leading axis: each device runs the
+same compiled program on its share, with no communication until the results are gathered.
+A batch that does not divide by the device count is padded with copies of its last
+realisation, and the copies are dropped from the results: every realisation's numbers are
+those of an unsharded run, bit for bit (nothing is reduced across the batch).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def device_count() -> int:
+    """Devices a batch is sharded over (all devices of all processes)."""
+    return jax.device_count()
+
+
+def batch_sharding(shard: bool = True) -> jax.sharding.NamedSharding | None:
+    """Sharding of a leading batch axis over every device (None: one device, or ``shard``
+    False). The same object for every leaf, batch-size independent."""
+    devs = jax.devices()
+    if not shard or len(devs) < 2:
+        return None
+    mesh = jax.sharding.Mesh(np.asarray(devs), ("r",))
+    return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("r"))
+
+
+def padded_size(n: int, sharding: jax.sharding.NamedSharding | None) -> int:
+    """``n`` rounded up to a multiple of the devices of ``sharding`` (``n`` if None)."""
+    if sharding is None:
+        return n
+    d = sharding.mesh.size
+    return -(-n // d) * d
+
+
+def pad_leading(x: Any, n: int) -> Any:
+    """``x`` with its leading axis padded to ``n`` by repeating its last element (a NumPy or
+    JAX array, or a typed key array)."""
+    b = np.shape(x)[0] if not isinstance(x, jax.Array) else x.shape[0]
+    if b == n:
+        return x
+    if b == 0:
+        raise ValueError("cannot pad an empty batch")
+    if b > n:
+        raise ValueError(f"batch of {b} is larger than the padded size {n}")
+    idx = np.concatenate([np.arange(b), np.full(n - b, b - 1)])
+    if isinstance(x, np.ndarray):
+        return x[idx]
+    return jnp.asarray(x)[idx] if not jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key) \
+        else x[idx]
+
+
+def put_batched(leaves: list, axes: list, n: int,
+                sharding: jax.sharding.NamedSharding | None) -> list:
+    """Pad the batched leaves (axis 0; ``axes[i]`` None: shared) to ``n`` and place them on
+    ``sharding``; shared leaves are left as they are (replicated by ``jit``)."""
+    out = []
+    for x, a in zip(leaves, axes, strict=True):
+        if a is None:
+            out.append(x)
+            continue
+        if a != 0:
+            raise ValueError(f"only a leading batch axis (0) can be sharded, got axis {a}")
+        x = pad_leading(x, n)
+        out.append(jax.device_put(x, sharding) if sharding is not None else x)
+    return out
+
+
+def unpad(tree: Any, b: int) -> Any:
+    """Every leaf of ``tree`` (leading batch axis) cut back to its first ``b`` elements."""
+    return jax.tree_util.tree_map(lambda v: v[:b] if v.shape[0] != b else v, tree)
