@@ -302,3 +302,20 @@ def test_accommodation_step(noisy):
     comp = R._compensation(ds, nu, on, jnp.asarray(15.0), "sens", 6)
     np.testing.assert_allclose(comp, 1.5 * np.asarray(su.prep.built.params.design.Ds)[:, 0])
     assert float(jnp.abs(R._compensation(ds, nu, on, jnp.asarray(15.0), "act", 3)).max()) == 0
+
+
+def test_rk4_step_tau_same_state_as_rk4_step(noisy):
+    """The driver's step is closedloop.rk4_step (bitwise) plus the RK4-weighted input."""
+    from jaxftc import closedloop, sv
+
+    su, _ = noisy
+    p, cfg = su.prep.built.params, su.prep.spec.loop
+    X = closedloop.as_tuples(closedloop.initial_state(p, cfg, jnp.full(6, 0.05)))
+    nu, dc = sv.vec(jnp.full(6, 0.05)), sv.vec(jnp.asarray([1.0, 1.0, 0.0]))
+    t = jnp.asarray(3.0)
+    a, sig = jax.jit(lambda X: closedloop.rk4_step(p, cfg, X, t, 1e-3, nu, dc))(X)
+    b, sig_b, tau = jax.jit(lambda X: R.rk4_step_tau(p, cfg, X, t, 1e-3, nu, dc))(X)
+    for u, v in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+        assert np.array_equal(np.asarray(u), np.asarray(v))
+    assert np.array_equal(sv.arr(sig["tau"]), sv.arr(sig_b["tau"]))
+    assert tau.shape == (3,) and np.all(np.isfinite(tau))

@@ -8,8 +8,8 @@ Per noise hold ``b`` (``hold_steps`` loop steps of ``dt``, ``Ts = hold_steps dt`
    value the loop itself reads there; values within a hold are never used);
 3. EKF update with ``y_b`` and the GLR bank's measurement step (skipped at ``b = 0``, where
    the filter starts from ``y_0``);
-4. an inner ``lax.scan`` of :func:`jaxftc.closedloop.rk4_step` over the hold, summing the
-   commanded input ``tau`` (at every loop step, as the controller applied it);
+4. an inner ``lax.scan`` of the loop's RK4 step over the hold, summing the commanded input
+   ``tau`` as the plant integrates it (RK4-stage-weighted, :func:`rk4_step_tau`);
 5. EKF prediction over the hold with the averaged input, the bank's time step.
 
 Outputs per hold (``nb = n_steps / hold_steps`` samples): ``glr``, ``llr``, ``age``,
@@ -31,7 +31,16 @@ import numpy as np  # noqa: E402
 from jax import Array  # noqa: E402
 
 from jaxftc import sv  # noqa: E402
-from jaxftc.closedloop import LoopParams, as_tuples, initial_state, measure, rk4_step  # noqa: E402
+from jaxftc.closedloop import (  # noqa: E402
+    LoopConfig,
+    LoopParams,
+    _axpy,
+    as_tuples,
+    evaluate,
+    initial_state,
+    measure,
+    rk4_step,
+)
 from jaxftc.detectors import ekf, glr  # noqa: E402
 from jaxftc.simulate import Baked, SimSpec, _draws  # noqa: E402
 
@@ -40,12 +49,16 @@ DEFAULTS = {
     "window_s": 20.0,   # s, candidate onsets over the last window_s seconds (hold resolution)
     "substeps": 1,      # RK4 steps per hold in the EKF prediction
     "stride": 1,        # holds between candidate onsets (1: hold resolution)
+    "input_weighting": "stage",  # the input over a hold: RK4-stage-weighted ("start": not)
     "q_v": 0.0,         # extra velocity process noise intensity (model error)
     "dc_rel0": 0.2,     # initial current std as a fraction of |dc_nom| ...
     "dc_abs0": 1e-3,    # ... plus this (N)
     "sigma": None,      # measurement std per output (None: the scenario's noise)
     "q_w": None,        # current random-walk intensity (None: the scenario's)
 }
+
+
+INPUT_WEIGHTINGS = ("stage", "start")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,7 +68,10 @@ class DetectorSpec:
     Attributes: sim (the loop's :class:`SimSpec`), ekf, glr (configs), n_blocks (holds
     simulated), enabled (False: the loop alone, for cost comparisons), record_state;
     accommodate_stat (``"glr"``/``"llr"``) and confirm (samples) of the sequential-fault
-    accommodation (used only when thresholds are given to :func:`simulate_one`).
+    accommodation (used only when thresholds are given to :func:`simulate_one`);
+    input_weighting: the detector's input over a hold is the mean over its steps of the
+    RK4-stage-weighted commanded input (``"stage"``, :func:`rk4_step_tau`) or of its value at
+    the start of each step (``"start"``).
     """
 
     sim: SimSpec
@@ -66,13 +82,19 @@ class DetectorSpec:
     record_state: bool = False
     accommodate_stat: str = "glr"
     confirm: int = 10
+    input_weighting: str = "stage"
+
+    def __post_init__(self):
+        if self.input_weighting not in INPUT_WEIGHTINGS:
+            raise ValueError(f"unknown input_weighting {self.input_weighting!r}; valid: "
+                             f"{list(INPUT_WEIGHTINGS)}")
 
 
 def make_spec(params: LoopParams, spec: SimSpec, hypotheses: tuple, *,
               window_s: float = DEFAULTS["window_s"], substeps: int = DEFAULTS["substeps"],
               enabled: bool = True, record_state: bool = False,
               t_final: float | None = None, ref_age_s: float = 15.0,
-              stride: int = 1) -> DetectorSpec:
+              stride: int = 1, input_weighting: str = "stage") -> DetectorSpec:
     """:class:`DetectorSpec` for the loop ``(params, spec)`` (run over ``t_final``, default
     the spec's; ``C_ref`` is reported for an onset ``ref_age_s`` ago); refuses a window longer than the run or a run not a whole number of holds."""
     Ts = spec.hold_steps * spec.dt
@@ -97,7 +119,8 @@ def make_spec(params: LoopParams, spec: SimSpec, hypotheses: tuple, *,
     ecfg = ekf.EKFConfig(Ts, int(substeps), params.current.mapping == "force")
     sim = dataclasses.replace(spec, n_steps=nb * spec.hold_steps, reduce=(), exceed=(),
                               record=(), decimate=0)
-    return DetectorSpec(sim, ecfg, gcfg, nb, enabled, record_state)
+    return DetectorSpec(sim, ecfg, gcfg, nb, enabled, record_state,
+                        input_weighting=input_weighting)
 
 
 def make_params(params: LoopParams, spec: SimSpec, **kw) -> ekf.EKFParams:
@@ -106,7 +129,8 @@ def make_params(params: LoopParams, spec: SimSpec, **kw) -> ekf.EKFParams:
     keywords of :data:`DEFAULTS`. Refuses negative covariances."""
     st = {**DEFAULTS, **{k: v for k, v in kw.items() if v is not None}}
     unknown = set(kw) - set(DEFAULTS)
-    st.pop("window_s"), st.pop("substeps"), st.pop("stride")
+    for k in ("window_s", "substeps", "stride", "input_weighting"):
+        st.pop(k)
     if unknown:
         raise ValueError(f"unknown detector setting(s) {sorted(unknown)}; valid: "
                          f"{sorted(DEFAULTS)}")
@@ -122,6 +146,24 @@ def make_params(params: LoopParams, spec: SimSpec, **kw) -> ekf.EKFParams:
                        float(st["dc_rel0"]) * jnp.abs(dc_nom) + float(st["dc_abs0"]))
     ekf.check_params(ep)
     return ep
+
+
+def rk4_step_tau(p: LoopParams, cfg: LoopConfig, X, t: Array, dt: float, nu, dc):
+    """:func:`jaxftc.closedloop.rk4_step` (the same arithmetic, so the same state) that also
+    returns the input as the plant integrates it over the step: the RK4-weighted commanded
+    input ``(tau_1 + 2 tau_2 + 2 tau_3 + tau_4) / 6`` (m,) of the four stages (the input
+    chatters within a step; its value at the start of the step is biased)."""
+    X = as_tuples(X)
+    bar = jax.lax.optimization_barrier
+    k1, s1 = bar(evaluate(p, cfg, X, t, nu, dc))
+    k2, s2 = bar(evaluate(p, cfg, _axpy(0.5 * dt, k1, X), t + 0.5 * dt, nu, dc))
+    k3, s3 = bar(evaluate(p, cfg, _axpy(0.5 * dt, k2, X), t + 0.5 * dt, nu, dc))
+    k4, s4 = evaluate(p, cfg, _axpy(dt, k3, X), t + dt, nu, dc)
+    Xn = jax.tree_util.tree_map(
+        lambda x, a, b, c, e: x + dt / 6.0 * (a + 2.0 * b + 2.0 * c + e), X, k1, k2, k3, k4
+    )
+    taus = [sv.arr(si["tau"]) for si in (s1, s2, s3, s4)]
+    return Xn, s1, (taus[0] + 2.0 * taus[1] + 2.0 * taus[2] + taus[3]) / 6.0
 
 
 def _level(h: glr.Hypothesis, age_s: Array) -> Array:
@@ -197,8 +239,12 @@ def simulate_one(params: LoopParams, ep: ekf.EKFParams, key: Array, ds: Detector
             i, inc = xs
             Xi, dci, usum = ci
             t = (b * hold + i).astype(dtype) * spec.dt
-            Xn, sig = rk4_step(params, spec.loop, Xi, t, spec.dt, nu, dci)
-            return (Xn, sv.add(dci, sv.vec(inc)), usum + sv.arr(sig["tau"])), None
+            if ds.input_weighting == "stage":
+                Xn, _, tau = rk4_step_tau(params, spec.loop, Xi, t, spec.dt, nu, dci)
+            else:
+                Xn, sig = rk4_step(params, spec.loop, Xi, t, spec.dt, nu, dci)
+                tau = sv.arr(sig["tau"])
+            return (Xn, sv.add(dci, sv.vec(inc)), usum + tau), None
 
         usum0 = jnp.zeros(m, dtype)
         (X, dc, usum), _ = jax.lax.scan(inner, (X, dc, usum0), (jnp.arange(hold), incs))

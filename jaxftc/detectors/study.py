@@ -74,9 +74,11 @@ def setup(sc: Mapping, t_final: float, *, fault_specs: Mapping | None = None,
     win = detector.pop("window_s", R.DEFAULTS["window_s"])
     sub = detector.pop("substeps", R.DEFAULTS["substeps"])
     stride = detector.pop("stride", R.DEFAULTS["stride"])
+    weighting = detector.pop("input_weighting", R.DEFAULTS["input_weighting"])
     ep = R.make_params(p, prep.spec, **detector)
     ds = R.make_spec(p, prep.spec, hyps, window_s=win, substeps=sub, enabled=enabled,
-                     t_final=t_final, ref_age_s=ref_age_s, stride=stride)
+                     t_final=t_final, ref_age_s=ref_age_s, stride=stride,
+                     input_weighting=weighting)
     return Setup(prep, tmpl, hyps, ep, ds)
 
 
