@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxftc import runtime
+
 
 def _scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="built-in scenario name (see `jaxftc list`) or a .toml path")
@@ -165,7 +167,7 @@ def cmd_simulate(args) -> int:
                                                                built.units))
         summary["plot"] = str(args.plot)
     if args.json:
-        print(io.dumps(summary))
+        print(io.dumps({**summary, "runtime": runtime.report()}))
     else:
         print(_summary_text(summary, summary["scenario"]))
         if args.plot:
@@ -195,6 +197,18 @@ def cmd_figures(args) -> int:
     return 0
 
 
+def _runtime_args(p: argparse.ArgumentParser, top: bool = False) -> None:
+    """``--cpu-devices`` and ``--no-compile-cache`` (before or after the subcommand)."""
+    kw = {} if top else {"default": argparse.SUPPRESS}
+    p.add_argument("--cpu-devices", metavar="N", **({"default": None} if top else kw),
+                   help="host devices on CPU: an integer or 'auto' (default: JAXFTC_CPU_DEVICES, "
+                        "else one per usable core); batches are sharded over them")
+    p.add_argument("--no-compile-cache", action="store_true",
+                   **({"default": False} if top else kw),
+                   help="do not read or write the persistent compilation cache (default: "
+                        "JAXFTC_COMPILE_CACHE, else ~/.cache/jaxftc/xla)")
+
+
 def make_parser() -> argparse.ArgumentParser:
     """The `jaxftc` argument parser with every subcommand."""
     from jaxftc import __version__
@@ -205,6 +219,7 @@ def make_parser() -> argparse.ArgumentParser:
                     "Euler-Lagrange systems (the thesis' AUV and your own plants), in JAX.",
     )
     ap.add_argument("--version", action="version", version=f"jaxftc {__version__}")
+    _runtime_args(ap, top=True)
     sub = ap.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("list", help="list the built-in scenarios, one line each")
@@ -250,6 +265,8 @@ def make_parser() -> argparse.ArgumentParser:
 
     montecarlo_cli.add_parsers(sub)
     tuning_cli.add_parsers(sub)
+    for p in sub.choices.values():
+        _runtime_args(p)
     return ap
 
 
@@ -269,6 +286,15 @@ def main(argv: list[str] | None = None) -> int:
     """
     ap = make_parser()
     args = ap.parse_args(argv)
+    try:  # before JAX starts: host devices and the compilation cache (jaxftc.runtime)
+        runtime.configure(cpu_devices=getattr(args, "cpu_devices", None),
+                          compile_cache=False if getattr(args, "no_compile_cache", False)
+                          else None)
+    except ValueError as e:
+        print(f"jaxftc: error: {e}", file=sys.stderr)
+        return 2
+    if args.command not in ("list", "show"):
+        runtime.watch_cache()
     show = warnings.showwarning
     warnings.showwarning = _show_warning
     try:

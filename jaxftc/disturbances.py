@@ -52,16 +52,22 @@ class Current:
     mapping: str = static_field(default="force")
 
 
-def noise_sample(sigma: Array, key: Array, j: Array) -> Array:
-    """Noise vector (n,) of hold interval ``j`` for the realisation key ``key``."""
+def noise_sample(sigma: Array, key: Array, j: Array, draw_dtype=None) -> Array:
+    """Noise vector (n,) of hold interval ``j`` for the realisation key ``key``; the normals
+    are drawn in ``draw_dtype`` (None: ``sigma``'s precision) and scaled in ``sigma``'s."""
     k = jax.random.fold_in(jax.random.fold_in(key, NOISE_STREAM), j)
-    return sigma * jax.random.normal(k, sigma.shape, dtype=sigma.dtype)
+    if draw_dtype is None:
+        return sigma * jax.random.normal(k, sigma.shape, dtype=sigma.dtype)
+    return sigma * jax.random.normal(k, sigma.shape, dtype=draw_dtype).astype(sigma.dtype)
 
 
-def current_increments(q_w: Array, dt: float, key: Array, b: Array, steps: int) -> Array:
-    """Random-walk increments (steps, m) of block ``b``: ``N(0, q_w dt)`` each."""
+def current_increments(q_w: Array, dt: float, key: Array, b: Array, steps: int,
+                       draw_dtype=None) -> Array:
+    """Random-walk increments (steps, m) of block ``b``: ``N(0, q_w dt)`` each (normals drawn
+    in ``draw_dtype``, None: ``q_w``'s precision)."""
     k = jax.random.fold_in(jax.random.fold_in(key, CURRENT_STREAM), b)
-    xi = jax.random.normal(k, (steps, q_w.shape[0]), dtype=q_w.dtype)
+    xi = jax.random.normal(k, (steps, q_w.shape[0]), dtype=draw_dtype or q_w.dtype)
+    xi = xi.astype(q_w.dtype)
     return xi * jnp.sqrt(q_w * dt)[None, :]
 
 

@@ -52,7 +52,7 @@ import numpy as np
 
 from jaxftc import __version__
 from jaxftc.faults import Faults, build_faults
-from jaxftc.simulate import Baked, Reductions, SimSpec, _hashable_axes, _mc_baked_jit
+from jaxftc.simulate import Reductions, SimSpec
 
 #: fold_in index of the fault-onset draw (noise and current use 0 and 1)
 ONSET_STREAM = 7
@@ -89,7 +89,7 @@ DEFAULTS = {
     "transient": 10.0,        # s, thresholds: max |r| over [transient, t_final)
     "alpha": 0.01,            # target per-run false-alarm probability
     "confidence": 0.95,       # of the Clopper-Pearson bounds
-    "chunk": 200,             # realisations per compiled call
+    "chunk": None,            # realisations per compiled call (None: CHUNK_PER_DEVICE per device)
     "onset": [20.0, 40.0],    # s, fault onset range (uniform)
     "horizon": 20.0,          # s after the latest onset: t_final = onset[1] + horizon
     "window": [5.0, 15.0],    # s after onset, decision window
@@ -187,7 +187,8 @@ def _check_settings(st: Mapping) -> None:
     inputs.real(st["transient"], "montecarlo.transient (--transient)", lo=0.0)
     inputs.probability(st["alpha"], "montecarlo.alpha (--alpha)", allow_none=False)
     inputs.probability(st["confidence"], "montecarlo.confidence", allow_none=False)
-    inputs.count(st["chunk"], "montecarlo.chunk (--chunk)")
+    if st["chunk"] is not None:
+        inputs.count(st["chunk"], "montecarlo.chunk (--chunk)")
     inputs.positive(st["horizon"], "montecarlo.horizon", allow_none=False)
     inputs.real(st["noise_scale"], "montecarlo.noise_scale (--noise-scale)", lo=0.0)
     for k in ("onset", "window"):
@@ -405,52 +406,33 @@ def realisation_inputs(prep: Prepared, proto: Protocol, base_key: jax.Array,
     return keys, f, red, np.asarray(onset), code
 
 
-_COMPILED: dict = {}
+#: default realisations per compiled call and device: each device gets an efficient batch
+#: (10^3-10^4 measured; beyond ~5e4 per device memory traffic slows it down)
+CHUNK_PER_DEVICE = 1000
 
 
-def _sharding(n: int, shard: bool):
-    devs = jax.devices()
-    if not shard or len(devs) < 2:
-        return None
-    if n % len(devs):
-        raise ValueError(f"chunk {n} must be a multiple of the {len(devs)} devices to shard")
-    mesh = jax.sharding.Mesh(np.asarray(devs), ("r",))
-    return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("r"))
+def default_chunk(shard: bool = True) -> int:
+    """Default realisations per chunk: :data:`CHUNK_PER_DEVICE` per device."""
+    return CHUNK_PER_DEVICE * (jax.device_count() if shard else 1)
 
 
 def run_chunk(prep: Prepared, proto: Protocol, base_key: jax.Array, indices: np.ndarray, *,
-              shard: bool = True) -> tuple[dict, float]:
-    """Run realisations ``indices`` as one compiled batch (sharded over ``jax.devices()``
-    when there are several). Returns ``({name: array (B, ...)}, compile_s)`` with per-channel
+              shard: bool = True, progress: bool = False) -> tuple[dict, float]:
+    """Run realisations ``indices`` as one compiled batch (:func:`jaxftc.runner.run_batch`:
+    sharded over ``jax.devices()`` when there are several; ``progress``: a bar over the
+    horizon). Returns ``({name: array (B, ...)}, compile_s)`` with per-channel
     ``max_abs``, ``mean_abs`` (over the window), ``first_exceed`` (s), ``count``, ``ok``,
     ``onset``, ``code`` (class index)."""
+    from jaxftc.runner import run_batch
+
     params = scaled_params(prep.built.params, proto.noise_scale)
     keys, f, red, onset, code = realisation_inputs(prep, proto, base_key, indices)
     params_b = dataclasses.replace(params, faults=f)
     pa = jax.tree_util.tree_map(lambda _: None, params)
     pa = dataclasses.replace(pa, faults=0)
-    ra_h = _hashable_axes(0)
-    spec = prep.spec
-    sh = _sharding(len(indices), shard)
-    if sh is not None:
-        keys = jax.device_put(keys, sh)
-        params_b = dataclasses.replace(params_b, faults=jax.device_put(f, sh))
-        red = jax.device_put(red, sh)
-    baked = Baked(params_b, pa)  # shared leaves folded into the program as constants
-    dyn = baked.dynamic_leaves(params_b)
-    leaves, tdef = jax.tree_util.tree_flatten((dyn, keys, red))
-    ck = (spec, baked, tdef, tuple((np.shape(x), str(x.dtype)) for x in leaves),
-          sh is not None, len(jax.devices()))
-    compile_s = 0.0
-    if ck not in _COMPILED:
-        t0 = time.perf_counter()
-        _COMPILED[ck] = _mc_baked_jit.lower(dyn, keys, red, spec, baked, ra_h).compile()
-        compile_s = time.perf_counter() - t0
-    res = _COMPILED[ck](dyn, keys, red)
-    if jax.process_count() > 1:  # multi-host: every process gets the whole chunk
-        from jax.experimental import multihost_utils
-
-        res = multihost_utils.process_allgather(res, tiled=True)
+    res, timing = run_batch(params_b, keys, prep.spec, red, params_axes=pa, red_axes=0,
+                            chunks=20 if progress else 1, progress=progress, shard=shard)
+    compile_s = timing["compile_s"]
     wmx = np.asarray(res.max_abs)[:, :, prep.elem] * prep.scale[None, None, :]
     wsa = np.asarray(res.sumabs)[:, :, prep.elem] * prep.scale[None, None, :]
     wcnt = np.asarray(res.count)
@@ -600,7 +582,20 @@ def _read(path: Path):
         return ds.load()
 
 
-def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: int = 200,
+def _existing_chunk(out: str | Path | None) -> int | None:
+    """The chunk size recorded in the first finished chunk of ``<out>.chunks/`` (None: none)."""
+    if out is None:
+        return None
+    first = Path(str(out) + ".chunks") / "chunk_000000.nc"
+    if not first.is_file():
+        return None
+    try:
+        return int(_read(first).attrs["chunk"])
+    except (KeyError, ValueError, OSError):
+        return None
+
+
+def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: int | None = None,
               out: str | Path | None = None, max_chunks: int | None = None,
               progress: bool = False, shard: bool = True, study: str = "study"):
     """Run realisations ``0 .. n-1`` in chunks and return ``(xarray.Dataset, timing)``.
@@ -608,7 +603,9 @@ def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: 
     Chunk ``k`` holds realisations ``[k C, (k + 1) C)`` with ``C = min(chunk, n)`` (the last
     one padded with the following indices and trimmed, so every chunk has the same shape and
     one compile serves all). With ``out``, finished chunks go to ``<out>.chunks/`` and are
-    reused by a re-run whose fingerprint (scenario, protocol, seed, C) matches. ``max_chunks``
+    reused by a re-run whose fingerprint (scenario, protocol, seed, C) matches. ``chunk``
+    None: the chunk size of the finished chunks already in ``<out>.chunks/`` (so a study
+    started with another default resumes), else :func:`default_chunk`. ``max_chunks``
     stops after that many newly computed chunks (returns ``None`` for the dataset then): a
     stand-in for an interruption. ``timing = {"compile_s", "run_s", "chunks_done",
     "chunks_loaded"}``.
@@ -619,6 +616,8 @@ def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: 
 
     if n < 1:
         raise ValueError(f"need at least one realisation, got {n}")
+    if chunk is None:
+        chunk = _existing_chunk(out) or default_chunk(shard)
     if chunk < 1:
         raise ValueError(f"chunk must be >= 1, got {chunk}")
     C = min(int(chunk), int(n))
@@ -649,7 +648,7 @@ def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: 
     parts, compile_s, t0 = [], 0.0, time.perf_counter()
     done = loaded = 0
     bar = None
-    if progress:
+    if progress and n_chunks > 1:  # one chunk: run_chunk's bar over the horizon
         from tqdm import tqdm
 
         bar = tqdm(total=n_chunks, unit="chunk", desc=f"{study} {n} x {prep.spec.t_final:g} s",
@@ -672,7 +671,8 @@ def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: 
                 return None, {"compile_s": compile_s, "run_s": time.perf_counter() - t0,
                               "chunks_done": done, "chunks_loaded": loaded}
             idx = np.arange(k * C, (k + 1) * C)
-            data, cs = run_chunk(prep, proto, base_key, idx, shard=shard)
+            data, cs = run_chunk(prep, proto, base_key, idx, shard=shard,
+                                 progress=progress and n_chunks == 1)
             compile_s += cs
             ds = describe_study(_chunk_dataset(prep, proto, data, idx, seed, attrs), prep)
             if path is not None:
@@ -751,7 +751,7 @@ def thresholds(sc: Mapping, runs: int, *, seed: int = 0, chunk: int | None = Non
                              "s): lower --transient (montecarlo.transient) or raise the horizon")
     prep = prep or prepare(sc, t_final=t_final)
     proto = threshold_protocol(prep, float(st["transient"]))
-    ds, timing = run_study(prep, proto, runs, seed=seed, chunk=int(st["chunk"]), out=out,
+    ds, timing = run_study(prep, proto, runs, seed=seed, chunk=st["chunk"], out=out,
                            max_chunks=max_chunks, progress=progress, shard=shard,
                            study="thresholds")
     if ds is None:
@@ -894,7 +894,7 @@ def confusion(sc: Mapping, runs_per_class: int, *, seed: int = 0, chunk: int | N
                      onset=(lo, hi), window=tuple(float(v) for v in st["window"]),
                      levels=levels, noise_scale=float(st["noise_scale"]))
     n = runs_per_class * len(prep.classes)
-    ds, timing = run_study(prep, proto, n, seed=seed, chunk=int(st["chunk"]), out=out,
+    ds, timing = run_study(prep, proto, n, seed=seed, chunk=st["chunk"], out=out,
                            max_chunks=max_chunks, progress=progress, shard=shard,
                            study="confusion")
     if ds is None:
@@ -1201,7 +1201,7 @@ def roc(sc: Mapping, runs_per_class: int, *, seed: int = 0, chunk: int | None = 
                              f"scenario's {list(prep.channels)}")
     else:
         n = runs_per_class * len(prep.classes)
-        ds, timing = run_study(prep, proto, n, seed=seed, chunk=int(st["chunk"]), out=out,
+        ds, timing = run_study(prep, proto, n, seed=seed, chunk=st["chunk"], out=out,
                                max_chunks=max_chunks, progress=progress, shard=shard,
                                study="roc")
         if ds is None:
@@ -1383,7 +1383,7 @@ def detection_vs_size(sc: Mapping, runs_per_point: int, *,
                      levels=np.array([float(thr[c]) for c in prep.channels]),
                      noise_scale=float(noise_scale), factors=factors)
     n = runs_per_point * len(faulty) * len(factors)
-    ds, timing = run_study(prep, proto, n, seed=seed, chunk=int(st["chunk"]), out=out,
+    ds, timing = run_study(prep, proto, n, seed=seed, chunk=st["chunk"], out=out,
                            max_chunks=max_chunks, progress=progress, shard=shard,
                            study="detection_vs_size")
     if ds is None:

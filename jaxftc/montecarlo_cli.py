@@ -25,7 +25,7 @@ def _common(p: argparse.ArgumentParser, scenario: bool = True) -> None:
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0): realisation i "
                                                        "uses fold_in(key(seed), i)")
     p.add_argument("--chunk", type=int, default=None,
-                   help="realisations per compiled call (default [montecarlo] chunk or 200)")
+                   help="realisations per compiled call (default [montecarlo] chunk, else 1000 per device: 2000 on 2 cores)")
     p.add_argument("--out", metavar="FILE.nc", default=None,
                    help="per-realisation results (xarray NetCDF); finished chunks go to "
                         "FILE.nc.chunks/ at once and a re-run with the same arguments resumes")
@@ -115,7 +115,10 @@ def _print(s: dict, args, table) -> None:
     from jaxftc import io
 
     if args.json:
-        print(io.dumps({k: v for k, v in s.items() if k != "dataset"}))
+        from jaxftc import runtime
+
+        print(io.dumps({**{k: v for k, v in s.items() if k != "dataset"},
+                        "runtime": runtime.report()}))
     else:
         ts = s.get("threshold_study") or {}
         for line in (_resumed({**ts, "out": f"{s['out']}.thresholds.nc" if s.get("out")
@@ -346,7 +349,9 @@ def cmd_sweep(args) -> int:
         print("warning: --plot/--compare draw confusion sweeps over a numeric grid only",
               file=sys.stderr)
     if args.json:
-        print(io.dumps(summary))
+        from jaxftc import runtime
+
+        print(io.dumps({**summary, "runtime": runtime.report()}))
     return 0
 
 

@@ -161,6 +161,10 @@ def run_batch(params: Any, keys: jax.Array, spec: SimSpec, red: Reductions | Non
     res = SimResult(res.final, traj, *[getattr(res, f) for f in
                                         ("max_abs", "sum", "sumabs", "sumsq", "count",
                                          "first_exceed", "last_exceed", "ok")])
+    if jax.process_count() > 1:  # multi-host: every process gets the whole batch (NumPy)
+        from jax.experimental import multihost_utils
+
+        res = multihost_utils.process_allgather(res, tiled=True)
     if sh is not None:
         res = shd.unpad(res, B)
     jax.block_until_ready(res)

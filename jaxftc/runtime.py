@@ -156,3 +156,12 @@ def cache_stats() -> dict:
     import jax
 
     return {"dir": jax.config.jax_compilation_cache_dir, **_STATS}
+
+
+def report() -> dict:
+    """What ran where, for ``--json``: ``{"platform", "devices", "processes",
+    "compile_cache": cache_stats()}``."""
+    import jax
+
+    return {"platform": jax.default_backend(), "devices": jax.device_count(),
+            "processes": jax.process_count(), "compile_cache": cache_stats()}

@@ -36,6 +36,8 @@ from jaxftc.disturbances import current_increments, noise_sample
 
 #: a realisation whose |state| passes this is flagged as diverged
 DIVERGENCE_BOUND = 1e8
+#: precisions of the random draws (:attr:`SimSpec.draws`)
+DRAWS = ("float64", "float32")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,6 +52,9 @@ class SimSpec:
         record: names of signals to record (see :data:`jaxftc.closedloop.SIGNALS`).
         reduce: names of signals reduced over the windows of :class:`Reductions`.
         exceed: names of signals watched for level crossings.
+        draws: precision of the normal draws (noise, current increments): ``"float64"``
+            (default) or ``"float32"`` (a different, faster random stream; the state stays in
+            the loop's precision; accuracy in ``docs/montecarlo.md``).
     """
 
     loop: LoopConfig
@@ -60,8 +65,13 @@ class SimSpec:
     record: tuple[str, ...] = ()
     reduce: tuple[str, ...] = ()
     exceed: tuple[str, ...] = ()
+    # out of the repr: the repr is part of the Monte Carlo chunk fingerprint, which must not
+    # change for the default (a non-default value shows in the scenario's sim.draws)
+    draws: str = dataclasses.field(default="float64", repr=False)
 
     def __post_init__(self):
+        if self.draws not in DRAWS:
+            raise ValueError(f"draws must be one of {list(DRAWS)}, got {self.draws!r}")
         if not (self.dt > 0 and math.isfinite(self.dt)):
             raise ValueError(f"dt must be a positive number of seconds, got {self.dt}")
         if self.n_steps < 1:
@@ -136,8 +146,9 @@ def _draws(params: LoopParams, spec: SimSpec, key: Array, b: Array, steps: int):
     """Noise sample and current increments of block ``b``."""
     dtype = params.x0.dtype
     if spec.loop.stochastic:
-        return (noise_sample(params.noise.sigma, key, b),
-                current_increments(params.current.q_w, spec.dt, key, b, steps))
+        ddt = None if spec.draws == "float64" else jnp.float32
+        return (noise_sample(params.noise.sigma, key, b, ddt),
+                current_increments(params.current.q_w, spec.dt, key, b, steps, ddt))
     return jnp.zeros_like(params.noise.sigma), jnp.zeros((steps, params.current.q_w.shape[0]),
                                                          dtype)
 

@@ -279,7 +279,9 @@ def cmd_tune(args) -> int:
         out["out"] = str(args.out)
     out["wall_s"] = time.perf_counter() - t0
     if args.json:
-        print(io.dumps(out))
+        from jaxftc import runtime
+
+        print(io.dumps({**out, "runtime": runtime.report()}))
     else:
         print(_table(out))
         if out.get("out"):

@@ -46,7 +46,8 @@ SCHEMA: dict[str, dict[str, Any]] = {
     "plant": {"kind": "auv", "coriolis_m22": 80.041, "Jm": 0.0, "B": 0.0, "MV": None,
               "NV": None, "m1": 1.0, "m2": 1.0, "l1": 1.0, "l2": 1.0, "lc1": 0.5, "lc2": 0.5,
               "I1": None, "I2": None, "g": 9.81, "damping": 0.0},
-    "sim": {"dt": 1e-3, "t_final": 100.0, "decimate": 100, "hold_steps": None},
+    "sim": {"dt": 1e-3, "t_final": 100.0, "decimate": 100, "hold_steps": None,
+            "draws": "float64"},
     "loop": {"controller": "ftc1", "observers": True, "actuator_observer": "smo",
              "residual": "smo"},
     "design": {"method": "printed", "C_out": "identity", "Ds": [0, -1, 0, 0, 1, 0],
@@ -206,7 +207,8 @@ def validate(sc: Mapping) -> None:
 #: value rules per key: "num" a number or a nested list of numbers (NaN never; inf where
 #: "inf" is allowed), "pos" a positive number, "int1" an integer >= 1, "bool", "str"
 _VALUE_RULES: dict[str, dict[str, str]] = {
-    "sim": {"dt": "pos", "t_final": "pos", "decimate": "int1", "hold_steps": "int1"},
+    "sim": {"dt": "pos", "t_final": "pos", "decimate": "int1", "hold_steps": "int1",
+            "draws": "str"},
     "gains": {"K0": "num", "K1": "num", "rho1": "pos", "delta1": "pos", "rho2": "pos",
               "delta2": "pos", "rho_c": "pos", "delta_c": "pos", "tau_f": "pos",
               "omega_e": "pos"},
@@ -483,7 +485,7 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
     from jaxftc.closedloop import Gains, LoopConfig, LoopParams
     from jaxftc.disturbances import MAPPINGS, Current, Noise
     from jaxftc.faults import build_faults
-    from jaxftc.simulate import SimSpec
+    from jaxftc.simulate import DRAWS, SimSpec
     from jaxftc.trajectory import trajectory
 
     validate(sc)
@@ -537,9 +539,11 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
     except ValueError as e:
         raise ScenarioError(f"[loop]: {e}") from None
     dec = int(simsec["decimate"] if decimate is None else decimate)
+    if simsec["draws"] not in DRAWS:
+        raise ScenarioError(f"sim.draws must be one of {list(DRAWS)}, got {simsec['draws']!r}")
     spec = SimSpec(loop=cfg, dt=dt, n_steps=n_steps, hold_steps=hold, decimate=dec,
                    record=tuple(record) if dec else (), reduce=tuple(reduce),
-                   exceed=tuple(exceed))
+                   exceed=tuple(exceed), draws=simsec["draws"])
 
     dres = build_design(sc, m)
     dsg = dres.design
