@@ -213,8 +213,11 @@ def tripwire(monkeypatch):
     def boom(*a, **k):
         raise AssertionError("simulated before refusing the input")
 
+    from jaxftc.studies import engine
+
     monkeypatch.setattr(runner, "run_batch", boom)
     monkeypatch.setattr(mc, "run_chunk", boom)
+    monkeypatch.setattr(engine, "run_chunk", boom)
 
 
 def _run_cli(argv, capsys):

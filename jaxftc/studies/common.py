@@ -1,0 +1,45 @@
+"""The head and tail pieces the faulty-run studies (confusion, roc, detection_vs_size) share:
+their setup from the settings and the summary metadata of their protocol."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+from jaxftc.studies.setup import Prepared, Protocol, _spec_of, prepare
+
+
+def faulty_setup(sc: Mapping, st: Mapping, t_final: float | None,
+                 fault_specs: Mapping[str, Mapping] | None, prep: Prepared | None,
+                 thr: Mapping[str, float] | None = None):
+    """``(fault specs, onset lo, onset hi, prepared)`` of a faulty-run study: the fault specs
+    of the [montecarlo] table updated by ``fault_specs``, the onset range, the horizon
+    ``t_final`` (default ``onset[1] + horizon``) and the scenario prepared for it; with
+    ``thr``, every channel must have a threshold."""
+    fspecs = dict(st.get("faults", {}) or {})
+    fspecs.update(fault_specs or {})
+    lo, hi = (float(v) for v in st["onset"])
+    if not 0 <= lo <= hi:
+        raise ValueError(f"onset range must satisfy 0 <= lo <= hi, got {st['onset']}")
+    tf = hi + float(st["horizon"]) if t_final is None else float(t_final)
+    prep = prep or prepare(sc, t_final=tf)
+    if thr is not None:
+        missing = set(prep.channels) - set(thr)
+        if missing:
+            raise ValueError(f"thresholds missing for channel(s) {sorted(missing)}")
+    return fspecs, lo, hi, prep
+
+
+def protocol_meta(prep: Prepared, proto: Protocol, seed: int, runs: tuple[str, int], *,
+                  t_final: float | None = None) -> dict:
+    """The summary keys of a faulty-run study's protocol, in the order of its JSON output:
+    ``scenario, seed, runs_per_...`` (``runs``: name and value), ``dt, t_final`` (default the
+    prepared horizon), ``onset_range, window, noise_scale``."""
+    return {"scenario": prep.scenario.get("name", ""), "seed": seed, runs[0]: runs[1],
+            "dt": prep.spec.dt, "t_final": prep.spec.t_final if t_final is None else t_final,
+            "onset_range": list(proto.onset), "window": list(proto.window),
+            "noise_scale": proto.noise_scale}
+
+
+def faults_meta(prep: Prepared, proto: Protocol, classes: Sequence[str]) -> dict:
+    """``{class: {kind, magnitude, duration}}`` of the protocol's fault templates."""
+    return {c: _spec_of(proto.templates, prep.classes.index(c)) for c in classes}

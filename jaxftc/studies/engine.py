@@ -1,0 +1,356 @@
+"""The chunked study engine and its durable NetCDF store.
+
+:func:`run_chunk` runs realisations as one compiled batch (:func:`jaxftc.runner.run_batch`);
+:func:`run_study` runs ``0 .. n-1`` in chunks, each finished chunk written at once (atomically:
+temp file + rename) to ``<out>.chunks/chunk_NNNNNN.nc`` with a fingerprint of everything that
+determines it, so a re-run with the same arguments loads the finished chunks and computes only
+the missing ones.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import sys
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from jaxftc import __version__
+from jaxftc.studies.setup import (
+    WINDOWS,
+    Prepared,
+    Protocol,
+    _jsonable,
+    channel_units,
+    float_dtype,
+    realisation_factors,
+    realisation_inputs,
+    scaled_params,
+)
+
+#: part of the chunk fingerprint; bump when the per-chunk dataset layout changes (a re-run
+#: over chunk files of another format then stops with the fingerprint message)
+CHUNK_FORMAT = 2
+#: default realisations per compiled call and device: each device gets an efficient batch
+#: (10^3-10^4 measured; beyond ~5e4 per device memory traffic slows it down)
+CHUNK_PER_DEVICE = 1000
+
+
+def default_chunk(shard: bool = True) -> int:
+    """Default realisations per chunk: :data:`CHUNK_PER_DEVICE` per device."""
+    return CHUNK_PER_DEVICE * (jax.device_count() if shard else 1)
+
+
+def run_chunk(prep: Prepared, proto: Protocol, base_key: jax.Array, indices: np.ndarray, *,
+              shard: bool = True, progress: bool = False) -> tuple[dict, float]:
+    """Run realisations ``indices`` as one compiled batch (:func:`jaxftc.runner.run_batch`:
+    sharded over ``jax.devices()`` when there are several; ``progress``: a bar over the
+    horizon). Returns ``({name: array (B, ...)}, compile_s)`` with per-channel
+    ``max_abs``, ``mean_abs`` (over the window), ``first_exceed`` (s), ``count``, ``ok``,
+    ``onset``, ``code`` (class index)."""
+    from jaxftc.runner import run_batch
+
+    params = scaled_params(prep.built.params, proto.noise_scale)
+    keys, f, red, onset, code = realisation_inputs(prep, proto, base_key, indices)
+    params_b = dataclasses.replace(params, faults=f)
+    pa = jax.tree_util.tree_map(lambda _: None, params)
+    pa = dataclasses.replace(pa, faults=0)
+    res, timing = run_batch(params_b, keys, prep.spec, red, params_axes=pa, red_axes=0,
+                            chunks=20 if progress else 1, progress=progress, shard=shard)
+    compile_s = timing["compile_s"]
+    wmx = np.asarray(res.max_abs)[:, :, prep.elem] * prep.scale[None, None, :]
+    wsa = np.asarray(res.sumabs)[:, :, prep.elem] * prep.scale[None, None, :]
+    wcnt = np.asarray(res.count)
+    wmean = wsa / np.maximum(wcnt, 1)[:, :, None]
+    cnt = wcnt[:, 0]
+    wins = np.asarray(red.windows)
+    out = {
+        "max_abs": wmx[:, 0, :],
+        "mean_abs": wmean[:, 0, :],
+        "window_max_abs": wmx,
+        "window_mean_abs": wmean,
+        "window_start": wins[:, :, 0],
+        "window_end": wins[:, :, 1],
+        "first_exceed": np.asarray(res.first_exceed),
+        "count": cnt,
+        "ok": np.asarray(res.ok),
+        "onset": onset,
+        "code": code,
+    }
+    return out, compile_s
+
+
+def _fingerprint(obj: Any) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def _chunk_dataset(prep: Prepared, proto: Protocol, data: dict, indices: np.ndarray, seed: int,
+                   attrs: dict):
+    import xarray as xr
+
+    mags = np.asarray(proto.templates.magnitude)[data["code"]]
+    extra = {}
+    if proto.factors is not None:
+        fac = realisation_factors(proto, indices)
+        mags = mags * fac
+        extra["factor"] = ("realisation", fac)
+    cls = np.array([prep.classes[c] for c in data["code"]], dtype=object).astype(str)
+    ds = xr.Dataset(
+        {
+            "max_abs": (("realisation", "channel"), data["max_abs"]),
+            "mean_abs": (("realisation", "channel"), data["mean_abs"]),
+            "first_exceed": (("realisation", "channel"), data["first_exceed"]),
+            "window_max_abs": (("realisation", "window", "channel"), data["window_max_abs"]),
+            "window_mean_abs": (("realisation", "window", "channel"),
+                                data["window_mean_abs"]),
+            "count": ("realisation", data["count"]),
+            "ok": ("realisation", data["ok"].astype(np.int8)),
+        },
+        coords={
+            "realisation": np.asarray(indices, dtype=np.int64),
+            "channel": list(prep.channels),
+            "window": list(WINDOWS),
+            "window_start": (("realisation", "window"), data["window_start"]),
+            "window_end": (("realisation", "window"), data["window_end"]),
+            "class": ("realisation", cls),
+            "onset": ("realisation", data["onset"]),
+            "magnitude": ("realisation", mags),
+            "seed": ("realisation", np.full(len(indices), seed, dtype=np.int64)),
+            **extra,
+        },
+        attrs=attrs,
+    )
+    return ds
+
+
+#: (long_name, units) of the study datasets' variables and coordinates (``{res}``: the
+#: residual channels' units, :func:`channel_units`)
+STUDY_ATTRS: dict[str, tuple[str, str]] = {
+    "max_abs": ("largest |r| of the residual channel over the reduce window", "{res}"),
+    "mean_abs": ("mean |r| of the residual channel over the reduce window", "{res}"),
+    "first_exceed": ("first time |r| passes the exceed level (inf: never)", "s"),
+    "window_max_abs": ("largest |r| over each window (decision, before)", "{res}"),
+    "window_mean_abs": ("mean |r| over each window (decision, before)", "{res}"),
+    "count": ("samples in the reduce window", "1"),
+    "ok": ("realisation finished without NaN or divergence (1) or not (0)", "1"),
+    "decided": ("isolation decision (class of the largest mean |r_j| / T_j)", "1"),
+    "threshold": ("threshold per residual channel used or set by the study", "{res}"),
+    "far_threshold": ("false-alarm-rate threshold (alpha quantile of the per-run maxima)",
+                      "{res}"),
+    "realisation": ("realisation index i (key fold_in(key(seed), i))", "1"),
+    "channel": ("residual channel", "1"),
+    "window": ("reduce window: decision [onset + a, onset + b) or before the onset", "1"),
+    "window_start": ("start of the window", "s"),
+    "window_end": ("end of the window", "s"),
+    "class": ("fault class of the realisation", "1"),
+    "onset": ("fault onset", "s"),
+    "magnitude": ("fault magnitude (N or N m for fa classes, sensor unit for fs)", "mixed"),
+    "seed": ("random seed of the study", "1"),
+    "factor": ("fault-size factor of the realisation (times the class' nominal size)", "1"),
+}
+
+
+def describe_study(ds, prep: Prepared):
+    """``long_name`` and ``units`` on every variable and coordinate of a study dataset."""
+    from jaxftc import io
+
+    try:
+        units = channel_units(prep)
+        res = ", ".join(u or "1" for u in units) if len(set(units)) > 1 else (units[0] or "1")
+    except (AttributeError, IndexError, TypeError):
+        res = "N, N m or sensor unit (per channel)"
+    ds.attrs.setdefault("Conventions", "CF-1.8")
+    return io.describe(ds, STUDY_ATTRS, {"res": res})
+
+
+def _mismatch(old, attrs: Mapping, seed: int) -> str:
+    """Which argument differs between a stored chunk and this run (for the resume refusal)."""
+    diffs = []
+    a = old.attrs
+    if a.get("study") != attrs["study"]:
+        diffs.append(f"the study ({a.get('study')} vs {attrs['study']})")
+    if "chunk" in a and int(a["chunk"]) != int(attrs["chunk"]):
+        diffs.append(f"--chunk (realisations per chunk: {a['chunk']} vs {attrs['chunk']})")
+    if "seed" in old.coords and int(np.asarray(old["seed"])[0]) != int(seed):
+        diffs.append(f"--seed ({int(np.asarray(old['seed'])[0])} vs {seed})")
+    for k, flag in (("t_final", "--t-final / sim.t_final"), ("dt", "sim.dt")):
+        if k in a and float(a[k]) != float(attrs[k]):
+            diffs.append(f"{flag} ({float(a[k]):g} vs {float(attrs[k]):g} s)")
+    if "scenario_toml" in a and a["scenario_toml"] != attrs["scenario_toml"]:
+        import difflib
+
+        lines = [ln for ln in difflib.unified_diff(a["scenario_toml"].splitlines(),
+                                                   attrs["scenario_toml"].splitlines(),
+                                                   lineterm="", n=0)
+                 if ln[:1] in "+-" and not ln.startswith(("+++", "---"))]
+        diffs.append("the scenario (--set/--overlay/file: " + "; ".join(lines[:6]) + ")")
+    return ", ".join(diffs) or ("the study's settings (onset, window, noise scale, fault sizes "
+                                "or thresholds)")
+
+
+def _write_atomic(ds, path: Path) -> None:
+    """Write ``ds`` to ``path`` via a temporary file and a rename (multi-host: process 0)."""
+    if jax.process_index() != 0:
+        return
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    ds.to_netcdf(tmp, engine="h5netcdf")
+    os.replace(tmp, path)
+
+
+def _read(path: Path):
+    import xarray as xr
+
+    with xr.open_dataset(path, engine="h5netcdf") as ds:
+        return ds.load()
+
+
+def _existing_chunk(out: str | Path | None) -> int | None:
+    """The chunk size recorded in the first finished chunk of ``<out>.chunks/`` (None: none)."""
+    if out is None:
+        return None
+    first = Path(str(out) + ".chunks") / "chunk_000000.nc"
+    if not first.is_file():
+        return None
+    try:
+        return int(_read(first).attrs["chunk"])
+    except (KeyError, ValueError, OSError):
+        return None
+
+
+def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: int | None = None,
+              out: str | Path | None = None, max_chunks: int | None = None,
+              progress: bool = False, shard: bool = True, study: str = "study"):
+    """Run realisations ``0 .. n-1`` in chunks and return ``(xarray.Dataset, timing)``.
+
+    Chunk ``k`` holds realisations ``[k C, (k + 1) C)`` with ``C = min(chunk, n)`` (the last
+    one padded with the following indices and trimmed, so every chunk has the same shape and
+    one compile serves all). With ``out``, finished chunks go to ``<out>.chunks/`` and are
+    reused by a re-run whose fingerprint (scenario, protocol, seed, C) matches. ``chunk``
+    None: the chunk size of the finished chunks already in ``<out>.chunks/`` (so a study
+    started with another default resumes), else :func:`default_chunk`. ``max_chunks``
+    stops after that many newly computed chunks (returns ``None`` for the dataset then): a
+    stand-in for an interruption. ``timing = {"compile_s", "run_s", "chunks_done",
+    "chunks_loaded"}``.
+    """
+    import xarray as xr
+
+    from jaxftc import scenarios
+
+    if n < 1:
+        raise ValueError(f"need at least one realisation, got {n}")
+    if chunk is None:
+        chunk = _existing_chunk(out) or default_chunk(shard)
+    if chunk < 1:
+        raise ValueError(f"chunk must be >= 1, got {chunk}")
+    C = min(int(chunk), int(n))
+    ndev = len(jax.devices()) if shard else 1
+    if ndev > 1 and C % ndev:
+        C += ndev - C % ndev
+    n_chunks = -(-n // C)
+    base_key = jax.random.key(seed)
+    toml = scenarios.to_toml(prep.scenario)
+    fp = _fingerprint({"study": study, "format": CHUNK_FORMAT, "scenario": toml, "seed": seed,
+                       "C": C,
+                       "classes": proto.classes, "onset": proto.onset, "window": proto.window,
+                       "levels": np.asarray(proto.levels).tolist(),
+                       "noise_scale": proto.noise_scale, "spec": repr(prep.spec),
+                       "templates": [np.asarray(x).tolist() for x in
+                                     jax.tree_util.tree_leaves(proto.templates)],
+                       # keys only where they differ from the defaults
+                       **({} if proto.factors is None else
+                          {"factors": [float(v) for v in proto.factors]}),
+                       **({} if float_dtype(prep) == np.float64 else
+                          {"dtype": str(float_dtype(prep))})})
+    attrs = {"study": study, "scenario_toml": toml, "jaxftc_version": __version__,
+             "fingerprint": fp, "chunk": C, "dt": prep.spec.dt, "t_final": prep.spec.t_final}
+    folder = None
+    if out is not None:
+        folder = Path(str(out) + ".chunks")
+        folder.mkdir(parents=True, exist_ok=True)
+    parts, compile_s, t0 = [], 0.0, time.perf_counter()
+    done = loaded = 0
+    bar = None
+    if progress and n_chunks > 1:  # one chunk: run_chunk's bar over the horizon
+        from tqdm import tqdm
+
+        bar = tqdm(total=n_chunks, unit="chunk", desc=f"{study} {n} x {prep.spec.t_final:g} s",
+                   file=sys.stderr)
+    for k in range(n_chunks):
+        path = folder / f"chunk_{k:06d}.nc" if folder is not None else None
+        if path is not None and path.is_file():
+            ds = _read(path)
+            if ds.attrs.get("fingerprint") != fp:
+                raise ValueError(f"{path} was made with other arguments (fingerprint "
+                                 f"mismatch: {_mismatch(ds, attrs, seed)} differs); run with "
+                                 f"the same arguments to resume, or delete {folder} or choose "
+                                 "another --out to start afresh")
+            parts.append(ds)
+            loaded += 1
+        else:
+            if max_chunks is not None and done >= max_chunks:
+                if bar is not None:
+                    bar.close()
+                return None, {"compile_s": compile_s, "run_s": time.perf_counter() - t0,
+                              "chunks_done": done, "chunks_loaded": loaded}
+            idx = np.arange(k * C, (k + 1) * C)
+            data, cs = run_chunk(prep, proto, base_key, idx, shard=shard,
+                                 progress=progress and n_chunks == 1)
+            compile_s += cs
+            ds = describe_study(_chunk_dataset(prep, proto, data, idx, seed, attrs), prep)
+            if path is not None:
+                _write_atomic(ds, path)
+            parts.append(ds)
+            done += 1
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(realisations=min((k + 1) * C, n))
+    if bar is not None:
+        bar.close()
+    # class names as objects while concatenating: a chunk read back from disk and a new one
+    # may hold strings of other widths ("fa1" vs "none"), and a fixed width would truncate
+    parts = [p.assign_coords({"class": ("realisation", np.asarray(p["class"].values,
+                                                                  dtype=object))})
+             for p in parts]
+    ds = xr.concat(parts, dim="realisation").isel(realisation=slice(0, n))
+    ds = ds.assign_coords({"class": ("realisation", np.asarray(ds["class"].values)
+                                     .astype(str))})
+    ds.attrs = dict(attrs)
+    describe_study(ds, prep)
+    timing = {"compile_s": compile_s, "run_s": time.perf_counter() - t0 - compile_s,
+              "chunks_done": done, "chunks_loaded": loaded}
+    return ds, timing
+
+
+def finish(s: dict, ds, out: str | Path | None, t0: float, *, store: bool = True) -> dict:
+    """The tail every study shares: ``wall_s`` since ``t0``; with ``store``, the summary into
+    ``ds.attrs["summary_json"]`` and ``ds`` written to ``out`` (atomically) when given; the
+    dataset into the summary as ``s["dataset"]``."""
+    s["wall_s"] = time.perf_counter() - t0
+    if store:
+        ds.attrs["summary_json"] = json.dumps(_jsonable(s))
+        if out is not None:
+            _write_atomic(ds, Path(out))
+            s["out"] = str(out)
+    s["dataset"] = ds
+    return s
+
+def result_dtypes(prep: Prepared, proto: Protocol) -> dict:
+    """Dtypes of one realisation's :class:`SimResult` as the studies run it (traced with
+    ``jax.eval_shape``, nothing compiled): ``{"final": [...], "max_abs", "first_exceed"}``."""
+    from jaxftc.simulate import simulate
+
+    keys, f, red, _, _ = realisation_inputs(prep, proto, jax.random.key(0), np.arange(1))
+    first = lambda t: jax.tree_util.tree_map(lambda a: a[0], t)  # noqa: E731
+    params = dataclasses.replace(scaled_params(prep.built.params, proto.noise_scale),
+                                 faults=first(f))
+    r = jax.eval_shape(lambda p, k, rd: simulate(p, k, prep.spec, rd), params, keys[0],
+                       first(red))
+    return {"final": sorted({str(x.dtype) for x in jax.tree_util.tree_leaves(r.final)}),
+            "max_abs": str(r.max_abs.dtype), "first_exceed": str(r.first_exceed.dtype)}
