@@ -57,19 +57,36 @@ def pad_leading(x: Any, n: int) -> Any:
         else x[idx]
 
 
+def _global(x: Any, sharding: jax.sharding.NamedSharding) -> jax.Array:
+    """``x`` (the same value in every process) as an array on ``sharding``: each process
+    provides its own devices' shards (``jax.make_array_from_callback``)."""
+    if jax.process_count() == 1:
+        return jax.device_put(x, sharding)
+    if isinstance(x, jax.Array) and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
+        data = np.asarray(jax.random.key_data(x))
+        arr = jax.make_array_from_callback(data.shape, sharding, lambda i: data[i])
+        return jax.random.wrap_key_data(arr, impl=jax.random.key_impl(x))
+    xn = np.asarray(x)
+    return jax.make_array_from_callback(xn.shape, sharding, lambda i: xn[i])
+
+
 def put_batched(leaves: list, axes: list, n: int,
                 sharding: jax.sharding.NamedSharding | None) -> list:
     """Pad the batched leaves (axis 0; ``axes[i]`` None: shared) to ``n`` and place them on
-    ``sharding``; shared leaves are left as they are (replicated by ``jit``)."""
+    ``sharding``; shared leaves are left as they are (``jit`` replicates them), or, across
+    several processes (``jax.distributed``), replicated over the global mesh explicitly."""
     out = []
     for x, a in zip(leaves, axes, strict=True):
         if a is None:
+            if sharding is not None and jax.process_count() > 1:
+                x = _global(x, jax.sharding.NamedSharding(sharding.mesh,
+                                                          jax.sharding.PartitionSpec()))
             out.append(x)
             continue
         if a != 0:
             raise ValueError(f"only a leading batch axis (0) can be sharded, got axis {a}")
         x = pad_leading(x, n)
-        out.append(jax.device_put(x, sharding) if sharding is not None else x)
+        out.append(_global(x, sharding) if sharding is not None else x)
     return out
 
 

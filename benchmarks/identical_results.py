@@ -1,0 +1,108 @@
+"""Dump the results of the public entry points to a file, or compare two dumps bit for bit.
+
+The check a refactor or an optimisation of the closed loop runs before and after::
+
+    python benchmarks/identical_results.py dump before.npz     # on the old commit
+    python benchmarks/identical_results.py dump after.npz      # on the new one
+    python benchmarks/identical_results.py compare before.npz after.npz
+
+``dump`` runs, for several built-in scenarios (3 s horizons): ``simulate_jit`` (one
+realisation, recorded trajectories), ``run_batch`` (4 realisations, 3 time chunks, sharded
+over the devices), ``monte_carlo`` (the pure batch), a Monte Carlo study chunk
+(``montecarlo.run_chunk``, thesis-ch3-noise, 12 s) and the tuning loss and its gradient on
+thesis-ch3. ``compare`` lists every array that differs (exit 1) or says they are identical.
+
+FMA contraction: XLA:CPU lets LLVM contract ``a * b + c`` into a fused multiply-add inside a
+kernel, so a change of kernel boundaries (a new cut, a different fusion) can change the last
+bit of a result that no operation of the program changed. ``XLA_FLAGS=--xla_cpu_max_isa=AVX``
+(no FMA instructions) removes that freedom: run both dumps with it to check that a change
+moved no arithmetic; run them without it to see the size of the FMA-level differences.
+"""
+
+from __future__ import annotations
+
+import sys
+import warnings
+
+import numpy as np
+
+SCENARIOS = (("thesis-ch3", ()), ("thesis-ch3-noise", ()), ("thesis-ch4-noise", ()),
+             ("arm-ftc1", ("noise.enabled=true", "noise.psd=1e-4")),
+             ("thesis-ch3-baseline-1", ()), ("thesis-ch3-noreconf", ()))
+
+
+def _put(out: dict, prefix: str, tree) -> None:
+    import jax
+
+    for path, v in jax.tree_util.tree_leaves_with_path(tree):
+        out[prefix + jax.tree_util.keystr(path)] = np.asarray(v)
+
+
+def dump(path: str) -> int:
+    import jax
+
+    import jaxftc  # noqa: F401  (x64, devices)
+    from jaxftc import montecarlo, scenarios, tuning
+    from jaxftc.runner import run_batch
+    from jaxftc.simulate import monte_carlo, realisation_keys, simulate_jit
+
+    warnings.simplefilter("ignore")
+    out: dict = {}
+    for name, sets in SCENARIOS:
+        sc = scenarios.load(name, sets=("sim.t_final=3.0", *sets))
+        b = scenarios.build(sc, record=("e", "fa_hat", "fs_hat", "x_hat", "tau"), decimate=50)
+        _put(out, f"{name}/simulate", simulate_jit(b.params, jax.random.key(0), b.spec))
+        keys = realisation_keys(jax.random.key(1), np.arange(4))
+        _put(out, f"{name}/run_batch", run_batch(b.params, keys, b.spec, chunks=3)[0])
+        _put(out, f"{name}/monte_carlo", monte_carlo(b.params, keys[:2], b.spec))
+    sc = scenarios.load("thesis-ch3-noise", sets=("sim.t_final=12",))
+    prep = montecarlo.prepare(sc)
+    data, _ = montecarlo.run_chunk(prep, montecarlo.threshold_protocol(prep, 5.0),
+                                   jax.random.key(0), np.arange(8))
+    for k, v in data.items():
+        out[f"study_chunk/{k}"] = np.asarray(v)
+    prob = tuning.make_problem(scenarios.load("thesis-ch3-noise"), params=("K0", "K1", "rho2"),
+                               t_final=4.0)
+    u0 = prob.u0()
+    keys = prob.keys(0, 2)
+    loss, parts, _ = prob.loss(u0, keys)
+    out["tuning/loss"] = np.asarray(loss)
+    for k, v in parts.items():
+        out[f"tuning/part/{k}"] = np.asarray(v)
+    val, grad = prob.value_and_grad(u0, keys)[:2]
+    _put(out, "tuning/grad", grad)
+    np.savez(path, **out)
+    print(f"{len(out)} arrays -> {path}")
+    return 0
+
+
+def compare(a_path: str, b_path: str) -> int:
+    a, b = np.load(a_path), np.load(b_path)
+    only = sorted(set(a.files) ^ set(b.files))
+    diff = [k for k in sorted(set(a.files) & set(b.files))
+            if a[k].shape != b[k].shape or not np.array_equal(a[k], b[k], equal_nan=True)]
+    for k in only:
+        print(f"only in one file: {k}")
+    for k in diff:
+        x, y = a[k].astype(float), b[k].astype(float)
+        d = np.nanmax(np.abs(x - y)) if x.shape == y.shape else float("nan")
+        print(f"differs: {k}  max |a - b| = {d:.3g}")
+    n = len(set(a.files) & set(b.files))
+    if only or diff:
+        print(f"{len(diff)} of {n} arrays differ, {len(only)} unmatched")
+        return 1
+    print(f"identical: {n} arrays, bit for bit")
+    return 0
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) == 2 and argv[0] == "dump":
+        return dump(argv[1])
+    if len(argv) == 3 and argv[0] == "compare":
+        return compare(argv[1], argv[2])
+    print(__doc__)
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,215 @@
+"""Throughput guards (issue 13): the compiled step's trigonometry and operation counts, and the
+speed-ups that must not change a number (cuts, sharding over devices, float32 draws only on
+request). Timings themselves live in ``benchmarks/``."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+import textwrap
+from collections import Counter
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxftc import closedloop, scenarios, sharding
+from jaxftc.runner import run_batch
+from jaxftc.simulate import Baked, realisation_keys
+
+#: arithmetic HLO opcodes counted per step
+ARITH = ("add", "subtract", "multiply", "divide", "negate", "sqrt", "rsqrt", "sine", "cosine",
+         "maximum", "minimum", "select", "compare", "abs", "clamp", "power", "exponential",
+         "log", "tanh")
+#: measured on the scheme-1 step (thesis-ch3-noise, batch 16) after the cuts: 48 sin/cos (12
+#: angles x (cos, sin): 3 configurations per RK4 stage), 4951 arithmetic ops, 366 fusions;
+#: before them 206 sin/cos, 6695 ops, 309 fusions. The guards allow ~5 % of drift.
+MAX_TRIG = 48
+MAX_ARITH = 5200
+MAX_KERNELS = 390
+
+
+def step_hlo_counts(name: str, batch: int = 16) -> dict:
+    """Counts in the optimised HLO of one vmapped RK4 step of ``name`` with the shared
+    parameters baked in (as the studies compile it)."""
+    b = scenarios.build(scenarios.load(name, sets=("sim.t_final=1.0",)))
+    p, spec = b.params, b.spec
+    baked = Baked(p, None)
+    X0 = closedloop.initial_state(p, spec.loop, jnp.zeros(p.x0.shape[0]))
+    Xb = jax.tree_util.tree_map(lambda v: jnp.broadcast_to(v, (batch, *v.shape)), X0)
+
+    def step(dyn, X, t, nu, dc):
+        pp = baked.rebuild(dyn)
+
+        def one(X, nu, dc):
+            Xn, _ = closedloop.rk4_step(pp, spec.loop, closedloop.as_tuples(X), t, spec.dt, nu,
+                                        dc)
+            return closedloop.as_arrays(Xn)
+
+        return jax.vmap(one)(X, nu, dc)
+
+    nu = jnp.zeros((batch, p.x0.shape[0]))
+    dc = jnp.zeros((batch, p.model.m))
+    txt = jax.jit(step).lower(baked.dynamic_leaves(p), Xb, jnp.asarray(0.5), nu, dc) \
+        .compile().as_text()
+    ops = Counter(re.findall(r"=\s*f64\[[^\]]*\](?:\{[^}]*\})?\s+([a-z\-]+)\(", txt))
+    return {"trig": ops["sine"] + ops["cosine"], "arith": sum(ops[k] for k in ARITH),
+            "kernels": len(re.findall(r"^\s*\S+\s*=.*\bfusion\(", txt, re.M))}
+
+
+def test_step_counts_pinned():
+    """A change that reintroduces duplicated trigonometry or arithmetic fails here."""
+    c = step_hlo_counts("thesis-ch3-noise")
+    assert 24 <= c["trig"] <= MAX_TRIG, c  # at least cos and sin of the 12 angles
+    assert c["arith"] <= MAX_ARITH, c
+    assert c["kernels"] <= MAX_KERNELS, c
+
+
+def test_uncut_step_has_the_duplication():
+    """The guard measures what it claims: without the cuts the same step has 4x the sin/cos."""
+    closedloop.CUTS = False
+    try:
+        c = step_hlo_counts("thesis-ch3-noise")
+    finally:
+        closedloop.CUTS = True
+    assert c["trig"] > 3 * MAX_TRIG, c
+
+
+_CUTS_SCRIPT = textwrap.dedent("""
+    import json, sys, warnings
+    import numpy as np, jax
+    import jaxftc
+    from jaxftc import closedloop, scenarios
+    from jaxftc.simulate import monte_carlo, realisation_keys
+    warnings.simplefilter("ignore")
+    out = {}
+    for name in ("thesis-ch3", "thesis-ch3-noise", "thesis-ch4-noise"):
+        b = scenarios.build(scenarios.load(name, sets=("sim.t_final=1.5",)),
+                            record=("fa_hat", "tau", "x_hat"), decimate=25)
+        keys = realisation_keys(jax.random.key(3), np.arange(2))
+        res = []
+        for cuts in (True, False):
+            closedloop.CUTS = cuts
+            r = monte_carlo(b.params, keys, b.spec)
+            res.append([np.asarray(v) for v in jax.tree_util.tree_leaves(r)])
+        out[name] = [bool(np.array_equal(a, c, equal_nan=True)) for a, c in zip(*res)]
+        out[name + "/maxdiff"] = max(float(np.nanmax(np.abs(a.astype(float) - c)))
+                                     if a.size else 0.0 for a, c in zip(*res))
+    from jaxftc.runner import run_batch
+    keys = realisation_keys(jax.random.key(5), np.arange(5))
+    one = run_batch(b.params, keys, b.spec, shard=False)[0]
+    many, t = run_batch(b.params, keys, b.spec)
+    out["devices"] = t["devices"]
+    out["sharded"] = [bool(np.array_equal(np.asarray(a), np.asarray(c), equal_nan=True))
+                      for a, c in zip(jax.tree_util.tree_leaves(one),
+                                      jax.tree_util.tree_leaves(many))]
+    print(json.dumps(out))
+""")
+
+
+def test_cuts_and_sharding_change_no_arithmetic():
+    """The cuts move kernel boundaries and sharding moves realisations between devices,
+    nothing else: with FMA contraction off (``--xla_cpu_max_isa=AVX``: no fused multiply-add
+    instructions) the results with and without the cuts, and on one or two devices (an odd
+    batch, padded), are equal bit for bit. With it on (the default) LLVM contracts
+    ``a * b + c`` per kernel and per vector lane, so they may differ in the last bits."""
+    env = {**os.environ, "XLA_FLAGS": "--xla_cpu_max_isa=AVX", "JAXFTC_CPU_DEVICES": "2",
+           "JAXFTC_COMPILE_CACHE": "off"}
+    r = subprocess.run([sys.executable, "-c", _CUTS_SCRIPT], capture_output=True, text=True,
+                       env=env, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    for name in ("thesis-ch3", "thesis-ch3-noise", "thesis-ch4-noise"):
+        assert all(out[name]), (name, out[name])
+        assert out[name + "/maxdiff"] == 0.0
+    assert out["devices"] == 2 and all(out["sharded"]), out
+
+
+@pytest.fixture(scope="module")
+def noisy():
+    sc = scenarios.load("thesis-ch3-noise", sets=("sim.t_final=1.0",))
+    return scenarios.build(sc, record=("fa_hat", "rfa"), decimate=50)
+
+
+@pytest.mark.skipif(jax.device_count() < 2, reason="needs 2+ devices (JAXFTC_CPU_DEVICES)")
+@pytest.mark.parametrize("B", [8, 5])
+def test_sharded_batch_equals_one_device(noisy, B):
+    """run_batch over every device gives each realisation the numbers of the one-device run:
+    bit for bit when every device holds a multiple of 4 realisations (full AVX2 vectors, as
+    on one device); for an odd batch (padded, then trimmed) a realisation in a vector's tail
+    may differ by FMA contraction only (see test_cuts_and_sharding_change_no_arithmetic)."""
+    keys = realisation_keys(jax.random.key(5), np.arange(B))
+    a, ta = run_batch(noisy.params, keys, noisy.spec, chunks=2)
+    b, tb = run_batch(noisy.params, keys, noisy.spec, chunks=2, shard=False)
+    assert ta["devices"] == jax.device_count() and tb["devices"] == 1
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+        assert x.shape == y.shape and x.shape[0] == B
+        if B % (4 * jax.device_count()) == 0:
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        else:
+            np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-12, atol=1e-12)
+
+
+def test_padding_helpers():
+    sh = sharding.batch_sharding()
+    if sh is None:
+        assert sharding.padded_size(5, None) == 5
+    else:
+        d = sh.mesh.size
+        assert sharding.padded_size(5, sh) == -(-5 // d) * d
+    x = np.arange(6.0).reshape(3, 2)
+    np.testing.assert_array_equal(sharding.pad_leading(x, 5)[3:], [[4.0, 5.0], [4.0, 5.0]])
+    with pytest.raises(ValueError, match="larger than the padded size"):
+        sharding.pad_leading(x, 2)
+
+
+def test_float32_draws_only_on_request(noisy):
+    """Default draws are today's float64 stream; sim.draws = "float32" is another stream of
+    the same distribution (same sigma: the 10 held noise samples' spread matches)."""
+    assert noisy.spec.draws == "float64"
+    assert "draws" not in repr(noisy.spec)  # the chunk fingerprints see the default spec only
+    sc32 = scenarios.load("thesis-ch3-noise", sets=("sim.t_final=1.0", 'sim.draws="float32"'))
+    b32 = scenarios.build(sc32)
+    assert b32.spec.draws == "float32"
+    from jaxftc.simulate import _draws
+
+    keys = realisation_keys(jax.random.key(0), np.arange(400))
+    blocks = jnp.arange(10)
+
+    def draw(spec, k):
+        return jax.vmap(lambda b: _draws(noisy.params, spec, k, b, 1)[0])(blocks)
+
+    n64 = np.asarray(jax.vmap(lambda k: draw(noisy.spec, k))(keys))
+    n32 = np.asarray(jax.vmap(lambda k: draw(b32.spec, k))(keys))
+    assert n64.dtype == n32.dtype == np.float64
+    assert not np.array_equal(n64, n32)
+    sigma = np.asarray(noisy.params.noise.sigma)
+    for n in (n64, n32):  # 4000 samples per output: the spread within 5 %
+        np.testing.assert_allclose(n.reshape(-1, sigma.size).std(axis=0), sigma, rtol=0.05)
+
+
+def test_bad_draws_refused():
+    from jaxftc.scenarios import ScenarioError
+
+    with pytest.raises(ScenarioError, match="sim.draws"):
+        scenarios.build(scenarios.load("thesis-ch3", sets=('sim.draws="float16"',)))
+
+
+def test_runtime_settings_from_the_environment():
+    """JAXFTC_CPU_DEVICES and JAXFTC_COMPILE_CACHE set JAX up before it starts; bad values are
+    refused with the variable's name."""
+    code = ("import jaxftc, jax; print(jax.device_count('cpu'), "
+            "jax.config.jax_compilation_cache_dir, jax.config.jax_enable_x64)")
+    env = {**os.environ, "JAXFTC_CPU_DEVICES": "3", "JAXFTC_COMPILE_CACHE": "off"}
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["3", "None", "True"]
+    env = {**os.environ, "JAXFTC_CPU_DEVICES": "zero"}
+    r = subprocess.run([sys.executable, "-c", "import jaxftc"], capture_output=True, text=True,
+                       env=env, timeout=120)
+    assert r.returncode != 0 and "JAXFTC_CPU_DEVICES" in r.stderr
