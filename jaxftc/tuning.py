@@ -93,9 +93,6 @@ from jaxftc.simulate import (
     Reductions,
     SimResult,
     SimSpec,
-    advance,
-    finalize,
-    init_carry,
     realisation_keys,
     signal_slices,
     simulate,
@@ -448,31 +445,12 @@ def _fault_free_axes(params: LoopParams) -> tuple[LoopParams, Any]:
     return pair, axes
 
 
-def _simulate_checkpointed(params: LoopParams, key: jax.Array, spec: SimSpec,
-                           red: Reductions) -> SimResult:
-    """:func:`jaxftc.simulate.simulate` with ``jax.checkpoint`` around every scan block (same
-    result; reverse mode then stores one carry per block, not every step's residuals)."""
-    nb, rem = divmod(spec.n_steps, spec.hold_steps)
-    carry = init_carry(params, key, spec, red)
-
-    @jax.checkpoint
-    def block(p, k, r, c, b):
-        return advance(p, k, spec, r, c, b, 1, 0)[0]
-
-    if nb:
-        carry, _ = jax.lax.scan(lambda c, b: (block(params, key, red, c, b), None), carry,
-                                jnp.arange(nb))
-    if rem:
-        carry, _ = advance(params, key, spec, red, carry, jnp.asarray(nb), 0, rem)
-    return finalize(carry, {})
-
-
 def _loss_vector(u, params, keys, red, data, spec, pz, w, checkpoint):
     """Mean over the realisations ``keys`` of :func:`_realisation_loss` at ``u``."""
     if isinstance(params, Baked):
         params = params.rebuild([])
     p = inject(params, to_physical(u, params, pz), pz.names)
-    sim = _simulate_checkpointed if checkpoint else simulate
+    sim = functools.partial(simulate, checkpoint=checkpoint)
     batch = jax.vmap(sim, in_axes=(None, 0, None, None))
     if data.iso_mask is None:
         res = batch(p, keys, spec, red)

@@ -213,9 +213,11 @@ def tripwire(monkeypatch):
     def boom(*a, **k):
         raise AssertionError("simulated before refusing the input")
 
+    from jaxftc.simulate import batch
     from jaxftc.studies import engine
 
     monkeypatch.setattr(runner, "run_batch", boom)
+    monkeypatch.setattr(batch, "run_batch", boom)
     monkeypatch.setattr(mc, "run_chunk", boom)
     monkeypatch.setattr(engine, "run_chunk", boom)
 

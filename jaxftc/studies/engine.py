@@ -1,6 +1,6 @@
 """The chunked study engine and its durable NetCDF store.
 
-:func:`run_chunk` runs realisations as one compiled batch (:func:`jaxftc.runner.run_batch`);
+:func:`run_chunk` runs realisations as one compiled batch (:func:`jaxftc.simulate.run_batch`);
 :func:`run_study` runs ``0 .. n-1`` in chunks, each finished chunk written at once (atomically:
 temp file + rename) to ``<out>.chunks/chunk_NNNNNN.nc`` with a fingerprint of everything that
 determines it, so a re-run with the same arguments loads the finished chunks and computes only
@@ -50,12 +50,12 @@ def default_chunk(shard: bool = True) -> int:
 
 def run_chunk(prep: Prepared, proto: Protocol, base_key: jax.Array, indices: np.ndarray, *,
               shard: bool = True, progress: bool = False) -> tuple[dict, float]:
-    """Run realisations ``indices`` as one compiled batch (:func:`jaxftc.runner.run_batch`:
+    """Run realisations ``indices`` as one compiled batch (:func:`jaxftc.simulate.run_batch`:
     sharded over ``jax.devices()`` when there are several; ``progress``: a bar over the
     horizon). Returns ``({name: array (B, ...)}, compile_s)`` with per-channel
     ``max_abs``, ``mean_abs`` (over the window), ``first_exceed`` (s), ``count``, ``ok``,
     ``onset``, ``code`` (class index)."""
-    from jaxftc.runner import run_batch
+    from jaxftc.simulate.batch import run_batch
 
     params = scaled_params(prep.built.params, proto.noise_scale)
     keys, f, red, onset, code = realisation_inputs(prep, proto, base_key, indices)

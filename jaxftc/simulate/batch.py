@@ -1,0 +1,223 @@
+"""Batches of realisations: :func:`realisation_keys`, :func:`monte_carlo` (one
+``jit(vmap(scan))``) and :func:`run_batch` (the same batch in time chunks, sharded over the
+devices, with compile and run time apart).
+
+``run_batch`` is :func:`monte_carlo` split into time chunks (blocks of the scan), so a long run
+can show progress and report compile and run time apart, and sharded over the devices
+(:mod:`jaxftc.sharding`: one host device per core on CPU). The results are identical: the
+chunks advance the same carry with the same per-block random draws, and each realisation runs
+the same program on whichever device holds it.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from jaxftc import sharding as shd
+from jaxftc.closedloop import LoopParams
+from jaxftc.simulate.compiled import Baked, CompileCache, _hashable_axes, _leaf_axes, _unwrap
+from jaxftc.simulate.driver import (
+    Reductions,
+    SimResult,
+    SimSpec,
+    advance,
+    finalize,
+    init_carry,
+    no_reductions,
+    simulate,
+)
+
+
+def realisation_keys(key: Array, indices: Array) -> Array:
+    """Per-realisation keys ``fold_in(key, i)``: realisation ``i`` does not depend on the
+    batch it runs in."""
+    return jax.vmap(lambda i: jax.random.fold_in(key, i))(indices)
+
+
+def _mc_baked(dyn, keys, red, spec, baked, red_axes):
+    def one(d, k, r):
+        return simulate(baked.rebuild(d), k, spec, r)
+
+    return jax.vmap(one, in_axes=(baked.axes, 0, _unwrap(red_axes)))(dyn, keys, red)
+
+
+_mc_baked_jit = jax.jit(_mc_baked, static_argnames=("spec", "baked", "red_axes"))
+
+
+def _mc(params, keys, spec, red, params_axes, red_axes):
+    params_axes, red_axes = _unwrap(params_axes), _unwrap(red_axes)
+    f = jax.vmap(simulate, in_axes=(params_axes, 0, None, red_axes))
+    return f(params, keys, spec, red)
+
+
+_mc_jit = jax.jit(_mc, static_argnames=("spec", "params_axes", "red_axes"))
+
+
+def monte_carlo(params: LoopParams, keys: Array, spec: SimSpec, red: Reductions | None = None,
+                *, params_axes: Any = None, red_axes: Any = None,
+                bake: bool = True) -> SimResult:
+    """Simulate a batch of realisations as one ``jit(vmap(scan))``.
+
+    Args:
+        params: shared parameters, or with batched leaves (leading axis B) marked in
+            ``params_axes`` (a pytree prefix of ``params`` with 0 for batched leaves and None
+            for shared ones; None: everything shared). keys: (B, 2) or (B,) typed keys, one per
+            realisation (see :func:`realisation_keys`). red/red_axes: likewise.
+        bake: fold the shared leaves of ``params`` into the program as constants
+            (:class:`Baked`; needs concrete ``params``: pass False inside a traced function).
+    Returns:
+        :class:`SimResult` with a leading batch axis B on every leaf.
+    """
+    red = no_reductions() if red is None else red
+    ra = _hashable_axes(red_axes)
+    if bake:
+        baked = Baked(params, params_axes)
+        return _mc_baked_jit(baked.dynamic_leaves(params), keys, red, spec, baked, ra)
+    pa = _hashable_axes(params_axes)
+    return _mc_jit(params, keys, spec, red, pa, ra)
+
+
+def _vinit(dyn, keys, spec, red, baked, ra):
+    def one(d, k, r):
+        return init_carry(baked.rebuild(d), k, spec, r)
+
+    return jax.vmap(one, in_axes=(baked.axes, 0, _unwrap(ra)))(dyn, keys, red)
+
+
+def _vadv(dyn, keys, red, carry, b0, spec, n_blocks, rem, baked, ra):
+    def one(d, k, r, c):
+        return advance(baked.rebuild(d), k, spec, r, c, b0, n_blocks, rem)
+
+    return jax.vmap(one, in_axes=(baked.axes, 0, _unwrap(ra), 0))(dyn, keys, red, carry)
+
+
+def _vfin(carry, traj):
+    return jax.vmap(finalize)(carry, traj)
+
+
+_vfin_jit = jax.jit(_vfin)
+
+
+def _jits(sh) -> tuple:
+    """The init and advance programs, their outputs (the carry, the trajectory chunk) placed
+    explicitly on the batch sharding ``sh`` (None: one device)."""
+    kw = {} if sh is None else {"out_shardings": sh}
+    return (jax.jit(_vinit, static_argnums=(2, 4, 5), **kw),
+            jax.jit(_vadv, static_argnums=(5, 6, 7, 8, 9), donate_argnums=(3,), **kw))
+
+
+_JITS = {None: _jits(None)}
+
+#: compiled (init, advance, remainder) programs of recent run_batch configurations
+COMPILED = CompileCache(16)
+
+def _pick_chunk(nb: int, target_chunks: int) -> int:
+    """Largest divisor of ``nb`` not above ``nb / target_chunks`` (at least 1)."""
+    if nb == 0:
+        return 0
+    want = max(1, nb // max(target_chunks, 1))
+    for c in range(want, 0, -1):
+        if nb % c == 0:
+            return c
+    return 1
+
+
+def run_batch(params: Any, keys: jax.Array, spec: SimSpec, red: Reductions | None = None, *,
+              params_axes: Any = None, red_axes: Any = None, chunks: int = 1,
+              progress: bool = False, shard: bool = True) -> tuple[SimResult, dict]:
+    """Run a batch of realisations (leading axis of ``keys``) as one compiled program per time
+    chunk. Returns ``(SimResult with batch axis, {"compile_s", "run_s", "devices"})``.
+
+    ``chunks``: split the horizon into about this many calls (a progress bar ticks per chunk).
+    ``shard``: split the batch over every device (padded to a multiple of their number with
+    copies of the last realisation, which are dropped from the result).
+    The compiled programs are kept (:data:`COMPILED`, 16 configurations) and reused by a
+    later call with the same structure, constants and shapes; ``compile_s`` is then ~0.
+    """
+    red = no_reductions() if red is None else red
+    ra = _hashable_axes(red_axes)
+    baked = Baked(params, params_axes)  # shared leaves folded in as constants
+    dyn = baked.dynamic_leaves(params)
+    B = keys.shape[0]
+    sh = shd.batch_sharding(shard and B > 1)
+    if sh is not None:
+        Bp = shd.padded_size(B, sh)
+        dyn = shd.put_batched(dyn, baked.axes, Bp, sh)
+        keys = shd.put_batched([keys], [0], Bp, sh)[0]
+        rl, rdef = jax.tree_util.tree_flatten(red)
+        red = jax.tree_util.tree_unflatten(rdef, shd.put_batched(rl, _leaf_axes(red, red_axes),
+                                                                 Bp, sh))
+    nb, rem = divmod(spec.n_steps, spec.hold_steps)
+    C = _pick_chunk(nb, chunks)
+    leaves, tdef = jax.tree_util.tree_flatten((dyn, keys, red))
+    ck = (spec, baked, ra, C, rem, tdef, tuple((np.shape(x), str(x.dtype)) for x in leaves),
+          sh)
+
+    def compile_programs():
+        if sh not in _JITS:
+            _JITS[sh] = _jits(sh)
+        vinit, vadv = _JITS[sh]
+        init_c = vinit.lower(dyn, keys, spec, red, baked, ra).compile()
+        carry_shape = jax.eval_shape(lambda: init_c(dyn, keys, red))
+        if sh is not None:
+            carry_shape = jax.tree_util.tree_map(
+                lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sh), carry_shape)
+        b0 = jnp.asarray(0)
+        adv_c = (vadv.lower(dyn, keys, red, carry_shape, b0, spec, C, 0, baked, ra)
+                 .compile() if C else None)
+        rem_c = (vadv.lower(dyn, keys, red, carry_shape, b0, spec, 0, rem, baked, ra)
+                 .compile() if rem else None)
+        return init_c, adv_c, rem_c
+
+    (init_c, adv_c, rem_c), compile_s = COMPILED.get(ck, compile_programs)
+
+    t1 = time.perf_counter()
+    carry = init_c(dyn, keys, red)
+    trajs = []
+    n_chunks = nb // C if C else 0
+    bar = None
+    if progress and n_chunks > 1:
+        from tqdm import tqdm
+
+        bar = tqdm(total=spec.n_steps, unit="step", desc=f"{keys.shape[0]} run(s)",
+                   leave=False)
+    for i in range(n_chunks):
+        carry, tr = adv_c(dyn, keys, red, carry, jnp.asarray(i * C))
+        trajs.append(tr)
+        if bar is not None:
+            jax.block_until_ready(carry)
+            bar.update(C * spec.hold_steps)
+    if rem_c is not None:
+        carry, tr = rem_c(dyn, keys, red, carry, jnp.asarray(nb))
+        trajs.append(tr)
+    if bar is not None:
+        bar.close()
+    traj = {}
+    if trajs and trajs[0]:
+        traj = {k: jnp.concatenate([t[k] for t in trajs], axis=1) for k in trajs[0]}
+        if spec.hold_steps % spec.decimate != 0:
+            traj = {k: v[:, :: spec.decimate] for k, v in traj.items()}
+    res = _vfin_jit(carry, {})
+    res = SimResult(res.final, traj, *[getattr(res, f) for f in
+                                        ("max_abs", "sum", "sumabs", "sumsq", "count",
+                                         "first_exceed", "last_exceed", "ok")])
+    if jax.process_count() > 1:  # multi-host: every process gets the whole batch (NumPy)
+        from jax.experimental import multihost_utils
+
+        res = multihost_utils.process_allgather(res, tiled=True)
+    if sh is not None:
+        res = shd.unpad(res, B)
+    jax.block_until_ready(res)
+    return res, {"compile_s": compile_s, "run_s": time.perf_counter() - t1,
+                 "devices": 1 if sh is None else sh.mesh.size}
+
+
+def to_numpy(tree: Any) -> Any:
+    """Pytree of arrays -> pytree of NumPy arrays."""
+    return jax.tree_util.tree_map(np.asarray, tree)

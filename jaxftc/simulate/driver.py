@@ -1,0 +1,303 @@
+"""The one scan driver: :func:`init_carry`, :func:`advance`, :func:`finalize` and
+:func:`simulate` (one realisation, ``lax.scan``; ``checkpoint=`` for reverse mode).
+
+The scan runs over *blocks* of ``hold_steps`` steps (one measurement-noise sample per block,
+SPEC 1.2): each block draws its noise vector and its current increments at once, then an inner
+scan integrates the closed loop with RK4. Outputs are either decimated trajectories of chosen
+signals, or running reductions over time windows kept in the scan carry (max |s|, sum s,
+sum s^2, sample count, and the first/last time |s| exceeds a level), so big batches never
+store trajectories.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from jaxftc import sv
+from jaxftc._pytree import pytree_dataclass
+from jaxftc.closedloop import (
+    SIGNALS,
+    LoopConfig,
+    LoopParams,
+    LoopState,
+    as_arrays,
+    as_tuples,
+    initial_state,
+    rk4_step,
+)
+from jaxftc.disturbances import current_increments, noise_sample
+
+#: a realisation whose |state| passes this is flagged as diverged
+DIVERGENCE_BOUND = 1e8
+
+#: precisions of the random draws (:attr:`SimSpec.draws`)
+DRAWS = ("float64", "float32")
+
+
+@dataclasses.dataclass(frozen=True)
+class SimSpec:
+    """Static description of a run (changing it recompiles).
+
+    Attributes:
+        loop: the closed loop's structure.
+        dt: step (s). n_steps: number of steps (t_final = n_steps dt).
+        hold_steps: steps per noise sample (``Ts / dt``), also the block length of the scan.
+        decimate: record every ``decimate``-th step of the ``record`` signals (0: none).
+        record: names of signals to record (see :data:`jaxftc.closedloop.SIGNALS`).
+        reduce: names of signals reduced over the windows of :class:`Reductions`.
+        exceed: names of signals watched for level crossings.
+        draws: precision of the normal draws (noise, current increments): ``"float64"``
+            (default) or ``"float32"`` (a different, faster random stream; the state stays in
+            the loop's precision; accuracy in ``docs/montecarlo.md``).
+    """
+
+    loop: LoopConfig
+    dt: float
+    n_steps: int
+    hold_steps: int = 100
+    decimate: int = 0
+    record: tuple[str, ...] = ()
+    reduce: tuple[str, ...] = ()
+    exceed: tuple[str, ...] = ()
+    # out of the repr: the repr is part of the Monte Carlo chunk fingerprint, which must not
+    # change for the default (a non-default value shows in the scenario's sim.draws)
+    draws: str = dataclasses.field(default="float64", repr=False)
+
+    def __post_init__(self):
+        if self.draws not in DRAWS:
+            raise ValueError(f"draws must be one of {list(DRAWS)}, got {self.draws!r}")
+        if not (self.dt > 0 and math.isfinite(self.dt)):
+            raise ValueError(f"dt must be a positive number of seconds, got {self.dt}")
+        if self.n_steps < 1:
+            raise ValueError(f"n_steps must be >= 1, got {self.n_steps}")
+        if self.hold_steps < 1:
+            raise ValueError(f"hold_steps must be >= 1, got {self.hold_steps}")
+        if self.decimate < 0:
+            raise ValueError(f"decimate must be >= 0, got {self.decimate}")
+        for name in (*self.record, *self.reduce, *self.exceed):
+            if name not in SIGNALS:
+                raise ValueError(f"unknown signal {name!r}; valid signals: {list(SIGNALS)}")
+
+    @property
+    def t_final(self) -> float:
+        return self.n_steps * self.dt
+
+
+@pytree_dataclass
+class Reductions:
+    """Data of the running reductions (may differ per realisation).
+
+    Attributes:
+        windows: (W, 2) time windows ``[t0, t1)`` in s.
+        level: (E,) crossing level for each element of the concatenated ``exceed`` signals.
+        start: (E,) crossings are counted from this time (s).
+    """
+
+    windows: Array
+    level: Array
+    start: Array
+
+
+def no_reductions() -> Reductions:
+    """Empty :class:`Reductions` (no windows, no levels)."""
+    return Reductions(jnp.zeros((0, 2)), jnp.zeros((0,)), jnp.zeros((0,)))
+
+
+@pytree_dataclass
+class SimResult:
+    """Outputs of one realisation (leading batch axis added by :func:`monte_carlo`).
+
+    Attributes:
+        final: closed-loop state after the last step.
+        traj: {signal: (T, k)} decimated trajectories (``t`` included when any is recorded).
+        max_abs, sum, sumabs, sumsq: (W, R) per window and element of the concatenated ``reduce``
+            signals. count: (W,) samples per window.
+        first_exceed, last_exceed: (E,) first/last time |s| > level after ``start``
+            (inf / -inf if never).
+        ok: () bool, False if the realisation produced NaN/inf or diverged.
+    """
+
+    final: LoopState
+    traj: dict
+    max_abs: Array
+    sum: Array
+    sumabs: Array
+    sumsq: Array
+    count: Array
+    first_exceed: Array
+    last_exceed: Array
+    ok: Array
+
+
+def _concat(sig: dict, names: tuple[str, ...], dtype) -> Array:
+    """The named signals (tuples of scalars) stacked into one vector."""
+    if not names:
+        return jnp.zeros((0,), dtype=dtype)
+    return jnp.stack([jnp.asarray(e, dtype) for n in names for e in sv.vec(sig[n])])
+
+
+def _draws(params: LoopParams, spec: SimSpec, key: Array, b: Array, steps: int):
+    """Noise sample and current increments of block ``b``."""
+    dtype = params.x0.dtype
+    if spec.loop.stochastic:
+        ddt = None if spec.draws == "float64" else jnp.float32
+        return (noise_sample(params.noise.sigma, key, b, ddt),
+                current_increments(params.current.q_w, spec.dt, key, b, steps, ddt))
+    return jnp.zeros_like(params.noise.sigma), jnp.zeros((steps, params.current.q_w.shape[0]),
+                                                         dtype)
+
+
+def init_carry(params: LoopParams, key: Array, spec: SimSpec, red: Reductions) -> tuple:
+    """Scan carry at t = 0: ``(LoopState, dc, accumulators)``; the state and ``dc`` are
+    tuples of scalars (:func:`jaxftc.closedloop.as_tuples`)."""
+    dtype = params.x0.dtype
+    shapes = _signal_shapes(params)
+    W = red.windows.shape[0]
+    R = sum(shapes[n] for n in spec.reduce)
+    E = sum(shapes[n] for n in spec.exceed)
+    z = jnp.zeros((W, R), dtype)
+    acc0 = (z, z, z, z, jnp.zeros((W,), dtype), jnp.full((E,), jnp.inf, dtype),
+            jnp.full((E,), -jnp.inf, dtype))
+    nu0, _ = _draws(params, spec, key, jnp.zeros((), jnp.int32), 1)
+    return (as_tuples(initial_state(params, spec.loop, nu0)),
+            sv.vec(params.current.dc0.astype(dtype)), acc0)
+
+
+def _accumulate(spec: SimSpec, red: Reductions, acc, sig, t):
+    mx, sm, sa, sq, cnt, first, last = acc
+    dtype = t.dtype
+    if spec.reduce:
+        s = _concat(sig, spec.reduce, dtype)
+        inw = ((t >= red.windows[:, 0]) & (t < red.windows[:, 1]))[:, None]
+        a = jnp.abs(s)[None, :]
+        mx = jnp.maximum(mx, jnp.where(inw, a, 0.0))
+        sm = sm + jnp.where(inw, s[None, :], 0.0)
+        sa = sa + jnp.where(inw, a, 0.0)
+        sq = sq + jnp.where(inw, (s * s)[None, :], 0.0)
+        cnt = cnt + inw[:, 0]
+    if spec.exceed:
+        s = _concat(sig, spec.exceed, dtype)
+        exc = (jnp.abs(s) > red.level) & (t >= red.start)
+        first = jnp.minimum(first, jnp.where(exc, t, jnp.inf))
+        last = jnp.maximum(last, jnp.where(exc, t, -jnp.inf))
+    return mx, sm, sa, sq, cnt, first, last
+
+
+def _run_block(params, key, spec, red, carry, b, steps):
+    """Integrate ``steps`` steps of block ``b`` (one noise sample); returns carry, outputs."""
+    nu, incs = _draws(params, spec, key, b, steps)
+    dtype = params.x0.dtype
+
+    nu = sv.vec(nu)
+
+    def inner(c, xs):
+        i, inc = xs
+        X, dc, acc = c
+        t = (b * spec.hold_steps + i).astype(dtype) * spec.dt
+        Xn, sig = rk4_step(params, spec.loop, X, t, spec.dt, nu, dc)
+        acc = _accumulate(spec, red, acc, sig, t)
+        out = ({n: sv.arr(sig[n]) for n in (*spec.record, "t")}
+               if spec.decimate and spec.record else {})
+        return (Xn, sv.add(dc, sv.vec(inc)), acc), out
+
+    carry, out = jax.lax.scan(inner, carry, (jnp.arange(steps), incs))
+    if out and spec.hold_steps % spec.decimate == 0:
+        out = {k: v[:: spec.decimate] for k, v in out.items()}
+    return carry, out
+
+
+def advance(params: LoopParams, key: Array, spec: SimSpec, red: Reductions, carry: tuple,
+            b0: Array, n_blocks: int, rem_steps: int = 0) -> tuple[tuple, dict]:
+    """Advance the carry over full blocks ``b0 .. b0 + n_blocks - 1`` then ``rem_steps`` steps
+    of block ``b0 + n_blocks``. Returns ``(carry, outputs)`` (outputs per recorded step)."""
+    outs = []
+    if n_blocks:
+        def outer(c, b):
+            return _run_block(params, key, spec, red, c, b, spec.hold_steps)
+
+        carry, out = jax.lax.scan(outer, carry, b0 + jnp.arange(n_blocks))
+        outs.append({k: v.reshape((-1,) + v.shape[2:]) for k, v in out.items()})
+    if rem_steps:
+        carry, out = _run_block(params, key, spec, red, carry, b0 + n_blocks, rem_steps)
+        outs.append(out)
+    traj = {}
+    if outs and outs[0]:
+        traj = {k: jnp.concatenate([o[k] for o in outs]) for k in outs[0]}
+    return carry, traj
+
+
+def finalize(carry: tuple, traj: dict) -> SimResult:
+    """:class:`SimResult` from the final carry (``ok`` flags NaN/inf/divergence)."""
+    X, _, (mx, sm, sa, sq, cnt, first, last) = carry
+    X = as_arrays(X)
+    leaves = jax.tree_util.tree_leaves(X)
+    finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(v)) for v in leaves]))
+    bounded = jnp.all(jnp.array([jnp.all(jnp.abs(v) < DIVERGENCE_BOUND) for v in leaves]))
+    ok = finite & bounded & jnp.all(jnp.isfinite(mx)) & jnp.all(jnp.isfinite(sq))
+    return SimResult(X, traj, mx, sm, sa, sq, cnt, first, last, ok)
+
+
+def _advance_checkpointed(params, key, spec, red, carry, nb, rem):
+    """:func:`advance` over every block with ``jax.checkpoint`` around each (same result;
+    reverse mode then stores one carry per block, not every step's residuals); no outputs."""
+
+    @jax.checkpoint
+    def block(p, k, r, c, b):
+        return advance(p, k, spec, r, c, b, 1, 0)[0]
+
+    if nb:
+        carry, _ = jax.lax.scan(lambda c, b: (block(params, key, red, c, b), None), carry,
+                                jnp.arange(nb))
+    if rem:
+        carry, _ = advance(params, key, spec, red, carry, jnp.asarray(nb), 0, rem)
+    return carry
+
+
+def simulate(params: LoopParams, key: Array, spec: SimSpec,
+             red: Reductions | None = None, *, checkpoint: bool = False) -> SimResult:
+    """Simulate one realisation over ``spec.n_steps`` steps (pure; jit it, or use
+    :func:`simulate_jit`).
+
+    Args:
+        params: the closed loop's numbers. key: this realisation's ``jax.random`` key.
+        spec: static run description. red: reduction windows/levels (``None``: none).
+        checkpoint: ``jax.checkpoint`` around every block of the scan (the same numbers;
+            reverse-mode gradients, as the tuning loss takes, then store one carry per block
+            instead of every step's residuals); records no trajectories.
+    Returns:
+        :class:`SimResult`; ``traj`` holds every ``spec.decimate``-th sample of the
+        ``spec.record`` signals (and ``t``), shape (T, k) each.
+    """
+    red = no_reductions() if red is None else red
+    nb, rem = divmod(spec.n_steps, spec.hold_steps)
+    carry = init_carry(params, key, spec, red)
+    if checkpoint:
+        return finalize(_advance_checkpointed(params, key, spec, red, carry, nb, rem), {})
+    carry, traj = advance(params, key, spec, red, carry, jnp.asarray(0), nb, rem)
+    if traj and spec.hold_steps % spec.decimate != 0:
+        traj = {k: v[:: spec.decimate] for k, v in traj.items()}
+    return finalize(carry, traj)
+
+simulate_jit = jax.jit(simulate, static_argnames=("spec", "checkpoint"))
+
+def _signal_shapes(params: LoopParams) -> dict[str, int]:
+    m = params.model.m
+    n = params.x0.shape[-1]
+    p = params.design.Ds.shape[-1]
+    return {"t": 1, "x": n, "e": m, "xd": m, "tau": m, "fa": m, "fa_hat": m, "fa_res": m, "fa_err": m,
+            "fs": p, "fs_hat": p, "fs_err": p, "rfa": m, "rfs": p, "x_hat": n, "dc": m}
+
+
+def signal_slices(params: LoopParams, names: tuple[str, ...]) -> dict[str, slice]:
+    """Where each named signal sits in a concatenated ``reduce``/``exceed`` vector."""
+    shapes = _signal_shapes(params)
+    out, i = {}, 0
+    for n in names:
+        out[n] = slice(i, i + shapes[n])
+        i += shapes[n]
+    return out
