@@ -916,6 +916,142 @@ def _child(impl: str, npz: str, batch: int, repeat: int, seed: int, timeout: flo
     return row
 
 
+def _worker(impl: str, npz: str, batch: int, seed: int) -> int:
+    """A warm benchmark process: set up and compile ``impl`` (``numba:THREADS`` or
+    ``jaxftc:DEVICES``; the device count is set by the parent's ``JAXFTC_CPU_DEVICES``), print
+    ``{"ready": ...}``, then time one run per ``run`` line read from stdin (``stats`` prints
+    the sanity statistics and peak RSS, ``quit`` ends)."""
+    kind, _, n = impl.partition(":")
+    with np.load(npz) as f:
+        data = {k: f[k] for k in f.files}
+    windows = data.pop("windows")
+    dt, n_steps, hold = float(data.pop("dt")), int(data.pop("n_steps")), int(data.pop("hold"))
+    stochastic = bool(data.pop("stochastic"))
+    scenario_name = str(data.pop("scenario"))
+    L = make_loop(data)
+    info = {"impl": impl, "batch": batch, "t_final_s": n_steps * dt, "n_steps": n_steps,
+            "realisation_steps": batch * n_steps}
+    t0 = time.perf_counter()
+    if kind == "numba":
+        numba.set_num_threads(min(int(n), numba.config.NUMBA_NUM_THREADS))
+        run_numba(L, windows, 1, 2, dt, hold, stochastic, seed)  # JIT on a tiny input
+        info.update(numba_threads=numba.get_num_threads(),
+                    numba_threading_layer=numba.threading_layer())
+
+        def run():
+            res = run_numba(L, windows, batch, n_steps, dt, hold, stochastic, seed)
+            ok = np.all(np.isfinite(res["X"]), axis=1) & np.all(np.abs(res["X"]) < 1e8, axis=1)
+            return res["max_abs"], ok
+    else:
+        import jax
+
+        from jaxftc import scenarios
+        from jaxftc.runner import run_batch
+        from jaxftc.simulate import Reductions, realisation_keys
+
+        b = scenarios.build(scenarios.load(scenario_name), reduce=REDUCED, exceed=(),
+                            decimate=0, t_final=n_steps * dt)
+        for k, v in loop_arrays(b).items():  # the very same numbers as the numba loop
+            if not np.array_equal(v, data[k]):
+                raise RuntimeError(f"jaxftc's {k} differs from the NumPy/numba loops' {k}")
+        red = Reductions(jax.numpy.asarray(windows), jax.numpy.zeros((0,)),
+                         jax.numpy.zeros((0,)))
+        keys = realisation_keys(jax.random.key(seed), np.arange(batch))
+
+        def run():
+            res, tm = run_batch(b.params, keys, b.spec, red, chunks=1)
+            info["devices"] = tm["devices"]
+            return np.asarray(res.max_abs), np.asarray(res.ok)
+
+        info["jax_devices"] = len(jax.devices())
+    out = run()  # the compiling (jaxftc) or first (numba) call
+    info["compile_and_first_run_s"] = time.perf_counter() - t0
+    print(json.dumps({"ready": info}), flush=True)
+    for line in sys.stdin:
+        cmd = line.strip()
+        if cmd == "run":
+            c0, w0 = time.process_time(), time.perf_counter()
+            out = run()
+            w = time.perf_counter() - w0
+            print(json.dumps({"run_s": w, "cpu_over_wall": (time.process_time() - c0) / w,
+                              "loadavg_1min": os.getloadavg()[0]}), flush=True)
+        elif cmd == "stats":
+            print(json.dumps({"stats": {**_stats(*out), "ok_runs": int(np.sum(out[1])),
+                                        "maxrss_peak_mib": _maxrss_mib()}}), flush=True)
+        else:
+            break
+    return 0
+
+
+def interleaved(variants: list[str], npz: str, batch: int, rounds: int, seed: int,
+                timeout: float) -> list[dict]:
+    """Time every variant in its own warm process, one run each in turn (A B C A B C ...),
+    ``rounds`` rounds; report the best run of each. Interleaving puts every variant under the
+    same background load, so their ratios are fair even on a noisy machine."""
+    procs = {}
+    for v in variants:
+        kind, _, n = v.partition(":")
+        env = dict(os.environ)
+        if kind == "jaxftc":
+            env["JAXFTC_CPU_DEVICES"] = n
+        env["NUMBA_NUM_THREADS"] = str(max(int(n), 1)) if kind == "numba" else env.get(
+            "NUMBA_NUM_THREADS", "1")
+        procs[v] = subprocess.Popen(
+            [sys.executable, os.path.abspath(__file__), "--_worker", v, npz, str(batch),
+             str(seed)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
+
+    def read(v):
+        line = procs[v].stdout.readline()
+        if not line:
+            raise RuntimeError(f"benchmark worker {v} ended early (exit {procs[v].poll()})")
+        return json.loads(line)
+
+    rows = {}
+    try:
+        for v in variants:  # the setups and compiles run side by side, before any timing
+            rows[v] = {**read(v)["ready"], "runs_s": [], "cpu_over_wall_runs": [],
+                       "loadavg_runs": []}
+        for _ in range(rounds):
+            for v in variants:
+                procs[v].stdin.write("run\n")
+                procs[v].stdin.flush()
+                r = read(v)
+                rows[v]["runs_s"].append(r["run_s"])
+                rows[v]["cpu_over_wall_runs"].append(r["cpu_over_wall"])
+                rows[v]["loadavg_runs"].append(r["loadavg_1min"])
+        for v in variants:
+            procs[v].stdin.write("stats\n")
+            procs[v].stdin.flush()
+            rows[v].update(read(v)["stats"])
+    finally:
+        for p in procs.values():
+            try:
+                p.stdin.write("quit\n")
+                p.stdin.flush()
+            except (BrokenPipeError, ValueError):
+                pass
+            try:
+                p.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    out = []
+    for v in variants:
+        r = rows[v]
+        best = min(r["runs_s"])
+        r.update(run_s=best, steps_per_s=r["realisation_steps"] / best,
+                 us_per_realisation_step=1e6 * best / r["realisation_steps"])
+        out.append(r)
+    return out
+
+
+def ratios(rows: list[dict]) -> dict:
+    """jaxftc / numba throughput ratios of one interleaved run: every jaxftc variant against
+    every numba variant (``"jaxftc:2/numba:2"``: 2 devices against 2 threads)."""
+    tp = {r["impl"]: r["steps_per_s"] for r in rows}
+    return {f"{a}/{b}": tp[a] / tp[b] for a in tp if a.startswith("jaxftc")
+            for b in tp if b.startswith("numba")}
+
+
 def default_horizon(batch: int) -> float:
     """Horizon (s) for a batch size: the table entry, else the nearest one in log scale."""
     near = min(DEFAULT_HORIZONS, key=lambda b: abs(math.log(b) - math.log(max(batch, 1))))
@@ -974,7 +1110,22 @@ def main(argv: list[str] | None = None) -> int:
                     help="seconds allowed to one row's subprocess (default 600)")
     ap.add_argument("--_child", nargs=5, metavar=("IMPL", "NPZ", "B", "REPEAT", "SEED"),
                     help=argparse.SUPPRESS)
+    ap.add_argument("--_worker", nargs=4, metavar=("IMPL", "NPZ", "B", "SEED"),
+                    help=argparse.SUPPRESS)
+    ap.add_argument("--variants", default=None,
+                    help="interleaved mode (the default): comma-separated variants, "
+                         "numba:THREADS or jaxftc:DEVICES (default: numba:1, numba:N, "
+                         "jaxftc:1, jaxftc:N with N the usable cores); each runs warm in its "
+                         "own process and they take turns, --rounds rounds, best run each")
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="interleaved rounds (default 3: A B C D A B C D A B C D)")
+    ap.add_argument("--rows", action="store_true",
+                    help="the older mode: one fresh process per (implementation, batch) row, "
+                         "rows run one after the other (--impls, --repeat)")
     args = ap.parse_args(argv)
+    if args._worker:
+        impl, npz, batch, seed = args._worker
+        return _worker(impl, npz, int(batch), int(seed))
 
     if numba is None and (args._child is None or args._child[0] == "numba"):
         print("numba_compare.py needs numba, which is not importable here: pip install numba "
@@ -996,6 +1147,18 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--t-final must be > 0")
     if args.repeat < 1:
         ap.error("--repeat must be >= 1")
+    if args.rounds < 1:
+        ap.error("--rounds must be >= 1")
+    from jaxftc.runtime import usable_cores
+
+    ncores = usable_cores()
+    variants = ([v.strip() for v in args.variants.split(",") if v.strip()] if args.variants
+                else list(dict.fromkeys(["numba:1", f"numba:{ncores}", "jaxftc:1",
+                                         f"jaxftc:{ncores}"])))
+    for v in variants:
+        kind, _, n = v.partition(":")
+        if kind not in ("numba", "jaxftc") or not n.isdigit() or int(n) < 1:
+            ap.error(f"bad variant {v!r}: write numba:THREADS or jaxftc:DEVICES")
 
     t_start = time.perf_counter()
     env = _tp().environment()
@@ -1025,7 +1188,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from jaxftc import scenarios
 
-    rows = []
+    rows, ratio_rows = [], []
     with tempfile.TemporaryDirectory() as tmp:
         for b in batches:
             t_final = args.t_final if args.t_final is not None else default_horizon(b)
@@ -1035,6 +1198,23 @@ def main(argv: list[str] | None = None) -> int:
             np.savez(npz, **loop_arrays(built), windows=make_windows(built, t_final),
                      dt=built.spec.dt, n_steps=built.spec.n_steps, hold=built.spec.hold_steps,
                      stochastic=built.spec.loop.stochastic, scenario=SCENARIO)
+            if not args.rows:
+                load0 = os.getloadavg()[0]
+                got = interleaved(variants, npz, b, args.rounds, args.seed, args.timeout)
+                for r in got:
+                    r["loadavg_1min_start"], r["loadavg_1min_end"] = load0, os.getloadavg()[0]
+                    r.setdefault("compile_s", r["compile_and_first_run_s"])
+                    r["cpu_over_wall"] = r["cpu_over_wall_runs"][int(np.argmin(r["runs_s"]))]
+                    print(f"  {r['impl']:9s} batch {b:6d} horizon {r['t_final_s']:g} s: runs "
+                          + ", ".join(f"{x:.2f}" for x in r["runs_s"])
+                          + f" s, best {r['steps_per_s']:.3g} steps/s", file=sys.stderr,
+                          flush=True)
+                rows.extend(got)
+                rat = ratios(got)
+                ratio_rows.append({"batch": b, **rat})
+                print("  ratios: " + ", ".join(f"{k} {v:.2f}" for k, v in rat.items()),
+                      file=sys.stderr, flush=True)
+                continue
             for impl in impls:
                 r = _child(impl, npz, b, args.repeat, args.seed, args.timeout)
                 rows.append(r)
@@ -1060,6 +1240,15 @@ def main(argv: list[str] | None = None) -> int:
         print()
     print(table(rows))
     print()
+    if ratio_rows:
+        print(f"jaxftc / numba throughput in the same interleaved run (best of {args.rounds} "
+              "each):\n")
+        keys = [k for k in ratio_rows[0] if k != "batch"]
+        print("| batch | " + " | ".join(keys) + " |")
+        print("|---|" + "---|" * len(keys))
+        for r in ratio_rows:
+            print(f"| {r['batch']} | " + " | ".join(f"{r[k]:.2f}" for k in keys) + " |")
+        print()
     print("Mean over realisations of max |residual| over the horizon (+- standard error; each "
           "implementation draws its own noise):\n")
     print(stats_table(rows))
@@ -1073,7 +1262,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"environment": env, "scenario": SCENARIO, "verification": checks,
-                       "total_s": total, "results": rows}, f, indent=2)
+                       "mode": "rows" if args.rows else "interleaved", "rounds": args.rounds,
+                       "total_s": total, "results": rows, "ratios": ratio_rows}, f, indent=2)
             f.write("\n")
     return 1 if any("error" in r for r in rows) else 0
 
