@@ -31,7 +31,7 @@ from jaxftc.design.core import (
 from jaxftc.design.errors import DesignError, DesignWarning
 from jaxftc.design.lmi import solve_L0, solve_S0, unobservable_modes
 from jaxftc.design.report import design_report_text
-from jaxftc.design.scheme2 import Scheme2Check, check_scheme2, scheme2_for_scenario, scheme2_info
+from jaxftc.design.scheme2 import Scheme2Check, check_scheme2, scheme2_info
 from jaxftc.design.thesis import (
     PRINTED_TOL,
     THESIS_C_OUT,
@@ -70,7 +70,6 @@ __all__ = [
     "max_alpha_for_Ds1",
     "repaired_thesis_S0",
     "repaired_thesis_design",
-    "scheme2_for_scenario",
     "scheme2_info",
     "solve_L0",
     "solve_S0",

@@ -223,18 +223,3 @@ def scheme2_info(result: Scheme2Check) -> dict[str, Any]:
         "status": result.status,
         "P": None if result.P is None else result.P.tolist(),
     }
-
-
-def scheme2_for_scenario(result: DesignResult, sc: Any) -> dict[str, Any] | None:
-    """Scheme-2 check of a loaded scenario's design (for ``jaxftc design``): ``None`` unless
-    ``loop.controller == "ftc2"``; else :func:`scheme2_info` of :func:`check_scheme2` with
-    the scenario's ``gains.K0``, ``gains.K1`` and ``design.allow_unverified_design``.
-    Raises ``DesignError`` when ``-T3`` is not Hurwitz and the override is off."""
-    from jaxftc.scenarios.loader import section
-
-    if section(sc, "loop")["controller"] != "ftc2":
-        return None
-    gains = section(sc, "gains")
-    allow = bool(section(sc, "design").get("allow_unverified_design", False))
-    out = check_scheme2(result, gains["K0"], gains["K1"], allow_unstable_T3=allow)
-    return scheme2_info(out)

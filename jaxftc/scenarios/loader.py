@@ -627,53 +627,39 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
 
 
 def _check_stiffness(g: Gains, d, dt: float, cfg: LoopConfig) -> None:
-    """Warn when a boundary-layer gain times dt exceeds the RK4 accuracy bound (reference §3)."""
+    """Warn when a boundary-layer gain times dt exceeds the RK4 accuracy bound (reference §3,
+    :func:`jaxftc.design.bounds.stiffness`)."""
+    from jaxftc.design.bounds import STIFF_MAX, STIFFNESS_LABELS, stiffness
+
     if not cfg.observers:
         return
-    lam_min = float(np.linalg.eigvalsh(np.asarray(d.P02)).min())
-    lam_max = float(np.linalg.eigvalsh(np.asarray(d.P02)).max())
-    del lam_min
-    gains = {"sensor observer rho1 lambda_max(P02) / delta1":
-             float(g.rho1) * lam_max / float(g.delta1)}
-    if cfg.actuator_observer != "none":
-        gains["actuator observer rho2 / delta2"] = float(g.rho2) / float(g.delta2)
-    if cfg.controller == "ftc2":
-        gains["controller rho_c / delta_c"] = float(g.rho_c) / float(g.delta_c)
-    for name, k in gains.items():
-        if k * dt > 2.5:
-            warnings.warn(f"{name} = {k:.4g}/s times dt = {dt} s is {k * dt:.3g} > 2.5: RK4 "
-                          "is inaccurate for this boundary layer; reduce dt or widen delta",
-                          stacklevel=3)
+    act = cfg.actuator_observer != "none"
+    ftc2 = cfg.controller == "ftc2"
+    gains = stiffness(rho1=g.rho1, delta1=g.delta1, P02=d.P02, rho2=g.rho2 if act else None,
+                      delta2=g.delta2 if act else None, rho_c=g.rho_c if ftc2 else None,
+                      delta_c=g.delta_c if ftc2 else None)
+    for which, k in gains.items():
+        name = STIFFNESS_LABELS[which]
+        if k * dt > STIFF_MAX:
+            warnings.warn(f"{name} = {k:.4g}/s times dt = {dt} s is {k * dt:.3g} > "
+                          f"{STIFF_MAX:g}: RK4 is inaccurate for this boundary layer; reduce "
+                          "dt or widen delta", stacklevel=3)
 
 
 def rho_bounds(sc: Mapping, model, traj, d, t_final: float) -> dict[str, float]:
-    """Sufficient lower bounds on the SMO gains from the declared [bounds] (reference §3):
+    """Sufficient lower bounds on the SMO gains from the scenario's [bounds] (reference §3):
     ``rho1 > |Ds1| |fs_max|`` [3.12] and ``rho2 > max_t max_{|f_i| <= fa_max_i} |M(xd(t))^-1 f|
-    + (the same for dc_max)`` [3.17], over 200 samples of the reference trajectory."""
-    import jax
-    import jax.numpy as jnp
+    + (the same for dc_max)`` [3.17], over 200 samples of the reference trajectory
+    (:func:`jaxftc.design.bounds.rho_bounds`)."""
+    from jaxftc.design import bounds
 
     b = section(sc, "bounds")
     m = model.m
-    out: dict[str, float] = {}
-    if b["fs_max"] is not None:
-        fs = np.atleast_1d(np.asarray(b["fs_max"], dtype=float))
-        out["rho1"] = float(np.linalg.norm(np.asarray(d.Ds1), 2) * np.linalg.norm(fs))
+    fa = dc = None
     if b["fa_max"] is not None or b["dc_max"] is not None:
         fa = _vec(0.0 if b["fa_max"] is None else b["fa_max"], m, "bounds.fa_max")
         dc = _vec(0.0 if b["dc_max"] is None else b["dc_max"], m, "bounds.dc_max")
-        ts = jnp.linspace(0.0, t_final, 200)
-
-        # |M^-1 f| is convex in f: its max over the box |f_i| <= f_max_i is at a vertex
-        signs = jnp.asarray(np.array(np.meshgrid(*[[-1.0, 1.0]] * m)).reshape(m, -1).T)
-
-        def need(t):
-            Minv = jnp.linalg.inv(model.mass(traj(t)[0]))
-            box = lambda v: jnp.max(jnp.linalg.norm((signs * v[None, :]) @ Minv.T, axis=1))  # noqa: E731
-            return box(jnp.asarray(fa)) + box(jnp.asarray(dc))
-
-        out["rho2"] = float(jnp.max(jax.vmap(need)(ts)))
-    return out
+    return bounds.rho_bounds(b["fs_max"], fa, dc, model, traj, d.Ds1, t_final)
 
 
 def _check_rho(sc, model, traj, d, g: Gains, cfg: LoopConfig, t_final: float) -> None:
@@ -690,3 +676,18 @@ def _check_rho(sc, model, traj, d, g: Gains, cfg: LoopConfig, t_final: float) ->
                           f"from [bounds] ({'[3.12]' if k == 'rho1' else '[3.17]'}); the "
                           "observer may lose the sliding mode and misestimate faults",
                           stacklevel=3)
+
+
+def scheme2_for_scenario(result, sc: Mapping) -> dict[str, Any] | None:
+    """Scheme-2 check of a loaded scenario's design (for ``jaxftc design``): ``None`` unless
+    ``loop.controller == "ftc2"``; else :func:`scheme2_info` of :func:`check_scheme2` with
+    the scenario's ``gains.K0``, ``gains.K1`` and ``design.allow_unverified_design``.
+    Raises ``DesignError`` when ``-T3`` is not Hurwitz and the override is off."""
+    from jaxftc.design import check_scheme2, scheme2_info
+
+    if section(sc, "loop")["controller"] != "ftc2":
+        return None
+    gains = section(sc, "gains")
+    allow = bool(section(sc, "design").get("allow_unverified_design", False))
+    out = check_scheme2(result, gains["K0"], gains["K1"], allow_unstable_T3=allow)
+    return scheme2_info(out)

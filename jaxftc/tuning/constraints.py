@@ -17,9 +17,7 @@ from jaxftc._tuning_names import (
     TUNABLE,
 )
 from jaxftc.closedloop import LoopParams
-
-#: RK4 accuracy bound of reference §3 on (boundary-layer gain) * dt
-STIFF_MAX = 2.5
+from jaxftc.design.bounds import STIFF_MAX  # noqa: F401  (tuning.STIFF_MAX: its old home)
 
 #: the scalar gains (``Gains`` fields) the tuner can move
 _SCALARS = ("rho1", "rho2", "delta1", "delta2", "tau_f", "rho_c", "delta_c", "omega_e")

@@ -231,30 +231,14 @@ def parse_params(text: str) -> tuple[str, ...]:
 
 
 def rho_c_bound(sc: Mapping, model, traj, d, t_final: float) -> float | None:
-    """Lower bound for the FTC2 sliding gain ``rho_c`` (none is declared in the code; the
-    choice of docs/tuning.md): the reaching condition of (4.6), ``rho_c > |M^-1 fa| + |Delta_f
-    - Delta_f_nom|``, over the declared ``[bounds] fa_max`` box and a current mismatch box
-    ``|dc0 - dc_nom| + 3 sqrt(q_w t_final)`` per component (3 sigma of the random walk over the
-    horizon), maximised over 200 samples of the reference as in :func:`rho_bounds` [3.17].
-    ``None`` when neither a fault bound nor a current is declared."""
-    from jaxftc.scenarios.loader import rho_bounds, section
+    """Lower bound for the FTC2 sliding gain ``rho_c``: the reaching condition of (4.6) over
+    the scenario's ``[bounds] fa_max`` and ``[current]`` (:func:`jaxftc.design.bounds.rho_c_bound`;
+    ``None`` when neither a fault bound nor a current is declared)."""
+    from jaxftc.design import bounds
+    from jaxftc.scenarios.loader import section
 
-    b, cur = section(sc, "bounds"), section(sc, "current")
-    m = model.m
-    vec = lambda x: np.broadcast_to(np.asarray(x, dtype=float), (m,))  # noqa: E731
-    mis = np.zeros(m)
-    if cur["enabled"]:
-        dc0 = vec(cur["dc0"])
-        nom = dc0 if cur["dc_nom"] is None else vec(cur["dc_nom"])
-        mis = np.abs(dc0 - nom) + 3.0 * np.sqrt(vec(cur["q_w"]) * t_final)
-    if b["fa_max"] is None and not np.any(mis > 0):
-        return None
-    force = cur["mapping"] == "force"
-    sc2 = copy.deepcopy(dict(sc))
-    sc2["bounds"] = {"fs_max": None, "fa_max": b["fa_max"] if b["fa_max"] is not None else 0.0,
-                     "dc_max": mis.tolist() if force else 0.0}
-    out = rho_bounds(sc2, model, traj, d, t_final)["rho2"]
-    return float(out if force else out + np.linalg.norm(mis))
+    return bounds.rho_c_bound(section(sc, "bounds")["fa_max"], section(sc, "current"), model,
+                              traj, d.Ds1, t_final)
 
 
 def compress_faults(fault_specs: Sequence[Mapping], factor: float) -> list[dict]:

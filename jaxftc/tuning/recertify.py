@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from jaxftc.tuning.constraints import STIFF_MAX
+from jaxftc.design.bounds import STIFF_MAX, stiffness
 from jaxftc.tuning.problem import TuningRefused, rho_c_bound
 
 
@@ -117,18 +117,19 @@ def recertify(sc: Mapping, values: Mapping[str, Any], names: Sequence[str], *,
             add("rho2_bound", float(gs["rho2"]) > bounds["rho2"], float(gs["rho2"]),
                 bounds["rho2"], "rho2 > max |M^-1 fa| + |M^-1 dc| [3.17]")
         if observers:
-            pmax = float(np.linalg.eigvalsh(np.asarray(d.P02)).max())
-            k1 = float(gs["rho1"]) * pmax / float(gs["delta1"])
+            ks = stiffness(rho1=gs["rho1"], delta1=gs["delta1"], P02=d.P02,
+                           rho2=gs["rho2"] if act else None, delta2=gs["delta2"] if act else None)
+            k1 = ks["sensor"]
             add("stiffness_sensor", k1 * dt < STIFF_MAX, k1 * dt, STIFF_MAX,
                 "rho1 lambda_max(P02) / delta1 * dt (reference §3)")
             if act:
-                k2 = float(gs["rho2"]) / float(gs["delta2"])
+                k2 = ks["actuator"]
                 add("stiffness_actuator", k2 * dt < STIFF_MAX, k2 * dt, STIFF_MAX,
                     "rho2 / delta2 * dt (reference §3)")
         if cfg_sec["controller"] == "ftc2":
             for kname in ("rho_c", "delta_c"):
                 add(f"{kname}_positive", float(gs[kname]) > 0, float(gs[kname]), 0.0)
-            kc = float(gs["rho_c"]) / float(gs["delta_c"])
+            kc = stiffness(rho_c=gs["rho_c"], delta_c=gs["delta_c"])["controller"]
             add("stiffness_controller", kc * dt < STIFF_MAX, kc * dt, STIFF_MAX,
                 "rho_c / delta_c * dt (reference §3)")
             bc = rho_c_bound(sc2, model, traj, d, tf)
