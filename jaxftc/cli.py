@@ -55,7 +55,7 @@ def cmd_design(args) -> int:
     """`jaxftc design`: design matrices and the check table (or JSON)."""
     from jaxftc import design as dz
     from jaxftc import io
-    from jaxftc.scenarios.loader import build_design, section
+    from jaxftc.scenarios.loader import build_design, scheme2_for_scenario, section
 
     sc = _load(args)
     m = 3 if section(sc, "plant")["kind"] == "auv" else 2
@@ -63,7 +63,7 @@ def cmd_design(args) -> int:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         res = build_design(sc, m)
-        extra = dz.scheme2_for_scenario(res, sc) if hasattr(dz, "scheme2_for_scenario") else None
+        extra = scheme2_for_scenario(res, sc)
     wall = time.perf_counter() - t0
     msgs = [str(w.message) for w in caught]
     if args.json:
