@@ -8,18 +8,23 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 import textwrap
 import time
 from pathlib import Path
 
+import jax
+import numpy as np
 import pytest
 
 from jaxftc import montecarlo as mc
 from jaxftc import scenarios
 from jaxftc.cli import main
+from jaxftc.runner import run_batch
 from jaxftc.scenarios import ScenarioError
+from jaxftc.simulate import Trajectories, monte_carlo, realisation_keys, simulate_jit
 
 N3 = "thesis-ch3-noise"
 FAULT_NAN = ('faults=[{kind="step", target="actuator", channel=0, onset=1.0, '
@@ -356,3 +361,38 @@ def test_list_show_help_version_stay_light():
                        timeout=60)
     assert r.returncode == 0, r.stderr
     assert "HEAVY []" in r.stdout, r.stdout[-500:]
+
+
+@pytest.fixture(scope="module")
+def built_short():
+    return scenarios.build(scenarios.load("thesis-ch3", sets=("sim.t_final=0.2",)),
+                           record=("e",), decimate=10)
+
+
+def _keys(n):
+    return realisation_keys(jax.random.key(0), np.arange(n))
+
+
+SIM_CASES = [
+    ("simulate-params-spec-swapped",
+     lambda b: simulate_jit(b.spec, jax.random.key(0), b.params), TypeError,
+     "spec must be a SimSpec"),
+    ("simulate-batch-of-keys", lambda b: simulate_jit(b.params, _keys(2), b.spec), TypeError,
+     "monte_carlo"),
+    ("monte-carlo-single-key", lambda b: monte_carlo(b.params, jax.random.key(0), b.spec),
+     TypeError, "realisation_keys"),
+    ("run-batch-single-key", lambda b: run_batch(b.params, jax.random.key(0), b.spec),
+     TypeError, "realisation_keys"),
+    ("monte-carlo-scenario-dict", lambda b: monte_carlo(b.scenario, _keys(2), b.spec),
+     TypeError, "LoopParams"),
+    ("signal-not-recorded", lambda b: Trajectories({"e": np.zeros((2, 3))})["fa_hat"],
+     KeyError, "record="),
+]
+
+
+@pytest.mark.parametrize("name, call, exc, text", SIM_CASES, ids=[c[0] for c in SIM_CASES])
+def test_simulation_api_refuses(name, call, exc, text, built_short):
+    """The simulation entry points refuse swapped or wrong arguments (before compiling) and a
+    read of an unrecorded signal names the fix."""
+    with pytest.raises(exc, match=re.escape(text)):
+        call(built_short)

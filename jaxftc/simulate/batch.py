@@ -26,7 +26,9 @@ from jaxftc.simulate.driver import (
     Reductions,
     SimResult,
     SimSpec,
+    Trajectories,
     advance,
+    check_args,
     finalize,
     init_carry,
     no_reductions,
@@ -74,6 +76,7 @@ def monte_carlo(params: LoopParams, keys: Array, spec: SimSpec, red: Reductions 
     Returns:
         :class:`SimResult` with a leading batch axis B on every leaf.
     """
+    check_args(params, keys, spec, "monte_carlo", batch=True)
     red = no_reductions() if red is None else red
     ra = _hashable_axes(red_axes)
     if bake:
@@ -140,6 +143,7 @@ def run_batch(params: Any, keys: jax.Array, spec: SimSpec, red: Reductions | Non
     The compiled programs are kept (:data:`COMPILED`, 16 configurations) and reused by a
     later call with the same structure, constants and shapes; ``compile_s`` is then ~0.
     """
+    check_args(params, keys, spec, "run_batch", batch=True)
     red = no_reductions() if red is None else red
     ra = _hashable_axes(red_axes)
     baked = Baked(params, params_axes)  # shared leaves folded in as constants
@@ -204,7 +208,7 @@ def run_batch(params: Any, keys: jax.Array, spec: SimSpec, red: Reductions | Non
         if spec.hold_steps % spec.decimate != 0:
             traj = {k: v[:, :: spec.decimate] for k, v in traj.items()}
     res = _vfin_jit(carry, {})
-    res = SimResult(res.final, traj, *[getattr(res, f) for f in
+    res = SimResult(res.final, Trajectories(traj), *[getattr(res, f) for f in
                                         ("max_abs", "sum", "sumabs", "sumsq", "count",
                                          "first_exceed", "last_exceed", "ok")])
     if jax.process_count() > 1:  # multi-host: every process gets the whole batch (NumPy)

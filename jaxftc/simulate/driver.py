@@ -108,6 +108,48 @@ def no_reductions() -> Reductions:
     return Reductions(jnp.zeros((0, 2)), jnp.zeros((0,)), jnp.zeros((0,)))
 
 
+class Trajectories(dict):
+    """``{signal: (T, k) array}``; reading a signal that was not recorded says how to record
+    it (a pytree like a dict)."""
+
+    def __missing__(self, name):
+        rec = sorted(k for k in self if k != "t")
+        raise KeyError(f"signal {name!r} was not recorded (recorded: {rec}); build the scenario "
+                       f"with record=(..., {name!r}) and decimate >= 1, e.g. "
+                       f"scenarios.build(sc, record=({name!r},), decimate=100)"
+                       + ("" if name in SIGNALS else f"; valid signals: {list(SIGNALS)}"))
+
+
+jax.tree_util.register_pytree_node(
+    Trajectories, lambda d: (tuple(d[k] for k in sorted(d)), tuple(sorted(d))),
+    lambda keys, vals: Trajectories(zip(keys, vals, strict=True)))
+
+
+def check_args(params, keys, spec, where: str, batch: bool) -> None:
+    """Refuse swapped or wrong arguments of the simulation entry points with the fix."""
+    if isinstance(params, SimSpec) or not isinstance(spec, SimSpec):
+        raise TypeError(f"{where}(params, key{'s' if batch else ''}, spec): spec must be a "
+                        f"SimSpec and params a LoopParams, got params={type(params).__name__}, "
+                        f"spec={type(spec).__name__}; pass b.params and b.spec of "
+                        "b = scenarios.build(sc) in this order")
+    if not isinstance(params, LoopParams):
+        raise TypeError(f"{where}: params must be a LoopParams (b.params of scenarios.build), "
+                        f"got {type(params).__name__}")
+    k = keys
+    typed = hasattr(k, "dtype") and jax.dtypes.issubdtype(k.dtype, jax.dtypes.prng_key)
+    ndim = getattr(k, "ndim", None)
+    if ndim is None:
+        raise TypeError(f"{where}: the key{'s' if batch else ''} must be a jax.random key "
+                        f"array, got {type(k).__name__}")
+    if batch and (ndim == 0 if typed else ndim < 2):
+        raise TypeError(f"{where} takes a batch of keys (one per realisation), got a single "
+                        "key; pass jaxftc.simulate.realisation_keys(key, np.arange(B)), or use "
+                        "simulate_jit for one realisation")
+    if not batch and (ndim != 0 if typed else ndim != 1):
+        raise TypeError(f"{where} takes one key (jax.random.key(seed)), got an array of shape "
+                        f"{tuple(k.shape)}; for a batch use jaxftc.simulate.monte_carlo")
+
+
 @pytree_dataclass
 class SimResult:
     """Outputs of one realisation (leading batch axis added by :func:`monte_carlo`).
@@ -239,7 +281,7 @@ def finalize(carry: tuple, traj: dict) -> SimResult:
     finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(v)) for v in leaves]))
     bounded = jnp.all(jnp.array([jnp.all(jnp.abs(v) < DIVERGENCE_BOUND) for v in leaves]))
     ok = finite & bounded & jnp.all(jnp.isfinite(mx)) & jnp.all(jnp.isfinite(sq))
-    return SimResult(X, traj, mx, sm, sa, sq, cnt, first, last, ok)
+    return SimResult(X, Trajectories(traj), mx, sm, sa, sq, cnt, first, last, ok)
 
 
 def _advance_checkpointed(params, key, spec, red, carry, nb, rem):
@@ -283,7 +325,15 @@ def simulate(params: LoopParams, key: Array, spec: SimSpec,
         traj = {k: v[:: spec.decimate] for k, v in traj.items()}
     return finalize(carry, traj)
 
-simulate_jit = jax.jit(simulate, static_argnames=("spec", "checkpoint"))
+_simulate_jit = jax.jit(simulate, static_argnames=("spec", "checkpoint"))
+
+
+def simulate_jit(params: LoopParams, key: Array, spec: SimSpec,
+                 red: Reductions | None = None, *, checkpoint: bool = False) -> SimResult:
+    """:func:`simulate`, jitted (compiled once per ``spec`` and array shapes); the arguments
+    are checked first (a swapped ``params``/``spec`` or a batch of keys is refused)."""
+    check_args(params, key, spec, "simulate_jit", batch=False)
+    return _simulate_jit(params, key, spec, red, checkpoint=checkpoint)
 
 def _signal_shapes(params: LoopParams) -> dict[str, int]:
     m = params.model.m
