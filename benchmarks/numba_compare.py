@@ -443,7 +443,7 @@ def _nb_rhs(L, W, X, t, dX):
     _nb_mv(Mgi, tau, t1)
     for i in range(m):
         dX[oh + i] = fbar[i] + t1[i] + nu2[i]
-    # residual filters r' = (u - r) / tau_f (SPEC 6)
+    # residual filters r' = (u - r) / tau_f (reference §6)
     for i in range(m):
         dX[ora + i] = (fa_hat[i] - X[ora + i]) / L.tau_f
     for i in range(p):
@@ -452,7 +452,7 @@ def _nb_rhs(L, W, X, t, dX):
 
 @njit(**_NB)
 def _nb_initial(L, W, X):
-    """SPEC 5: z = 0, q1h = (C_out^-1 y0)[:m], q2h = 0, h2h = C4^-1 (S y0)[n-m:], filters 0;
+    """reference §5: z = 0, q1h = (C_out^-1 y0)[:m], q2h = 0, h2h = C4^-1 (S y0)[n-m:], filters 0;
     y0 = C_out x0 + sensor faults at t = 0 + W.nu."""
     n = L.C_out.shape[0]
     m = 3
@@ -689,7 +689,7 @@ def run_numpy(L: Loop, windows, batch: int, n_steps: int, dt: float, hold: int,
     rng = np.random.default_rng(seed)
     _, mx, sm, sa, sq, cnt, rec = _outputs(L, windows, batch, n_rec)
     nu = (L.sigma * rng.standard_normal((batch, n)) if stochastic else np.zeros((batch, n)))
-    # initial state (SPEC 5)
+    # initial state (reference §5)
     _, ysf0 = _np_faults(L, 0.0)
     y0 = L.x0 @ L.C_out.T + ysf0 + nu
     X = np.zeros((batch, nX))

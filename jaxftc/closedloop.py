@@ -1,5 +1,5 @@
 """The closed loop as one ODE right-hand side: plant + observers + controller + residual
-filters + faults (SPEC 3, 5).
+filters + faults (reference §3, 5).
 
 Structure (which controller, which observers) is static (:class:`LoopConfig`); every number a
 user sweeps, draws or tunes is an array in :class:`LoopParams`, so a new gain, fault size or
@@ -28,7 +28,7 @@ from jaxftc.plants.base import ELPlant
 from jaxftc.trajectory import Trajectory
 
 ACTUATOR_OBSERVERS = ("smo", "linearized", "none")
-#: residual generators of the actuator channels: ``"smo"`` (the SPEC-6 residual: the actuator
+#: residual generators of the actuator channels: ``"smo"`` (the reference-§6 residual: the actuator
 #: SMO's estimate [3.19] through the low-pass filter) or ``"eso"`` (an extended-state observer on
 #: the measured positions, see :func:`jaxftc.observers.eso_rhs`)
 RESIDUALS = ("smo", "eso")
@@ -67,7 +67,7 @@ class LoopConfig:
         actuator_observer: ``"smo"`` [3.4], ``"linearized"`` (input matrix frozen at
             ``LoopParams.q_lin``: the baseline of Figs 3.9-3.12) or ``"none"``.
         stochastic: draw measurement noise and current increments (False skips the draws).
-        residual: actuator residual generator (:data:`RESIDUALS`): ``"smo"`` (SPEC 6) or
+        residual: actuator residual generator (:data:`RESIDUALS`): ``"smo"`` (reference §6) or
             ``"eso"`` (extended-state observer on the measured positions; the controller
             still uses the SMO's ``fa_hat``).
     """
@@ -96,7 +96,7 @@ class LoopConfig:
 
 @pytree_dataclass
 class Gains:
-    """Controller and observer gains (SPEC 3-5 defaults in the scenario files).
+    """Controller and observer gains (reference §3-5 defaults in the scenario files).
 
     Attributes:
         K0, K1: (m, m) PD gains [3.27]. rho1, delta1: sensor SMO gain and boundary layer.
@@ -336,7 +336,7 @@ def evaluate(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, nu,
 
 
 def initial_state(p: LoopParams, cfg: LoopConfig, nu0: Array) -> LoopState:
-    """Initial closed-loop state (SPEC 5), as arrays: observers start at the measured state,
+    """Initial closed-loop state (reference §5), as arrays: observers start at the measured state,
     ``z(0) = 0``, ``q1h(0) = x1_meas``, ``q2h(0) = 0``, ``h2h(0) = C4^-1 w2(0)``, filters 0;
     the ESO (residual ``"eso"``) at the measured position and velocity with ``a_e = 0``."""
     d = p.design

@@ -1,4 +1,4 @@
-"""Controllers of chapters 3 and 4 (SPEC 3, 4); pure functions of one realisation.
+"""Controllers of chapters 3 and 4 (reference §3, 4); pure functions of one realisation.
 
 Vectors may be arrays or tuples of scalars (:mod:`jaxftc.sv`); results are tuples."""
 

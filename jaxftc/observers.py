@@ -1,4 +1,4 @@
-"""Sliding-mode observers of chapter 3 and the residual filters (SPEC 3, 6).
+"""Sliding-mode observers of chapter 3 and the residual filters (reference §3, 6).
 
 Every function works on one realisation and is pure; shapes use ``m`` coordinates,
 ``n = 2m`` outputs, ``p`` sensor-fault columns. Vectors and matrices may be JAX arrays or
@@ -92,13 +92,13 @@ def corrected_state(C_out_inv, Ds, y, fs_hat) -> sv.Vec:
 
 
 def lowpass_rhs(r, u, tau_f: Array) -> sv.Vec:
-    """First-order residual filter ``r' = (u - r) / tau_f`` (SPEC 6)."""
+    """First-order residual filter ``r' = (u - r) / tau_f`` (reference §6)."""
     k = 1.0 / tau_f
     return tuple((ui - ri) * k for ui, ri in zip(sv.vec(u), sv.vec(r), strict=True))
 
 
 def eso_rhs(model: ELPlant, omega: Array, xe, q_meas, tau, dc_nom, force: bool) -> tuple:
-    """Extended-state observer residual (an alternative to the SMO residual of SPEC 6).
+    """Extended-state observer residual (an alternative to the SMO residual of reference §6).
 
     A linear-gain observer of ``[q; q'; a]`` per coordinate, ``a`` the unknown acceleration
     (actuator fault and unmodelled current), driven by the measured positions ``q_meas =

@@ -21,7 +21,7 @@ MV_THESIS = np.array([[80.026, 0.0, 0.0], [0.0, 50.041, 0.0139], [0.0, 0.0139, 1
 #: [3.50] body-frame linear damping, used as printed (not symmetric; MV^-1 NV is stable)
 NV_THESIS = np.array([[0.72, 0.0, 0.0], [0.0, 0.8896, 7.25], [0.0, 0.0313, 1.9]])
 #: [3.51] coefficient of v in CV as printed (80.041). The structure of (1.11) says m22 = 50.041
-#: (``CORIOLIS_M22_STRUCTURAL``); SPEC 1.1 keeps the printed value by default: it reproduces
+#: (``CORIOLIS_M22_STRUCTURAL``); reference §1.1 keeps the printed value by default: it reproduces
 #: the small yaw errors of Fig. 3.13.
 CORIOLIS_M22_PRINTED = 80.041
 CORIOLIS_M22_STRUCTURAL = 50.041
@@ -78,7 +78,7 @@ class AUV(ELPlant):
         MV=None,
         NV=None,
     ) -> AUV:
-        """The AUV with the thesis' numbers (SPEC 1.1); every matrix can be overridden."""
+        """The AUV with the thesis' numbers (reference §1.1); every matrix can be overridden."""
         z = np.zeros((3, 3))
         return cls(
             MV=jnp.asarray(MV_THESIS if MV is None else MV, dtype=float),

@@ -2,7 +2,7 @@
 :func:`simulate` (one realisation, ``lax.scan``; ``checkpoint=`` for reverse mode).
 
 The scan runs over *blocks* of ``hold_steps`` steps (one measurement-noise sample per block,
-SPEC 1.2): each block draws its noise vector and its current increments at once, then an inner
+reference §1.2): each block draws its noise vector and its current increments at once, then an inner
 scan integrates the closed loop with RK4. Outputs are either decimated trajectories of chosen
 signals, or running reductions over time windows kept in the scan carry (max |s|, sum s,
 sum s^2, sample count, and the first/last time |s| exceeds a level), so big batches never
