@@ -23,6 +23,7 @@ from jaxftc._tuning_names import (
     TUNABLE,
 )
 from jaxftc.closedloop import LoopParams
+from jaxftc.sharding import batch_sharding
 from jaxftc.simulate import (
     Baked,
     Reductions,
@@ -122,8 +123,14 @@ class Problem:
         return {k: _plain(v[k]) for k in TUNABLE}
 
     def keys(self, seed: int, batch: int) -> jax.Array:
-        """Realisation keys ``fold_in(key(seed), i)``, ``i < batch``."""
-        return realisation_keys(jax.random.key(seed), np.arange(batch))
+        """Realisation keys ``fold_in(key(seed), i)``, ``i < batch``, sharded over the devices
+        when ``batch`` divides by their number (the loss's realisations then run in parallel,
+        one share per device; :mod:`jaxftc.sharding`)."""
+        keys = realisation_keys(jax.random.key(seed), np.arange(batch))
+        sh = batch_sharding()
+        if sh is not None and batch % sh.mesh.size == 0:
+            keys = jax.device_put(keys, sh)
+        return keys
 
     @functools.cached_property
     def baked(self) -> Baked:
