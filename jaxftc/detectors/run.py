@@ -301,17 +301,26 @@ _COMPILED: dict = {}
 
 
 def run_batch(params: LoopParams, ep: ekf.EKFParams, keys: Array, ds: DetectorSpec,
-              params_axes=None, thr=None) -> tuple[dict, float, float]:
-    """Run a batch (keys (B,)) as one compiled program; shared leaves of ``params`` are
-    folded in as constants (:class:`jaxftc.simulate.Baked`), ``params_axes`` marks the
-    batched ones; ``thr`` (H,) turns on the accommodation of :func:`simulate_one`.
-    Returns ``({name: np.ndarray (B, ...)}, compile_s, run_s)``."""
+              params_axes=None, thr=None, shard: bool = True) -> tuple[dict, float, float]:
+    """Run a batch (keys (B,)) as one compiled program, sharded over the devices
+    (:mod:`jaxftc.sharding`: padded to a multiple of their number, trimmed after); shared
+    leaves of ``params`` are folded in as constants (:class:`jaxftc.simulate.Baked`),
+    ``params_axes`` marks the batched ones; ``thr`` (H,) turns on the accommodation of
+    :func:`simulate_one`. Returns ``({name: np.ndarray (B, ...)}, compile_s, run_s)``."""
+    from jaxftc import sharding as shd
+
     baked = Baked(params, params_axes)
     dyn = baked.dynamic_leaves(params)
     if thr is not None:
         thr = jnp.asarray(thr, params.x0.dtype)
+    B = keys.shape[0]
+    sh = shd.batch_sharding(shard and B > 1)
+    if sh is not None:
+        Bp = shd.padded_size(B, sh)
+        dyn = shd.put_batched(dyn, baked.axes, Bp, sh)
+        keys = shd.put_batched([keys], [0], Bp, sh)[0]
     leaves, tdef = jax.tree_util.tree_flatten((dyn, ep, keys, thr))
-    ck = (ds, baked, tdef, tuple((np.shape(x), str(x.dtype)) for x in leaves))
+    ck = (ds, baked, tdef, tuple((np.shape(x), str(x.dtype)) for x in leaves), sh)
     compile_s = 0.0
     if ck not in _COMPILED:
         t0 = time.perf_counter()
@@ -320,7 +329,11 @@ def run_batch(params: LoopParams, ep: ekf.EKFParams, keys: Array, ds: DetectorSp
     t0 = time.perf_counter()
     res = jax.block_until_ready(_COMPILED[ck](dyn, ep, keys, thr))
     run_s = time.perf_counter() - t0
-    return {k: np.asarray(v) for k, v in res.items()}, compile_s, run_s
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        res = multihost_utils.process_allgather(res, tiled=True)
+    return {k: np.asarray(v)[:B] for k, v in res.items()}, compile_s, run_s
 
 
 def hypotheses_from_faults(classes, templates) -> tuple:
