@@ -11,35 +11,12 @@ from pathlib import Path
 import numpy as np
 
 from jaxftc import io, plotting, scenarios
+from jaxftc.run import complete, run_scenario
 
 SIZES = {1: (1, 1, 0.005), 2: (2, 2, 0.01), 3: (5, 5, 0.025), 4: (10, 10, 0.05)}
 
 
-def complete(summary: dict, channels, coords) -> dict:
-    """Fill the per-channel numbers of a run summary that have no data (a fault that starts
-    after the horizon, no fault at all) with NaN, so tables and figures of a short horizon
-    mark them instead of failing; ``summary["no_data"]`` lists the channels."""
-    nan = float("nan")
-    est = summary.setdefault("estimate_error", {})
-    missing = [ch for ch in channels if ch not in est]
-    for ch in missing:
-        est[ch] = {"mean": nan, "max": nan}
-    for key in ("pre_fault_max", "settle_s"):
-        d = summary.setdefault(key, {})
-        for ch in channels:
-            d.setdefault(ch, nan if key == "pre_fault_max" else None)
-    for key in ("tracking_max", "tracking_rms", "control_rms"):
-        d = summary.setdefault(key, {})
-        for c in coords:
-            if d.get(c) is None:
-                d[c] = nan
-    summary["no_data"] = missing
-    return summary
-
-
 def _run_one(name: str, t_final: float, runs: int = 1, progress: bool = False, **over):
-    from jaxftc.cli import run_scenario
-
     sc = scenarios.load(name)
     if over:
         sc = scenarios.merge(sc, over)

@@ -64,7 +64,7 @@ def _run_one(name: str, t_final: float, sets: tuple[str, ...] = (), seed: int = 
                                 built.coords, spec.t_final, spec.dt)
     summary.update(timing)
     summary["warnings"] = sorted({str(w.message) for w in caught})
-    from jaxftc.figures import complete
+    from jaxftc.run import complete
 
     complete(summary, built.channels, built.coords)
     traj = {k: np.asarray(v)[0] for k, v in res.traj.items()}

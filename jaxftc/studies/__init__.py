@@ -36,7 +36,7 @@ statistics), :mod:`~jaxftc.studies.setup` (settings, :class:`Prepared`, :class:`
 realisation inputs), :mod:`~jaxftc.studies.engine` (chunks, the durable NetCDF store), one
 module per study (:mod:`~jaxftc.studies.thresholds`, :mod:`~jaxftc.studies.confusion`,
 :mod:`~jaxftc.studies.roc`, :mod:`~jaxftc.studies.detection`,
-:mod:`~jaxftc.studies.precision`; their shared head and tail in
+:mod:`~jaxftc.studies.precision`, :mod:`~jaxftc.studies.sweep`; their shared head and tail in
 :mod:`~jaxftc.studies.common` and :func:`~jaxftc.studies.engine.finish`) and
 :mod:`~jaxftc.studies.report` (tables and figures, one :func:`save_figure`).
 """
@@ -104,6 +104,7 @@ from jaxftc.studies.stats import (
     roc_curve,
     threshold_grid,
 )
+from jaxftc.studies.sweep import SWEEP_KEYS, read_sweep
 from jaxftc.studies.thresholds import (
     study_thresholds,
     summarize_thresholds,
@@ -113,6 +114,7 @@ from jaxftc.studies.thresholds import (
 
 __all__ = [
     "STUDY_ATTRS",
+    "SWEEP_KEYS",
     "BEFORE_S",
     "CHUNK_FORMAT",
     "CHUNK_PER_DEVICE",
@@ -157,6 +159,7 @@ __all__ = [
     "prepare",
     "protocol_meta",
     "realisation_factors",
+    "read_sweep",
     "realisation_inputs",
     "result_dtypes",
     "roc",

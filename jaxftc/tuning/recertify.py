@@ -71,7 +71,7 @@ def recertify(sc: Mapping, values: Mapping[str, Any], names: Sequence[str], *,
     """
     from jaxftc import design as dz
     from jaxftc import scenarios
-    from jaxftc.scenarios.loader import build_design, merge, rho_bounds, section
+    from jaxftc.scenarios.loader import build_design, build_plant, merge, rho_bounds, section
 
     sc2 = merge(sc, overlay_dict(values, names))
     checks: dict[str, dict] = {}
@@ -79,7 +79,7 @@ def recertify(sc: Mapping, values: Mapping[str, Any], names: Sequence[str], *,
     def add(name, ok, value, bound, note=""):
         checks[name] = {"ok": bool(ok), "value": value, "bound": bound, "note": note}
 
-    m = 3 if section(sc2, "plant")["kind"] == "auv" else 2
+    m = build_plant(section(sc2, "plant")).m
     try:
         dres = build_design(sc2, m)
         rep = dres.report

@@ -11,26 +11,15 @@ from pathlib import Path
 import numpy as np
 
 from jaxftc import runtime
+from jaxftc.cli.common import load_scenario, scenario_args
+from jaxftc.run import run_scenario  # noqa: F401  (its old import path)
 
 
 def _scenario_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("scenario", help="built-in scenario name (see `jaxftc list`) or a .toml path")
-    p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a scenario value, e.g. --set gains.rho2=1.0 (repeatable)")
-    p.add_argument("--overlay", action="append", default=[], metavar="FILE.toml",
-                   help="partial scenario merged on top (e.g. tuned gains; repeatable)")
-    p.add_argument("--allow-unverified-design", action="store_true",
-                   help="run a design that fails a necessary scheme-2 condition (for showing "
-                        "the failure)")
-
-
-def _load(args):
-    from jaxftc import scenarios
-
-    sets = list(args.sets)
-    if getattr(args, "allow_unverified_design", False):
-        sets.append("design.allow_unverified_design=true")
-    return scenarios.load(args.scenario, overlays=tuple(args.overlay), sets=tuple(sets))
+    scenario_args(p, scenario_help="built-in scenario name (see `jaxftc list`) or a .toml path",
+                  set_help="override a scenario value, e.g. --set gains.rho2=1.0 (repeatable)",
+                  overlay_help="partial scenario merged on top (e.g. tuned gains; repeatable)",
+                  allow_unverified=True)
 
 
 def cmd_list(args) -> int:
@@ -47,7 +36,7 @@ def cmd_show(args) -> int:
     """`jaxftc show`: the merged scenario as TOML."""
     from jaxftc import scenarios
 
-    print(scenarios.to_toml(_load(args)), end="")
+    print(scenarios.to_toml(load_scenario(args)), end="")
     return 0
 
 
@@ -55,10 +44,10 @@ def cmd_design(args) -> int:
     """`jaxftc design`: design matrices and the check table (or JSON)."""
     from jaxftc import design as dz
     from jaxftc import io
-    from jaxftc.scenarios.loader import build_design, scheme2_for_scenario, section
+    from jaxftc.scenarios.loader import build_design, build_plant, scheme2_for_scenario, section
 
-    sc = _load(args)
-    m = 3 if section(sc, "plant")["kind"] == "auv" else 2
+    sc = load_scenario(args)
+    m = build_plant(section(sc, "plant")).m
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -103,30 +92,6 @@ def _summary_text(s: dict, name: str) -> str:
     return "\n".join(lines)
 
 
-def run_scenario(sc: dict, *, runs: int = 1, seed: int = 0, record: bool = True,
-                 progress: bool = False, t_final: float | None = None):
-    """Build and run a loaded scenario; returns ``(built, result, summary)``."""
-    import jax
-
-    from jaxftc import metrics, scenarios
-    from jaxftc.runner import run_batch
-    from jaxftc.simulate import realisation_keys
-
-    built = scenarios.build(sc, reduce=metrics.REDUCE, exceed=metrics.EXCEED,
-                            decimate=None if record else 0, t_final=t_final)
-    spec = built.spec
-    m = built.m
-    p = len(built.channels) - m
-    red = metrics.reductions_for(built.fault_specs, m, p, spec.t_final)
-    keys = realisation_keys(jax.random.key(seed), np.arange(runs))
-    res, timing = run_batch(built.params, keys, spec, red, chunks=20 if progress else 1,
-                            progress=progress)
-    summary = metrics.summarize(res, built.params, built.fault_specs, built.channels,
-                                built.coords, spec.t_final, spec.dt)
-    summary.update(timing)
-    return built, res, summary
-
-
 def cmd_simulate(args) -> int:
     """`jaxftc simulate`: run, summarise, optionally plot (PNG) and save (NetCDF)."""
     from jaxftc import inputs, io, plotting, scenarios
@@ -135,7 +100,7 @@ def cmd_simulate(args) -> int:
     inputs.positive(args.t_final, "--t-final")
     inputs.writable(args.out, "--out")
     inputs.writable(args.plot, "--plot")
-    sc = _load(args)
+    sc = load_scenario(args)
     if args.t_final is not None:
         # the stored scenario reproduces the run: the CLI's horizon folded in
         sc = scenarios.merge(sc, {"sim": {"t_final": float(args.t_final)}})
@@ -261,7 +226,8 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--t-final", type=float, default=100.0, help="horizon (s), default 100")
     p.set_defaults(func=cmd_figures)
 
-    from jaxftc import montecarlo_cli, tuning_cli
+    from jaxftc.cli import studies as montecarlo_cli
+    from jaxftc.cli import tune as tuning_cli
 
     montecarlo_cli.add_parsers(sub)
     tuning_cli.add_parsers(sub)
@@ -310,6 +276,3 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         warnings.showwarning = show
 
-
-if __name__ == "__main__":
-    sys.exit(main())
