@@ -8,6 +8,7 @@ import json
 import sys
 from pathlib import Path
 
+from jaxftc.cli import detector
 from jaxftc.cli.common import load_scenario, scenario_args
 
 
@@ -451,7 +452,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plot", default=None, metavar="FILE.png",
                    help="histograms of the per-run maxima vs the thresholds (default FILE.png "
                         "beside --out)")
-    p.set_defaults(func=cmd_thresholds)
+    detector.attach(p, cmd_thresholds, detector.cmd_thresholds)
 
     p = sub.add_parser(
         "confusion", help="Monte Carlo fault isolation: confusion matrix (Table 3.2)",
@@ -471,7 +472,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                    help="noise and current scale (default 1.1)")
     p.add_argument("--plot", default=None, metavar="FILE.png",
                    help="heat map of the matrix (default FILE.png beside --out)")
-    p.set_defaults(func=cmd_confusion)
+    detector.attach(p, cmd_confusion, detector.cmd_confusion)
 
     p = sub.add_parser(
         "sweep", help="run a sweep definition (sweeps/*.toml)",
