@@ -1,5 +1,9 @@
 """The parameter constraint maps: unconstrained ``u`` <-> physical gains, keeping the
 conditions of the proofs (the RK4 stiffness bound, the rho bounds, ``K1 > T3`` for scheme 2).
+
+One table, from which :func:`to_physical` and :func:`from_physical` both derive:
+:data:`POSITIVE` (``lo + softplus(u)``), ``lambda1`` (above the sensor observer's RK4 bound
+when ``delta1`` is fixed) and :data:`PAIRS` (each sliding gain over its boundary layer).
 """
 
 from __future__ import annotations
@@ -79,47 +83,85 @@ def base_values(params: LoopParams) -> dict[str, jax.Array]:
     }
 
 
+#: the gains that are ``lo + softplus(u)`` (``lo``: ``Parametrisation.k1_lo`` for ``K1``, else 0)
+POSITIVE = ("K0", "K1", "tau_f", "omega_e")
+
+
+@dataclasses.dataclass(frozen=True)
+class SlidingPair:
+    """A sliding gain ``rho`` over its boundary layer ``delta``: ``rho > lo`` (the
+    ``Parametrisation`` field ``lo``: the bound of ``why``) and the RK4 bound ``rho f / delta
+    dt < stiff_max`` with ``f = lambda_max(P02) = 1 / (2 lambda1)`` when ``scaled`` (the sensor
+    observer), else ``f = 1`` (:mod:`jaxftc.design.bounds`).
+
+    Both maps derive from it: tuned together, ``rho = lo + softplus(u_rho)`` and ``delta = rho
+    f dt / (stiff_max sigmoid(u_delta))``; ``rho`` alone lies in ``(lo, stiff_max delta / (f
+    dt))`` (a sigmoid); ``delta`` alone is the same ratio with ``rho`` fixed."""
+
+    rho: str
+    delta: str
+    lo: str
+    why: str
+    gain: str
+    scaled: bool = False
+    widen: str = ""
+
+
+#: the sliding pairs in the order the maps apply them (the sensor observer after ``lambda1``)
+PAIRS = (
+    SlidingPair("rho1", "delta1", "rho1_lo", "|Ds1| fs_max [3.12]",
+                "rho1 lambda_max(P02) / delta1", scaled=True, widen=" or widen it"),
+    SlidingPair("rho2", "delta2", "rho2_lo", "[3.17]", "rho2 / delta2"),
+    SlidingPair("rho_c", "delta_c", "rho_c_lo", "the FTC2 reaching condition, docs/tuning.md",
+                "rho_c / delta_c"),
+)
+
+
+def _times(x, f):
+    """``x f`` (``f`` None: ``x``, no operation)."""
+    return x if f is None else x * f
+
+
+def _lambda1_lo(v, pz: Parametrisation):
+    """The lower bound of a tuned ``lambda1``: with ``delta1`` fixed, the RK4 bound of the
+    sensor observer ``rho1 / (2 lambda1 delta1) dt < stiff_max`` (``rho1`` at its bound when
+    tuned too); else 0."""
+    if "delta1" in pz.names:
+        return 0.0
+    rho1_lo = pz.rho1_lo if "rho1" in pz.names else v["rho1"]
+    return rho1_lo * pz.dt / (2.0 * pz.stiff_max * v["delta1"])
+
+
 def to_physical(u: Mapping[str, jax.Array], params: LoopParams,
                 pz: Parametrisation) -> dict[str, jax.Array]:
     """Map the unconstrained ``u`` to physical values (all of :data:`TUNABLE`; untuned ones
-    from ``params``). Differentiable; keeps the conditions of the module docstring."""
+    from ``params``) by :data:`POSITIVE`, ``lambda1`` and :data:`PAIRS`. Differentiable; keeps
+    the conditions of the module docstring."""
     v = base_values(params)
     names, S, dt = pz.names, pz.stiff_max, pz.dt
-    for name in ("K0", "K1", "tau_f", "omega_e"):
+    for name in POSITIVE:
         if name in names:
             v[name] = (pz.k1_lo if name == "K1" else 0.0) + _sp(u[name])
     if "lambda1" in names:
-        lam_lo = 0.0
-        if "delta1" not in names:
-            rho1_lo = pz.rho1_lo if "rho1" in names else v["rho1"]
-            lam_lo = rho1_lo * dt / (2.0 * S * v["delta1"])
-        v["lambda1"] = lam_lo + _sp(u["lambda1"])
+        v["lambda1"] = _lambda1_lo(v, pz) + _sp(u["lambda1"])
     pmax = 1.0 / (2.0 * v["lambda1"])  # lambda_max(P02), P02 = I / (2 lambda1)
-    if "rho1" in names:
-        if "delta1" in names:
-            v["rho1"] = pz.rho1_lo + _sp(u["rho1"])
-        else:
-            hi = S * v["delta1"] / (pmax * dt)
-            v["rho1"] = pz.rho1_lo + (hi - pz.rho1_lo) * _sg(u["rho1"])
-    if "delta1" in names:
-        v["delta1"] = v["rho1"] * pmax * dt / (S * _sg(u["delta1"]))
-    for rho, delta, lo in (("rho2", "delta2", pz.rho2_lo), ("rho_c", "delta_c", pz.rho_c_lo)):
-        # rho / delta * dt < S (reference §3) and rho > lo: the same map for both pairs
+    for pr in PAIRS:
+        f, lo, rho, delta = (pmax if pr.scaled else None), getattr(pz, pr.lo), pr.rho, pr.delta
         if rho in names:
             if delta in names:
                 v[rho] = lo + _sp(u[rho])
             else:
-                hi = S * v[delta] / dt
+                hi = S * v[delta] / dt if f is None else S * v[delta] / (f * dt)
                 v[rho] = lo + (hi - lo) * _sg(u[rho])
         if delta in names:
-            v[delta] = v[rho] * dt / (S * _sg(u[delta]))
+            v[delta] = _times(v[rho], f) * dt / (S * _sg(u[delta]))
     return v
 
 
 def from_physical(values: Mapping[str, Any], params: LoopParams,
                   pz: Parametrisation) -> dict[str, jax.Array]:
-    """Inverse of :func:`to_physical` for the tuned names (values outside the admissible set
-    raise ``ValueError`` naming the parameter and its bounds)."""
+    """Inverse of :func:`to_physical` for the tuned names, from the same table (values outside
+    the admissible set raise ``ValueError`` naming the parameter and its bounds)."""
     g, d = params.gains, params.design
     k = d.Aq4.shape[-1]
     base = {"K0": np.diagonal(np.asarray(g.K0)), "K1": np.diagonal(np.asarray(g.K1)),
@@ -129,7 +171,7 @@ def from_physical(values: Mapping[str, Any], params: LoopParams,
     v = {**base, **{k: np.asarray(values[k], dtype=float) for k in pz.names if k in values}}
     names, S, dt = pz.names, pz.stiff_max, pz.dt
     u: dict[str, jax.Array] = {}
-    for name in ("K0", "K1", "tau_f", "omega_e"):
+    for name in POSITIVE:
         if name in names:
             lo = pz.k1_lo if name == "K1" else 0.0
             a = (np.atleast_1d(v[name]) if name in ("K0", "K1") else v[name]) - lo
@@ -140,57 +182,33 @@ def from_physical(values: Mapping[str, Any], params: LoopParams,
             u[name] = jnp.asarray(np.vectorize(_sp_inv)(a) if np.ndim(a) else _sp_inv(a))
     lam = float(v["lambda1"])
     if "lambda1" in names:
-        lam_lo = 0.0
-        if "delta1" not in names:
-            rho1_lo = pz.rho1_lo if "rho1" in names else float(v["rho1"])
-            lam_lo = rho1_lo * dt / (2.0 * S * float(v["delta1"]))
+        lam_lo = _lambda1_lo({n: float(v[n]) for n in ("rho1", "delta1")}, pz)
         if not lam > lam_lo:
             raise ValueError(f"lambda1 = {lam:.6g} must be above {lam_lo:.6g} (RK4 bound "
                              f"rho1 / (2 lambda1 delta1) dt < {S} with delta1 fixed)")
         u["lambda1"] = jnp.asarray(_sp_inv(lam - lam_lo))
     pmax = 1.0 / (2.0 * lam)
-    rho1 = float(v["rho1"])
-    if "rho1" in names:
-        if "delta1" in names:
-            if not rho1 > pz.rho1_lo:
-                raise ValueError(f"rho1 = {rho1:.6g} must be above its bound {pz.rho1_lo:.6g} "
-                                 "(|Ds1| fs_max [3.12])")
-            u["rho1"] = jnp.asarray(_sp_inv(rho1 - pz.rho1_lo))
-        else:
-            hi = S * float(v["delta1"]) / (pmax * dt)
-            if not hi > pz.rho1_lo:
-                raise ValueError(f"rho1 cannot be tuned with delta1 = {float(v['delta1']):.4g} "
-                                 f"fixed: its RK4 ceiling {hi:.4g} is below its bound "
-                                 f"{pz.rho1_lo:.4g}; tune delta1 too or widen it")
-            u["rho1"] = jnp.asarray(_logit((rho1 - pz.rho1_lo) / (hi - pz.rho1_lo),
-                                           f"rho1 = {rho1:.6g} in ({pz.rho1_lo:.6g}, {hi:.6g})"))
-    if "delta1" in names:
-        s = rho1 * pmax * dt / (S * float(v["delta1"]))
-        u["delta1"] = jnp.asarray(_logit(s, f"delta1 = {float(v['delta1']):.6g} (stiffness "
-                                            f"rho1 lambda_max(P02) / delta1 * dt = {S * s:.4g}"
-                                            f", must be < {S})"))
-    pairs = (("rho2", "delta2", pz.rho2_lo, "[3.17]"),
-             ("rho_c", "delta_c", pz.rho_c_lo, "the FTC2 reaching condition, docs/tuning.md"))
-    for rho, delta, lo, why in pairs:
-        r = float(v[rho])
-        dv = float(v[delta])
+    for pr in PAIRS:
+        f, lo, rho, delta = (pmax if pr.scaled else None), getattr(pz, pr.lo), pr.rho, pr.delta
+        r, dv = float(v[rho]), float(v[delta])
         if rho in names:
             if delta in names:
                 if not r > lo:
-                    raise ValueError(f"{rho} = {r:.6g} must be above its bound {lo:.6g} ({why})")
+                    raise ValueError(f"{rho} = {r:.6g} must be above its bound {lo:.6g} "
+                                     f"({pr.why})")
                 u[rho] = jnp.asarray(_sp_inv(r - lo))
             else:
-                hi = S * dv / dt
+                hi = S * dv / dt if f is None else S * dv / (f * dt)
                 if not hi > lo:
                     raise ValueError(f"{rho} cannot be tuned with {delta} = {dv:.4g} fixed: its "
                                      f"RK4 ceiling {hi:.4g} is below its bound {lo:.4g}; tune "
-                                     f"{delta} too")
+                                     f"{delta} too{pr.widen}")
                 u[rho] = jnp.asarray(_logit((r - lo) / (hi - lo),
                                             f"{rho} = {r:.6g} in ({lo:.6g}, {hi:.6g})"))
         if delta in names:
-            s = r * dt / (S * dv)
-            u[delta] = jnp.asarray(_logit(s, f"{delta} = {dv:.6g} (stiffness {rho} / {delta} * "
-                                             f"dt = {S * s:.4g}, must be < {S})"))
+            s = _times(r, f) * dt / (S * dv)
+            u[delta] = jnp.asarray(_logit(s, f"{delta} = {dv:.6g} (stiffness {pr.gain} * dt = "
+                                             f"{S * s:.4g}, must be < {S})"))
     return canonical(u)
 
 
