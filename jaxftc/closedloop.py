@@ -2,8 +2,12 @@
 filters + faults (reference §3, 5).
 
 Structure (which controller, which observers) is static (:class:`LoopConfig`); every number a
-user sweeps, draws or tunes is an array in :class:`LoopParams`, so a new gain, fault size or
-plant parameter never recompiles.
+user sweeps, draws or tunes is an array in :class:`LoopParams`. Traced as arrays (``jit`` of
+:func:`jaxftc.simulate.simulate`, ``bake=False``), a new gain, fault size or plant parameter
+does not recompile; the batch entry points instead bake the shared numbers into the program as
+constants (:class:`jaxftc.simulate.Baked`, 1.6x faster), so there a new shared value compiles
+a new program (once: the programs are cached, on disk too) and only the batched leaves and the
+noise and current levels are data.
 """
 
 from __future__ import annotations

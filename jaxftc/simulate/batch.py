@@ -171,7 +171,8 @@ def run_batch(params: Any, keys: jax.Array, spec: SimSpec, red: Reductions | Non
         carry_shape = jax.eval_shape(lambda: init_c(dyn, keys, red))
         if sh is not None:
             carry_shape = jax.tree_util.tree_map(
-                lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sh), carry_shape)
+                lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sh,
+                                               weak_type=s.weak_type), carry_shape)
         b0 = jnp.asarray(0)
         adv_c = (vadv.lower(dyn, keys, red, carry_shape, b0, spec, C, 0, baked, ra)
                  .compile() if C else None)
