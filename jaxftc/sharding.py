@@ -90,6 +90,29 @@ def put_batched(leaves: list, axes: list, n: int,
     return out
 
 
+def shard_inputs(dyn: list, axes: list, keys: Any, shard: bool = True) -> tuple:
+    """``(dyn, keys, sharding)``: the batched leaves ``dyn`` (vmap axes ``axes``) and the
+    realisation keys (B,) padded and placed on :func:`batch_sharding` (unchanged, with
+    sharding None, on one device or for a batch of one)."""
+    b = keys.shape[0]
+    sh = batch_sharding(shard and b > 1)
+    if sh is not None:
+        n = padded_size(b, sh)
+        dyn = put_batched(dyn, axes, n, sh)
+        keys = put_batched([keys], [0], n, sh)[0]
+    return dyn, keys, sh
+
+
+def gather(tree: Any, b: int, sharding: jax.sharding.NamedSharding | None) -> Any:
+    """The results of a sharded batch for the caller: gathered from every process
+    (``jax.distributed``, as NumPy) and cut back to the ``b`` real realisations."""
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        tree = multihost_utils.process_allgather(tree, tiled=True)
+    return tree if sharding is None else unpad(tree, b)
+
+
 def unpad(tree: Any, b: int) -> Any:
     """Every leaf of ``tree`` (leading batch axis) cut back to its first ``b`` elements."""
     return jax.tree_util.tree_map(lambda v: v[:b] if v.shape[0] != b else v, tree)

@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 
 DETECTORS = ("smo", "glr")
 #: options of the SMO studies the GLR study does not take yet (refused, not ignored)
@@ -101,9 +100,6 @@ def cmd_confusion(args, sc) -> int:
 
 
 def _failed(s: dict) -> int:
-    runs = int(s.get("runs", 0) or 0)
-    if runs and int(s.get("nan_runs", 0) or 0) >= runs:
-        print(f"jaxftc: error: every one of the {runs} runs went NaN or diverged: no usable "
-              "result", file=sys.stderr)
-        return 1
-    return 0
+    from jaxftc.cli.studies import _all_failed
+
+    return _all_failed(s)

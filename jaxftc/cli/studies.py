@@ -143,15 +143,7 @@ def cmd_thresholds(args) -> int:
     s = mc.thresholds(sc, args.runs, seed=args.seed, chunk=args.chunk, out=args.out,
                       t_final=args.t_final, transient=args.transient, alpha=args.alpha,
                       progress=_progress(args), shard=not args.no_shard)
-    plot = args.plot or (str(Path(args.out).with_suffix(".png")) if args.out else None)
-    if plot:
-        mc.plot_thresholds(s, plot)
-        s["plot"] = plot
-    if s["nan_runs"]:
-        print(f"warning: {s['nan_runs']} of {s['runs']} runs went NaN or diverged; excluded",
-              file=sys.stderr)
-    _print(s, args, mc.thresholds_table)
-    return _all_failed(s)
+    return _finish(s, args, mc.plot_thresholds, mc.thresholds_table)
 
 
 def _read_thresholds(path: str) -> dict:
@@ -208,15 +200,7 @@ def cmd_confusion(args) -> int:
                      thresholds_runs=args.thresholds_runs, thr=thr, t_final=args.t_final,
                      noise_scale=args.noise_scale, threshold_kind=args.threshold_kind,
                      progress=_progress(args), shard=not args.no_shard)
-    plot = args.plot or (str(Path(args.out).with_suffix(".png")) if args.out else None)
-    if plot:
-        mc.plot_confusion(s, plot)
-        s["plot"] = plot
-    if s["nan_runs"]:
-        print(f"warning: {s['nan_runs']} of {s['runs']} runs went NaN or diverged; excluded",
-              file=sys.stderr)
-    _print(s, args, mc.confusion_table)
-    return _all_failed(s)
+    return _finish(s, args, mc.plot_confusion, mc.confusion_table)
 
 
 def cmd_sweep(args) -> int:

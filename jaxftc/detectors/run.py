@@ -314,11 +314,7 @@ def run_batch(params: LoopParams, ep: ekf.EKFParams, keys: Array, ds: DetectorSp
     if thr is not None:
         thr = jnp.asarray(thr, params.x0.dtype)
     B = keys.shape[0]
-    sh = shd.batch_sharding(shard and B > 1)
-    if sh is not None:
-        Bp = shd.padded_size(B, sh)
-        dyn = shd.put_batched(dyn, baked.axes, Bp, sh)
-        keys = shd.put_batched([keys], [0], Bp, sh)[0]
+    dyn, keys, sh = shd.shard_inputs(dyn, baked.axes, keys, shard)
     leaves, tdef = jax.tree_util.tree_flatten((dyn, ep, keys, thr))
     ck = (ds, baked, tdef, tuple((np.shape(x), str(x.dtype)) for x in leaves), sh)
     compile_s = 0.0
@@ -329,11 +325,8 @@ def run_batch(params: LoopParams, ep: ekf.EKFParams, keys: Array, ds: DetectorSp
     t0 = time.perf_counter()
     res = jax.block_until_ready(_COMPILED[ck](dyn, ep, keys, thr))
     run_s = time.perf_counter() - t0
-    if jax.process_count() > 1:
-        from jax.experimental import multihost_utils
-
-        res = multihost_utils.process_allgather(res, tiled=True)
-    return {k: np.asarray(v)[:B] for k, v in res.items()}, compile_s, run_s
+    res = shd.gather(res, B, sh)
+    return {k: np.asarray(v) for k, v in res.items()}, compile_s, run_s
 
 
 def hypotheses_from_faults(classes, templates) -> tuple:

@@ -149,14 +149,11 @@ def run_batch(params: Any, keys: jax.Array, spec: SimSpec, red: Reductions | Non
     baked = Baked(params, params_axes)  # shared leaves folded in as constants
     dyn = baked.dynamic_leaves(params)
     B = keys.shape[0]
-    sh = shd.batch_sharding(shard and B > 1)
+    dyn, keys, sh = shd.shard_inputs(dyn, baked.axes, keys, shard)
     if sh is not None:
-        Bp = shd.padded_size(B, sh)
-        dyn = shd.put_batched(dyn, baked.axes, Bp, sh)
-        keys = shd.put_batched([keys], [0], Bp, sh)[0]
         rl, rdef = jax.tree_util.tree_flatten(red)
-        red = jax.tree_util.tree_unflatten(rdef, shd.put_batched(rl, _leaf_axes(red, red_axes),
-                                                                 Bp, sh))
+        red = jax.tree_util.tree_unflatten(rdef, shd.put_batched(
+            rl, _leaf_axes(red, red_axes), keys.shape[0], sh))
     nb, rem = divmod(spec.n_steps, spec.hold_steps)
     C = _pick_chunk(nb, chunks)
     leaves, tdef = jax.tree_util.tree_flatten((dyn, keys, red))
@@ -212,12 +209,7 @@ def run_batch(params: Any, keys: jax.Array, spec: SimSpec, red: Reductions | Non
     res = SimResult(res.final, Trajectories(traj), *[getattr(res, f) for f in
                                         ("max_abs", "sum", "sumabs", "sumsq", "count",
                                          "first_exceed", "last_exceed", "ok")])
-    if jax.process_count() > 1:  # multi-host: every process gets the whole batch (NumPy)
-        from jax.experimental import multihost_utils
-
-        res = multihost_utils.process_allgather(res, tiled=True)
-    if sh is not None:
-        res = shd.unpad(res, B)
+    res = shd.gather(res, B, sh)  # every process gets the whole batch
     jax.block_until_ready(res)
     return res, {"compile_s": compile_s, "run_s": time.perf_counter() - t1,
                  "devices": 1 if sh is None else sh.mesh.size}
