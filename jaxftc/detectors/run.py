@@ -42,7 +42,7 @@ from jaxftc.closedloop import (  # noqa: E402
     rk4_step,
 )
 from jaxftc.detectors import ekf, glr  # noqa: E402
-from jaxftc.simulate import Baked, SimSpec, _draws  # noqa: E402
+from jaxftc.simulate import Baked, CompileCache, SimSpec, _draws  # noqa: E402
 
 #: detector settings (all configurable by keyword)
 DEFAULTS = {
@@ -297,7 +297,8 @@ def _batch(dyn, ep, keys, thr, ds: DetectorSpec, baked: Baked):
 
 
 _batch_jit = jax.jit(_batch, static_argnames=("ds", "baked"))
-_COMPILED: dict = {}
+#: compiled detector batches of recent configurations (bounded, like run_batch's)
+_COMPILED = CompileCache(16)
 
 
 def run_batch(params: LoopParams, ep: ekf.EKFParams, keys: Array, ds: DetectorSpec,
@@ -317,13 +318,10 @@ def run_batch(params: LoopParams, ep: ekf.EKFParams, keys: Array, ds: DetectorSp
     dyn, keys, sh = shd.shard_inputs(dyn, baked.axes, keys, shard)
     leaves, tdef = jax.tree_util.tree_flatten((dyn, ep, keys, thr))
     ck = (ds, baked, tdef, tuple((np.shape(x), str(x.dtype)) for x in leaves), sh)
-    compile_s = 0.0
-    if ck not in _COMPILED:
-        t0 = time.perf_counter()
-        _COMPILED[ck] = _batch_jit.lower(dyn, ep, keys, thr, ds, baked).compile()
-        compile_s = time.perf_counter() - t0
+    prog, compile_s = _COMPILED.get(
+        ck, lambda: _batch_jit.lower(dyn, ep, keys, thr, ds, baked).compile())
     t0 = time.perf_counter()
-    res = jax.block_until_ready(_COMPILED[ck](dyn, ep, keys, thr))
+    res = jax.block_until_ready(prog(dyn, ep, keys, thr))
     run_s = time.perf_counter() - t0
     res = shd.gather(res, B, sh)
     return {k: np.asarray(v) for k, v in res.items()}, compile_s, run_s
