@@ -75,10 +75,9 @@ def thresholds_text(s: dict) -> str:
 
 
 def cmd_thresholds(args, sc) -> int:
-    """``jaxftc thresholds NAME --detector glr``."""
+    """``jaxftc thresholds NAME --detector glr`` (arguments checked by :func:`attach`)."""
     from jaxftc.detectors import study
 
-    _check(args)
     s = study.thresholds(sc, args.runs, seed=args.seed,
                          alpha=0.01 if args.alpha is None else args.alpha,
                          chunk=args.chunk or 100, transient=args.transient,
@@ -88,10 +87,9 @@ def cmd_thresholds(args, sc) -> int:
 
 
 def cmd_confusion(args, sc) -> int:
-    """``jaxftc confusion NAME --detector glr``."""
+    """``jaxftc confusion NAME --detector glr`` (arguments checked by :func:`attach`)."""
     from jaxftc.detectors import study
 
-    _check(args)
     s = study.confusion(sc, args.runs_per_class, seed=args.seed,
                         thresholds_runs=args.thresholds_runs, chunk=args.chunk or 100,
                         noise_scale=args.noise_scale, t_final=args.t_final)
