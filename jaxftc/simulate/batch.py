@@ -11,6 +11,7 @@ the same program on whichever device holds it.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Any
 
@@ -28,6 +29,7 @@ from jaxftc.simulate.driver import (
     SimSpec,
     Trajectories,
     advance,
+    advance_blocks,
     check_args,
     finalize,
     init_carry,
@@ -100,6 +102,13 @@ def _vadv(dyn, keys, red, carry, b0, spec, n_blocks, rem, baked, ra):
     return jax.vmap(one, in_axes=(baked.axes, 0, _unwrap(ra), 0))(dyn, keys, red, carry)
 
 
+def _vblocks(dyn, keys, red, carry, b0, n_blocks, spec, baked, ra):
+    def one(d, k, r, c):
+        return advance_blocks(baked.rebuild(d), k, spec, r, c, b0, n_blocks)
+
+    return jax.vmap(one, in_axes=(baked.axes, 0, _unwrap(ra), 0))(dyn, keys, red, carry)
+
+
 def _vfin(carry, traj):
     return jax.vmap(finalize)(carry, traj)
 
@@ -108,11 +117,22 @@ _vfin_jit = jax.jit(_vfin)
 
 
 def _jits(sh) -> tuple:
-    """The init and advance programs, their outputs (the carry, the trajectory chunk) placed
-    explicitly on the batch sharding ``sh`` (None: one device)."""
+    """The init, advance, advance-by-a-traced-number-of-blocks and finalize programs, their
+    outputs placed explicitly on the batch sharding ``sh`` (None: one device)."""
     kw = {} if sh is None else {"out_shardings": sh}
     return (jax.jit(_vinit, static_argnums=(2, 4, 5), **kw),
-            jax.jit(_vadv, static_argnums=(5, 6, 7, 8, 9), donate_argnums=(3,), **kw))
+            jax.jit(_vadv, static_argnums=(5, 6, 7, 8, 9), donate_argnums=(3,), **kw),
+            jax.jit(_vblocks, static_argnums=(6, 7, 8), donate_argnums=(3,), **kw),
+            jax.jit(_vfin, **kw))
+
+
+def program_spec(spec: SimSpec) -> SimSpec:
+    """The :class:`SimSpec` the programs of :func:`run_batch` are compiled for: without
+    recorded trajectories the horizon is not part of the program (the blocks are counted at
+    run time), so ``n_steps`` is set to one block and every horizon shares one program."""
+    if spec.decimate and spec.record:
+        return spec
+    return dataclasses.replace(spec, n_steps=spec.hold_steps)
 
 
 _JITS = {None: _jits(None)}
@@ -133,7 +153,8 @@ def _pick_chunk(nb: int, target_chunks: int) -> int:
 
 def run_batch(params: Any, keys: jax.Array, spec: SimSpec, red: Reductions | None = None, *,
               params_axes: Any = None, red_axes: Any = None, chunks: int = 1,
-              progress: bool = False, shard: bool = True) -> tuple[SimResult, dict]:
+              progress: bool = False, shard: bool = True,
+              compile_only: bool = False) -> tuple[SimResult | None, dict]:
     """Run a batch of realisations (leading axis of ``keys``) as one compiled program per time
     chunk. Returns ``(SimResult with batch axis, {"compile_s", "run_s", "devices"})``.
 
@@ -142,6 +163,10 @@ def run_batch(params: Any, keys: jax.Array, spec: SimSpec, red: Reductions | Non
     copies of the last realisation, which are dropped from the result).
     The compiled programs are kept (:data:`COMPILED`, 16 configurations) and reused by a
     later call with the same structure, constants and shapes; ``compile_s`` is then ~0.
+    ``compile_only``: compile (or find) the programs and return ``(None, timing)`` without
+    running them (a study compiles its next batch's programs in the background this way).
+    Without recorded trajectories the programs do not depend on the horizon
+    (:func:`program_spec`): studies of 100 s and of 60 s of the same closed loop share them.
     """
     check_args(params, keys, spec, "run_batch", batch=True)
     red = no_reductions() if red is None else red
@@ -156,28 +181,38 @@ def run_batch(params: Any, keys: jax.Array, spec: SimSpec, red: Reductions | Non
             rl, _leaf_axes(red, red_axes), keys.shape[0], sh))
     nb, rem = divmod(spec.n_steps, spec.hold_steps)
     C = _pick_chunk(nb, chunks)
+    pspec = program_spec(spec)
+    counted = pspec is not spec  # blocks counted at run time: one program for any horizon
     leaves, tdef = jax.tree_util.tree_flatten((dyn, keys, red))
-    ck = (spec, baked, ra, C, rem, tdef, tuple((np.shape(x), str(x.dtype)) for x in leaves),
-          sh)
+    ck = (pspec, baked, ra, None if counted else C, rem, tdef,
+          tuple((np.shape(x), str(x.dtype)) for x in leaves), sh)
 
     def compile_programs():
         if sh not in _JITS:
             _JITS[sh] = _jits(sh)
-        vinit, vadv = _JITS[sh]
-        init_c = vinit.lower(dyn, keys, spec, red, baked, ra).compile()
+        vinit, vadv, vblocks, vfin = _JITS[sh]
+        init_c = vinit.lower(dyn, keys, pspec, red, baked, ra).compile()
         carry_shape = jax.eval_shape(lambda: init_c(dyn, keys, red))
         if sh is not None:
             carry_shape = jax.tree_util.tree_map(
                 lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sh,
                                                weak_type=s.weak_type), carry_shape)
         b0 = jnp.asarray(0)
-        adv_c = (vadv.lower(dyn, keys, red, carry_shape, b0, spec, C, 0, baked, ra)
-                 .compile() if C else None)
-        rem_c = (vadv.lower(dyn, keys, red, carry_shape, b0, spec, 0, rem, baked, ra)
+        if counted:
+            adv_c = vblocks.lower(dyn, keys, red, carry_shape, b0, b0, pspec, baked,
+                                  ra).compile()
+        else:
+            adv_c = (vadv.lower(dyn, keys, red, carry_shape, b0, spec, C, 0, baked, ra)
+                     .compile() if C else None)
+        rem_c = (vadv.lower(dyn, keys, red, carry_shape, b0, pspec, 0, rem, baked, ra)
                  .compile() if rem else None)
-        return init_c, adv_c, rem_c
+        fin_c = vfin.lower(carry_shape, {}).compile()
+        return init_c, adv_c, rem_c, fin_c
 
-    (init_c, adv_c, rem_c), compile_s = COMPILED.get(ck, compile_programs)
+    (init_c, adv_c, rem_c, fin_c), compile_s = COMPILED.get(ck, compile_programs)
+    if compile_only:
+        return None, {"compile_s": compile_s, "run_s": 0.0,
+                      "devices": 1 if sh is None else sh.mesh.size}
 
     t1 = time.perf_counter()
     carry = init_c(dyn, keys, red)
@@ -190,8 +225,11 @@ def run_batch(params: Any, keys: jax.Array, spec: SimSpec, red: Reductions | Non
         bar = tqdm(total=spec.n_steps, unit="step", desc=f"{keys.shape[0]} run(s)",
                    leave=False)
     for i in range(n_chunks):
-        carry, tr = adv_c(dyn, keys, red, carry, jnp.asarray(i * C))
-        trajs.append(tr)
+        if counted:
+            carry = adv_c(dyn, keys, red, carry, jnp.asarray(i * C), jnp.asarray(C))
+        else:
+            carry, tr = adv_c(dyn, keys, red, carry, jnp.asarray(i * C))
+            trajs.append(tr)
         if bar is not None:
             jax.block_until_ready(carry)
             bar.update(C * spec.hold_steps)
@@ -205,7 +243,7 @@ def run_batch(params: Any, keys: jax.Array, spec: SimSpec, red: Reductions | Non
         traj = {k: jnp.concatenate([t[k] for t in trajs], axis=1) for k in trajs[0]}
         if spec.hold_steps % spec.decimate != 0:
             traj = {k: v[:, :: spec.decimate] for k, v in traj.items()}
-    res = _vfin_jit(carry, {})
+    res = fin_c(carry, {})
     res = SimResult(res.final, Trajectories(traj), *[getattr(res, f) for f in
                                         ("max_abs", "sum", "sumabs", "sumsq", "count",
                                          "first_exceed", "last_exceed", "ok")])

@@ -7,6 +7,7 @@ compile timing that :func:`jaxftc.simulate.run_batch` uses).
 from __future__ import annotations
 
 import hashlib
+import threading
 import time
 from collections.abc import Callable
 from typing import Any
@@ -108,23 +109,41 @@ class CompileCache:
 
     ``get(key, compile)`` returns ``(programs, seconds)``: the entry of ``key``, made by
     ``compile()`` first when it is missing (the oldest entry dropped when ``size`` are held);
-    ``seconds`` is the time the compile took (0.0 on a hit: nothing was compiled).
+    ``seconds`` is the time the caller waited for the compile (0.0 on a hit). Thread-safe: a
+    key being compiled by another thread (a study compiling its next programs in the
+    background, :func:`jaxftc.studies.engine.precompile`) is waited for, not compiled twice.
     """
 
     def __init__(self, size: int = 16):
         self.size = size
         self._programs: dict = {}
+        self._pending: dict = {}
+        self._lock = threading.Lock()
 
     def get(self, key: Any, compile: Callable[[], Any]) -> tuple[Any, float]:
-        if key in self._programs:
-            return self._programs[key], 0.0
         t0 = time.perf_counter()
-        programs = compile()
-        seconds = time.perf_counter() - t0
-        if len(self._programs) >= self.size:
-            self._programs.pop(next(iter(self._programs)))
-        self._programs[key] = programs
-        return programs, seconds
+        waited = False
+        while True:
+            with self._lock:
+                if key in self._programs:
+                    return self._programs[key], time.perf_counter() - t0 if waited else 0.0
+                event = self._pending.get(key)
+                if event is None:
+                    event = self._pending[key] = threading.Event()
+                    break
+            event.wait()  # another thread compiles it (if that fails, it is compiled here)
+            waited = True
+        try:
+            programs = compile()
+            with self._lock:
+                if len(self._programs) >= self.size:
+                    self._programs.pop(next(iter(self._programs)))
+                self._programs[key] = programs
+        finally:
+            with self._lock:
+                self._pending.pop(key, None)
+            event.set()
+        return programs, time.perf_counter() - t0
 
     def __contains__(self, key: Any) -> bool:
         return key in self._programs
@@ -133,4 +152,5 @@ class CompileCache:
         return len(self._programs)
 
     def clear(self) -> None:
-        self._programs.clear()
+        with self._lock:
+            self._programs.clear()

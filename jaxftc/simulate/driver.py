@@ -273,6 +273,20 @@ def advance(params: LoopParams, key: Array, spec: SimSpec, red: Reductions, carr
     return carry, traj
 
 
+def advance_blocks(params: LoopParams, key: Array, spec: SimSpec, red: Reductions,
+                   carry: tuple, b0: Array, n_blocks: Array) -> tuple:
+    """:func:`advance` over the full blocks ``b0 .. b0 + n_blocks - 1`` with ``n_blocks`` a
+    traced count (no outputs: reductions only). The same arithmetic as :func:`advance`, but
+    the program does not depend on the horizon or the chunk length: one compiled program
+    serves every horizon of a closed loop (:func:`jaxftc.simulate.run_batch`)."""
+    n_blocks = jnp.asarray(n_blocks)
+
+    def body(i, c):
+        return _run_block(params, key, spec, red, c, b0 + i, spec.hold_steps)[0]
+
+    return jax.lax.fori_loop(jnp.zeros((), n_blocks.dtype), n_blocks, body, carry)
+
+
 def finalize(carry: tuple, traj: dict) -> SimResult:
     """:class:`SimResult` from the final carry (``ok`` flags NaN/inf/divergence)."""
     X, _, (mx, sm, sa, sq, cnt, first, last) = carry

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from jaxftc.studies import engine
 from jaxftc.studies.common import faults_meta, faulty_setup, protocol_meta
 from jaxftc.studies.engine import describe_study, finish, run_study
 from jaxftc.studies.setup import (
@@ -84,6 +85,13 @@ def summarize_confusion(ds, prep: Prepared, thr: Mapping[str, float],
     }
 
 
+def _protocol(prep: Prepared, fspecs: Mapping, lo: float, hi: float, st: Mapping,
+              levels: np.ndarray) -> Protocol:
+    return Protocol(classes=prep.classes, templates=class_faults(prep, fspecs),
+                    onset=(lo, hi), window=tuple(float(v) for v in st["window"]),
+                    levels=levels, noise_scale=float(st["noise_scale"]))
+
+
 def confusion(sc: Mapping, runs_per_class: int, *, seed: int = 0, chunk: int | None = None,
               out: str | Path | None = None, thresholds_runs: int = 40,
               thresholds_seed: int | None = None, thr: Mapping[str, float] | None = None,
@@ -117,6 +125,12 @@ def confusion(sc: Mapping, runs_per_class: int, *, seed: int = 0, chunk: int | N
                   threshold_kind=threshold_kind, transient=transient)
     thr_info: dict[str, Any] = {}
     if thr is None:
+        if max_chunks is None:  # compile the confusion runs' programs while the thresholds run
+            fspecs, lo, hi, prep = faulty_setup(sc, st, t_final, fault_specs, prep)
+            engine.precompile(prep, _protocol(prep, fspecs, lo, hi, st,
+                                              np.ones(len(prep.channels))),
+                              runs_per_class * len(prep.classes), seed=seed,
+                              chunk=st["chunk"], out=out, shard=shard)
         ts = study_thresholds(sc, thresholds_runs, st, seed=seed,
                               thresholds_seed=thresholds_seed, out=out,
                               t_final=threshold_t_final, prep=thr_prep,
@@ -129,9 +143,7 @@ def confusion(sc: Mapping, runs_per_class: int, *, seed: int = 0, chunk: int | N
                                        "chunks_loaded")}
     fspecs, lo, hi, prep = faulty_setup(sc, st, t_final, fault_specs, prep, thr)
     levels = np.array([float(thr[c]) for c in prep.channels])
-    proto = Protocol(classes=prep.classes, templates=class_faults(prep, fspecs),
-                     onset=(lo, hi), window=tuple(float(v) for v in st["window"]),
-                     levels=levels, noise_scale=float(st["noise_scale"]))
+    proto = _protocol(prep, fspecs, lo, hi, st, levels)
     n = runs_per_class * len(prep.classes)
     ds, timing = run_study(prep, proto, n, seed=seed, chunk=st["chunk"], out=out,
                            max_chunks=max_chunks, progress=progress, shard=shard,

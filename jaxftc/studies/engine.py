@@ -14,6 +14,7 @@ import hashlib
 import json
 import os
 import sys
+import threading
 import time
 from collections.abc import Mapping
 from pathlib import Path
@@ -49,12 +50,14 @@ def default_chunk(shard: bool = True) -> int:
 
 
 def run_chunk(prep: Prepared, proto: Protocol, base_key: jax.Array, indices: np.ndarray, *,
-              shard: bool = True, progress: bool = False) -> tuple[dict, float]:
+              shard: bool = True, progress: bool = False,
+              compile_only: bool = False) -> tuple[dict | None, float]:
     """Run realisations ``indices`` as one compiled batch (:func:`jaxftc.simulate.run_batch`:
     sharded over ``jax.devices()`` when there are several; ``progress``: a bar over the
     horizon). Returns ``({name: array (B, ...)}, compile_s)`` with per-channel
     ``max_abs``, ``mean_abs`` (over the window), ``first_exceed`` (s), ``count``, ``ok``,
-    ``onset``, ``code`` (class index)."""
+    ``onset``, ``code`` (class index). ``compile_only``: compile the chunk's programs and
+    return ``(None, compile_s)``."""
     from jaxftc.simulate.batch import run_batch
 
     params = scaled_params(prep.built.params, proto.noise_scale)
@@ -63,8 +66,11 @@ def run_chunk(prep: Prepared, proto: Protocol, base_key: jax.Array, indices: np.
     pa = jax.tree_util.tree_map(lambda _: None, params)
     pa = dataclasses.replace(pa, faults=0)
     res, timing = run_batch(params_b, keys, prep.spec, red, params_axes=pa, red_axes=0,
-                            chunks=20 if progress else 1, progress=progress, shard=shard)
+                            chunks=20 if progress else 1, progress=progress, shard=shard,
+                            compile_only=compile_only)
     compile_s = timing["compile_s"]
+    if compile_only:
+        return None, compile_s
     wmx = np.asarray(res.max_abs)[:, :, prep.elem] * prep.scale[None, None, :]
     wsa = np.asarray(res.sumabs)[:, :, prep.elem] * prep.scale[None, None, :]
     wcnt = np.asarray(res.count)
@@ -85,6 +91,53 @@ def run_chunk(prep: Prepared, proto: Protocol, base_key: jax.Array, indices: np.
         "code": code,
     }
     return out, compile_s
+
+
+def chunk_size(n: int, chunk: int | None, out: str | Path | None, shard: bool) -> int:
+    """Realisations per chunk of :func:`run_study` (``chunk`` None: the finished chunks' size
+    in ``<out>.chunks/``, else :func:`default_chunk`; at most ``n``, and a multiple of the
+    device count)."""
+    if chunk is None:
+        chunk = _existing_chunk(out) or default_chunk(shard)
+    if chunk < 1:
+        raise ValueError(f"chunk must be >= 1, got {chunk}")
+    C = min(int(chunk), int(n))
+    ndev = len(jax.devices()) if shard else 1
+    if ndev > 1 and C % ndev:
+        C += ndev - C % ndev
+    return C
+
+
+def precompile(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0,
+               chunk: int | None = None, out: str | Path | None = None,
+               shard: bool = True) -> threading.Thread | None:
+    """Compile the programs of ``run_study(prep, proto, n, ...)`` in a background thread and
+    return it (started), or None when there is nothing to compile (every chunk of ``out`` is
+    already on disk).
+
+    XLA compiles without holding the GIL, so a study that first runs its thresholds
+    (``confusion``) gets the programs of its faulty runs compiled on another core meanwhile;
+    :data:`jaxftc.simulate.COMPILED` hands them over (a run that needs them first waits for
+    the compile instead of starting a second one). Only the shapes of ``proto.levels``
+    matter here, not their values. A failure in the thread is kept in ``thread.error`` and
+    the study compiles (and reports) it itself."""
+    C = chunk_size(n, chunk, out, shard)
+    if out is not None:
+        folder = Path(str(out) + ".chunks")
+        if len(list(folder.glob("chunk_*.nc"))) >= -(-n // C):
+            return None
+
+    def work():
+        try:
+            run_chunk(prep, proto, jax.random.key(seed), np.arange(C), shard=shard,
+                      compile_only=True)
+        except Exception as e:  # noqa: BLE001  (re-raised by the study's own compile)
+            thread.error = e
+
+    thread = threading.Thread(target=work, name="jaxftc-precompile", daemon=True)
+    thread.error = None
+    thread.start()
+    return thread
 
 
 def _fingerprint(obj: Any) -> str:
@@ -245,14 +298,7 @@ def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: 
 
     if n < 1:
         raise ValueError(f"need at least one realisation, got {n}")
-    if chunk is None:
-        chunk = _existing_chunk(out) or default_chunk(shard)
-    if chunk < 1:
-        raise ValueError(f"chunk must be >= 1, got {chunk}")
-    C = min(int(chunk), int(n))
-    ndev = len(jax.devices()) if shard else 1
-    if ndev > 1 and C % ndev:
-        C += ndev - C % ndev
+    C = chunk_size(n, chunk, out, shard)
     n_chunks = -(-n // C)
     base_key = jax.random.key(seed)
     toml = scenarios.to_toml(prep.scenario)
