@@ -199,3 +199,95 @@ def test_cli_velocity_sensors(capsys):
     assert s["ceiling"]["faulty_alpha"] < 0.875
     assert main(["detectability", "thesis-ch3-noise", "--outputs", "0"]) == 2
     assert "1..6" in capsys.readouterr().err
+
+
+# -- the realistic (Kalman-filter) bound ---------------------------------------------------
+
+def test_realistic_below_ideal(study):
+    """Estimating the state and the current can only lose: the Kalman d' is below the ideal
+    d' at every onset and class; averaging P_D over the onsets is below its best onset."""
+    assert study["realistic"]
+    for c, v in study["classes"].items():
+        k, i = np.asarray(v["d_prime_kalman_onsets"]), np.asarray(v["d_prime_onsets"])
+        assert np.all(k > 0) and np.all(k <= i), (c, k, i)
+        assert v["d_prime_kalman_min"] <= v["d_prime_kalman"] <= v["d_prime"]
+        assert v["pd_alpha_avg"] <= v["pd_alpha"] + 1e-12
+        assert v["pd_alpha_kalman"] <= v["pd_alpha_kalman_best"] + 1e-12
+        assert v["pd_alpha_kalman_best"] <= v["pd_alpha"] + 1e-12
+    ce = study["ceiling"]
+    assert ce["faulty_alpha_avg"] <= ce["faulty_alpha"]
+    assert ce["kalman_faulty_alpha"] <= ce["kalman_faulty_alpha_best"] <= ce["faulty_alpha"]
+    # measured: fa1 5.44, fa2 11.9, fa3 1.18, fs 85.9 (max over onsets); the realistic
+    # ceiling 77.7 % on the faulty classes (fa3 undetectable: P_D 11 %)
+    d = {c: v["d_prime_kalman"] for c, v in study["classes"].items()}
+    assert d["fa1"] == pytest.approx(5.44, rel=0.05) and d["fa3"] == pytest.approx(1.18, rel=0.1)
+    assert 0.70 < ce["kalman_faulty_alpha"] < 0.80
+    nk = study["noise_for_target"]["kalman_faulty_alpha"]
+    assert 0 < nk["noise_scale"] < 1.1  # 87.5 % needs less noise than the study's
+    assert nk["noise_scale"] < study["noise_for_target"]["faulty_alpha"]["noise_scale"]
+
+
+def test_onset_average():
+    alpha, d = 0.01, np.array([0.0, 2.0, 4.0])
+    pd = norm.sf(norm.isf(alpha) - d)
+    # trapezoid over [0, 2] s: half-weight ends
+    assert dt.onset_average(d, [0.0, 1.0, 2.0], alpha) == pytest.approx(
+        0.25 * pd[0] + 0.5 * pd[1] + 0.25 * pd[2], rel=1e-12)
+    assert dt.onset_average([2.0], [5.0], alpha) == pytest.approx(pd[1], rel=1e-12)
+    with pytest.raises(ValueError, match="one d' per onset"):
+        dt.onset_average([1.0, 2.0], [0.0], alpha)
+
+
+def _kalman_oracle(mass, Ts, sigma, q_w, dc_std0, theta, N, act, sens, level):
+    """C(theta) of the W-J signature through the Kalman filter of three decoupled point
+    masses (the exact discretisation, force-mapped current), by explicit NumPy loops."""
+    m, I, Z = 3, np.eye(3), np.zeros((3, 3))
+    F = np.block([[I, Ts * I, Ts**2 / (2 * mass) * I], [Z, I, Ts / mass * I], [Z, Z, I]])
+    Gu = np.vstack([Ts**2 / (2 * mass) * I, Ts / mass * I, Z])
+    H = np.hstack([np.eye(6), np.zeros((6, 3))])
+    R = np.diag(sigma**2)
+    Qc = np.diag(np.concatenate([np.zeros(2 * m), q_w]))
+    Q = 0.5 * Ts * (F @ Qc @ F.T + Qc)
+    P = np.zeros((9, 9))
+    P[:6, :6], P[6:, 6:] = R, np.diag(dc_std0**2)
+    delta, C = np.zeros(9), 0.0
+    for k in range(theta + N + 1):
+        if k > 0:  # update (the first sample initialises the filter)
+            S = H @ P @ H.T + R
+            K = P @ H.T @ np.linalg.inv(S)
+            P = (np.eye(9) - K @ H) @ P @ (np.eye(9) - K @ H).T + K @ R @ K.T
+            if k >= theta:
+                age = k - theta
+                G = H @ delta + sens * level(age * Ts)
+                C += G @ np.linalg.solve(S, G)
+                delta = delta - K @ G
+        P = F @ P @ F.T + Q
+        if k >= theta:
+            delta = F @ delta + Gu @ act * level((k - theta + 0.5) * Ts)
+    return C
+
+
+def test_realistic_point_mass_against_numpy_kalman(point_setup):
+    """Linear plant: the realistic d' is |nu0| sqrt(C) of the Kalman filter's W-J sums,
+    computed here by an independent NumPy Kalman recursion, at several onsets."""
+    s = point_setup
+    kd = dt.kalman_deflection(s)
+    ep = dt.realistic.filter_params(s)
+    sig, q_w, d0 = (np.asarray(getattr(ep, k)) for k in ("sigma", "q_w", "dc_std0"))
+    N = int(round(s.t_dec / s.Ts))
+    Ds = np.asarray(s.prep.built.params.design.Ds)[:, 0]
+    step = lambda a: float(a >= 0)  # noqa: E731
+    ramp = lambda a: float(np.clip(a / 10.0, 0.0, 1.0))  # noqa: E731
+    cases = {"fa1": (np.eye(3)[0], np.zeros(6), step, 1.0),
+             "fa3": (np.eye(3)[2], np.zeros(6), step, 0.01),
+             "fs": (np.zeros(3), Ds, ramp, 3.0)}
+    for onset in (20.0, 33.0):
+        theta = int(round(onset / s.Ts))
+        got = kd.at([onset])
+        for c, (act, sens, lev, nu0) in cases.items():
+            C = _kalman_oracle(MASS, s.Ts, sig, q_w, d0, theta, N, act, sens, lev)
+            want = nu0 * math.sqrt(C)
+            assert got[kd.classes.index(c), 0] == pytest.approx(want, rel=1e-8), (c, onset)
+    # the estimated state costs most of a small step's signature: far below the ideal
+    ideal = dt.deflection(s, onsets=[23.0, 31.0])  # the shapes of the test above: no compile
+    assert kd.at([23.0])[0, 0] < 0.5 * ideal["fa1"]["d_prime_onsets"][0]
