@@ -4,6 +4,7 @@ thresholds and refused settings. One compiled closed-loop program shared by the 
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import jax
 import jax.numpy as jnp
@@ -52,7 +53,7 @@ def noisy():
     su = S.setup(sc, T_FINAL, window_s=4.0)
     proto = mc.Protocol(classes=("none",), templates=su.templates, onset=PROTO["onset"],
                         window=PROTO["window"], levels=np.full(len(su.prep.channels), np.inf))
-    res = S.run(su, proto, N_RUNS, seed=11, chunk=N_RUNS)
+    res = S.run(su, proto, N_RUNS, seed=11, chunk=N_RUNS // 2)  # the resume test's chunks
     return su, res
 
 
@@ -319,3 +320,41 @@ def test_rk4_step_tau_same_state_as_rk4_step(noisy):
         assert np.array_equal(np.asarray(u), np.asarray(v))
     assert np.array_equal(sv.arr(sig["tau"]), sv.arr(sig_b["tau"]))
     assert tau.shape == (3,) and np.all(np.isfinite(tau))
+
+
+def test_study_resumes_to_the_identical_result(noisy, tmp_path):
+    """The GLR threshold study in chunks with a NetCDF store: interrupted after one chunk
+    (max_chunks), resumed, then its last chunk deleted and resumed again: the same
+    statistics, bit for bit, as the uninterrupted in-memory runs (the fixture's, same seed),
+    and the same thresholds; the file carries CF attributes and the summary."""
+    import xarray as xr
+
+    su, res = noisy
+    sc = scenarios.load("thesis-ch3-noise")
+    kw = dict(seed=11, chunk=N_RUNS // 2, alpha=0.2, t_final=T_FINAL, window_s=4.0, **PROTO)
+    out = tmp_path / "thr.nc"
+    assert S.thresholds(sc, N_RUNS, out=str(out), max_chunks=1, **kw) is None
+    chunks = sorted((tmp_path / "thr.nc.chunks").glob("chunk_*.nc"))
+    assert len(chunks) == 1 and not out.exists()
+    a = S.thresholds(sc, N_RUNS, out=str(out), **kw)
+    assert (a["chunks_loaded"], a["chunks_done"]) == (1, 1)
+    (tmp_path / "thr.nc.chunks" / "chunk_000001.nc").unlink()
+    b = S.thresholds(sc, N_RUNS, out=str(out), **kw)
+    assert (b["chunks_loaded"], b["chunks_done"]) == (1, 1)
+    for s in (a, b):
+        for f in ("glr", "llr", "C_ref"):
+            assert np.array_equal(s["dataset"][f].values, res[f]), f
+    ref = S.summarize_thresholds(su, res, alpha=0.2, confidence=0.95, **PROTO)
+    assert b["thresholds"] == ref["thresholds"] == a["thresholds"]
+    with xr.open_dataset(out, engine="h5netcdf") as ds:
+        assert ds.attrs["detector"] == "glr" and ds.attrs["Conventions"] == "CF-1.8"
+        assert ds["glr"].dims == ("realisation", "sample", "hypothesis")
+        assert ds["sample"].attrs["units"] == "s" and "long_name" in ds["llr"].attrs
+        saved = json.loads(ds.attrs["summary_json"])["thresholds"]
+    assert S.check_thresholds(saved, su.names) == ref["thresholds"]
+    with pytest.raises(ValueError, match="not GLR thresholds"):
+        S.check_thresholds({"fa1": 1.0}, su.names)
+    with pytest.raises(ValueError, match="no threshold for the hypotheses"):
+        S.check_thresholds({v: {"fa1": 1.0} for v in S.VARIANTS}, su.names)
+    with pytest.raises(ValueError, match="other arguments"):
+        S.thresholds(sc, N_RUNS, out=str(out), **{**kw, "seed": 12})

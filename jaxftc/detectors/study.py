@@ -172,13 +172,23 @@ def threshold_stats(su: Setup, res: dict, *, onset: Sequence[float], window: Seq
 
 def thresholds(sc: Mapping, runs: int, *, seed: int = 0, alpha: float = 0.01,
                confidence: float = 0.95, chunk: int = 100, su: Setup | None = None,
-               threshold_noise_scale: float = 1.0, **kw) -> dict:
+               threshold_noise_scale: float = 1.0, out: str | None = None,
+               max_chunks: int | None = None, shard: bool = True, **kw) -> dict | None:
     """Thresholds of every variant from ``runs`` fault-free runs at the nominal noise (times
     ``threshold_noise_scale``: 1 as in :func:`jaxftc.montecarlo.confusion`).
 
+    With ``out`` (FILE.nc) the runs go to ``FILE.nc.chunks/`` as they finish (a re-run with
+    the same arguments resumes, :mod:`jaxftc.detectors.store`) and the per-run statistics with
+    the summary (``summary_json``) to ``FILE.nc``; ``max_chunks`` stops after that many new
+    chunks (returns None: a stand-in for an interruption).
+
     Returns ``{"thresholds": {variant: {hyp: T}}, "beta": {variant: tail}, "far": {variant:
     {exceed, n, rate, ci, upper}} (at the runs' own decision times / over the run),
-    "far_pooled", "runs", "nan_runs", "compile_s", "run_s", "wall_s", "settings"}``."""
+    "far_pooled", "runs", "nan_runs", "compile_s", "run_s", "wall_s", "settings", "dataset",
+    "chunks_done", "chunks_loaded"}``."""
+    from jaxftc.detectors import store
+    from jaxftc.studies.engine import finish
+
     t0 = time.perf_counter()
     st = _study_settings(sc, **kw)
     su = su or setup(sc, st["t_final"], **st["detector"])
@@ -186,12 +196,16 @@ def thresholds(sc: Mapping, runs: int, *, seed: int = 0, alpha: float = 0.01,
                         window=tuple(st["window"]), levels=np.full(len(su.prep.channels),
                                                                    np.inf),
                         noise_scale=float(threshold_noise_scale))
-    res = run(su, proto, runs, seed=seed, chunk=chunk)
-    return {**summarize_thresholds(su, res, alpha=alpha, confidence=confidence, **st["proto"]),
-            "runs": runs, "nan_runs": int((~res["ok"].astype(bool)).sum()),
-            "compile_s": res["compile_s"], "run_s": res["run_s"],
-            "wall_s": time.perf_counter() - t0, "settings": st, "seed": seed,
-            "noise_scale": float(threshold_noise_scale)}
+    res, ds, timing = store.run(su, proto, runs, seed=seed, chunk=chunk, out=out,
+                                max_chunks=max_chunks, shard=shard, study="glr-thresholds")
+    if res is None:
+        return None
+    s = {**summarize_thresholds(su, res, alpha=alpha, confidence=confidence, **st["proto"]),
+         "detector": "glr", "runs": runs, "nan_runs": int((~res["ok"].astype(bool)).sum()),
+         "compile_s": res["compile_s"], "run_s": res["run_s"], "settings": st, "seed": seed,
+         "noise_scale": float(threshold_noise_scale), "chunks_done": timing["chunks_done"],
+         "chunks_loaded": timing["chunks_loaded"]}
+    return finish(s, ds, out, t0)
 
 
 def summarize_thresholds(su: Setup, res: dict, *, alpha: float, confidence: float,
@@ -244,17 +258,46 @@ def decide(stats: np.ndarray, T: np.ndarray, names: Sequence[str]) -> np.ndarray
     return dec.astype(str)
 
 
+def check_thresholds(thr: Mapping, names: Sequence[str], where: str = "thresholds") -> dict:
+    """Saved GLR thresholds ``{variant: {hypothesis: T}}`` checked against this study's
+    hypotheses (every variant, every hypothesis, finite numbers); refuses anything else (an
+    SMO thresholds file, another scenario's hypotheses) with the reason."""
+    if not isinstance(thr, Mapping) or not all(isinstance(thr.get(v), Mapping)
+                                               for v in VARIANTS):
+        raise ValueError(f"{where}: not GLR thresholds (expected {{variant: {{hypothesis: T}}}} "
+                         f"for the variants {list(VARIANTS)}: the output of `jaxftc thresholds "
+                         "NAME --detector glr --json` or --out)")
+    out = {}
+    for v in VARIANTS:
+        missing = [h for h in names if h not in thr[v]]
+        if missing:
+            raise ValueError(f"{where}: variant {v} has no threshold for the hypotheses "
+                             f"{missing} of this study (it has {sorted(thr[v])}); make the "
+                             "thresholds with the same scenario and fault classes")
+        vals = {h: float(thr[v][h]) for h in names}
+        if not all(math.isfinite(x) for x in vals.values()):
+            raise ValueError(f"{where}: variant {v} has non-finite thresholds {vals}")
+        out[v] = vals
+    return out
+
+
 def confusion(sc: Mapping, runs_per_class: int, *, seed: int = 0, thr: Mapping | None = None,
               thresholds_runs: int = 200, thresholds_seed: int | None = None,
               alpha: float = 0.01, confidence: float = 0.95, chunk: int = 100,
               fault_specs: Mapping | None = None, threshold_noise_scale: float = 1.0,
-              **kw) -> dict:
+              out: str | None = None, max_chunks: int | None = None, shard: bool = True,
+              **kw) -> dict | None:
     """Isolation study of the detector: ``runs_per_class`` runs per class of
     :func:`jaxftc.montecarlo.confusion`'s protocol (seed ``seed``; thresholds from
-    ``thresholds_runs`` fault-free runs with seed ``seed + 1000003`` unless ``thr``).
+    ``thresholds_runs`` fault-free runs with seed ``seed + 1000003`` unless ``thr``, checked
+    by :func:`check_thresholds`). ``out``/``max_chunks`` as in :func:`thresholds` (the
+    threshold study goes to ``FILE.nc.thresholds.nc``).
 
     Returns ``{"variants": {variant: {matrix, accuracy, accuracy_faulty, class_accuracy,
     delay}}, "classes", "thresholds", "threshold_study", "d_prime", "timing"...}``."""
+    from jaxftc.detectors import store
+    from jaxftc.studies.engine import finish
+
     t0 = time.perf_counter()
     st = _study_settings(sc, **kw)
     su = setup(sc, st["t_final"], fault_specs=fault_specs, **st["detector"])
@@ -263,19 +306,31 @@ def confusion(sc: Mapping, runs_per_class: int, *, seed: int = 0, thr: Mapping |
         ts = thresholds(sc, thresholds_runs, seed=seed + mc.THRESHOLD_SEED_OFFSET
                         if thresholds_seed is None else thresholds_seed, alpha=alpha,
                         confidence=confidence, chunk=chunk, su=su,
-                        threshold_noise_scale=threshold_noise_scale, **kw)
+                        threshold_noise_scale=threshold_noise_scale,
+                        out=None if out is None else f"{out}.thresholds.nc",
+                        max_chunks=max_chunks, shard=shard, **kw)
+        if ts is None:
+            return None
         thr = ts["thresholds"]
+        max_chunks = None if max_chunks is None else max_chunks - ts["chunks_done"]
+    thr = check_thresholds(thr, su.names)
     proto = mc.Protocol(classes=su.prep.classes, templates=su.templates,
                         onset=tuple(st["onset"]), window=tuple(st["window"]),
                         levels=np.full(len(su.prep.channels), np.inf),
                         noise_scale=st["noise_scale"])
-    res = run(su, proto, runs_per_class * len(su.prep.classes), seed=seed, chunk=chunk)
+    res, ds, timing = store.run(su, proto, runs_per_class * len(su.prep.classes), seed=seed,
+                                chunk=chunk, out=out, max_chunks=max_chunks, shard=shard,
+                                study="glr-confusion")
+    if res is None:
+        return None
     s = summarize_confusion(su, res, thr, confidence=confidence, **st["proto"])
-    s.update(threshold_study={k: v for k, v in ts.items() if k != "settings"},
+    s.update(detector="glr",
+             threshold_study={k: v for k, v in ts.items() if k not in ("settings", "dataset")},
              runs_per_class=runs_per_class, seed=seed, settings=st,
              compile_s=res["compile_s"] + ts.get("compile_s", 0.0),
-             run_s=res["run_s"] + ts.get("run_s", 0.0), wall_s=time.perf_counter() - t0)
-    return s
+             run_s=res["run_s"] + ts.get("run_s", 0.0), chunks_done=timing["chunks_done"],
+             chunks_loaded=timing["chunks_loaded"])
+    return finish(s, ds, out, t0)
 
 
 def summarize_confusion(su: Setup, res: dict, thr: Mapping, *, confidence: float = 0.95,

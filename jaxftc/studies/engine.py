@@ -226,7 +226,8 @@ def _existing_chunk(out: str | Path | None) -> int | None:
 
 def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: int | None = None,
               out: str | Path | None = None, max_chunks: int | None = None,
-              progress: bool = False, shard: bool = True, study: str = "study"):
+              progress: bool = False, shard: bool = True, study: str = "study",
+              runner=None, to_dataset=None, fingerprint_extra: Mapping | None = None):
     """Run realisations ``0 .. n-1`` in chunks and return ``(xarray.Dataset, timing)``.
 
     Chunk ``k`` holds realisations ``[k C, (k + 1) C)`` with ``C = min(chunk, n)`` (the last
@@ -238,6 +239,12 @@ def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: 
     stops after that many newly computed chunks (returns ``None`` for the dataset then): a
     stand-in for an interruption. ``timing = {"compile_s", "run_s", "chunks_done",
     "chunks_loaded"}``.
+
+    Another study's realisations (the GLR detector's) through the same chunks and store:
+    ``runner(prep, proto, base_key, indices, shard=, progress=) -> (data, compile_s)``
+    (default :func:`run_chunk`), ``to_dataset(prep, proto, data, indices, seed, attrs) ->
+    Dataset`` (default the residual studies' layout) and ``fingerprint_extra`` (JSON-able,
+    what else determines a chunk).
     """
     import xarray as xr
 
@@ -267,7 +274,8 @@ def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: 
                        **({} if proto.factors is None else
                           {"factors": [float(v) for v in proto.factors]}),
                        **({} if float_dtype(prep) == np.float64 else
-                          {"dtype": str(float_dtype(prep))})})
+                          {"dtype": str(float_dtype(prep))}),
+                       **({} if fingerprint_extra is None else {"extra": fingerprint_extra})})
     attrs = {"study": study, "scenario_toml": toml, "jaxftc_version": __version__,
              "fingerprint": fp, "chunk": C, "dt": prep.spec.dt, "t_final": prep.spec.t_final}
     folder = None
@@ -300,10 +308,11 @@ def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: 
                 return None, {"compile_s": compile_s, "run_s": time.perf_counter() - t0,
                               "chunks_done": done, "chunks_loaded": loaded}
             idx = np.arange(k * C, (k + 1) * C)
-            data, cs = run_chunk(prep, proto, base_key, idx, shard=shard,
-                                 progress=progress and n_chunks == 1)
+            data, cs = (runner or run_chunk)(prep, proto, base_key, idx, shard=shard,
+                                             progress=progress and n_chunks == 1)
             compile_s += cs
-            ds = describe_study(_chunk_dataset(prep, proto, data, idx, seed, attrs), prep)
+            ds = (describe_study(_chunk_dataset(prep, proto, data, idx, seed, attrs), prep)
+                  if to_dataset is None else to_dataset(prep, proto, data, idx, seed, attrs))
             if path is not None:
                 _write_atomic(ds, path)
             parts.append(ds)
@@ -322,7 +331,8 @@ def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: 
     ds = ds.assign_coords({"class": ("realisation", np.asarray(ds["class"].values)
                                      .astype(str))})
     ds.attrs = dict(attrs)
-    describe_study(ds, prep)
+    if to_dataset is None:
+        describe_study(ds, prep)
     timing = {"compile_s": compile_s, "run_s": time.perf_counter() - t0 - compile_s,
               "chunks_done": done, "chunks_loaded": loaded}
     return ds, timing
