@@ -17,6 +17,7 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
+from jaxftc.fault_specs import parse, parse_all
 from jaxftc.simulate import Reductions, SimResult, signal_slices
 
 REDUCE = ("e", "tau", "fa_hat", "fs_hat", "fa_err", "fs_err")
@@ -36,11 +37,7 @@ class ChannelFaults:
 def fault_channel(f: dict, m: int) -> int | None:
     """Index of a fault spec's channel in ``fa1..fam, fs1..fsp`` (None: an explicit sensor
     ``direction``, outside the columns of ``Ds``)."""
-    if f.get("target", "actuator") == "actuator":
-        return int(f.get("channel", 0))
-    if "direction" in f:
-        return None
-    return m + int(f.get("channel", 0))
+    return parse(f, m).channel
 
 
 def settle_windows(cf: ChannelFaults, t_final: float) -> list[list[float]]:
@@ -56,14 +53,13 @@ def channel_faults(fault_specs: list[dict], m: int, p: int) -> ChannelFaults:
     onset = np.full(k, np.inf)
     end = np.full(k, -np.inf)
     mag = np.zeros(k)
-    for f in fault_specs:
-        c = fault_channel(f, m)
+    for f in parse_all(fault_specs, m):
+        c = f.channel
         if c is None:
             continue
-        on = float(f.get("onset", 0.0))
-        onset[c] = min(onset[c], on)
-        end[c] = max(end[c], on + float(f.get("duration", 0.0)))
-        mag[c] = max(mag[c], abs(float(f.get("magnitude", 0.0))))
+        onset[c] = min(onset[c], f.onset)
+        end[c] = max(end[c], f.end)
+        mag[c] = max(mag[c], abs(f.magnitude))
     return ChannelFaults(onset, end, mag)
 
 

@@ -22,7 +22,7 @@ ABOVE_PHYSICS = {"jaxftc.observers", "jaxftc.controllers", "jaxftc.closedloop",
 MAX_LINES = 600
 #: modules still over MAX_LINES, each with the size it may not grow past (to split next);
 #: the list only shrinks
-TOO_LONG = {"jaxftc/scenarios/loader.py": 700}
+TOO_LONG: dict[str, int] = {}
 
 
 def _modules() -> dict[str, Path]:

@@ -1,10 +1,15 @@
-"""Scenario files (TOML): loading, validation, overlays and the built-in thesis scenarios."""
+"""Scenario files (TOML): loading, validation, overlays, the built-in thesis scenarios, and
+the built scenario every consumer takes (:class:`BuiltScenario`; ``Built`` is its old name).
 
-from jaxftc.scenarios.loader import (
-    Built,
+``schema`` reads, merges and validates (no JAX); ``loader`` builds; ``built`` holds the
+:class:`BuiltScenario` and its :class:`Residuals`.
+"""
+
+from jaxftc.scenarios.built import Built, BuiltScenario, Residuals
+from jaxftc.scenarios.loader import build
+from jaxftc.scenarios.schema import (
     FaultOutsideHorizonWarning,
     ScenarioError,
-    build,
     builtin_names,
     load,
     merge,
@@ -12,5 +17,5 @@ from jaxftc.scenarios.loader import (
     to_toml,
 )
 
-__all__ = ["Built", "FaultOutsideHorizonWarning", "ScenarioError", "build", "builtin_names",
-           "load", "merge", "parse_set", "to_toml"]
+__all__ = ["Built", "BuiltScenario", "FaultOutsideHorizonWarning", "Residuals", "ScenarioError",
+           "build", "builtin_names", "load", "merge", "parse_set", "to_toml"]

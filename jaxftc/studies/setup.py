@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxftc.faults import Faults, build_faults
+from jaxftc.protocol import DECISION_WINDOW, TRANSIENT
 from jaxftc.simulate import Reductions, SimSpec
 
 #: fold_in index of the fault-onset draw (noise and current use 0 and 1)
@@ -45,13 +46,13 @@ THESIS_CONFUSION = {
 }
 #: defaults of the [montecarlo] scenario table (all configurable there or by keyword)
 DEFAULTS = {
-    "transient": 10.0,        # s, thresholds: max |r| over [transient, t_final)
+    "transient": TRANSIENT,   # s, thresholds: max |r| over [transient, t_final)
     "alpha": 0.01,            # target per-run false-alarm probability
     "confidence": 0.95,       # of the Clopper-Pearson bounds
     "chunk": None,            # realisations per compiled call (None: CHUNK_PER_DEVICE per device)
     "onset": [20.0, 40.0],    # s, fault onset range (uniform)
     "horizon": 20.0,          # s after the latest onset: t_final = onset[1] + horizon
-    "window": [5.0, 15.0],    # s after onset, decision window
+    "window": list(DECISION_WINDOW),  # s after onset, decision window
     "noise_scale": 1.1,       # confusion: sigma, dc0 and random-walk std scaled by this
     "threshold_kind": "max",  # confusion: "max" (thesis) or "far" (alpha quantile)
 }
@@ -115,15 +116,14 @@ def _check_study(sc: Any, out: Any, t_final: Any, **counts: Any) -> None:
 
 @dataclasses.dataclass(frozen=True)
 class Prepared:
-    """A fault-free scenario built for the Monte Carlo studies.
+    """A fault-free :class:`~jaxftc.scenarios.BuiltScenario` seen through its residual
+    channels (:class:`~jaxftc.scenarios.Residuals`): what every study takes. Make one with
+    :func:`prepare` (a scenario dict) or :meth:`Prepared.of` (a built scenario).
 
     Attributes:
-        scenario: the scenario dict (faults removed). built: :class:`jaxftc.scenarios.Built`.
-        channels: residual channel names (e.g. fa1 fa2 fa3 fs1 fs2).
-        elem: (c,) index of each channel in the concatenated (rfa, rfs) reduce vector.
-        scale: (c,) factor from that element to the channel (|Ds[row]| for sensor rows).
-        classes: fault classes (``fa1..``, ``fs``/``fs1..``, ``none``).
-        class_channels: {class: indices of its channels}.
+        scenario: the scenario dict (faults removed). built: the
+        :class:`~jaxftc.scenarios.BuiltScenario`. channels, elem, scale, classes,
+        class_channels: those of its :class:`~jaxftc.scenarios.Residuals` (see there).
     """
 
     scenario: dict
@@ -133,6 +133,22 @@ class Prepared:
     scale: np.ndarray
     classes: tuple[str, ...]
     class_channels: dict
+
+    @classmethod
+    def of(cls, built, residuals=None) -> Prepared:
+        """``built`` (a :class:`~jaxftc.scenarios.BuiltScenario`) seen through ``residuals``
+        (default its own, :attr:`~jaxftc.scenarios.BuiltScenario.residuals`; e.g.
+        :meth:`Residuals.per_fault_channel(built.channels)
+        <jaxftc.scenarios.Residuals.per_fault_channel>` for a detector of the fault channels
+        themselves)."""
+        r = built.residuals if residuals is None else residuals
+        return cls(dict(built.scenario), built, r.channels, r.elem, r.scale, r.classes,
+                   r.class_channels)
+
+    @property
+    def params(self):
+        """The closed loop's :class:`~jaxftc.closedloop.LoopParams` (``built.params``)."""
+        return self.built.params
 
     @property
     def spec(self) -> SimSpec:
@@ -151,33 +167,9 @@ def prepare(sc: Mapping, *, t_final: float | None = None) -> Prepared:
     sc = copy.deepcopy(dict(sc))
     sc["faults"] = []
     probe = scenarios.build(sc, decimate=0, t_final=t_final)
-    m = probe.m
-    Ds = np.asarray(probe.params.design.Ds)
-    n, p = Ds.shape
-    chans = [f"fa{i + 1}" for i in range(m)]
-    elem = list(range(m))
-    scale = [1.0] * m
-    cls_ch: dict[str, list[int]] = {f"fa{i + 1}": [i] for i in range(m)}
-    if p == 1:
-        rows = [r for r in range(n) if Ds[r, 0] != 0]
-        for j, r in enumerate(rows):
-            chans.append(f"fs{j + 1}")
-            elem.append(m)
-            scale.append(abs(float(Ds[r, 0])))
-        cls_ch["fs"] = list(range(m, m + len(rows)))
-        exceed = ("rfa",) + ("rfs",) * len(rows)
-    else:
-        for j in range(p):
-            chans.append(f"fs{j + 1}")
-            elem.append(m + j)
-            scale.append(1.0)
-            cls_ch[f"fs{j + 1}"] = [m + j]
-        exceed = ("rfa", "rfs")
     built = scenarios.build(sc, decimate=0, t_final=t_final, reduce=("rfa", "rfs"),
-                            exceed=exceed)
-    classes = (*cls_ch, "none")
-    return Prepared(sc, built, tuple(chans), np.asarray(elem), np.asarray(scale, dtype=float),
-                    classes, {k: tuple(v) for k, v in cls_ch.items()})
+                            exceed=probe.residuals.exceed)
+    return Prepared.of(built)
 
 
 def class_faults(prep: Prepared, fault_specs: Mapping[str, Mapping] | None = None) -> Faults:

@@ -16,6 +16,7 @@ from jax.flatten_util import ravel_pytree
 
 from jaxftc._pytree import pytree_dataclass
 from jaxftc.closedloop import LoopParams
+from jaxftc.protocol import DECISION_WINDOW
 from jaxftc.simulate import (
     Baked,
     Reductions,
@@ -25,8 +26,8 @@ from jaxftc.simulate import (
 )
 from jaxftc.tuning.constraints import inject, to_physical
 
-#: the isolation decision window ``[onset + a, onset + b)`` s (jaxftc.montecarlo, reference §6)
-ISOLATION_WINDOW = (5.0, 15.0)
+#: the isolation decision window ``[onset + a, onset + b)`` s: the studies' (reference §6)
+ISOLATION_WINDOW = DECISION_WINDOW
 
 #: floor of the squared capture in the isolation term (relative to the fault size squared)
 ISOLATION_FLOOR = 1e-12
@@ -254,14 +255,13 @@ def _hold_values(fault_specs: list[dict], m: int, p: int) -> tuple[np.ndarray, n
     whether that value is constant (only additive step/ramp_hold faults on the channel)."""
     K = m + p
     final, const = np.zeros(K), np.ones(K, dtype=bool)
-    from jaxftc.metrics import fault_channel
+    from jaxftc.fault_specs import parse_all
 
-    for f in fault_specs:
-        c = fault_channel(f, m)
-        if c is None:
+    for f in parse_all(fault_specs, m):
+        if f.channel is None:
             continue
-        if f.get("kind", "step") in ("step", "ramp_hold"):
-            final[c] += float(f.get("magnitude", 0.0))
+        if f.holds:
+            final[f.channel] += f.magnitude
         else:
-            const[c] = False
+            const[f.channel] = False
     return final, const

@@ -1,0 +1,163 @@
+"""The built scenario: one typed object every consumer takes.
+
+:class:`BuiltScenario` is what :func:`jaxftc.scenarios.build` returns: the validated scenario
+data (the merged dict, read through :meth:`BuiltScenario.section` with its defaults) and what
+was built from it: the closed loop's :class:`~jaxftc.closedloop.LoopParams` (plant, model,
+design, gains, trajectory, faults, noise, current), its :class:`~jaxftc.simulate.SimSpec`, the
+checked design (with its report), the fault channels and the :class:`Residuals`, the
+layout of the residual channels the studies threshold.
+
+The consumers add only what is theirs: the Monte Carlo studies' :class:`~jaxftc.studies.Prepared`
+is a fault-free :class:`BuiltScenario` seen through its :class:`Residuals`
+(:meth:`~jaxftc.studies.Prepared.of`), the tuning :class:`~jaxftc.tuning.Problem` a
+:class:`BuiltScenario` with its parameter set and loss data. ``Built`` is the old name of
+:class:`BuiltScenario` (the same class).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from jaxftc.scenarios.schema import section as _section
+
+if TYPE_CHECKING:  # pragma: no cover
+    from jaxftc.closedloop import LoopParams
+    from jaxftc.simulate import SimSpec
+
+
+def channel_names(m: int, p: int) -> tuple[str, ...]:
+    """Fault channel names: ``fa1..fam``, then ``fs`` (one Ds column) or ``fs1..fsp``."""
+    fs = ("fs",) if p == 1 else tuple(f"fs{j + 1}" for j in range(p))
+    return tuple(f"fa{i + 1}" for i in range(m)) + fs
+
+
+@dataclasses.dataclass(frozen=True)
+class Residuals:
+    """The residual channels of a design, as the studies threshold them.
+
+    One channel per actuator residual ``rfa_i`` (``fa1..fam``); for one ``Ds`` column one
+    channel per output row the sensor fault reaches (``fs1, fs2, ..``: ``|Ds[row]| rfs``, all
+    of class ``fs``), for ``p`` columns one channel per column (``fs1..fsp``, each its own
+    class).
+
+    Attributes:
+        channels: (c,) residual channel names. elem: (c,) index of each channel in the
+        concatenated ``(rfa, rfs)`` reduce vector. scale: (c,) factor from that element to the
+        channel (``|Ds[row]|`` for sensor rows). classes: fault classes (``fa1..``,
+        ``fs``/``fs1..``, ``none``). class_channels: ``{class: indices of its channels}``.
+        exceed: the ``exceed`` signals of :class:`~jaxftc.simulate.SimSpec` that watch one
+        element per channel.
+    """
+
+    channels: tuple[str, ...]
+    elem: np.ndarray
+    scale: np.ndarray
+    classes: tuple[str, ...]
+    class_channels: dict
+    exceed: tuple[str, ...]
+
+    @classmethod
+    def of_design(cls, m: int, Ds: Any) -> Residuals:
+        """The layout of a design with ``m`` actuator channels and sensor-fault matrix ``Ds``
+        (n, p)."""
+        Ds = np.asarray(Ds)
+        n, p = Ds.shape
+        chans = [f"fa{i + 1}" for i in range(m)]
+        elem = list(range(m))
+        scale = [1.0] * m
+        cls_ch: dict[str, list[int]] = {f"fa{i + 1}": [i] for i in range(m)}
+        if p == 1:
+            rows = [r for r in range(n) if Ds[r, 0] != 0]
+            for j, r in enumerate(rows):
+                chans.append(f"fs{j + 1}")
+                elem.append(m)
+                scale.append(abs(float(Ds[r, 0])))
+            cls_ch["fs"] = list(range(m, m + len(rows)))
+            exceed = ("rfa",) + ("rfs",) * len(rows)
+        else:
+            for j in range(p):
+                chans.append(f"fs{j + 1}")
+                elem.append(m + j)
+                scale.append(1.0)
+                cls_ch[f"fs{j + 1}"] = [m + j]
+            exceed = ("rfa", "rfs")
+        return cls(tuple(chans), np.asarray(elem), np.asarray(scale, dtype=float),
+                   (*cls_ch, "none"), {k: tuple(v) for k, v in cls_ch.items()}, exceed)
+
+    @classmethod
+    def per_fault_channel(cls, channels: Sequence[str]) -> Residuals:
+        """One residual channel per fault channel (``fa1..fam``, ``fs`` or ``fs1..fsp``),
+        each its own class, unscaled: the layout of a detector that estimates each fault
+        channel directly (e.g. :mod:`jaxftc.detectability`)."""
+        ch = tuple(channels)
+        return cls(ch, np.arange(len(ch)), np.ones(len(ch)), (*ch, "none"),
+                   {c: (i,) for i, c in enumerate(ch)}, ())
+
+
+@dataclasses.dataclass(frozen=True)
+class BuiltScenario:
+    """A validated scenario and what was built from it (:func:`jaxftc.scenarios.build`).
+
+    Attributes:
+        scenario: the merged, validated scenario dict (read it with :meth:`section`).
+        params: :class:`LoopParams` (plant, model, design, gains, trajectory, faults, noise,
+        current, saturation, initial state). spec: :class:`SimSpec`. design_result: the
+        checked design (with its report). channels: fault channel names (``fa1..fam``, then
+        ``fs`` or ``fs1..fsp``). coords, units: coordinate names and units. residuals: the
+        residual channel layout (:class:`Residuals`, from the design).
+    """
+
+    scenario: dict
+    params: LoopParams
+    spec: SimSpec
+    design_result: Any
+    channels: tuple[str, ...]
+    coords: tuple[str, ...]
+    units: tuple[str, ...]
+    residuals: Residuals | None = None
+
+    @property
+    def m(self) -> int:
+        """Number of generalised coordinates (and actuator fault channels)."""
+        return self.params.model.m
+
+    @property
+    def p(self) -> int:
+        """Number of sensor fault channels (columns of ``Ds``)."""
+        return len(self.channels) - self.m
+
+    @property
+    def n(self) -> int:
+        """Number of outputs (states ``[q; q']``)."""
+        return int(self.params.x0.shape[-1])
+
+    @property
+    def fault_specs(self) -> list[dict]:
+        """The scenario's ``[[faults]]`` tables."""
+        return list(self.scenario.get("faults", []))
+
+    @property
+    def controller(self) -> str:
+        return self.spec.loop.controller
+
+    @property
+    def design(self):
+        """The :class:`~jaxftc.design.Design` in the loop (``params.design``)."""
+        return self.params.design
+
+    def section(self, name: str) -> dict:
+        """A section of the scenario with its defaults filled in."""
+        return _section(self.scenario, name)
+
+    def replace(self, **changes) -> BuiltScenario:
+        """A copy with fields replaced (e.g. ``params=``)."""
+        return dataclasses.replace(self, **changes)
+
+
+#: the old name of :class:`BuiltScenario`
+Built = BuiltScenario
+
