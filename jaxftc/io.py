@@ -10,21 +10,40 @@ from typing import Any
 
 import numpy as np
 
-from jaxftc import __version__
+from jaxftc import __version__, signals
+
+#: how :func:`jsonable` writes a non-finite float: ``"text"`` (NaN as null, +-inf as the
+#: strings ``"inf"``/``"-inf"``: results and summaries, where an infinite threshold or bound
+#: means something) or ``"null"`` (every non-finite number as null: the design report)
+NONFINITE = ("text", "null")
 
 
-def jsonable(v: Any) -> Any:
-    """Convert NumPy scalars/arrays (and inf/NaN) into JSON-safe Python values."""
+def jsonable(v: Any, *, nonfinite: str = "text") -> Any:
+    """``v`` with NumPy scalars/arrays, complex numbers and inf/NaN made JSON-safe (strict
+    JSON: ``json.dumps(..., allow_nan=False)`` accepts the result).
+
+    Mappings (keys as strings), lists, tuples and arrays are converted element by element; a
+    complex number becomes its real part when its imaginary part is 0, else ``[re, im]``;
+    non-finite floats as ``nonfinite`` says (:data:`NONFINITE`)."""
+    if nonfinite not in NONFINITE:
+        raise ValueError(f"nonfinite must be one of {list(NONFINITE)}, got {nonfinite!r}")
+    return _jsonable(v, nonfinite == "text")
+
+
+def _jsonable(v: Any, text: bool) -> Any:
     if isinstance(v, Mapping):
-        return {str(k): jsonable(x) for k, x in v.items()}
+        return {str(k): _jsonable(x, text) for k, x in v.items()}
     if isinstance(v, list | tuple):
-        return [jsonable(x) for x in v]
+        return [_jsonable(x, text) for x in v]
     if isinstance(v, np.ndarray):
-        return jsonable(v.tolist())
+        return _jsonable(v.tolist(), text)
     if isinstance(v, np.generic):
         v = v.item()
+    if isinstance(v, complex):
+        return _jsonable(v.real, text) if v.imag == 0 else [_jsonable(v.real, text),
+                                                             _jsonable(v.imag, text)]
     if isinstance(v, float) and not math.isfinite(v):
-        return None if math.isnan(v) else ("inf" if v > 0 else "-inf")
+        return None if math.isnan(v) or not text else ("inf" if v > 0 else "-inf")
     return v
 
 
@@ -55,20 +74,8 @@ TRAJECTORY_ATTRS: dict[str, tuple[str, str]] = {
     "input": ("control input", "1"),
     "sensor_fault": ("sensor fault channel (column of Ds)", "1"),
     "state": ("state component (q then q')", "1"),
-    "e": ("tracking error q - q_d", "{coord}"),
-    "xd": ("reference position q_d", "{coord}"),
-    "tau": ("commanded generalised force", "{force}"),
-    "fa": ("actuator fault", "{force}"),
-    "fa_hat": ("actuator fault estimate", "{force}"),
-    "fa_err": ("actuator fault estimation error f_hat - f", "{force}"),
-    "rfa": ("filtered actuator residual", "{force}"),
-    "dc": ("ocean current disturbance", "{force}"),
-    "fs": ("sensor fault", "unit of the measured output (Ds column)"),
-    "fs_hat": ("sensor fault estimate", "unit of the measured output (Ds column)"),
-    "fs_err": ("sensor fault estimation error", "unit of the measured output (Ds column)"),
-    "rfs": ("filtered sensor residual", "unit of the measured output (Ds column)"),
-    "x": ("plant state (q, q')", "{state}"),
-    "x_hat": ("estimated state", "{state}"),
+    # the signals: their (long_name, units) from the one signal table
+    **signals.attrs(),
 }
 
 
@@ -100,10 +107,7 @@ def trajectories_dataset(traj: Mapping[str, np.ndarray], *, channels: Sequence[s
 
     t = np.asarray(traj["t"])[0, :, 0]
     m = len(coords)
-    dims = {"e": "coord", "xd": "coord", "tau": "input", "fa": "actuator", "fa_hat": "actuator",
-            "fa_err": "actuator", "rfa": "actuator", "dc": "input", "fs": "sensor_fault",
-            "fs_hat": "sensor_fault", "fs_err": "sensor_fault", "rfs": "sensor_fault",
-            "x": "state", "x_hat": "state"}
+    dims = signals.dims()
     data = {k: (("realisation", "time", dims[k]), np.asarray(v)) for k, v in traj.items()
             if k != "t"}
     ds = xr.Dataset(

@@ -23,7 +23,8 @@ from typing import Any, NamedTuple
 import numpy as np
 import scipy.linalg
 
-from jaxftc.design.errors import DesignError, fmt_num, fmt_vec, sorted_eigvals
+from jaxftc.design.errors import DesignError
+from jaxftc.design.fmt import fmt_num, fmt_vec, sorted_eigvals
 
 #: default relative tolerance of the structural equalities for computed designs.
 TOL_COMPUTED = 1e-9

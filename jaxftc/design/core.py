@@ -24,7 +24,8 @@ from jaxftc.design.checks import (
     check_design,
     derive_matrices,
 )
-from jaxftc.design.errors import DesignError, fmt_num, fmt_vec, sorted_eigvals
+from jaxftc.design.errors import DesignError
+from jaxftc.design.fmt import fmt_num, fmt_vec, sorted_eigvals
 from jaxftc.design.lmi import solve_L0, solve_S0
 from jaxftc.design.types import Design
 
@@ -83,23 +84,11 @@ class DesignResult:
 
 
 def jsonable(x: Any) -> Any:
-    """``x`` with NumPy scalars/arrays and complex numbers made JSON-serialisable."""
-    if isinstance(x, Mapping):
-        return {str(k): jsonable(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return jsonable(x.tolist())
-    if isinstance(x, bool | np.bool_):
-        return bool(x)
-    if isinstance(x, int | np.integer):
-        return int(x)
-    if isinstance(x, complex | np.complexfloating):
-        z = complex(x)
-        return jsonable(z.real) if z.imag == 0 else [jsonable(z.real), jsonable(z.imag)]
-    if isinstance(x, float | np.floating):
-        return float(x) if np.isfinite(x) else None
-    return x
+    """``x`` made JSON-serialisable for the design report: :func:`jaxftc.io.jsonable` with
+    every non-finite number as null."""
+    from jaxftc.io import jsonable as _jsonable
+
+    return _jsonable(x, nonfinite="null")
 
 
 # --------------------------------------------------------------------------------------------

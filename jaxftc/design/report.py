@@ -42,7 +42,7 @@ def format_matrix(name: str, A: np.ndarray, precision: int = 4) -> str:
 def design_report_text(result: DesignResult, *, precision: int = 4) -> str:
     """The report printed by ``jaxftc design``: matrices, eigenvalues of ``T3``, ``Aq1`` and
     ``Aq4 - L1``, the check table, warnings, and the solver status of each LMI."""
-    from jaxftc.design.errors import fmt_vec, sorted_eigvals
+    from jaxftc.design.fmt import fmt_vec, sorted_eigvals
 
     mats = result.matrices()
     lines = [f"== {result.name} ==", f"source: {result.info.get('source', '?')}"]
