@@ -57,6 +57,17 @@ def real(v: Any, name: str, *, lo: float | None = None, hi: float | None = None,
     return v
 
 
+def seed(v: Any, name: str) -> int:
+    """A random seed: an integer >= 0 (``jax.random.key(seed)``; realisation ``i`` uses
+    ``fold_in(key(seed), i)``)."""
+    if not _is_int(v):
+        raise TypeError(f"{name} must be an integer >= 0, got {v!r} ({type(v).__name__})")
+    if v < 0:
+        raise ValueError(f"{name} must be an integer >= 0 (a random seed), got {v}; give a "
+                         "non-negative seed")
+    return int(v)
+
+
 def probability(v: Any, name: str, *, allow_none: bool = True) -> Any:
     """A probability strictly between 0 and 1 (false-alarm rates, targets)."""
     return real(v, name, lo=0.0, hi=1.0, lo_open=True, hi_open=True, allow_none=allow_none)
@@ -94,14 +105,7 @@ def writable_dir(path: Any, option: str) -> Path:
     p = Path(path)
     if p.exists() and not p.is_dir():
         raise ValueError(f"{option} {path}: is a file, not a folder")
-    try:
-        p.mkdir(parents=True, exist_ok=True)
-        fd, probe = tempfile.mkstemp(prefix=".jaxftc-probe-", dir=p)
-        os.close(fd)
-        os.unlink(probe)
-    except OSError as e:
-        raise ValueError(f"{option} {path}: cannot write there ({e.strerror or e}); choose a "
-                         "writable folder") from None
+    _probe(p, f"{option} {path}: cannot write there", "choose a writable folder")
     return p
 
 
@@ -116,12 +120,17 @@ def writable(path: Any, option: str) -> Path | None:
         raise ValueError(f"{option} {str(path)!r}: is a folder or empty; give a file name "
                          "(e.g. results.nc)")
     folder = p.parent if str(p.parent) else Path(".")
+    _probe(folder, f"{option} {path}: cannot write to {folder}", "choose a writable path")
+    return p
+
+
+def _probe(folder: Path, what: str, fix: str) -> None:
+    """Make ``folder`` (and its parents) and a probe file in it, and remove the file; a
+    failure raises ``ValueError("{what} (reason); {fix}")``."""
     try:
         folder.mkdir(parents=True, exist_ok=True)
         fd, probe = tempfile.mkstemp(prefix=".jaxftc-probe-", dir=folder)
         os.close(fd)
         os.unlink(probe)
     except OSError as e:
-        raise ValueError(f"{option} {path}: cannot write to {folder} ({e.strerror or e}); "
-                         "choose a writable path") from None
-    return p
+        raise ValueError(f"{what} ({e.strerror or e}); {fix}") from None

@@ -11,15 +11,26 @@ from pathlib import Path
 import numpy as np
 
 from jaxftc import runtime
-from jaxftc.cli.common import load_scenario, scenario_args
+from jaxftc.cli.common import (
+    COUNT,
+    POSITIVE,
+    SEED,
+    WRITABLE,
+    WRITABLE_DIR,
+    Command,
+    add_command,
+    arg,
+    load_scenario,
+    scenario_arg_list,
+)
 from jaxftc.run import run_scenario  # noqa: F401  (its old import path)
 
-
-def _scenario_args(p: argparse.ArgumentParser) -> None:
-    scenario_args(p, scenario_help="built-in scenario name (see `jaxftc list`) or a .toml path",
-                  set_help="override a scenario value, e.g. --set gains.rho2=1.0 (repeatable)",
-                  overlay_help="partial scenario merged on top (e.g. tuned gains; repeatable)",
-                  allow_unverified=True)
+#: the scenario arguments of show, design and simulate
+SCENARIO = scenario_arg_list(
+    scenario_help="built-in scenario name (see `jaxftc list`) or a .toml path",
+    set_help="override a scenario value, e.g. --set gains.rho2=1.0 (repeatable)",
+    overlay_help="partial scenario merged on top (e.g. tuned gains; repeatable)",
+    allow_unverified=True)
 
 
 def cmd_list(args) -> int:
@@ -94,12 +105,8 @@ def _summary_text(s: dict, name: str) -> str:
 
 def cmd_simulate(args) -> int:
     """`jaxftc simulate`: run, summarise, optionally plot (PNG) and save (NetCDF)."""
-    from jaxftc import inputs, io, plotting, scenarios
+    from jaxftc import io, plotting, scenarios
 
-    inputs.count(args.runs, "--runs")
-    inputs.positive(args.t_final, "--t-final")
-    inputs.writable(args.out, "--out")
-    inputs.writable(args.plot, "--plot")
     sc = load_scenario(args)
     if args.t_final is not None:
         # the stored scenario reproduces the run: the CLI's horizon folded in
@@ -148,18 +155,58 @@ def cmd_simulate(args) -> int:
 
 def cmd_figures(args) -> int:
     """`jaxftc figures ch3|ch4`: the chapter's figures and summary."""
-    from jaxftc import figures, inputs
+    from jaxftc import figures
+    from jaxftc.scenarios import FaultOutsideHorizonWarning
 
-    inputs.positive(args.t_final, "--t-final", allow_none=False)
-    inputs.writable_dir(args.out, "--out")
     progress = sys.stderr.isatty()
-    if args.chapter == "ch3":
-        out = figures.chapter3(args.out, t_final=args.t_final, progress=progress)
-    else:
-        out = figures.chapter4(args.out, t_final=args.t_final, progress=progress)
+    chapter = figures.chapter3 if args.chapter == "ch3" else figures.chapter4
+    with warnings.catch_warnings():
+        # the chapter's scenarios share their faults: a short horizon's warning once, not
+        # once per build
+        warnings.simplefilter("once", FaultOutsideHorizonWarning)
+        out = chapter(args.out, t_final=args.t_final, progress=progress)
     print(out["summary_text"])
     print(f"figures in {args.out}: " + ", ".join(Path(f).name for f in out["files"]))
     return 0
+
+
+#: the scenario subcommands, as data (:class:`~jaxftc.cli.common.Command`)
+COMMANDS = (
+    Command("list", cmd_list, "list the built-in scenarios, one line each"),
+    Command("show", cmd_show, "print a scenario (after overlays/overrides) as TOML",
+            args=SCENARIO),
+    Command("design", cmd_design, "compute and check the decoupling design of a scenario",
+            description="Print the design matrices (S0, S1, T3, L0, Aq1..Aq4, L1, P02) and the "
+                        "table of checks with their margins.",
+            args=(*SCENARIO, arg("--json", action="store_true",
+                                 help="matrices as nested lists, checks {name: {ok, value, "
+                                      "margin}}, warnings"))),
+    Command("simulate", cmd_simulate, "simulate a scenario (one run or a batch) and summarise it",
+            description="Simulate SCENARIO with RK4 at its dt. Summary: tracking RMS over the "
+                        "last 20 %% of the horizon (units of q), control RMS (N, N m), per "
+                        "fault channel the estimation error |f_hat - f| (mean, max) after the "
+                        "fault settles, the largest |f_hat| before the first fault, and the "
+                        "settling time (s).",
+            args=(*SCENARIO,
+                  arg("--runs", type=int, default=1, check=COUNT,
+                      help="number of realisations (default 1)"),
+                  arg("--seed", type=int, default=0, check=SEED, help="random seed (default 0)"),
+                  arg("--t-final", type=float, default=None, check=POSITIVE,
+                      help="override the horizon (s)"),
+                  arg("--out", metavar="FILE.nc", check=WRITABLE,
+                      help="save trajectories as NetCDF (xarray)"),
+                  arg("--plot", metavar="FILE.png", check=WRITABLE,
+                      help="figure of faults vs estimates and tracking errors of the first run"),
+                  arg("--json", action="store_true", help="print one JSON object"))),
+    Command("figures", cmd_figures, "reproduce a chapter's figures (PNG) and a summary",
+            description="ch3: Figs 3.3, 3.4, 3.7, 3.8, 3.9-3.12, 3.13, 3.14; ch4: Figs 4.2, "
+                        "4.3, 4.6-4.15 counterparts.",
+            args=(arg("chapter", choices=["ch3", "ch4"]),
+                  arg("--out", default="figures", check=WRITABLE_DIR,
+                      help="output folder (default ./figures)"),
+                  arg("--t-final", type=float, default=100.0, check=POSITIVE,
+                      help="horizon (s), default 100"))),
+)
 
 
 def _runtime_args(p: argparse.ArgumentParser, top: bool = False) -> None:
@@ -187,44 +234,8 @@ def make_parser() -> argparse.ArgumentParser:
     _runtime_args(ap, top=True)
     sub = ap.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("list", help="list the built-in scenarios, one line each")
-    p.set_defaults(func=cmd_list)
-
-    p = sub.add_parser("show", help="print a scenario (after overlays/overrides) as TOML")
-    _scenario_args(p)
-    p.set_defaults(func=cmd_show)
-
-    p = sub.add_parser("design", help="compute and check the decoupling design of a scenario",
-                       description="Print the design matrices (S0, S1, T3, L0, Aq1..Aq4, L1, "
-                                   "P02) and the table of checks with their margins.")
-    _scenario_args(p)
-    p.add_argument("--json", action="store_true",
-                   help="matrices as nested lists, checks {name: {ok, value, margin}}, warnings")
-    p.set_defaults(func=cmd_design)
-
-    p = sub.add_parser(
-        "simulate", help="simulate a scenario (one run or a batch) and summarise it",
-        description="Simulate SCENARIO with RK4 at its dt. Summary: tracking RMS over the last "
-                    "20 %% of the horizon (units of q), control RMS (N, N m), per fault channel "
-                    "the estimation error |f_hat - f| (mean, max) after the fault settles, the "
-                    "largest |f_hat| before the first fault, and the settling time (s).")
-    _scenario_args(p)
-    p.add_argument("--runs", type=int, default=1, help="number of realisations (default 1)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--t-final", type=float, default=None, help="override the horizon (s)")
-    p.add_argument("--out", metavar="FILE.nc", help="save trajectories as NetCDF (xarray)")
-    p.add_argument("--plot", metavar="FILE.png", help="figure of faults vs estimates and "
-                                                      "tracking errors of the first run")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.set_defaults(func=cmd_simulate)
-
-    p = sub.add_parser("figures", help="reproduce a chapter's figures (PNG) and a summary",
-                       description="ch3: Figs 3.3, 3.4, 3.7, 3.8, 3.9-3.12, 3.13, 3.14; ch4: "
-                                   "Figs 4.2, 4.3, 4.6-4.15 counterparts.")
-    p.add_argument("chapter", choices=["ch3", "ch4"])
-    p.add_argument("--out", default="figures", help="output folder (default ./figures)")
-    p.add_argument("--t-final", type=float, default=100.0, help="horizon (s), default 100")
-    p.set_defaults(func=cmd_figures)
+    for cmd in COMMANDS:
+        add_command(sub, cmd)
 
     from jaxftc.cli import studies as montecarlo_cli
     from jaxftc.cli import tune as tuning_cli

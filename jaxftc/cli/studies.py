@@ -8,52 +8,69 @@ import json
 import sys
 from pathlib import Path
 
-from jaxftc.cli import detector
-from jaxftc.cli.common import load_scenario, scenario_args
+from jaxftc.cli.common import (
+    COUNT,
+    COUNT2,
+    NONNEG,
+    POSITIVE,
+    PROBABILITY,
+    SEED,
+    WRITABLE,
+    Command,
+    add_command,
+    arg,
+    load_scenario,
+    read_summary,
+    scenario_arg_list,
+)
+
+#: the scenario arguments of the study commands
+SCENARIO = scenario_arg_list(set_help="override a scenario value (repeatable), e.g. "
+                                      "--set montecarlo.alpha=0.05")
+#: the arguments every Monte Carlo study shares (after the scenario)
+STUDY = (*SCENARIO,
+         arg("--seed", type=int, default=0, check=SEED,
+             help="random seed (default 0): realisation i uses fold_in(key(seed), i)"),
+         arg("--chunk", type=int, default=None, check=COUNT,
+             help="realisations per compiled call (default [montecarlo] chunk, else 1000 per "
+                  "device: 2000 on 2 cores)"),
+         arg("--out", metavar="FILE.nc", default=None, check=WRITABLE,
+             help="per-realisation results (xarray NetCDF); finished chunks go to "
+                  "FILE.nc.chunks/ at once and a re-run with the same arguments resumes"),
+         arg("--t-final", type=float, default=None, check=POSITIVE,
+             help="override the horizon (s)"),
+         arg("--no-shard", action="store_true", help="do not shard the batch over jax.devices()"),
+         arg("--distributed", action="store_true",
+             help="multi-host: call jax.distributed.initialize() first (cluster from the "
+                  "environment: SLURM, Open MPI, or JAX_COORDINATOR_ADDRESS with "
+                  "--num-processes/--process-id); every host runs the same command, the "
+                  "batch shards over all hosts' devices, process 0 writes --out"),
+         arg("--num-processes", type=int, default=None, help=argparse.SUPPRESS),
+         arg("--process-id", type=int, default=None, help=argparse.SUPPRESS),
+         arg("--json", action="store_true", help="print one JSON object"))
+#: options several studies take (each study may reword the help)
+RUNS = arg("--runs", type=int, required=True, help="number of realisations", check=COUNT)
+RUNS_PER_CLASS = arg("--runs-per-class", type=int, required=True, check=COUNT)
+TRANSIENT = arg("--transient", type=float, default=None, check=NONNEG,
+                help="s ignored at the start (default 10)")
+ALPHA = arg("--alpha", type=float, default=None, check=PROBABILITY,
+            help="target per-run false-alarm probability (default 0.01)")
+NOISE_SCALE = arg("--noise-scale", type=float, default=None, check=NONNEG,
+                  help="noise and current scale (default [montecarlo] noise_scale, 1.1)")
+THRESHOLDS_RUNS = arg("--thresholds-runs", type=int, default=40, check=COUNT,
+                      help="fault-free runs for the thresholds (default 40)")
+THRESHOLDS_FILE = arg("--thresholds-file", default=None, metavar="FILE",
+                      help="take the thresholds from `thresholds --json` output or its .nc")
+PLOT = arg("--plot", default=None, metavar="FILE.png", check=WRITABLE)
 
 
-def _scenario_args(p: argparse.ArgumentParser) -> None:
-    scenario_args(p, set_help="override a scenario value (repeatable), e.g. "
-                              "--set montecarlo.alpha=0.05")
-
-
-def _common(p: argparse.ArgumentParser, scenario: bool = True) -> None:
-    if scenario:
-        _scenario_args(p)
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0): realisation i "
-                                                       "uses fold_in(key(seed), i)")
-    p.add_argument("--chunk", type=int, default=None,
-                   help="realisations per compiled call (default [montecarlo] chunk, else 1000 per device: 2000 on 2 cores)")
-    p.add_argument("--out", metavar="FILE.nc", default=None,
-                   help="per-realisation results (xarray NetCDF); finished chunks go to "
-                        "FILE.nc.chunks/ at once and a re-run with the same arguments resumes")
-    p.add_argument("--t-final", type=float, default=None, help="override the horizon (s)")
-    p.add_argument("--no-shard", action="store_true",
-                   help="do not shard the batch over jax.devices()")
-    p.add_argument("--distributed", action="store_true",
-                   help="multi-host: call jax.distributed.initialize() first (cluster from "
-                        "the environment: SLURM, Open MPI, or JAX_COORDINATOR_ADDRESS with "
-                        "--num-processes/--process-id); every host runs the same command, "
-                        "the batch shards over all hosts' devices, process 0 writes --out")
-    p.add_argument("--num-processes", type=int, default=None, help=argparse.SUPPRESS)
-    p.add_argument("--process-id", type=int, default=None, help=argparse.SUPPRESS)
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-
-
-def _check_common(args) -> None:
-    """The options every study shares, checked before anything is loaded or compiled."""
-    from jaxftc import inputs
-
+def _check_distributed(args) -> None:
+    """``--num-processes``/``--process-id`` only with ``--distributed``."""
     if not getattr(args, "distributed", False) and (
             getattr(args, "num_processes", None) is not None
             or getattr(args, "process_id", None) is not None):
         raise ValueError("--num-processes/--process-id take effect only with --distributed; "
                          "add --distributed (or drop them)")
-    if getattr(args, "chunk", None) is not None:
-        inputs.count(args.chunk, "--chunk")
-    inputs.positive(getattr(args, "t_final", None), "--t-final")
-    inputs.writable(getattr(args, "out", None), "--out")
-    inputs.writable(getattr(args, "plot", None), "--plot")
 
 
 def _resumed(s: dict, label: str = "") -> str | None:
@@ -132,13 +149,8 @@ def _print(s: dict, args, table) -> None:
 
 def cmd_thresholds(args) -> int:
     """`jaxftc thresholds`: the threshold study and its table (or JSON)."""
-    from jaxftc import inputs
     from jaxftc import montecarlo as mc
 
-    _check_common(args)
-    inputs.count(args.runs, "--runs")
-    inputs.real(args.transient, "--transient", lo=0.0, allow_none=True)
-    inputs.probability(args.alpha, "--alpha")
     sc = _load(args)
     s = mc.thresholds(sc, args.runs, seed=args.seed, chunk=args.chunk, out=args.out,
                       t_final=args.t_final, transient=args.transient, alpha=args.alpha,
@@ -148,20 +160,8 @@ def cmd_thresholds(args) -> int:
 
 def _read_thresholds(path: str) -> dict:
     """Thresholds from a ``thresholds --json`` output or a thresholds .nc (its summary)."""
-    from jaxftc import inputs
-
-    p = inputs.existing_file(path, "--thresholds-file")
-    try:
-        if p.suffix == ".nc":
-            import xarray as xr
-
-            with xr.open_dataset(p, engine="h5netcdf") as ds:
-                s = json.loads(ds.attrs["summary_json"])
-        else:
-            s = json.loads(p.read_text())
-    except (KeyError, OSError, ValueError) as e:
-        raise ValueError(f"--thresholds-file {path}: not a `jaxftc thresholds --json` output "
-                         f"or a thresholds .nc ({type(e).__name__}: {e})") from None
+    s = read_summary(path, "--thresholds-file",
+                     "a `jaxftc thresholds --json` output or a thresholds .nc")
     if not isinstance(s, dict):
         raise ValueError(f"--thresholds-file {path}: expected a JSON object with "
                          "'thresholds' {channel: value}")
@@ -181,13 +181,8 @@ def _read_thresholds(path: str) -> dict:
 
 def cmd_confusion(args) -> int:
     """`jaxftc confusion`: the isolation study, confusion matrix (or JSON)."""
-    from jaxftc import inputs
     from jaxftc import montecarlo as mc
 
-    _check_common(args)
-    inputs.count(args.runs_per_class, "--runs-per-class")
-    inputs.count(args.thresholds_runs, "--thresholds-runs")
-    inputs.real(args.noise_scale, "--noise-scale", lo=0.0, allow_none=True)
     thr = None
     if args.thresholds_file:
         ts = _read_thresholds(args.thresholds_file)
@@ -324,11 +319,6 @@ def cmd_roc(args) -> int:
     from jaxftc import inputs
     from jaxftc import montecarlo as mc
 
-    _check_common(args)
-    if args.runs_per_class is not None:
-        inputs.count(args.runs_per_class, "--runs-per-class")
-    inputs.count(args.n_thresholds, "--n-thresholds", minimum=2)
-    inputs.real(args.noise_scale, "--noise-scale", lo=0.0, allow_none=True)
     ds = None
     if args.dataset:
         import xarray as xr
@@ -352,15 +342,8 @@ def cmd_roc(args) -> int:
 
 def cmd_detect_size(args) -> int:
     """`jaxftc detect-size`: P_D against fault size per channel, smallest detectable size."""
-    from jaxftc import inputs
     from jaxftc import montecarlo as mc
 
-    _check_common(args)
-    inputs.count(args.runs_per_point, "--runs-per-point")
-    inputs.count(args.thresholds_runs, "--thresholds-runs")
-    inputs.probability(args.alpha, "--alpha")
-    inputs.probability(args.pd_target, "--pd-target")
-    inputs.real(args.noise_scale, "--noise-scale", lo=0.0, allow_none=True)
     thr = None
     if args.thresholds_file:
         ts = _read_thresholds(args.thresholds_file)
@@ -378,14 +361,8 @@ def cmd_detect_size(args) -> int:
 
 def cmd_precision(args) -> int:
     """`jaxftc precision`: the threshold study in float32 and float64, compared."""
-    from jaxftc import inputs
     from jaxftc import montecarlo as mc
 
-    _check_common(args)
-    inputs.count(args.runs, "--runs")
-    inputs.real(args.transient, "--transient", lo=0.0, allow_none=True)
-    inputs.probability(args.alpha, "--alpha")
-    inputs.positive(args.rtol, "--rtol")
     sc = _load(args)
     s = mc.precision(sc, args.runs, seed=args.seed, chunk=args.chunk, out=args.out,
                      t_final=args.t_final, transient=args.transient, alpha=args.alpha,
@@ -399,12 +376,7 @@ def cmd_precision(args) -> int:
 def cmd_detectability(args) -> int:
     """`jaxftc detectability`: the information-theoretic ceiling on the isolation study."""
     from jaxftc import detectability as dt
-    from jaxftc import inputs
 
-    inputs.real(args.noise_scale, "--noise-scale", lo=0.0, allow_none=True)
-    inputs.probability(args.alpha, "--alpha")
-    inputs.probability(args.target, "--target")
-    inputs.positive(args.t_dec, "--t-dec")
     sc = _load(args)
     try:
         onsets = ([float(v) for v in args.onsets.split(",") if v.strip()]
@@ -418,162 +390,158 @@ def cmd_detectability(args) -> int:
     return 0
 
 
+def _study(name: str, run, help: str, *, args: tuple, **kw) -> Command:
+    """A Monte Carlo study command: :data:`STUDY`'s arguments, then ``args``."""
+    return Command(name, run, help, args=(*STUDY, *args), check=_check_distributed, **kw)
+
+
+def commands() -> tuple[Command, ...]:
+    """The Monte Carlo subcommands, as data (:class:`~jaxftc.cli.common.Command`)."""
+    from jaxftc.cli import detector
+
+    plot_beside = "(default FILE.png beside --out)"
+    return (
+        _study("thresholds", cmd_thresholds, "Monte Carlo threshold setting (Tables 3.1/4.1)",
+                description="""
+                    Fault-free realisations of SCENARIO (its faults removed), one jitted batch
+                    per chunk; per channel the largest filtered residual |r| after the transient
+                    over all runs (the thesis' rule), and the threshold for a target per-run
+                    false-alarm probability with an exact Clopper-Pearson bound.
+                """,
+                args=(RUNS, TRANSIENT, ALPHA, PLOT.but(
+                    help=f"histograms of the per-run maxima vs the thresholds {plot_beside}")),
+                glr=detector.cmd_thresholds),
+        _study("confusion", cmd_confusion,
+                "Monte Carlo fault isolation: confusion matrix (Table 3.2)",
+                description="""
+                    One fault per run (classes fa1..fa3, fs, none), onset uniform in [20, 40] s,
+                    noise and current 10 % larger; decision: the largest ratio of mean |r_j|
+                    over [onset+5, onset+15] s to its threshold, 'none' if all are below 1.
+                    Thresholds from a fault-free study at nominal noise.
+                """,
+                args=(RUNS_PER_CLASS, THRESHOLDS_RUNS, THRESHOLDS_FILE,
+                      arg("--threshold-kind", choices=["max", "far"], default=None,
+                          help="max (thesis rule, default) or far (alpha quantile)"),
+                      NOISE_SCALE.but(help="noise and current scale (default 1.1)"),
+                      PLOT.but(help=f"heat map of the matrix {plot_beside}")),
+                glr=detector.cmd_confusion),
+        Command("sweep", cmd_sweep, "run a sweep definition (sweeps/*.toml)",
+                description="""
+                    Run one study per value of the sweep's [grid] key. A confusion sweep over a
+                    numeric grid also reports the isolation accuracy (faulty classes) per point,
+                    where it reaches target_accuracy (default the thesis' 87.5 %) and plots
+                    accuracy against the swept value.
+                """,
+                args=(arg("file", help="sweep TOML"),
+                      arg("--out", default=None, help="results base name (.nc)"),
+                      arg("--plot", default=None, metavar="FILE.png",
+                          help="accuracy against the swept value (confusion sweeps; default "
+                               "OUT.png when an out base name is set)"),
+                      arg("--compare", default=None, metavar="SWEEP.json",
+                          help="draw a second sweep over the same key (the --json output of "
+                               "an earlier run, e.g. with the default gains) beside this one "
+                               "in the plot"),
+                      arg("--json", action="store_true"))),
+        _study("roc", cmd_roc,
+                "ROC per residual channel: detection vs false-alarm probability",
+                description="""
+                    One confusion-style batch (classes fa1..fa3, fs, none; onset, window, noise
+                    scale and faults as in `confusion`). Per residual channel j the decision
+                    statistic mean |r_j| over [onset+5, onset+15) s of the runs of j's class
+                    (detections) and of class none (false alarms); over a grid of log-spaced
+                    thresholds spanning them P_D and P_FA, the area under the curve
+                    (Mann-Whitney) and P_D at P_FA <= 1, 5, 10 %.
+                """,
+                args=(
+                      arg("--runs-per-class", type=int, default=None, check=COUNT,
+                          help="runs of each class (required unless --dataset)"),
+                      NOISE_SCALE,
+                      arg("--n-thresholds", type=int, default=200, check=COUNT2,
+                          help="points of the threshold grid (default 200)"),
+                      arg("--dataset", default=None, metavar="FILE.nc",
+                          help="summarise an existing confusion/roc --out file instead of "
+                               "running"),
+                      PLOT.but(help=f"P_D vs P_FA per channel, log x {plot_beside}"))),
+        _study("detect-size", cmd_detect_size,
+                "detection probability vs fault size; smallest detectable fault",
+                description="""
+                    One batch: each faulty class (fa1..fa3, fs) at its nominal size times each
+                    factor of a log-spaced grid (per-realisation data, one compile). Thresholds:
+                    the false-alarm-rate thresholds at --alpha of a fault-free study. A run is
+                    detected on channel j if |r_j| passes T_j within [onset, onset+15) s
+                    (--detect exceed) or if mean |r_j| over the decision window does (--detect
+                    mean). Reports P_D per channel and size and the smallest size with P_D >=
+                    --pd-target.
+                """,
+                args=(
+                      arg("--runs-per-point", type=int, required=True, check=COUNT,
+                          help="runs per (class, factor)"),
+                      arg("--factors", default=None, metavar="LIST|LO:HI:N",
+                          help="magnitude factors: a,b,c or lo:hi:n log-spaced (default "
+                               "1e-2:1e2:9)"),
+                      ALPHA.but(help="false-alarm rate of the thresholds (default 0.01)"),
+                      arg("--pd-target", type=float, default=0.9, check=PROBABILITY,
+                          help="detection probability of the smallest detectable size "
+                               "(default 0.9)"),
+                      arg("--detect", choices=["exceed", "mean"], default="exceed",
+                          help="detection rule (default exceed)"),
+                      THRESHOLDS_RUNS.but(default=100, help="fault-free runs for the "
+                                                            "thresholds (default 100)"),
+                      THRESHOLDS_FILE.but(help="take the thresholds (far_thresholds) from "
+                                               "`thresholds --json` output or its .nc"),
+                      NOISE_SCALE.but(default=1.0, help="noise and current scale of the "
+                                                        "detection runs (default 1: the "
+                                                        "thresholds' noise)"),
+                      PLOT.but(help=f"P_D vs size per channel {plot_beside}"))),
+        _study("precision", cmd_precision,
+                "float32 vs float64: the threshold study in both, compared",
+                description="""
+                    The same fault-free threshold study (same seeds) with the closed loop in
+                    float64 and cast to float32. Per channel both thresholds and their relative
+                    difference, a Kolmogorov-Smirnov test of the per-run maxima (the same seed
+                    draws other noise in float32), the rounding floor of a noise-free run in
+                    both, NaN/diverged counts, run times and whether float32 is good enough for
+                    sweeps.
+                """,
+                args=(RUNS.but(help="realisations per precision"), TRANSIENT, ALPHA,
+                      arg("--rtol", type=float, default=1e-2, check=POSITIVE,
+                          help="largest float32 rounding floor, relative to the threshold "
+                               "(default 0.01)"),
+                      arg("--no-deterministic", action="store_true",
+                          help="skip the noise-free rounding-floor runs (two compiles "
+                               "fewer)"))),
+        Command("detectability", cmd_detectability,
+                "what any detector could do: d' per class and accuracy ceilings",
+                description="""
+                    Upper bound on the isolation study for a detector that knows the onset, the
+                    fault size, the input, the initial state and the current and sees the
+                    outputs once per noise hold: per faulty class the noise-free output
+                    difference with and without the fault under the same input, its
+                    Neyman-Pearson deflection d' over (onset, onset + 15] s, P_D at the
+                    false-alarm rate, the accuracy ceilings (at that rate, at the best rate,
+                    Bayes-optimal) and the noise at which they reach 87.5 % (the thesis).
+                """,
+                args=(*SCENARIO,
+                      NOISE_SCALE.but(help="noise sigma and dc(0) scale (default [montecarlo] "
+                                           "noise_scale, 1.1)"),
+                      arg("--outputs", default=None, metavar="I,J,..",
+                          help="1-based output rows the detector uses, e.g. 4,5,6 for the "
+                               "velocity sensors (default all)"),
+                      arg("--onsets", default="5", metavar="N|T1,T2,..",
+                          help="onsets: N evenly spaced over [montecarlo] onset (default 5) "
+                               "or a list of times (s)"),
+                      arg("--t-dec", type=float, default=None, check=POSITIVE,
+                          help="s after the onset the detector sees (default the decision "
+                               "window's end, 15)"),
+                      ALPHA.but(help="false-alarm probability of P_D and of the ceilings "
+                                     "(default [montecarlo] alpha, 0.01)"),
+                      arg("--target", type=float, default=0.875, check=PROBABILITY,
+                          help="accuracy whose noise level is reported (default 0.875)"),
+                      arg("--json", action="store_true", help="print one JSON object"))),
+    )
+
+
 def add_parsers(sub: argparse._SubParsersAction) -> None:
     """Register the Monte Carlo subcommands on the ``jaxftc`` parser."""
-    p = sub.add_parser(
-        "thresholds", help="Monte Carlo threshold setting (Tables 3.1/4.1)",
-        description="Fault-free realisations of SCENARIO (its faults removed), one jitted "
-                    "batch per chunk; per channel the largest filtered residual |r| after the "
-                    "transient over all runs (the thesis' rule), and the threshold for a "
-                    "target per-run false-alarm probability with an exact Clopper-Pearson "
-                    "bound.")
-    _common(p)
-    p.add_argument("--runs", type=int, required=True, help="number of realisations")
-    p.add_argument("--transient", type=float, default=None,
-                   help="s ignored at the start (default 10)")
-    p.add_argument("--alpha", type=float, default=None,
-                   help="target per-run false-alarm probability (default 0.01)")
-    p.add_argument("--plot", default=None, metavar="FILE.png",
-                   help="histograms of the per-run maxima vs the thresholds (default FILE.png "
-                        "beside --out)")
-    detector.attach(p, cmd_thresholds, detector.cmd_thresholds)
-
-    p = sub.add_parser(
-        "confusion", help="Monte Carlo fault isolation: confusion matrix (Table 3.2)",
-        description="One fault per run (classes fa1..fa3, fs, none), onset uniform in "
-                    "[20, 40] s, noise and current 10 % larger; decision: the largest ratio "
-                    "of mean |r_j| over [onset+5, onset+15] s to its threshold, 'none' if all "
-                    "are below 1. Thresholds from a fault-free study at nominal noise.")
-    _common(p)
-    p.add_argument("--runs-per-class", type=int, required=True)
-    p.add_argument("--thresholds-runs", type=int, default=40,
-                   help="fault-free runs for the thresholds (default 40)")
-    p.add_argument("--thresholds-file", default=None, metavar="FILE",
-                   help="take the thresholds from `thresholds --json` output or its .nc")
-    p.add_argument("--threshold-kind", choices=["max", "far"], default=None,
-                   help="max (thesis rule, default) or far (alpha quantile)")
-    p.add_argument("--noise-scale", type=float, default=None,
-                   help="noise and current scale (default 1.1)")
-    p.add_argument("--plot", default=None, metavar="FILE.png",
-                   help="heat map of the matrix (default FILE.png beside --out)")
-    detector.attach(p, cmd_confusion, detector.cmd_confusion)
-
-    p = sub.add_parser(
-        "sweep", help="run a sweep definition (sweeps/*.toml)",
-        description="Run one study per value of the sweep's [grid] key. A confusion sweep over "
-                    "a numeric grid also reports the isolation accuracy (faulty classes) per "
-                    "point, where it reaches target_accuracy (default the thesis' 87.5 %) and "
-                    "plots accuracy against the swept value.")
-    p.add_argument("file", help="sweep TOML")
-    p.add_argument("--out", default=None, help="results base name (.nc)")
-    p.add_argument("--plot", default=None, metavar="FILE.png",
-                   help="accuracy against the swept value (confusion sweeps; default "
-                        "OUT.png when an out base name is set)")
-    p.add_argument("--compare", default=None, metavar="SWEEP.json",
-                   help="draw a second sweep over the same key (the --json output of an "
-                        "earlier run, e.g. with the default gains) beside this one in the plot")
-    p.add_argument("--json", action="store_true")
-    p.set_defaults(func=cmd_sweep)
-
-    p = sub.add_parser(
-        "roc", help="ROC per residual channel: detection vs false-alarm probability",
-        description="One confusion-style batch (classes fa1..fa3, fs, none; onset, window, "
-                    "noise scale and faults as in `confusion`). Per residual channel j the "
-                    "decision statistic mean |r_j| over [onset+5, onset+15) s of the runs of "
-                    "j's class (detections) and of class none (false alarms); over a grid of "
-                    "log-spaced thresholds spanning them P_D and P_FA, the area under the "
-                    "curve (Mann-Whitney) and P_D at P_FA <= 1, 5, 10 %.")
-    _common(p)
-    p.add_argument("--runs-per-class", type=int, default=None,
-                   help="runs of each class (required unless --dataset)")
-    p.add_argument("--noise-scale", type=float, default=None,
-                   help="noise and current scale (default [montecarlo] noise_scale, 1.1)")
-    p.add_argument("--n-thresholds", type=int, default=200,
-                   help="points of the threshold grid (default 200)")
-    p.add_argument("--dataset", default=None, metavar="FILE.nc",
-                   help="summarise an existing confusion/roc --out file instead of running")
-    p.add_argument("--plot", default=None, metavar="FILE.png",
-                   help="P_D vs P_FA per channel, log x (default FILE.png beside --out)")
-    p.set_defaults(func=cmd_roc)
-
-    p = sub.add_parser(
-        "detect-size", help="detection probability vs fault size; smallest detectable fault",
-        description="One batch: each faulty class (fa1..fa3, fs) at its nominal size times "
-                    "each factor of a log-spaced grid (per-realisation data, one compile). "
-                    "Thresholds: the false-alarm-rate thresholds at --alpha of a fault-free "
-                    "study. A run is detected on channel j if |r_j| passes T_j within "
-                    "[onset, onset+15) s (--detect exceed) or if mean |r_j| over the decision "
-                    "window does (--detect mean). Reports P_D per channel and size and the "
-                    "smallest size with P_D >= --pd-target.")
-    _common(p)
-    p.add_argument("--runs-per-point", type=int, required=True,
-                   help="runs per (class, factor)")
-    p.add_argument("--factors", default=None, metavar="LIST|LO:HI:N",
-                   help="magnitude factors: a,b,c or lo:hi:n log-spaced (default 1e-2:1e2:9)")
-    p.add_argument("--alpha", type=float, default=None,
-                   help="false-alarm rate of the thresholds (default 0.01)")
-    p.add_argument("--pd-target", type=float, default=0.9,
-                   help="detection probability of the smallest detectable size (default 0.9)")
-    p.add_argument("--detect", choices=["exceed", "mean"], default="exceed",
-                   help="detection rule (default exceed)")
-    p.add_argument("--thresholds-runs", type=int, default=100,
-                   help="fault-free runs for the thresholds (default 100)")
-    p.add_argument("--thresholds-file", default=None, metavar="FILE",
-                   help="take the thresholds (far_thresholds) from `thresholds --json` output "
-                        "or its .nc")
-    p.add_argument("--noise-scale", type=float, default=1.0,
-                   help="noise and current scale of the detection runs (default 1: the "
-                        "thresholds' noise)")
-    p.add_argument("--plot", default=None, metavar="FILE.png",
-                   help="P_D vs size per channel (default FILE.png beside --out)")
-    p.set_defaults(func=cmd_detect_size)
-
-    p = sub.add_parser(
-        "precision", help="float32 vs float64: the threshold study in both, compared",
-        description="The same fault-free threshold study (same seeds) with the closed loop "
-                    "in float64 and cast to float32. Per channel both thresholds and their "
-                    "relative difference, a Kolmogorov-Smirnov test of the per-run maxima "
-                    "(the same seed draws other noise in float32), the rounding floor of a "
-                    "noise-free run in both, NaN/diverged counts, run times and whether "
-                    "float32 is good enough for sweeps.")
-    _common(p)
-    p.add_argument("--runs", type=int, required=True, help="realisations per precision")
-    p.add_argument("--transient", type=float, default=None,
-                   help="s ignored at the start (default 10)")
-    p.add_argument("--alpha", type=float, default=None,
-                   help="target per-run false-alarm probability (default 0.01)")
-    p.add_argument("--rtol", type=float, default=1e-2,
-                   help="largest float32 rounding floor, relative to the threshold (default "
-                        "0.01)")
-    p.add_argument("--no-deterministic", action="store_true",
-                   help="skip the noise-free rounding-floor runs (two compiles fewer)")
-    p.set_defaults(func=cmd_precision)
-
-    p = sub.add_parser(
-        "detectability", help="what any detector could do: d' per class and accuracy ceilings",
-        description="Upper bound on the isolation study for a detector that knows the onset, "
-                    "the fault size, the input, the initial state and the current and sees "
-                    "the outputs once per noise hold: per faulty class the noise-free output "
-                    "difference with and without the fault under the same input, its "
-                    "Neyman-Pearson deflection d' over (onset, onset + 15] s, P_D at the "
-                    "false-alarm rate, the accuracy ceilings (at that rate, at the best rate, "
-                    "Bayes-optimal) and the noise at which they reach 87.5 % (the thesis).")
-    _scenario_args(p)
-    p.add_argument("--noise-scale", type=float, default=None,
-                   help="noise sigma and dc(0) scale (default [montecarlo] noise_scale, 1.1)")
-    p.add_argument("--outputs", default=None, metavar="I,J,..",
-                   help="1-based output rows the detector uses, e.g. 4,5,6 for the velocity "
-                        "sensors (default all)")
-    p.add_argument("--onsets", default="5", metavar="N|T1,T2,..",
-                   help="onsets: N evenly spaced over [montecarlo] onset (default 5) or a "
-                        "list of times (s)")
-    p.add_argument("--t-dec", type=float, default=None,
-                   help="s after the onset the detector sees (default the decision window's "
-                        "end, 15)")
-    p.add_argument("--alpha", type=float, default=None,
-                   help="false-alarm probability of P_D and of the ceilings (default "
-                        "[montecarlo] alpha, 0.01)")
-    p.add_argument("--target", type=float, default=0.875,
-                   help="accuracy whose noise level is reported (default 0.875)")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.set_defaults(func=cmd_detectability)
+    for cmd in commands():
+        add_command(sub, cmd)

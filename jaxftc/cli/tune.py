@@ -13,21 +13,65 @@ import sys
 import time
 import warnings
 
-from jaxftc.cli.common import load_scenario, scenario_args
+from jaxftc.cli.common import (
+    COUNT,
+    NONNEG,
+    POSITIVE,
+    SEED,
+    Arg,
+    Command,
+    add_command,
+    arg,
+    load_scenario,
+    scenario_arg_list,
+)
+from jaxftc.protocol import TRANSIENT
 
 #: defaults sized to finish within 30 minutes on the 2-core development CPU (docs/tuning.md)
 DEFAULT_STEPS = 12
 DEFAULT_BATCH = 4
 #: pre-fault window start of the isolation loss: the thresholds' 10 s transient (reference §6)
-ISOLATION_PREFAULT_START = 10.0
+ISOLATION_PREFAULT_START = TRANSIENT
 
 
-def add_parsers(sub) -> None:
-    """Register ``tune`` on an ``argparse`` sub-parsers object."""
+def _toml_out(v, name: str) -> None:
+    """``--out``: a writable scenario overlay path ending in .toml (None passes)."""
+    from jaxftc import inputs
+
+    if v is not None:
+        if not str(v).endswith(".toml"):
+            raise ValueError(f"{name} {v}: the overlay is a scenario file; give a name ending "
+                             "in .toml")
+        inputs.writable(v, name)
+
+
+def _steps(v, name: str) -> None:
+    from jaxftc import inputs
+
+    inputs.count(v, name, minimum=0)
+
+
+def _check(args) -> None:
+    """What involves several arguments."""
+    if args.compress_faults and args.t_final is None:
+        raise ValueError("--compress-faults needs --t-final")
+    if args.isolation_window is not None:
+        a, b = args.isolation_window
+        if not 0 <= a < b:
+            raise ValueError(f"--isolation-window A B needs 0 <= A < B, got {a:g} {b:g}")
+
+
+def _weight(term: str, default: float | None, text: str) -> Arg:
+    return arg(f"--{term}-weight", type=float, default=default, check=NONNEG,
+               help=f"weight of the {text}")
+
+
+def command() -> Command:
+    """``jaxftc tune`` as data (:class:`~jaxftc.cli.common.Command`)."""
     from jaxftc._tuning_names import DEFAULT_PARAMS, DEFAULT_PARAMS_FTC2, LOSSES, MODES, TUNABLE
 
-    p = sub.add_parser(
-        "tune", help="tune gains by gradient descent through the simulated closed loop",
+    return Command(
+        "tune", cmd_tune, "tune gains by gradient descent through the simulated closed loop",
         description="Minimise the default loss (tracking mean square over the run + per fault "
                     "channel the mean square of (f_hat - f) / |f| after the fault settles; "
                     "docs/tuning.md) or the isolation loss (--loss isolation: per fault channel "
@@ -38,64 +82,70 @@ def add_parsers(sub) -> None:
                     "stiffness bound, scheme-2 checks) and optionally write them as a scenario "
                     "overlay. Exit status 3: the tuned gains were refused by the "
                     "re-certification.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    scenario_args(p, overlay_help="partial scenario merged on top before tuning (repeatable)")
-    p.add_argument("--params", default=None,
-                   help=f"comma list of parameters to tune, from {','.join(TUNABLE)} "
-                        f"(default {','.join(DEFAULT_PARAMS)}; {','.join(DEFAULT_PARAMS_FTC2)}"
-                        " for the ftc2 controller; --loss isolation: rho2,delta2,tau_f, for "
-                        "ftc2 rho_c,delta_c,tau_f, with loop.residual = \"eso\" omega_e,tau_f)")
-    p.add_argument("--loss", choices=LOSSES, default="default",
-                   help="default: the fixed default loss (tracking + estimate terms); "
-                        "isolation: the log inverse signal-to-noise ratio of the residuals "
-                        "per fault channel, aimed at `jaxftc confusion` (docs/tuning.md); "
-                        "the --*-weight options add terms to either")
-    p.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="optimiser steps")
-    p.add_argument("--batch", type=int, default=DEFAULT_BATCH,
-                   help="training realisations (seed S)")
-    p.add_argument("--heldout", type=int, default=None,
-                   help="held-out realisations (seed S + 1000003; default: --batch)")
-    p.add_argument("--seed", type=int, default=0, help="random seed of the training batch")
-    p.add_argument("--t-final", type=float, default=None,
-                   help="tuning horizon (s); default: the scenario's")
-    p.add_argument("--compress-faults", action="store_true",
-                   help="scale the fault times by t_final / (scenario horizon) so every fault "
-                        "and its estimate window fits a shorter --t-final")
-    p.add_argument("--lr", type=float, default=0.1,
-                   help="Adam learning rate in the unconstrained parameter space")
-    p.add_argument("--clip", type=float, default=1.0,
-                   help="global-norm clip of the gradient of loss / loss_before")
-    p.add_argument("--mode", choices=MODES, default="auto",
-                   help="differentiation mode (auto: forward for <= 16 scalar parameters, "
-                        "checkpointed reverse above; the measured choice, docs/tuning.md)")
-    p.add_argument("--tracking-weight", type=float, default=None,
-                   help="weight of the tracking term (default 1; 0 with --loss isolation)")
-    p.add_argument("--estimate-weight", type=float, default=None,
-                   help="weight of the raw-estimate terms (default 1; 0 with --loss isolation)")
-    p.add_argument("--isolation-weight", type=float, default=None,
-                   help="weight of the isolation terms (default 0; 1 with --loss isolation)")
-    p.add_argument("--effort-weight", type=float, default=0.0,
-                   help="weight of the control-effort term (N^2)")
-    p.add_argument("--residual-weight", type=float, default=0.0,
-                   help="weight of the filtered-residual error term (depends on tau_f)")
-    p.add_argument("--prefault-weight", type=float, default=0.0,
-                   help="weight of the pre-fault residual term (false-alarm surrogate)")
-    p.add_argument("--prefault-start", type=float, default=None,
-                   help="start (s) of the pre-fault window (default 1 s; 10 s with the "
-                        "isolation loss: the thresholds' transient)")
-    p.add_argument("--isolation-faults", action="store_true",
-                   help="replace the scenario's faults by one fault at a time with the "
-                        "confusion study's sizes (actuator steps as 15 s pulses 5 s apart from "
-                        "25 s, the sensor ramp last; tuning.isolation_faults), so each decision "
-                        "window sees its own fault only")
-    p.add_argument("--isolation-window", type=float, nargs=2, default=None, metavar=("A", "B"),
-                   help="decision window [onset + A, onset + B) s of the isolation terms "
-                        "(default 5 15, that of `jaxftc confusion`)")
-    p.add_argument("--out", metavar="FILE.toml", default=None,
-                   help="write the tuned gains as a scenario overlay ([gains], [design] "
-                        "lambda1) for simulate/thresholds/confusion --overlay")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.set_defaults(func=cmd_tune)
+        parser_kw={"formatter_class": argparse.ArgumentDefaultsHelpFormatter},
+        check=_check,
+        args=(
+            *scenario_arg_list(overlay_help="partial scenario merged on top before tuning "
+                                            "(repeatable)"),
+            arg("--params", default=None,
+                help=f"comma list of parameters to tune, from {','.join(TUNABLE)} (default "
+                     f"{','.join(DEFAULT_PARAMS)}; {','.join(DEFAULT_PARAMS_FTC2)} for the ftc2 "
+                     "controller; --loss isolation: rho2,delta2,tau_f, for ftc2 "
+                     "rho_c,delta_c,tau_f, with loop.residual = \"eso\" omega_e,tau_f)"),
+            arg("--loss", choices=LOSSES, default="default",
+                help="default: the fixed default loss (tracking + estimate terms); isolation: "
+                     "the log inverse signal-to-noise ratio of the residuals per fault "
+                     "channel, aimed at `jaxftc confusion` (docs/tuning.md); the --*-weight "
+                     "options add terms to either"),
+            arg("--steps", type=int, default=DEFAULT_STEPS, check=_steps,
+                help="optimiser steps"),
+            arg("--batch", type=int, default=DEFAULT_BATCH, check=COUNT,
+                help="training realisations (seed S)"),
+            arg("--heldout", type=int, default=None, check=COUNT,
+                help="held-out realisations (seed S + 1000003; default: --batch)"),
+            arg("--seed", type=int, default=0, check=SEED,
+                help="random seed of the training batch"),
+            arg("--t-final", type=float, default=None, check=POSITIVE,
+                help="tuning horizon (s); default: the scenario's"),
+            arg("--compress-faults", action="store_true",
+                help="scale the fault times by t_final / (scenario horizon) so every fault and "
+                     "its estimate window fits a shorter --t-final"),
+            arg("--lr", type=float, default=0.1, check=POSITIVE,
+                help="Adam learning rate in the unconstrained parameter space"),
+            arg("--clip", type=float, default=1.0, check=POSITIVE,
+                help="global-norm clip of the gradient of loss / loss_before"),
+            arg("--mode", choices=MODES, default="auto",
+                help="differentiation mode (auto: forward for <= 16 scalar parameters, "
+                     "checkpointed reverse above; the measured choice, docs/tuning.md)"),
+            _weight("tracking", None, "tracking term (default 1; 0 with --loss isolation)"),
+            _weight("estimate", None,
+                    "raw-estimate terms (default 1; 0 with --loss isolation)"),
+            _weight("isolation", None,
+                    "isolation terms (default 0; 1 with --loss isolation)"),
+            _weight("effort", 0.0, "control-effort term (N^2)"),
+            _weight("residual", 0.0, "filtered-residual error term (depends on tau_f)"),
+            _weight("prefault", 0.0, "pre-fault residual term (false-alarm surrogate)"),
+            arg("--prefault-start", type=float, default=None, check=NONNEG,
+                help="start (s) of the pre-fault window (default 1 s; 10 s with the "
+                     "isolation loss: the thresholds' transient)"),
+            arg("--isolation-faults", action="store_true",
+                help="replace the scenario's faults by one fault at a time with the confusion "
+                     "study's sizes (actuator steps as 15 s pulses 5 s apart from 25 s, the "
+                     "sensor ramp last; tuning.isolation_faults), so each decision window sees "
+                     "its own fault only"),
+            arg("--isolation-window", type=float, nargs=2, default=None, metavar=("A", "B"),
+                help="decision window [onset + A, onset + B) s of the isolation terms "
+                     "(default 5 15, that of `jaxftc confusion`)"),
+            arg("--out", metavar="FILE.toml", default=None, check=_toml_out,
+                help="write the tuned gains as a scenario overlay ([gains], [design] lambda1) "
+                     "for simulate/thresholds/confusion --overlay"),
+            arg("--json", action="store_true", help="print one JSON object"),
+        ))
+
+
+def add_parsers(sub) -> None:
+    """Register ``tune`` on an ``argparse`` sub-parsers object."""
+    add_command(sub, command())
 
 
 def _fmt(v) -> str:
@@ -169,31 +219,10 @@ def _command_line(args, names) -> str:
 def cmd_tune(args) -> int:
     """`jaxftc tune`: tune, report, re-certify (exit 3 if refused), write the overlay."""
     from jaxftc import _tuning_names as tuning_names
-    from jaxftc import inputs, io, tuning
+    from jaxftc import io, tuning
     from jaxftc.scenarios.loader import section
 
     t0 = time.perf_counter()
-    inputs.count(args.steps, "--steps", minimum=0)
-    inputs.count(args.batch, "--batch")
-    if args.heldout is not None:
-        inputs.count(args.heldout, "--heldout")
-    inputs.positive(args.t_final, "--t-final")
-    inputs.positive(args.lr, "--lr")
-    inputs.positive(args.clip, "--clip")
-    if args.compress_faults and args.t_final is None:
-        raise ValueError("--compress-faults needs --t-final")
-    for k in ("tracking", "estimate", "isolation", "effort", "residual", "prefault"):
-        inputs.real(getattr(args, f"{k}_weight"), f"--{k}-weight", lo=0.0, allow_none=True)
-    inputs.real(args.prefault_start, "--prefault-start", lo=0.0, allow_none=True)
-    if args.isolation_window is not None:
-        a, b = args.isolation_window
-        if not 0 <= a < b:
-            raise ValueError(f"--isolation-window A B needs 0 <= A < B, got {a:g} {b:g}")
-    if args.out is not None:
-        if not str(args.out).endswith(".toml"):
-            raise ValueError(f"--out {args.out}: the overlay is a scenario file; give a name "
-                             "ending in .toml")
-        inputs.writable(args.out, "--out")
     sc = load_scenario(args)
     if args.params is not None:
         bad = [k for k in args.params.split(",") if k.strip() not in tuning_names.TUNABLE]
