@@ -336,11 +336,9 @@ def simulate_jit(params: LoopParams, key: Array, spec: SimSpec,
     return _simulate_jit(params, key, spec, red, checkpoint=checkpoint)
 
 def _signal_shapes(params: LoopParams) -> dict[str, int]:
-    m = params.model.m
-    n = params.x0.shape[-1]
-    p = params.design.Ds.shape[-1]
-    return {"t": 1, "x": n, "e": m, "xd": m, "tau": m, "fa": m, "fa_hat": m, "fa_res": m, "fa_err": m,
-            "fs": p, "fs_hat": p, "fs_err": p, "rfa": m, "rfs": p, "x_hat": n, "dc": m}
+    from jaxftc.signals import sizes  # the one signal table
+
+    return sizes(params.model.m, params.x0.shape[-1], params.design.Ds.shape[-1])
 
 
 def signal_slices(params: LoopParams, names: tuple[str, ...]) -> dict[str, slice]:
