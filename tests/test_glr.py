@@ -352,6 +352,12 @@ def test_study_resumes_to_the_identical_result(noisy, tmp_path):
         assert ds["sample"].attrs["units"] == "s" and "long_name" in ds["llr"].attrs
         saved = json.loads(ds.attrs["summary_json"])["thresholds"]
     assert S.check_thresholds(saved, su.names) == ref["thresholds"]
+    from jaxftc.cli.detector import read_thresholds
+
+    assert read_thresholds(str(out)) == ref["thresholds"]  # --thresholds-file FILE.nc
+    (tmp_path / "smo.json").write_text(json.dumps({"thresholds": {"fa1": 1.0}}))
+    with pytest.raises(ValueError, match="not GLR thresholds"):
+        read_thresholds(str(tmp_path / "smo.json"))
     with pytest.raises(ValueError, match="not GLR thresholds"):
         S.check_thresholds({"fa1": 1.0}, su.names)
     with pytest.raises(ValueError, match="no threshold for the hypotheses"):

@@ -6,8 +6,8 @@ from __future__ import annotations
 import argparse
 
 DETECTORS = ("smo", "glr")
-#: options of the SMO studies the GLR study does not take yet (refused, not ignored)
-_UNSUPPORTED = ("out", "plot", "thresholds_file", "threshold_kind", "distributed")
+#: options of the SMO studies that mean nothing for the GLR study (refused, not ignored)
+_UNSUPPORTED = ("threshold_kind",)
 
 
 def attach(p: argparse.ArgumentParser, smo_cmd, glr_cmd) -> None:
@@ -19,8 +19,10 @@ def attach(p: argparse.ArgumentParser, smo_cmd, glr_cmd) -> None:
         if args.detector != "glr":
             return smo_cmd(args)
         from jaxftc.cli.common import load_scenario
+        from jaxftc.cli.studies import _distributed
 
         _check(args)
+        _distributed(args)
         return glr_cmd(args, load_scenario(args))
 
     p.set_defaults(func=run)
@@ -32,7 +34,8 @@ def add_option(p: argparse.ArgumentParser) -> None:
                         "(default); glr: an EKF on the model plant with the current as a state "
                         "and a Willsky-Jones GLR bank on its innovations (docs/detectors.md); "
                         "prints the four variants (known/unknown size x per decision/whole "
-                        "run); no --out/--plot yet")
+                        "run); --out, --plot, --thresholds-file (a GLR thresholds --json or "
+                        ".nc) as for smo")
 
 
 def _check(args) -> None:
@@ -42,21 +45,74 @@ def _check(args) -> None:
         v = getattr(args, name, None)
         if v not in (None, False):
             raise ValueError(f"--{name.replace('_', '-')} is not supported with --detector glr "
-                             "yet; drop it (or use --detector smo)")
+                             "(its thresholds are per variant); drop it (or use --detector "
+                             "smo)")
     if getattr(args, "chunk", None) is not None:
         inputs.count(args.chunk, "--chunk")
     inputs.positive(getattr(args, "t_final", None), "--t-final")
+    inputs.writable(getattr(args, "out", None), "--out")
+    inputs.writable(getattr(args, "plot", None), "--plot")
+    if getattr(args, "thresholds_file", None):
+        inputs.existing_file(args.thresholds_file, "--thresholds-file")
 
 
-def _emit(s: dict, args, text: str) -> None:
+def _plot_path(args) -> str | None:
+    from pathlib import Path
+
+    out = getattr(args, "out", None)
+    return getattr(args, "plot", None) or (str(Path(out).with_suffix(".png")) if out else None)
+
+
+def _emit(s: dict, args, text: str, plot_fn=None) -> None:
     from jaxftc import io, runtime
+    from jaxftc.cli.studies import _resumed
 
+    plot = _plot_path(args)
+    if plot and plot_fn is not None:
+        plot_fn(s, plot)
+        s["plot"] = plot
     if args.json:
-        print(io.dumps({**s, "detector": "glr", "runtime": runtime.report()}))
-    else:
-        print(text)
-        print(f"(compile {s.get('compile_s', 0.0):.1f} s, run {s.get('run_s', 0.0):.1f} s, "
-              f"wall {s.get('wall_s', 0.0):.1f} s)")
+        print(io.dumps({**{k: v for k, v in s.items() if k != "dataset"}, "detector": "glr",
+                        "runtime": runtime.report()}))
+        return
+    ts = s.get("threshold_study") or {}
+    for line in (_resumed({**ts, "out": f"{s['out']}.thresholds.nc" if s.get("out")
+                           else None}, " (threshold study)") if ts else None, _resumed(s)):
+        if line:
+            print(line)
+    print(text)
+    print(f"(compile {s.get('compile_s', 0.0):.1f} s, run {s.get('run_s', 0.0):.1f} s, "
+          f"wall {s.get('wall_s', 0.0):.1f} s)")
+    if s.get("out"):
+        print(f"results: {s['out']}")
+    if s.get("plot"):
+        print(f"figure: {s['plot']}")
+
+
+def read_thresholds(path: str) -> dict:
+    """GLR thresholds ``{variant: {hypothesis: T}}`` from a ``thresholds --detector glr``
+    ``--json`` output or its ``--out`` file (the summary in ``summary_json``)."""
+    import json
+
+    from jaxftc import inputs
+
+    p = inputs.existing_file(path, "--thresholds-file")
+    try:
+        if p.suffix == ".nc":
+            import xarray as xr
+
+            with xr.open_dataset(p, engine="h5netcdf") as ds:
+                s = json.loads(ds.attrs["summary_json"])
+        else:
+            s = json.loads(p.read_text())
+    except (KeyError, OSError, ValueError) as e:
+        raise ValueError(f"--thresholds-file {path}: not a `jaxftc thresholds --detector glr` "
+                         f"--json output or --out file ({type(e).__name__}: {e})") from None
+    if not isinstance(s, dict) or s.get("detector") != "glr" or "thresholds" not in s:
+        raise ValueError(f"--thresholds-file {path}: not GLR thresholds (make them with "
+                         "`jaxftc thresholds NAME --detector glr --json` or --out; SMO "
+                         "thresholds serve --detector smo only)")
+    return s["thresholds"]
 
 
 def thresholds_text(s: dict) -> str:
@@ -74,26 +130,32 @@ def thresholds_text(s: dict) -> str:
     return "\n".join(lines)
 
 
+def _shard(args) -> bool:
+    return not getattr(args, "no_shard", False)
+
+
 def cmd_thresholds(args, sc) -> int:
     """``jaxftc thresholds NAME --detector glr`` (arguments checked by :func:`attach`)."""
-    from jaxftc.detectors import study
+    from jaxftc.detectors import report, study
 
     s = study.thresholds(sc, args.runs, seed=args.seed,
                          alpha=0.01 if args.alpha is None else args.alpha,
                          chunk=args.chunk or 100, transient=args.transient,
-                         t_final=args.t_final)
-    _emit(s, args, thresholds_text(s))
+                         t_final=args.t_final, out=args.out, shard=_shard(args))
+    _emit(s, args, thresholds_text(s), report.plot_thresholds)
     return _failed(s)
 
 
 def cmd_confusion(args, sc) -> int:
     """``jaxftc confusion NAME --detector glr`` (arguments checked by :func:`attach`)."""
-    from jaxftc.detectors import study
+    from jaxftc.detectors import report, study
 
-    s = study.confusion(sc, args.runs_per_class, seed=args.seed,
+    thr = read_thresholds(args.thresholds_file) if args.thresholds_file else None
+    s = study.confusion(sc, args.runs_per_class, seed=args.seed, thr=thr,
                         thresholds_runs=args.thresholds_runs, chunk=args.chunk or 100,
-                        noise_scale=args.noise_scale, t_final=args.t_final)
-    _emit(s, args, study.table(s))
+                        noise_scale=args.noise_scale, t_final=args.t_final, out=args.out,
+                        shard=_shard(args))
+    _emit(s, args, study.table(s), report.plot_confusion)
     return _failed(s)
 
 
