@@ -815,17 +815,23 @@ def _stats(max_abs: np.ndarray, ok: np.ndarray) -> dict:
             "sem_max_abs_full": (v.std(axis=0) / math.sqrt(max(v.shape[0], 1))).tolist()}
 
 
-def measure(impl: str, npz: str, batch: int, repeat: int, seed: int) -> dict:
-    """Time one implementation at one batch size (in this process)."""
-    rss0 = _maxrss_mib()
-    load0 = os.getloadavg()[0]
+def _load_case(npz: str):
+    """The benchmark case written by the parent: ``(loop arrays, loop, windows (W, 2), dt,
+    n_steps, hold, stochastic, scenario name)``."""
     with np.load(npz) as f:
         data = {k: f[k] for k in f.files}
     windows = data.pop("windows")
     dt, n_steps, hold = float(data.pop("dt")), int(data.pop("n_steps")), int(data.pop("hold"))
     stochastic = bool(data.pop("stochastic"))
     scenario_name = str(data.pop("scenario"))
-    L = make_loop(data)
+    return data, make_loop(data), windows, dt, n_steps, hold, stochastic, scenario_name
+
+
+def measure(impl: str, npz: str, batch: int, repeat: int, seed: int) -> dict:
+    """Time one implementation at one batch size (in this process)."""
+    rss0 = _maxrss_mib()
+    load0 = os.getloadavg()[0]
+    data, L, windows, dt, n_steps, hold, stochastic, scenario_name = _load_case(npz)
     row = {"impl": impl, "batch": batch, "t_final_s": n_steps * dt, "n_steps": n_steps,
            "realisation_steps": batch * n_steps, "loadavg_1min_start": load0}
     runs, cpus = [], []
@@ -922,13 +928,7 @@ def _worker(impl: str, npz: str, batch: int, seed: int) -> int:
     ``{"ready": ...}``, then time one run per ``run`` line read from stdin (``stats`` prints
     the sanity statistics and peak RSS, ``quit`` ends)."""
     kind, _, n = impl.partition(":")
-    with np.load(npz) as f:
-        data = {k: f[k] for k in f.files}
-    windows = data.pop("windows")
-    dt, n_steps, hold = float(data.pop("dt")), int(data.pop("n_steps")), int(data.pop("hold"))
-    stochastic = bool(data.pop("stochastic"))
-    scenario_name = str(data.pop("scenario"))
-    L = make_loop(data)
+    data, L, windows, dt, n_steps, hold, stochastic, scenario_name = _load_case(npz)
     info = {"impl": impl, "batch": batch, "t_final_s": n_steps * dt, "n_steps": n_steps,
             "realisation_steps": batch * n_steps}
     t0 = time.perf_counter()

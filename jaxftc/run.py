@@ -10,7 +10,8 @@ from __future__ import annotations
 
 def run_scenario(sc: dict, *, runs: int = 1, seed: int = 0, record: bool = True,
                  progress: bool = False, t_final: float | None = None):
-    """Build and run a loaded scenario; returns ``(built, result, summary)``."""
+    """Build and run a loaded scenario; returns ``(built, result, summary)`` (``built``: the
+    :class:`~jaxftc.scenarios.BuiltScenario`)."""
     import jax
     import numpy as np
 
@@ -20,9 +21,7 @@ def run_scenario(sc: dict, *, runs: int = 1, seed: int = 0, record: bool = True,
     built = scenarios.build(sc, reduce=metrics.REDUCE, exceed=metrics.EXCEED,
                             decimate=None if record else 0, t_final=t_final)
     spec = built.spec
-    m = built.m
-    p = len(built.channels) - m
-    red = metrics.reductions_for(built.fault_specs, m, p, spec.t_final)
+    red = metrics.reductions_for(built.fault_specs, built.m, built.p, spec.t_final)
     keys = realisation_keys(jax.random.key(seed), np.arange(runs))
     res, timing = run_batch(built.params, keys, spec, red, chunks=20 if progress else 1,
                             progress=progress)

@@ -153,6 +153,20 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def _once(show, category):
+    """``show`` (a ``warnings.showwarning``) that prints each message of ``category`` once."""
+    seen: set[str] = set()
+
+    def once(message, cat, *args, **kw):
+        if issubclass(cat, category):
+            if str(message) in seen:
+                return
+            seen.add(str(message))
+        show(message, cat, *args, **kw)
+
+    return once
+
+
 def cmd_figures(args) -> int:
     """`jaxftc figures ch3|ch4`: the chapter's figures and summary."""
     from jaxftc import figures
@@ -162,8 +176,9 @@ def cmd_figures(args) -> int:
     chapter = figures.chapter3 if args.chapter == "ch3" else figures.chapter4
     with warnings.catch_warnings():
         # the chapter's scenarios share their faults: a short horizon's warning once, not
-        # once per build
-        warnings.simplefilter("once", FaultOutsideHorizonWarning)
+        # once per build (a "once" filter does not hold: imports during the builds reset the
+        # warning registries)
+        warnings.showwarning = _once(warnings.showwarning, FaultOutsideHorizonWarning)
         out = chapter(args.out, t_final=args.t_final, progress=progress)
     print(out["summary_text"])
     print(f"figures in {args.out}: " + ", ".join(Path(f).name for f in out["files"]))

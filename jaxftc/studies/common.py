@@ -1,11 +1,15 @@
 """The head and tail pieces the faulty-run studies (confusion, roc, detection_vs_size) share:
-their setup from the settings and the summary metadata of their protocol."""
+their setup from the settings, the one-fault-per-class protocol and its run, and the summary
+metadata of their protocol."""
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 
-from jaxftc.studies.setup import Prepared, Protocol, _spec_of, prepare
+import numpy as np
+
+from jaxftc.studies.engine import run_study
+from jaxftc.studies.setup import Prepared, Protocol, _spec_of, class_faults, prepare
 
 
 def faulty_setup(sc: Mapping, st: Mapping, t_final: float | None,
@@ -27,6 +31,25 @@ def faulty_setup(sc: Mapping, st: Mapping, t_final: float | None,
         if missing:
             raise ValueError(f"thresholds missing for channel(s) {sorted(missing)}")
     return fspecs, lo, hi, prep
+
+
+def class_protocol(prep: Prepared, st: Mapping, fspecs: Mapping[str, Mapping], lo: float,
+                   hi: float, levels: np.ndarray) -> Protocol:
+    """The protocol of a study with one fault per class (every class of ``prep``, ``none``
+    included): the class templates of ``fspecs``, onsets uniform in ``[lo, hi]``, the
+    settings' decision window and noise scale, exceed ``levels`` (c,) per channel."""
+    return Protocol(classes=prep.classes, templates=class_faults(prep, fspecs),
+                    onset=(lo, hi), window=tuple(float(v) for v in st["window"]),
+                    levels=levels, noise_scale=float(st["noise_scale"]))
+
+
+def run_per_class(prep: Prepared, proto: Protocol, runs_per_class: int, st: Mapping,
+                  study: str, **kw):
+    """:func:`~jaxftc.studies.engine.run_study` of ``runs_per_class`` runs of each class of
+    ``proto`` (chunk size from the settings ``st``); ``kw``: ``seed, out, max_chunks,
+    progress, shard``. Returns ``(dataset or None if interrupted, timing)``."""
+    return run_study(prep, proto, runs_per_class * len(proto.classes), chunk=st["chunk"],
+                     study=study, **kw)
 
 
 def protocol_meta(prep: Prepared, proto: Protocol, seed: int, runs: tuple[str, int], *,

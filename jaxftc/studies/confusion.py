@@ -12,14 +12,18 @@ from typing import Any
 
 import numpy as np
 
-from jaxftc.studies.common import faults_meta, faulty_setup, protocol_meta
-from jaxftc.studies.engine import describe_study, finish, run_study
+from jaxftc.studies.common import (
+    class_protocol,
+    faults_meta,
+    faulty_setup,
+    protocol_meta,
+    run_per_class,
+)
+from jaxftc.studies.engine import describe_study, finish
 from jaxftc.studies.setup import (
     THESIS_CONFUSION,
     Prepared,
-    Protocol,
     _check_study,
-    class_faults,
     settings,
 )
 from jaxftc.studies.stats import _quantile, clopper_pearson
@@ -129,13 +133,9 @@ def confusion(sc: Mapping, runs_per_class: int, *, seed: int = 0, chunk: int | N
                                        "chunks_loaded")}
     fspecs, lo, hi, prep = faulty_setup(sc, st, t_final, fault_specs, prep, thr)
     levels = np.array([float(thr[c]) for c in prep.channels])
-    proto = Protocol(classes=prep.classes, templates=class_faults(prep, fspecs),
-                     onset=(lo, hi), window=tuple(float(v) for v in st["window"]),
-                     levels=levels, noise_scale=float(st["noise_scale"]))
-    n = runs_per_class * len(prep.classes)
-    ds, timing = run_study(prep, proto, n, seed=seed, chunk=st["chunk"], out=out,
-                           max_chunks=max_chunks, progress=progress, shard=shard,
-                           study="confusion")
+    proto = class_protocol(prep, st, fspecs, lo, hi, levels)
+    ds, timing = run_per_class(prep, proto, runs_per_class, st, "confusion", seed=seed,
+                               out=out, max_chunks=max_chunks, progress=progress, shard=shard)
     if ds is None:
         return {"interrupted": True, **timing}
     s = summarize_confusion(ds, prep, {c: float(thr[c]) for c in prep.channels},

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +16,11 @@ def _timing_line(s: Mapping) -> str:
     return f"compile {s['compile_s']:.1f} s, run {s['run_s']:.1f} s, wall {s['wall_s']:.1f} s"
 
 
+def _table(s: Mapping, *blocks: Iterable[str]) -> str:
+    """A study's table: the lines of each block in turn, then the timing line."""
+    return "\n".join([*(line for b in blocks for line in b), _timing_line(s)])
+
+
 def thresholds_table(s: Mapping) -> str:
     """Human table of a :func:`thresholds` result beside the thesis' Table 3.1/4.1."""
     th = s.get("thesis") or {}
@@ -26,15 +31,15 @@ def thresholds_table(s: Mapping) -> str:
              f"{s['t_final']:g}) s, dt {s['dt']:g} s",
              f"{'channel':8s} {'max (thesis rule)':>18s} {'thesis T' + tab:>11s} "
              f"{f'FAR {a:g} thr':>13s} {'exceed':>7s} {'FAR upper':>10s}"]
-    for ch, v in s["thresholds"].items():
-        f = s["far"][ch]
-        tv = th.get(ch)
-        lines.append(f"{ch:8s} {v:18.4g} {'' if tv is None else f'{tv:g}':>11s} "
-                     f"{f['threshold']:13.4g} {f['exceed']:7d} {f['upper']:10.3g}")
-    lines.append(f"(FAR upper: one-sided {s['confidence']:.0%} Clopper-Pearson bound on the "
-                 "per-run false-alarm probability at the FAR threshold)")
-    lines.append(_timing_line(s))
-    return "\n".join(lines)
+
+    def row(ch: str, v: float) -> str:
+        f, tv = s["far"][ch], th.get(ch)
+        return (f"{ch:8s} {v:18.4g} {'' if tv is None else f'{tv:g}':>11s} "
+                f"{f['threshold']:13.4g} {f['exceed']:7d} {f['upper']:10.3g}")
+
+    return _table(s, lines, (row(ch, v) for ch, v in s["thresholds"].items()),
+                  [f"(FAR upper: one-sided {s['confidence']:.0%} Clopper-Pearson bound on the "
+                   "per-run false-alarm probability at the FAR threshold)"])
 
 
 def confusion_table(s: Mapping) -> str:
@@ -76,14 +81,11 @@ def roc_table(s: Mapping) -> str:
     levels = list(next(iter(s["roc"].values()))["pd_at_pfa"]) if s["roc"] else []
     lines.append(f"{'channel':8s} {'class':6s} {'n_D':>5s} {'n_FA':>5s} {'AUC':>7s}" +
                  "".join(f" {'P_D@FA' + a:>12s}" for a in levels))
-    for ch, r in s["roc"].items():
-        lines.append(f"{ch:8s} {r['class']:6s} {r['n_detect']:5d} {r['n_false']:5d} "
-                     f"{r['auc']:7.3f}" +
-                     "".join(f" {r['pd_at_pfa'][a]['pd']:12.3f}" for a in levels))
-    lines.append("(P_D@FAa: detection probability at the threshold with false-alarm fraction "
-                 "<= a on the fault-free runs)")
-    lines.append(_timing_line(s))
-    return "\n".join(lines)
+    rows = (f"{ch:8s} {r['class']:6s} {r['n_detect']:5d} {r['n_false']:5d} {r['auc']:7.3f}"
+            + "".join(f" {r['pd_at_pfa'][a]['pd']:12.3f}" for a in levels)
+            for ch, r in s["roc"].items())
+    return _table(s, lines, rows, ["(P_D@FAa: detection probability at the threshold with "
+                                   "false-alarm fraction <= a on the fault-free runs)"])
 
 
 def detection_table(s: Mapping) -> str:
@@ -97,21 +99,21 @@ def detection_table(s: Mapping) -> str:
              "P_D per channel (columns: factor of the nominal fault size)",
              f"{'channel':8s} {'threshold':>9s} {'nominal':>8s}" +
              "".join(f"{f:>8.3g}" for f in facs)]
-    for ch, c in s["channels"].items():
-        lines.append(f"{ch:8s} {c['threshold']:9.3g} {c['nominal']:8.3g}" +
-                     "".join(f"{p['pd']:8.2f}" for p in c["points"]))
-    lines.append(f"smallest size with P_D >= {s['pd_target']:g} (and beyond):")
-    for ch, c in s["channels"].items():
+
+    def smallest(c: Mapping) -> str:
         mn = c["min"]
         if mn["factor"] is None:
-            txt = f"not reached up to {facs[-1]:g} x nominal"
-        else:
-            txt = (f"{mn['size']:.4g} {c['unit']} ({mn['factor']:.3g} x nominal "
-                   f"{c['nominal']:g}; interpolated {mn['size_interp']:.4g} {c['unit']}"
-                   f"{', at or below the grid' if mn['below_grid'] else ''})")
-        lines.append(f"  {ch:8s} {txt}")
-    lines.append(_timing_line(s))
-    return "\n".join(lines)
+            return f"not reached up to {facs[-1]:g} x nominal"
+        return (f"{mn['size']:.4g} {c['unit']} ({mn['factor']:.3g} x nominal {c['nominal']:g}; "
+                f"interpolated {mn['size_interp']:.4g} {c['unit']}"
+                f"{', at or below the grid' if mn['below_grid'] else ''})")
+
+    chans = s["channels"].items()
+    return _table(s, lines, (f"{ch:8s} {c['threshold']:9.3g} {c['nominal']:8.3g}"
+                             + "".join(f"{p['pd']:8.2f}" for p in c["points"])
+                             for ch, c in chans),
+                  [f"smallest size with P_D >= {s['pd_target']:g} (and beyond):"],
+                  (f"  {ch:8s} {smallest(c)}" for ch, c in chans))
 
 
 def precision_table(s: Mapping) -> str:

@@ -10,14 +10,18 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxftc.studies.common import faults_meta, faulty_setup, protocol_meta
-from jaxftc.studies.engine import finish, run_study
+from jaxftc.studies.common import (
+    class_protocol,
+    faults_meta,
+    faulty_setup,
+    protocol_meta,
+    run_per_class,
+)
+from jaxftc.studies.engine import finish
 from jaxftc.studies.setup import (
     Prepared,
-    Protocol,
     _channel_class,
     _check_study,
-    class_faults,
     settings,
 )
 from jaxftc.studies.stats import auc_mann_whitney, far_threshold, roc_curve, threshold_grid
@@ -82,10 +86,7 @@ def roc(sc: Mapping, runs_per_class: int, *, seed: int = 0, chunk: int | None = 
     st = settings(sc, chunk=chunk, onset=None if onset is None else list(onset),
                   window=None if window is None else list(window), noise_scale=noise_scale)
     fspecs, lo, hi, prep = faulty_setup(sc, st, t_final, fault_specs, prep)
-    proto = Protocol(classes=prep.classes, templates=class_faults(prep, fspecs),
-                     onset=(lo, hi), window=tuple(float(v) for v in st["window"]),
-                     levels=np.full(len(prep.channels), np.inf),
-                     noise_scale=float(st["noise_scale"]))
+    proto = class_protocol(prep, st, fspecs, lo, hi, np.full(len(prep.channels), np.inf))
     if dataset is not None:
         ds, timing = dataset, {"compile_s": 0.0, "run_s": 0.0, "chunks_done": 0,
                                "chunks_loaded": 0}
@@ -93,10 +94,8 @@ def roc(sc: Mapping, runs_per_class: int, *, seed: int = 0, chunk: int | None = 
             raise ValueError(f"dataset channels {list(ds['channel'].values)} differ from the "
                              f"scenario's {list(prep.channels)}")
     else:
-        n = runs_per_class * len(prep.classes)
-        ds, timing = run_study(prep, proto, n, seed=seed, chunk=st["chunk"], out=out,
-                               max_chunks=max_chunks, progress=progress, shard=shard,
-                               study="roc")
+        ds, timing = run_per_class(prep, proto, runs_per_class, st, "roc", seed=seed, out=out,
+                                   max_chunks=max_chunks, progress=progress, shard=shard)
         if ds is None:
             return {"interrupted": True, **timing}
     s = summarize_roc(ds, prep, n_thresholds)

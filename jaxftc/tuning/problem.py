@@ -76,8 +76,9 @@ class Problem:
     """A scenario made ready for tuning (built once; every evaluation reuses its programs).
 
     Attributes:
-        scenario: the loaded scenario dict. built: :class:`~jaxftc.scenarios.loader.Built` at
-        the tuning horizon (reductions :data:`LOSS_REDUCE`, no trajectories). pz, weights,
+        scenario: the loaded scenario dict. built: the
+        :class:`~jaxftc.scenarios.BuiltScenario` at the tuning horizon (reductions
+        :data:`LOSS_REDUCE`, no trajectories). pz, weights,
         data, red: see their classes. channels: fault channel names. bounds: the rho bounds
         used (``rho1``, ``rho2``). notes: what the loss leaves out (e.g. a fault whose
         estimate window starts after the horizon).
@@ -317,8 +318,7 @@ def make_problem(sc: Mapping, *, params: Sequence[str] = DEFAULT_PARAMS,
         built = scenarios.build(sc, reduce=LOSS_REDUCE, exceed=(), decimate=0, t_final=t_final)
     p0, spec = built.params, built.spec
     cfg = spec.loop
-    m = built.m
-    p = len(built.channels) - m
+    m, p = built.m, built.p
     k = p0.design.Aq4.shape[-1]
     if not cfg.observers and any(n in names for n in ("rho1", "rho2", "lambda1", "delta1",
                                                        "delta2", "tau_f")):
