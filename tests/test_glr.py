@@ -364,3 +364,32 @@ def test_study_resumes_to_the_identical_result(noisy, tmp_path):
         S.check_thresholds({v: {"fa1": 1.0} for v in S.VARIANTS}, su.names)
     with pytest.raises(ValueError, match="other arguments"):
         S.thresholds(sc, N_RUNS, out=str(out), **{**kw, "seed": 12})
+
+
+def test_confusion_and_roc_summaries_on_known_statistics(noisy):
+    """Synthetic statistics where hypothesis h is large exactly in the decision window of
+    the runs of its class: every variant isolates all of them, every AUC is 1, and a
+    statistic equal on both sides gives AUC 1/2."""
+    su, _ = noisy
+    classes = list(su.prep.classes)
+    nb, H, n = su.ds.n_blocks, len(su.hyps), 10 * len(classes)
+    rng = np.random.default_rng(0)
+    code = np.arange(n) % len(classes)
+    onset = rng.uniform(*PROTO["onset"], size=n)
+    tk = np.arange(nb) * su.Ts
+    X = rng.uniform(0.0, 1.0, size=(n, nb, H))
+    a, b = PROTO["window"]
+    for i in range(n):
+        if classes[code[i]] != "none":
+            X[i, (tk >= onset[i] + a) & (tk <= onset[i] + b + 1e-9), code[i]] += 10.0
+    res = {"glr": X, "llr": X.copy(), "C_ref": np.ones((n, nb, H)), "ok": np.ones(n, bool),
+           "onset": onset, "code": code}
+    thr = {v: dict.fromkeys(su.names, 5.0) for v in S.VARIANTS}
+    s = S.summarize_confusion(su, res, thr, **PROTO)
+    for v in S.VARIANTS:
+        assert s["variants"][v]["accuracy"] == 1.0, v
+        for h in su.names:
+            assert s["roc"][v][h]["auc"] == 1.0 and s["roc"][v][h]["n_detect"] == 10
+    res["llr"] = np.ones((n, nb, H))  # ties everywhere
+    r = S.roc_summary(su, res, window=PROTO["window"])
+    assert all(r["llr_decision"][h]["auc"] == 0.5 for h in su.names)

@@ -7,7 +7,7 @@ import argparse
 
 DETECTORS = ("smo", "glr")
 #: options of the SMO studies that mean nothing for the GLR study (refused, not ignored)
-_UNSUPPORTED = ("threshold_kind",)
+_UNSUPPORTED = ("threshold_kind", "dataset")
 
 
 def attach(p: argparse.ArgumentParser, smo_cmd, glr_cmd) -> None:
@@ -156,6 +156,22 @@ def cmd_confusion(args, sc) -> int:
                         noise_scale=args.noise_scale, t_final=args.t_final, out=args.out,
                         shard=_shard(args))
     _emit(s, args, study.table(s), report.plot_confusion)
+    return _failed(s)
+
+
+def cmd_roc(args, sc) -> int:
+    """``jaxftc roc NAME --detector glr``: AUC and P_D at 1/5/10 % false alarms of every
+    variant's statistic per class (arguments checked by :func:`attach`)."""
+    from jaxftc import inputs
+    from jaxftc.detectors import report, study
+
+    if args.runs_per_class is None:
+        raise ValueError("roc --detector glr needs --runs-per-class N")
+    inputs.count(args.runs_per_class, "--runs-per-class")
+    s = study.roc(sc, args.runs_per_class, seed=args.seed, chunk=args.chunk or 100,
+                  noise_scale=args.noise_scale, t_final=args.t_final, out=args.out,
+                  shard=_shard(args))
+    _emit(s, args, study.roc_table(s), report.plot_roc)
     return _failed(s)
 
 

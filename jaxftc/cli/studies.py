@@ -461,7 +461,8 @@ def commands() -> tuple[Command, ...]:
                       arg("--dataset", default=None, metavar="FILE.nc",
                           help="summarise an existing confusion/roc --out file instead of "
                                "running"),
-                      PLOT.but(help=f"P_D vs P_FA per channel, log x {plot_beside}"))),
+                      PLOT.but(help=f"P_D vs P_FA per channel, log x {plot_beside}")),
+                glr=detector.cmd_roc),
         _study("detect-size", cmd_detect_size,
                 "detection probability vs fault size; smallest detectable fault",
                 description="""

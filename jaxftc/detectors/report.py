@@ -67,3 +67,27 @@ def plot_confusion(s: Mapping, path: str | Path) -> Path:
     axes[0, 0].set_ylabel("injected")
     fig.suptitle(f"EKF + GLR isolation, {s['runs_per_class']} runs/class", fontsize=10)
     return save_figure(fig, path, dpi=120)
+
+
+def plot_roc(s: Mapping, path: str | Path) -> Path:
+    """One axes per hypothesis: P_D against P_FA (log x) of the per-decision statistics
+    (known-size LLR and unknown-size GLR) with their AUC (PNG)."""
+    import matplotlib.pyplot as plt
+
+    from jaxftc.studies.report import save_figure
+
+    hyps = list(s["hypotheses"])
+    fig, axes = plt.subplots(1, len(hyps), figsize=(3.2 * len(hyps), 3.0), squeeze=False)
+    for ax, h in zip(axes[0], hyps, strict=True):
+        for v, style in (("llr_decision", "-"), ("glr_decision", "--")):
+            r = s["roc"][v][h]
+            floor = 0.5 / max(r["n_false"], 1)
+            pfa = np.maximum(np.asarray(r["pfa"], dtype=float), floor)
+            ax.plot(pfa, r["pd"], style, label=f"{v.split('_')[0]} AUC {r['auc']:.3f}")
+        ax.plot([floor, 1], [floor, 1], color="0.7", lw=0.8)
+        ax.set_xscale("log")
+        ax.set_title(h, fontsize=9)
+        ax.set_xlabel("P_FA")
+        ax.legend(fontsize=7)
+    axes[0, 0].set_ylabel("P_D")
+    return save_figure(fig, path)

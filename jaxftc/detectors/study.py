@@ -343,22 +343,16 @@ def summarize_confusion(su: Setup, res: dict, thr: Mapping, *, confidence: float
     ok = res["ok"].astype(bool)
     nb = su.ds.n_blocks
     true = np.array(classes, dtype=object)[res["code"]].astype(str)
-    a, b = (float(v) for v in window)
     on = res["onset"]
-    kdec = _k_dec(on + b, su.Ts, nb)
+    kdec = _k_dec(on + float(window[1]), su.Ts, nb)
     tk = np.arange(nb) * su.Ts
-    inwin = (tk[None, :] >= (on + a)[:, None]) & (tk[None, :] < (on + b)[:, None])
     out: dict[str, Any] = {"classes": classes, "hypotheses": names, "thresholds": dict(thr),
                            "variants": {}, "runs": int(ok.size), "nan_runs": int((~ok).sum())}
     for v in VARIANTS:
         s, mode = v.split("_")
         X = res[s]
         T = np.array([thr[v][h] for h in names])
-        if mode == "decision":
-            stat = X[np.arange(X.shape[0]), kdec, :]
-        else:
-            stat = np.where(inwin[:, :, None], X, -np.inf).max(axis=1)
-        dec = decide(stat, T, names)
+        dec = decide(_variant_stats(su, res, v, window), T, names)
         M = np.zeros((len(classes), len(classes)), dtype=int)
         for t_, d_ in zip(true[ok], dec[ok], strict=True):
             M[classes.index(t_), classes.index(d_)] += 1
@@ -366,12 +360,108 @@ def summarize_confusion(su: Setup, res: dict, thr: Mapping, *, confidence: float
         if mode == "run":
             out["variants"][v]["delay_s"] = _delays(X, T, names, true, ok, on, tk, classes,
                                                     transient)
+    out["roc"] = roc_summary(su, res, onset=onset, window=window)
     Cd = res["C_ref"][np.arange(ok.size), kdec, :][ok]  # at each run's decision time
     d = np.sqrt(np.maximum(np.nanmedian(Cd, axis=0), 0.0))
     out["d_prime"] = {h.name: float(abs(h.magnitude) * dv) for h, dv in
                       zip(su.hyps, d, strict=True)}
     out["d_prime_age_s"] = su.ds.glr.ref_age * su.ds.glr.stride * su.Ts
     return out
+
+
+def _variant_stats(su: Setup, res: dict, v: str, window) -> np.ndarray:
+    """(n, H) statistic of variant ``v`` per run: at the decision time (``*_decision``) or its
+    maximum over the decision window (``*_run``)."""
+    s, mode = v.split("_")
+    X = res[s]
+    nb = su.ds.n_blocks
+    a, b = (float(x) for x in window)
+    on = res["onset"]
+    if mode == "decision":
+        return X[np.arange(X.shape[0]), _k_dec(on + b, su.Ts, nb), :]
+    tk = np.arange(nb) * su.Ts
+    inwin = (tk[None, :] >= (on + a)[:, None]) & (tk[None, :] < (on + b)[:, None])
+    return np.where(inwin[:, :, None], X, -np.inf).max(axis=1)
+
+
+def roc_summary(su: Setup, res: dict, *, window, onset=None,
+                pfa_levels: Sequence[float] = (0.01, 0.05, 0.1), n_thresholds: int = 200
+                ) -> dict:
+    """ROC of every variant and hypothesis from confusion-protocol runs: detections are the
+    runs of the hypothesis' class, false alarms the runs of ``none``, the statistic that of
+    the variant (:func:`_variant_stats`). Per variant and class: ``auc`` (Mann-Whitney),
+    ``pd_at_pfa`` ``{level: {threshold, pfa, pd}}`` (the level's quantile of the ``none``
+    runs), ``n_detect``, ``n_false``; ``pd``/``pfa`` on a log grid of thresholds."""
+    from jaxftc.studies.stats import auc_mann_whitney, far_threshold, roc_curve, threshold_grid
+
+    del onset  # the statistic's timing is each run's own (drawn) onset
+    classes = list(su.prep.classes)
+    ok = res["ok"].astype(bool)
+    true = np.array(classes, dtype=object)[res["code"]].astype(str)
+    out = {}
+    for v in VARIANTS:
+        X = _variant_stats(su, res, v, window)
+        rows = {}
+        for j, h in enumerate(su.names):
+            sd, sf = X[ok & (true == h), j], X[ok & (true == "none"), j]
+            grid = threshold_grid(sd, sf, n=n_thresholds)
+            pd, pfa = roc_curve(sd, sf, grid)
+            at = {}
+            for a in pfa_levels:
+                if sf.size:
+                    thr = far_threshold(sf, float(a))["threshold"]
+                    at[f"{a:g}"] = {"threshold": thr, "pfa": float(np.mean(sf > thr)),
+                                    "pd": float(np.mean(sd > thr)) if sd.size else math.nan}
+            rows[h] = {"n_detect": int(sd.size), "n_false": int(sf.size),
+                       "auc": auc_mann_whitney(sd, sf), "pd_at_pfa": at,
+                       "thresholds": grid.tolist(), "pd": np.asarray(pd).tolist(),
+                       "pfa": np.asarray(pfa).tolist()}
+        out[v] = rows
+    return out
+
+
+def roc(sc: Mapping, runs_per_class: int, *, seed: int = 0, chunk: int = 100,
+        fault_specs: Mapping | None = None, out: str | None = None,
+        max_chunks: int | None = None, shard: bool = True, **kw) -> dict | None:
+    """ROC study of the detector (:func:`roc_summary`): ``runs_per_class`` runs per class of
+    the confusion protocol (the same realisations as :func:`confusion` with the same seed; no
+    thresholds needed). ``out``/``max_chunks`` as in :func:`thresholds`."""
+    from jaxftc.detectors import store
+    from jaxftc.studies.engine import finish
+
+    t0 = time.perf_counter()
+    st = _study_settings(sc, **kw)
+    su = setup(sc, st["t_final"], fault_specs=fault_specs, **st["detector"])
+    proto = mc.Protocol(classes=su.prep.classes, templates=su.templates,
+                        onset=tuple(st["onset"]), window=tuple(st["window"]),
+                        levels=np.full(len(su.prep.channels), np.inf),
+                        noise_scale=st["noise_scale"])
+    res, ds, timing = store.run(su, proto, runs_per_class * len(su.prep.classes), seed=seed,
+                                chunk=chunk, out=out, max_chunks=max_chunks, shard=shard,
+                                study="glr-confusion")
+    if res is None:
+        return None
+    ok = res["ok"].astype(bool)
+    s = {"detector": "glr", "classes": list(su.prep.classes), "hypotheses": list(su.names),
+         "roc": roc_summary(su, res, window=st["window"]), "runs_per_class": runs_per_class,
+         "runs": int(ok.size), "nan_runs": int((~ok).sum()), "seed": seed, "settings": st,
+         "compile_s": res["compile_s"], "run_s": res["run_s"], **timing}
+    return finish(s, ds, out, t0)
+
+
+def roc_table(s: Mapping) -> str:
+    """Markdown table: AUC and P_D at 1 % / 5 % false alarms per variant and class."""
+    hyps = s["hypotheses"]
+    lines = ["| variant | " + " | ".join(f"{h} AUC | {h} P_D@1%" for h in hyps) + " |",
+             "|" + "---|" * (2 * len(hyps) + 1)]
+    for v, rows in s["roc"].items():
+        cells = []
+        for h in hyps:
+            r = rows[h]
+            pd1 = r["pd_at_pfa"].get("0.01", {}).get("pd", math.nan)
+            cells += [f"{r['auc']:.4f}", f"{100 * pd1:.1f}"]
+        lines.append(f"| {v} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def _scores(M: np.ndarray, classes: list, confidence: float) -> dict:

@@ -22,6 +22,7 @@ SWEEP_KEYS: dict[str, tuple[type, ...]] = {
     "runs_per_class": (int,), "thresholds_runs": (int,), "chunk": (int,), "seed": (int,),
     "overlays": (list,), "sets": (list,), "grid": (dict,), "out": (str,),
     "noise_scale": (int, float), "target_accuracy": (float, int),
+    "detector": (str,), "variant": (str,),
 }
 
 
@@ -58,6 +59,15 @@ def read_sweep(path: str) -> dict:
     if study not in ("thresholds", "confusion"):
         raise ValueError(f"sweep file {path}: study must be 'thresholds' or 'confusion', got "
                          f"{study!r}")
+    if cfg.get("detector", "smo") not in ("smo", "glr"):
+        raise ValueError(f"sweep file {path}: detector must be 'smo' or 'glr', got "
+                         f"{cfg['detector']!r}")
+    if "variant" in cfg:
+        from jaxftc.detectors.study import VARIANTS
+
+        if cfg.get("detector") != "glr" or cfg["variant"] not in VARIANTS:
+            raise ValueError(f"sweep file {path}: variant (with detector = \"glr\") is one of "
+                             f"{list(VARIANTS)}, got {cfg['variant']!r}")
     grid = cfg.get("grid", {}) or {}
     if len(grid) > 1:
         raise ValueError(f"sweep file {path}: a sweep grid takes one key (several: not yet "
@@ -111,7 +121,9 @@ def run_point(cfg: Mapping, overlays: tuple[str, ...], key: Any, val: Any,
         label = f"{key}={val}"
     sc = scenarios.load(cfg["scenario"], overlays=overlays, sets=tuple(sets))
     kw = dict(seed=int(cfg.get("seed", 0)), chunk=cfg.get("chunk"), out=out, progress=progress)
-    if cfg.get("study", "thresholds") == "thresholds":
+    if cfg.get("detector", "smo") == "glr":
+        s, row = _glr_point(cfg, sc, label, kw)
+    elif cfg.get("study", "thresholds") == "thresholds":
         s = mc.thresholds(sc, int(cfg.get("runs", 40)), **kw)
         row = {"point": label, "thresholds": s["thresholds"],
                "far_thresholds": s["far_thresholds"], "nan_runs": s["nan_runs"]}
@@ -128,6 +140,31 @@ def run_point(cfg: Mapping, overlays: tuple[str, ...], key: Any, val: Any,
     row["wall_s"] = s["wall_s"]
     row["chunks_loaded"] = s.get("chunks_loaded", 0)
     return label, s, row
+
+
+def _glr_point(cfg: Mapping, sc: Mapping, label: str, kw: dict) -> tuple[dict, dict]:
+    """One point of a ``detector = "glr"`` sweep (:mod:`jaxftc.detectors.study`); the row's
+    accuracies are those of ``variant`` (default the known-size LLR per decision)."""
+    from jaxftc.detectors import study as glr
+
+    kw = {**kw, "chunk": kw["chunk"] or 100}
+    kw.pop("progress")
+    if cfg.get("study", "thresholds") == "thresholds":
+        s = glr.thresholds(sc, int(cfg.get("runs", 40)), **kw)
+        return s, {"point": label, "thresholds": s["thresholds"], "nan_runs": s["nan_runs"]}
+    s = glr.confusion(sc, int(cfg.get("runs_per_class", 40)),
+                      thresholds_runs=int(cfg.get("thresholds_runs", 40)),
+                      noise_scale=cfg.get("noise_scale"), **kw)
+    v = s["variants"][cfg.get("variant", "llr_decision")]
+    none = v["class_accuracy"].get("none", {})
+    return s, {"point": label, "variant": cfg.get("variant", "llr_decision"),
+               "accuracy_faulty": v["accuracy_faulty"],
+               "accuracy_faulty_ci": v["accuracy_faulty_ci"], "accuracy": v["accuracy"],
+               "matrix": v["matrix"],
+               "false_alarms_none": none.get("n", 0) - none.get("correct", 0),
+               "nan_runs": s["nan_runs"],
+               "accuracy_faulty_variants": {k: r["accuracy_faulty"]
+                                            for k, r in s["variants"].items()}}
 
 
 def numeric_confusion_key(cfg: Mapping, rows: list[dict]) -> str | None:
