@@ -161,3 +161,24 @@ class BuiltScenario:
 #: the old name of :class:`BuiltScenario`
 Built = BuiltScenario
 
+
+class OnBuilt:
+    """What a consumer's object around a :class:`BuiltScenario` (its attribute ``built``)
+    reads through to it: the studies' ``Prepared``, the tuning ``Problem``."""
+
+    built: BuiltScenario
+
+    @property
+    def params(self) -> LoopParams:
+        """The closed loop's :class:`~jaxftc.closedloop.LoopParams` (``built.params``)."""
+        return self.built.params
+
+    @property
+    def spec(self) -> SimSpec:
+        """The :class:`~jaxftc.simulate.SimSpec` (``built.spec``)."""
+        return self.built.spec
+
+    @property
+    def controller(self) -> str:
+        return self.built.spec.loop.controller
+

@@ -15,7 +15,8 @@ import numpy as np
 
 from jaxftc.faults import Faults, build_faults
 from jaxftc.protocol import DECISION_WINDOW, TRANSIENT
-from jaxftc.simulate import Reductions, SimSpec
+from jaxftc.scenarios.built import OnBuilt
+from jaxftc.simulate import Reductions
 
 #: fold_in index of the fault-onset draw (noise and current use 0 and 1)
 ONSET_STREAM = 7
@@ -115,7 +116,7 @@ def _check_study(sc: Any, out: Any, t_final: Any, **counts: Any) -> None:
 
 
 @dataclasses.dataclass(frozen=True)
-class Prepared:
+class Prepared(OnBuilt):
     """A fault-free :class:`~jaxftc.scenarios.BuiltScenario` seen through its residual
     channels (:class:`~jaxftc.scenarios.Residuals`): what every study takes. Make one with
     :func:`prepare` (a scenario dict) or :meth:`Prepared.of` (a built scenario).
@@ -144,19 +145,6 @@ class Prepared:
         r = built.residuals if residuals is None else residuals
         return cls(dict(built.scenario), built, r.channels, r.elem, r.scale, r.classes,
                    r.class_channels)
-
-    @property
-    def params(self):
-        """The closed loop's :class:`~jaxftc.closedloop.LoopParams` (``built.params``)."""
-        return self.built.params
-
-    @property
-    def spec(self) -> SimSpec:
-        return self.built.spec
-
-    @property
-    def controller(self) -> str:
-        return self.spec.loop.controller
 
 
 def prepare(sc: Mapping, *, t_final: float | None = None) -> Prepared:

@@ -22,12 +22,11 @@ from jaxftc._tuning_names import (
     MODES,
     TUNABLE,
 )
-from jaxftc.closedloop import LoopParams
+from jaxftc.scenarios.built import OnBuilt
 from jaxftc.sharding import batch_sharding
 from jaxftc.simulate import (
     Baked,
     Reductions,
-    SimSpec,
     realisation_keys,
 )
 from jaxftc.tuning.constraints import (
@@ -72,7 +71,7 @@ class TuningRefused(ValueError):
 
 
 @dataclasses.dataclass(frozen=True)
-class Problem:
+class Problem(OnBuilt):
     """A scenario made ready for tuning (built once; every evaluation reuses its programs).
 
     Attributes:
@@ -97,14 +96,6 @@ class Problem:
     @property
     def names(self) -> tuple[str, ...]:
         return self.pz.names
-
-    @property
-    def params(self) -> LoopParams:
-        return self.built.params
-
-    @property
-    def spec(self) -> SimSpec:
-        return self.built.spec
 
     @property
     def components(self) -> tuple[str, ...]:
