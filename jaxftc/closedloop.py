@@ -21,14 +21,10 @@ from jax import Array
 from jaxftc import controllers, observers, sv
 from jaxftc._pytree import pytree_dataclass
 from jaxftc.design.types import Design
-from jaxftc.disturbances import Current, Noise
-from jaxftc.faults import (
-    Faults,
-    actuator_faults_sv,
-    sensor_fault_value_sv,
-    sensor_faults_sv,
-)
+from jaxftc.disturbances import Current, Noise, delta_f, plant_acceleration
+from jaxftc.faults import Faults, actuator_faults, sensor_fault_value, sensor_faults
 from jaxftc.plants.base import ELPlant
+from jaxftc.sv import Mat, Vec, cat
 from jaxftc.trajectory import Trajectory
 
 ACTUATOR_OBSERVERS = ("smo", "linearized", "none")
@@ -217,9 +213,9 @@ def as_arrays(X: LoopState) -> LoopState:
                        else jnp.zeros((0,), dtype) for f in dataclasses.fields(LoopState)))
 
 
-def measure(p: LoopParams, x, t: Array, nu) -> sv.Vec:
+def measure(p: LoopParams, x, t: Array, nu) -> Vec:
     """``y = C_out x + (sensor faults) + nu`` [1.26], (n,)."""
-    return sv.add(sensor_faults_sv(p.faults, t, sv.mv(p.design.C_out, x)), nu)
+    return sensor_faults(p.faults, t, p.design.C_out @ Vec(x)) + nu
 
 
 def evaluate(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, nu,
@@ -227,31 +223,29 @@ def evaluate(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, nu,
     """Right-hand side of the whole closed loop at ``(X, t)`` with noise ``nu`` (n,) and
     current ``dc`` (m,) held; returns ``(dX/dt, signals)``.
 
-    Works on tuples of scalars (:mod:`jaxftc.sv`; arrays are accepted and split): the state
-    derivative and the signals are tuples (``sv.arr`` / :func:`as_arrays` stack them).
+    Works on small vectors (:class:`jaxftc.sv.Vec`; arrays are accepted and split): the state
+    derivative and the signals are tuples of scalars (``sv.arr`` / :func:`as_arrays` stack
+    them).
     """
     d, g, model = p.design, p.gains, p.model
     X = as_tuples(X)
-    nu, dc = sv.vec(nu), sv.vec(dc)
+    nu, dc = Vec(nu), Vec(dc)
     m = model.m
     nm = d.Ds1.shape[0]
     n_fs = d.Ds.shape[1]
-    ref = p.traj.sv(t)
-    xd, xd_d = ref[0], ref[1]
-    y = _bar(measure(p, X.x, t, nu), t)
-    w = sv.mv(d.S, y)
-    w1, w2 = w[:nm], w[nm:]
-    x_meas = sv.mv(p.C_out_inv, y)
-    w1, w2, x_meas = _bar((w1, w2, x_meas), t)
+    xd, xd_d, xd_dd = ref = tuple(Vec(r) for r in p.traj.sv(t))
+    y = _bar(measure(p, X.x, t, nu), t)  # [1.26]
+    w = d.S @ y  # [2.8]
+    w1, w2, x_meas = _bar((w[:nm], w[nm:], p.C_out_inv @ y), t)
     zero = jnp.zeros((), dtype=jnp.result_type(t, float))
     zero_m = (zero,) * m
-    force = p.current.mapping == "force"
-    dc_nom = sv.vec(p.current.dc_nom)
+    mapping = p.current.mapping
+    dc_nom = Vec(p.current.dc_nom)
 
     if cfg.observers:
         dq1h, dq2h, _, fs_hat = observers.sensor_smo(d, g.rho1, g.delta1, X.z, X.q1h, X.q2h,
-                                                     w2)
-        x_hat = observers.corrected_state(p.C_out_inv, d.Ds, y, fs_hat)
+                                                     w2)  # [3.3]
+        x_hat = observers.corrected_state(p.C_out_inv, d.Ds, y, fs_hat)  # [3.26]
         h1h, h2m, xx = observers.rebuild_state(d, X.q1h, X.q2h, w2)
         dz = w1
         dq1h, dq2h, fs_hat, x_hat, h1h, h2m, xx = _bar((dq1h, dq2h, fs_hat, x_hat, h1h, h2m,
@@ -259,84 +253,84 @@ def evaluate(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, nu,
     else:
         dq1h, dq2h = (zero,) * len(X.q1h), (zero,) * len(X.q2h)
         dz = (zero,) * len(X.z)
-        fs_hat = (zero,) * n_fs
+        fs_hat = Vec((zero,) * n_fs)
         x_hat = x_meas
 
-    fa_hat = zero_m
+    fa_hat = Vec(zero_m)
     if cfg.observers and cfg.actuator_observer != "none":
         smo = cfg.actuator_observer == "smo"
         trig_x = _trig(model, xx[:m], t)  # the model at the rebuilt state
-        q_g = xx[:m] if smo else sv.vec(p.q_lin)
-        M_g = model.mass_sv(q_g, trig_x if smo else None)  # g^-1 at the rebuilt (or frozen) state
-        M_g, g_g = _bar((M_g, sv.inv(M_g)), t)  # and g itself
-        nu2 = observers.actuator_injection(g.rho2, g.delta2, h2m, X.h2h)
-        df_nom = sv.mv(g_g, dc_nom) if force else dc_nom
-        fa_hat = observers.actuator_fault_estimate(M_g, nu2, df_nom)
+        q_g = xx[:m] if smo else Vec(p.q_lin)
+        M_g = Mat(model.mass_sv(q_g, trig_x if smo else None))  # g^-1 at the rebuilt state
+        M_g, g_g = _bar((M_g, M_g.inv()), t)  # and g itself
+        nu2 = observers.actuator_injection(g.rho2, g.delta2, h2m, X.h2h)  # [3.7]
+        df_nom = delta_f(mapping, dc_nom, lambda v: g_g @ v)  # Delta_f_nominal [1.25]
+        fa_hat = observers.actuator_fault_estimate(M_g, nu2, df_nom)  # [3.19]
         fbar_val = observers.fbar(d, model, h1h, h2m, xx, g_g if smo else None, trig_x)
         fa_hat, fbar_val, nu2 = _bar((fa_hat, fbar_val, nu2), t)
 
     if cfg.controller in ("pd", "noreconf"):
-        a = controllers.pd_acceleration(g.K0, g.K1, x_meas[:m], x_meas[m:], *ref)
+        a = controllers.pd_acceleration(g.K0, g.K1, x_meas[:m], x_meas[m:], *ref)  # [3.21]
         tau = controllers.inverse_dynamics(model, x_meas[:m], x_meas[m:], a,
-                                           _trig(model, x_meas[:m], t))
+                                           _trig(model, x_meas[:m], t))  # [3.20]
     elif cfg.controller == "ftc1":
         tau = controllers.ftc1(model, g.K0, g.K1, x_hat, fa_hat, ref,
-                               _trig(model, x_hat[:m], t))
+                               _trig(model, x_hat[:m], t))  # [3.27]
     else:  # ftc2
         trig_c = _trig(model, x_hat[:m], t)
-        nu_c, _ = controllers.ftc2_sliding_term(d, g.rho_c, g.delta_c, h2m, xd, xd_d)
-        tau = controllers.ftc2(model, g.K0, g.K1, x_hat, nu_c, ref, trig_c)
-        M_c = model.mass_sv(x_hat[:m], trig_c)
-        df_nom = sv.solve(M_c, dc_nom) if force else dc_nom
+        nu_c, _ = controllers.ftc2_sliding_term(d, g.rho_c, g.delta_c, h2m, xd, xd_d)  # [4.6]
+        tau = controllers.ftc2(model, g.K0, g.K1, x_hat, nu_c, ref, trig_c)  # [4.5]
+        M_c = Mat(model.mass_sv(x_hat[:m], trig_c))
+        df_nom = delta_f(mapping, dc_nom, M_c.solve)
         fa_hat = observers.actuator_fault_estimate(M_c, nu_c, df_nom)  # [4.37-4.39]
 
-    tau_max = sv.vec(p.tau_max)
-    tau = tuple(jnp.clip(ti, -tm, tm) for ti, tm in zip(tau, tau_max, strict=True))
-    tau_app = actuator_faults_sv(p.faults, t, tau)
+    tau_max = Vec(p.tau_max)
+    tau = Vec(sv.clip(tau, -tau_max, tau_max))  # saturation
+    tau_app = actuator_faults(p.faults, t, tau)  # tau + fa
     tau, tau_app = _bar((tau, tau_app), t)
-    q, qd = X.x[:m], X.x[m:]
+    x = Vec(X.x)
+    q, qd = x[:m], x[m:]
     trig_p = _trig(p.plant, q, t)
-    if force:
-        qdd = p.plant.qddot_sv(q, qd, sv.add(tau_app, dc), trig_p)  # Delta_f = M^-1 dc
-    else:
-        qdd = sv.add(p.plant.qddot_sv(q, qd, tau_app, trig_p), dc)
-    dx = sv.concat(qd, qdd)
+    qdd = plant_acceleration(mapping, lambda force: p.plant.qddot(q, qd, force, trig_p),
+                             tau_app, dc)  # [1.25]
+    dx = cat(qd, qdd)
 
     if cfg.observers and cfg.actuator_observer != "none":
-        dh2h = observers.actuator_smo_rhs(fbar_val, M_g, tau, nu2, g_g)
+        dh2h = observers.actuator_smo_rhs(fbar_val, M_g, tau, nu2, g_g)  # [3.4]
     else:
         dh2h = (zero,) * len(X.h2h)
     fa_res = fa_hat
     if cfg.residual == "eso":
         # raw positions: the sensor-fault correction x_hat [3.26] carries fs_hat's slow noise
         deso, fa_res = observers.eso_rhs(model, g.omega_e, X.eso, x_meas[:m], tau, dc_nom,
-                                         force)
+                                         mapping)
     else:
         deso = ()
     drfa = observers.lowpass_rhs(X.rfa, fa_res, g.tau_f)
     drfs = observers.lowpass_rhs(X.rfs, fs_hat, g.tau_f)
 
-    fa_true = sv.sub(tau_app, tau)
-    fs_true = sensor_fault_value_sv(p.faults, t, n_fs)
+    fa_true = tau_app - tau
+    fs_true = sensor_fault_value(p.faults, t, n_fs)
     sig = {
         "t": (t,),
         "x": X.x,
-        "e": sv.sub(q, xd),
+        "e": q - xd,
         "xd": xd,
         "tau": tau,
         "fa": fa_true,
         "fa_hat": fa_hat,
         "fa_res": fa_res,
-        "fa_err": sv.sub(fa_hat, fa_true),
+        "fa_err": fa_hat - fa_true,
         "fs": fs_true,
         "fs_hat": fs_hat,
-        "fs_err": sv.sub(fs_hat, fs_true),
+        "fs_err": fs_hat - fs_true,
         "rfa": X.rfa,
         "rfs": X.rfs,
         "x_hat": x_hat,
         "dc": dc,
     }
-    return LoopState(dx, dz, dq1h, dq2h, dh2h, drfa, drfs, deso), sig
+    dX = LoopState(*(sv.tup(v) for v in (dx, dz, dq1h, dq2h, dh2h, drfa, drfs, deso)))
+    return dX, {k: sv.tup(v) for k, v in sig.items()}
 
 
 def initial_state(p: LoopParams, cfg: LoopConfig, nu0: Array) -> LoopState:
@@ -370,21 +364,32 @@ def _axpy(a, X: LoopState, Y: LoopState) -> LoopState:
 
 
 def rk4_step(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, dt: float, nu,
-             dc) -> tuple[LoopState, dict]:
+             dc, stage: str | None = None) -> tuple:
     """One classical RK4 step of the closed loop (noise and current held); also returns the
     signals at the start of the step. State and signals are tuples of scalars
-    (:func:`as_tuples`)."""
+    (:func:`as_tuples`).
+
+    ``stage``: the name of a signal (:data:`SIGNALS`, e.g. ``"tau"``) to return also as the
+    step sees it, the RK4-weighted mean ``(s_1 + 2 s_2 + 2 s_3 + s_4) / 6`` of its values at
+    the four stages (an array): the input as the plant integrates it over the step (the input
+    chatters within a step; its value at the start is biased). Returns ``(X_next, signals)``,
+    or ``(X_next, signals, mean)`` with ``stage``."""
     X = as_tuples(X)
     # the stage derivatives are cut (materialised): each is used by the next stage and the
     # final combination, which XLA:CPU would otherwise each recompute
-    k1, sig = evaluate(p, cfg, X, t, nu, dc)
+    k1, s1 = evaluate(p, cfg, X, t, nu, dc)
     k1 = _cut(k1, t)
-    k2, _ = evaluate(p, cfg, _axpy(0.5 * dt, k1, X), t + 0.5 * dt, nu, dc)
+    k2, s2 = evaluate(p, cfg, _axpy(0.5 * dt, k1, X), t + 0.5 * dt, nu, dc)
     k2 = _cut(k2, t)
-    k3, _ = evaluate(p, cfg, _axpy(0.5 * dt, k2, X), t + 0.5 * dt, nu, dc)
+    k3, s3 = evaluate(p, cfg, _axpy(0.5 * dt, k2, X), t + 0.5 * dt, nu, dc)
     k3 = _cut(k3, t)
-    k4, _ = evaluate(p, cfg, _axpy(dt, k3, X), t + dt, nu, dc)
+    k4, s4 = evaluate(p, cfg, _axpy(dt, k3, X), t + dt, nu, dc)
     Xn = jax.tree_util.tree_map(
         lambda x, a, b, c, e: x + dt / 6.0 * (a + 2.0 * b + 2.0 * c + e), X, k1, k2, k3, k4
     )
-    return Xn, sig
+    if stage is None:
+        return Xn, s1
+    if stage not in SIGNALS:
+        raise ValueError(f"unknown stage signal {stage!r}; valid: {list(SIGNALS)}")
+    v1, v2, v3, v4 = (sv.arr(s[stage]) for s in (s1, s2, s3, s4))
+    return Xn, s1, (v1 + 2.0 * v2 + 2.0 * v3 + v4) / 6.0

@@ -71,10 +71,40 @@ def current_increments(q_w: Array, dt: float, key: Array, b: Array, steps: int,
     return xi * jnp.sqrt(q_w * dt)[None, :]
 
 
+def check_mapping(mapping: str) -> str:
+    """``mapping`` if it is one of :data:`MAPPINGS`, else a ValueError naming the valid ones."""
+    if mapping not in MAPPINGS:
+        raise ValueError(f"unknown current mapping {mapping!r}; valid: {list(MAPPINGS)}")
+    return mapping
+
+
+# The current mapping, in one place [1.25]: the current ``dc`` enters the velocity equation as
+# ``Delta_f = M(q)^-1 dc`` ("force", an earth-frame force) or ``Delta_f = dc`` ("acceleration").
+# Each function takes arrays or small vectors (:class:`jaxftc.sv.Vec`) alike.
+def delta_f(mapping: str, dc, Minv_apply):
+    """``Delta_f`` (m,) [1.25] from the current ``dc`` (m,): ``Minv_apply(dc)`` (``= M^-1 dc``)
+    under "force", ``dc`` under "acceleration" (the observers' ``Delta_f_nominal`` from
+    ``dc_nom``, [3.19] and [4.37-4.39])."""
+    return Minv_apply(dc) if check_mapping(mapping) == "force" else dc
+
+
+def plant_acceleration(mapping: str, qddot, tau, dc):
+    """``q''`` (m,) under the input ``tau`` and the current ``dc`` (m,) [1.25]:
+    ``qddot(tau + dc)`` under "force" (``M^-1 (tau + dc - C q' - D q' - G)``),
+    ``qddot(tau) + dc`` under "acceleration"; ``qddot(force) = M^-1 (force - C q' - D q' - G)``
+    is the plant's :meth:`~jaxftc.plants.ELPlant.qddot` at the state."""
+    if check_mapping(mapping) == "force":
+        return qddot(tau + dc)
+    return qddot(tau) + dc
+
+
+def current_force(mapping: str, dc, M_apply):
+    """The generalised force (m,) equivalent to the current: ``dc`` under "force",
+    ``M_apply(dc)`` (``= M dc``) under "acceleration" (what an input must add to cancel it)."""
+    return dc if check_mapping(mapping) == "force" else M_apply(dc)
+
+
 def disturbance_acceleration(mapping: str, Minv_apply, dc: Array) -> Array:
-    """``Delta_f`` (m,) from the current ``dc`` under ``mapping`` (``Minv_apply(v) = M^-1 v``)."""
-    if mapping == "force":
-        return Minv_apply(dc)
-    if mapping == "acceleration":
-        return dc
-    raise ValueError(f"unknown current mapping {mapping!r}; valid: {list(MAPPINGS)}")
+    """``Delta_f`` (m,) from the current ``dc`` under ``mapping`` (``Minv_apply(v) = M^-1 v``);
+    :func:`delta_f` with the arguments in this order."""
+    return delta_f(mapping, dc, Minv_apply)

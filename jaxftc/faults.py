@@ -92,8 +92,8 @@ def _profile_k(f: Faults, k: int, t: Array) -> tuple[Array, Array, Array]:
     return level, active.astype(level.dtype), ramp
 
 
-def actuator_faults_sv(f: Faults, t: Array, tau: sv.Vec) -> sv.Vec:
-    """Force the actuators deliver (tuple of m scalars) given the commanded ``tau``."""
+def _actuators(f: Faults, t: Array, tau: tuple) -> tuple:
+    """Force the actuators deliver (m scalars) given the commanded ``tau`` (m scalars)."""
     m = len(tau)
     add = [0.0] * m
     loe = [0.0] * m
@@ -119,8 +119,8 @@ def actuator_faults_sv(f: Faults, t: Array, tau: sv.Vec) -> sv.Vec:
                  + val[i] for i in range(m))
 
 
-def sensor_faults_sv(f: Faults, t: Array, y_clean: sv.Vec) -> sv.Vec:
-    """Faulty measurement (tuple of n scalars) from the fault-free ``y_clean = C_out x``."""
+def _sensors(f: Faults, t: Array, y_clean: tuple) -> tuple:
+    """Faulty measurement (n scalars) from the fault-free ``y_clean = C_out x`` (n scalars)."""
     y = list(y_clean)
     n = len(y)
     for k in range(f.count):
@@ -133,12 +133,12 @@ def sensor_faults_sv(f: Faults, t: Array, y_clean: sv.Vec) -> sv.Vec:
         lo = jnp.where(kind == 2, mag * ramp, 0.0)
         st = jnp.where(kind == 3, active, 0.0)
         coef = level - lo * comp + st * (mag - comp)
-        y = [sv.fma(y[i], coef, d[i]) for i in range(n)]
+        y = [sv.fma(y[i], coef, d[i]) for i in range(n)]  # y + coef d, known zeros skipped
     return tuple(y)
 
 
-def sensor_fault_value_sv(f: Faults, t: Array, p: int) -> sv.Vec:
-    """The true ``fs`` (tuple of p scalars) along the columns of ``Ds`` (additive kinds)."""
+def _sensor_value(f: Faults, t: Array, p: int) -> tuple:
+    """The true ``fs`` (p scalars) along the columns of ``Ds`` (additive kinds)."""
     out = [jnp.zeros((), dtype=jnp.result_type(t, float))] * p
     for k in range(f.count):
         level, _, _ = _profile_k(f, k, t)
@@ -146,19 +146,54 @@ def sensor_fault_value_sv(f: Faults, t: Array, p: int) -> sv.Vec:
     return tuple(out)
 
 
-def apply_actuator_faults(f: Faults, t: Array, tau: Array) -> Array:
+def _like(x, out: tuple):
+    """``out`` in the form of ``x``: a :class:`jaxftc.sv.Vec` for vectors, else an array."""
+    return sv.Vec(out) if sv.is_small(x) else sv.arr(out)
+
+
+# One API for arrays and the closed loop's vectors: array in, array out; a tuple of scalars or
+# a Vec in, a Vec out (the ``*_sv`` names are the vector forms' names before).
+def actuator_faults(f: Faults, t: Array, tau):
     """Force the actuators deliver, (m,), given the commanded ``tau`` (m,) at time ``t``."""
-    return sv.arr(actuator_faults_sv(f, t, sv.vec(tau)))
+    return _like(tau, _actuators(f, t, sv.vec(tau)))
+
+
+def sensor_faults(f: Faults, t: Array, y_clean):
+    """Faulty measurement (n,) from the fault-free one ``y_clean = C_out x`` (n,) at ``t``."""
+    return _like(y_clean, _sensors(f, t, sv.vec(y_clean)))
+
+
+def sensor_fault_value(f: Faults, t: Array, p: int | None = None):
+    """The true ``fs`` (p,) along the columns of ``Ds`` (additive kinds) at time ``t``: an
+    array, or a Vec when ``p`` (the number of columns) is given (the closed loop's form)."""
+    if p is None:
+        return sv.arr(_sensor_value(f, t, f.fs_col.shape[-1]))
+    return sv.Vec(_sensor_value(f, t, p))
+
+
+def actuator_faults_sv(f: Faults, t: Array, tau) -> sv.Vec:
+    """:func:`actuator_faults` on vectors."""
+    return sv.Vec(_actuators(f, t, sv.vec(tau)))
+
+
+def sensor_faults_sv(f: Faults, t: Array, y_clean) -> sv.Vec:
+    """:func:`sensor_faults` on vectors."""
+    return sv.Vec(_sensors(f, t, sv.vec(y_clean)))
+
+
+def sensor_fault_value_sv(f: Faults, t: Array, p: int) -> sv.Vec:
+    """:func:`sensor_fault_value` as a Vec of ``p`` scalars."""
+    return sv.Vec(_sensor_value(f, t, p))
+
+
+def apply_actuator_faults(f: Faults, t: Array, tau: Array) -> Array:
+    """Force the actuators deliver, (m,), given the commanded ``tau`` (m,): an array."""
+    return sv.arr(_actuators(f, t, sv.vec(tau)))
 
 
 def apply_sensor_faults(f: Faults, t: Array, y_clean: Array) -> Array:
-    """Faulty measurement (n,) from the fault-free one ``y_clean = C_out x`` (n,) at ``t``."""
-    return sv.arr(sensor_faults_sv(f, t, sv.vec(y_clean)))
-
-
-def sensor_fault_value(f: Faults, t: Array) -> Array:
-    """The true ``fs`` (p,) along the columns of ``Ds`` (additive kinds) at time ``t``."""
-    return sv.arr(sensor_fault_value_sv(f, t, f.fs_col.shape[-1]))
+    """Faulty measurement (n,) from ``y_clean = C_out x`` (n,): an array."""
+    return sv.arr(_sensors(f, t, sv.vec(y_clean)))
 
 
 def no_faults(m: int, n: int, p: int) -> Faults:

@@ -10,27 +10,25 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jax import Array
 
+from jaxftc import sv
+
 
 def inv(A: Array) -> Array:
-    """Inverse of a square matrix ``A`` (k, k); closed form for k <= 3."""
+    """Inverse of a square matrix ``A`` (k, k); closed form ``adj(A) / det A`` for k <= 3, with
+    the adjugate of :func:`jaxftc.sv.adjugate` (the one home of the formula; the tuple form
+    :func:`jaxftc.sv.inv` multiplies by ``1 / det`` instead, so the two may differ in the last
+    bit)."""
     k = A.shape[-1]
     if k == 1:
         return 1.0 / A
     if k == 2:
         a, b, c, d = A[0, 0], A[0, 1], A[1, 0], A[1, 1]
         det = a * d - b * c
-        return jnp.array([[d, -b], [-c, a]]) / det
+        return jnp.array(sv.adjugate(((a, b), (c, d)))) / det
     if k == 3:
-        a, b, c = A[0, 0], A[0, 1], A[0, 2]
-        d, e, f = A[1, 0], A[1, 1], A[1, 2]
-        g, h, i = A[2, 0], A[2, 1], A[2, 2]
-        co = jnp.array(
-            [
-                [e * i - f * h, c * h - b * i, b * f - c * e],
-                [f * g - d * i, a * i - c * g, c * d - a * f],
-                [d * h - e * g, b * g - a * h, a * e - b * d],
-            ]
-        )
+        rows = tuple(tuple(A[i, j] for j in range(3)) for i in range(3))
+        co = jnp.array(sv.adjugate(rows))
+        (a, b, c), _, _ = rows
         det = a * co[0, 0] + b * co[1, 0] + c * co[2, 0]
         return co / det
     return jnp.linalg.inv(A)

@@ -1,4 +1,5 @@
-"""Plant tests: structure of M and C, the Lagrangian arm against its closed form, energy."""
+"""Plant tests: structure of M and C, the Lagrangian arm against its closed form, energy, one
+API for arrays and the closed loop's vectors, the current mapping."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import numpy as np
 import pytest
 
 import jaxftc  # noqa: F401  (enables float64)
+from jaxftc import sv
 from jaxftc._pytree import replace
 from jaxftc.plants import (
     AUV,
@@ -325,3 +327,75 @@ def test_damping_options():
     )
     np.testing.assert_allclose(fn.damping(q, qd), 1.3 * jnp.diag(qd**2))
     assert arm.coordinate_names == ("q1", "q2") and arm.coordinate_units == ("rad", "rad")
+
+
+# -- one API for arrays and the closed loop's vectors --------------------------------------
+@jax.jit
+def _both_forms(p, q, qd, tau):
+    """Each final method on arrays and on vectors (sv.Vec), and the old *_sv names, batched
+    over states (the Vec/Mat results are pytrees: they come out of jit as Vec/Mat)."""
+    def one(q, qd, tau):
+        x = jnp.concatenate([q, qd])
+        Q, QD, T, X = sv.Vec(q), sv.Vec(qd), sv.Vec(tau), sv.Vec(x)
+        arrays = (p.mass(q), p.bias(q, qd), p.qddot(q, qd, tau), p.inverse_dynamics(q, qd, tau),
+                  p.f(x), p.g(x))
+        trig = p.trig_sv(Q)
+        vectors = (p.mass_sv(Q), p.bias(Q, QD), p.qddot(Q, QD, T), p.inverse_dynamics(Q, QD, T),
+                   p.f(X), p.g(X), p.qddot(Q, QD, T, trig, M=sv.Mat(p.mass_sv(Q, trig))))
+        old = (p.qddot_sv(tuple(Q), tuple(QD), tuple(T)), p.f_sv(tuple(X)),
+               p.inverse_dynamics_sv(tuple(Q), tuple(QD), tuple(T)), p.bias_sv(Q, QD, trig))
+        return arrays, vectors, old
+
+    return jax.vmap(one)(q, qd, tau)
+
+
+def test_one_api_for_arrays_and_vectors(plant):
+    """bias, qddot, inverse_dynamics, f and g take arrays (and return arrays) or small
+    vectors (and return Vec/Mat) with the same values; the *_sv names agree with them."""
+    q, qd, tau = random_states(plant.m, seed=9, n=4)
+    arrays, vectors, old = _both_forms(plant, q, qd, tau)
+    assert all(isinstance(v, (sv.Vec, sv.Mat)) for v in vectors + old)
+    assert isinstance(vectors[0], sv.Mat) and isinstance(vectors[5], sv.Mat)
+    assert all(isinstance(a, jax.Array) for a in arrays)
+
+    def stacked(v):  # a batched Vec (k,) or Mat (k, l) of (B,) leaves -> (B, k[, l])
+        return np.moveaxis(np.asarray(sv.arr(v)), -1, 0)
+
+    want = [*arrays, arrays[2]]
+    for name, a, v in zip(("M", "b", "qdd", "tau", "f", "g", "qdd(M)"), want, vectors,
+                          strict=True):
+        np.testing.assert_allclose(stacked(v), np.asarray(a), rtol=1e-11, atol=1e-11,
+                                   err_msg=name)
+    for a, v in zip((arrays[2], arrays[4], arrays[3], arrays[1]), old, strict=True):
+        np.testing.assert_allclose(stacked(v), np.asarray(a), rtol=1e-11, atol=1e-11)
+    # x2' = f + g tau [1.25] on vectors too
+    f, g, qdd = stacked(vectors[4]), stacked(vectors[5]), stacked(vectors[2])
+    np.testing.assert_allclose(f + np.einsum("bij,bj->bi", g, np.asarray(tau)), qdd,
+                               rtol=1e-10, atol=1e-10)
+
+
+def test_current_mapping_in_one_place():
+    """Delta_f [1.25]: M^-1 dc ("force") or dc ("acceleration"); the acceleration of the plant
+    under it; the equivalent generalised force; an unknown mapping is refused by name."""
+    from jaxftc import disturbances as dist
+
+    auv = AUV.thesis()
+    q, qd, tau = (v[0] for v in random_states(3, seed=12, n=1))
+    dc = jnp.asarray([1.0, -2.0, 0.5])
+    M = auv.mass(q)
+    np.testing.assert_allclose(dist.delta_f("force", dc, lambda v: jnp.linalg.solve(M, v)),
+                               np.linalg.solve(M, dc), rtol=1e-12)
+    assert dist.delta_f("acceleration", dc, None) is dc
+    qddot = functools.partial(auv.qddot, q, qd)
+    for mapping in dist.MAPPINGS:
+        acc = dist.plant_acceleration(mapping, qddot, tau, dc)
+        force = dist.current_force(mapping, dc, lambda v: M @ v)
+        np.testing.assert_allclose(acc, qddot(tau + force), rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(acc, qddot(tau) + dist.delta_f(
+            mapping, dc, lambda v: jnp.linalg.solve(M, v)), rtol=1e-10, atol=1e-12)
+    V = sv.Vec(dc)
+    assert isinstance(dist.plant_acceleration(
+        "acceleration", lambda f: auv.qddot(sv.Vec(q), sv.Vec(qd), f), sv.Vec(tau), V), sv.Vec)
+    with pytest.raises(ValueError, match="unknown current mapping 'drag'"):
+        dist.delta_f("drag", dc, None)
+    assert dist.disturbance_acceleration("acceleration", None, dc) is dc

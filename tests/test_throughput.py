@@ -33,10 +33,10 @@ MAX_ARITH = 5200
 MAX_KERNELS = 390
 
 
-def step_hlo_counts(name: str, batch: int = 16) -> dict:
-    """Counts in the optimised HLO of one vmapped RK4 step of ``name`` with the shared
-    parameters baked in (as the studies compile it)."""
-    b = scenarios.build(scenarios.load(name, sets=("sim.t_final=1.0",)))
+def _step(name: str, sets: tuple = (), batch: int = 16):
+    """One vmapped RK4 step of ``name`` with the shared parameters baked in (as the studies
+    compile it): ``(step, args)``."""
+    b = scenarios.build(scenarios.load(name, sets=("sim.t_final=1.0", *sets)))
     p, spec = b.params, b.spec
     baked = Baked(p, None)
     X0 = closedloop.initial_state(p, spec.loop, jnp.zeros(p.x0.shape[0]))
@@ -54,11 +54,63 @@ def step_hlo_counts(name: str, batch: int = 16) -> dict:
 
     nu = jnp.zeros((batch, p.x0.shape[0]))
     dc = jnp.zeros((batch, p.model.m))
-    txt = jax.jit(step).lower(baked.dynamic_leaves(p), Xb, jnp.asarray(0.5), nu, dc) \
-        .compile().as_text()
+    return step, (baked.dynamic_leaves(p), Xb, jnp.asarray(0.5), nu, dc)
+
+
+def step_hlo_counts(name: str, batch: int = 16) -> dict:
+    """Counts in the optimised HLO of one vmapped RK4 step of ``name`` with the shared
+    parameters baked in (as the studies compile it)."""
+    step, args = _step(name, batch=batch)
+    txt = jax.jit(step).lower(*args).compile().as_text()
     ops = Counter(re.findall(r"=\s*f64\[[^\]]*\](?:\{[^}]*\})?\s+([a-z\-]+)\(", txt))
     return {"trig": ops["sine"] + ops["cosine"], "arith": sum(ops[k] for k in ARITH),
             "kernels": len(re.findall(r"^\s*\S+\s*=.*\bfusion\(", txt, re.M))}
+
+
+#: jaxpr primitives counted as arithmetic
+JAXPR_ARITH = ("add", "sub", "mul", "div", "neg", "sqrt", "rsqrt", "sin", "cos", "max", "min",
+               "select_n", "eq", "ne", "lt", "le", "gt", "ge", "abs", "clamp", "pow",
+               "integer_pow", "exp", "log", "tanh")
+#: the traced program of one step (``jax.make_jaxpr``, sub-programs included), measured with
+#: JAX 0.10.2 after the operator rewrite of the closed loop (the same program as before it:
+#: equal dataflow graphs): (equations, arithmetic, sin + cos, cuts). A change that adds one
+#: operation to the step fails here; lower a bound when a change removes operations.
+JAXPR_PINNED_WITH = "0.10.2"
+JAXPR_COUNTS = {
+    "thesis-ch3-noise": (7047, 5350, 32, 39),
+    "thesis-ch4-noise": (6271, 4602, 24, 27),
+    "arm-ftc1": (13053, 6322, 400, 27),  # the Lagrangian arm: autodiff, no shared trig
+}
+_ARM = ("noise.enabled=true", "noise.psd=1e-4")
+
+
+def step_jaxpr_counts(name: str, sets: tuple = ()) -> tuple[int, int, int, int]:
+    """``(equations, arithmetic, sin + cos, cuts)`` of the traced step of ``name``."""
+    step, args = _step(name, sets)
+    c: Counter = Counter()
+
+    def walk(jaxpr):
+        for e in jaxpr.eqns:
+            c[e.primitive.name] += 1
+            for v in e.params.values():
+                for sub in (v if isinstance(v, (tuple, list)) else (v,)):
+                    if hasattr(sub, "eqns") or hasattr(sub, "jaxpr"):
+                        walk(getattr(sub, "jaxpr", sub))
+
+    walk(jax.make_jaxpr(step)(*args).jaxpr)
+    return (sum(c.values()), sum(c[k] for k in JAXPR_ARITH), c["sin"] + c["cos"], c["cond"])
+
+
+@pytest.mark.parametrize("name", list(JAXPR_COUNTS))
+def test_step_program_pinned(name):
+    """The traced step of scheme 1, scheme 2 and the arm has no more operations than measured
+    (exactly as many sin/cos and cuts); with another JAX version 3 % of slack."""
+    got = step_jaxpr_counts(name, _ARM if name == "arm-ftc1" else ())
+    pinned = JAXPR_COUNTS[name]
+    slack = 1.0 if jax.__version__ == JAXPR_PINNED_WITH else 1.03
+    assert got[0] <= pinned[0] * slack and got[1] <= pinned[1] * slack, (name, got, pinned)
+    if slack == 1.0:
+        assert got[2:] == pinned[2:], (name, got, pinned)
 
 
 def test_step_counts_pinned():
@@ -67,6 +119,29 @@ def test_step_counts_pinned():
     assert 24 <= c["trig"] <= MAX_TRIG, c  # at least cos and sin of the 12 angles
     assert c["arith"] <= MAX_ARITH, c
     assert c["kernels"] <= MAX_KERNELS, c
+
+
+def test_rk4_stage_signal():
+    """``rk4_step(..., stage=name)`` also returns the RK4-weighted mean of a signal over the
+    four stages: for the reference ``xd`` that is Simpson's rule of it over the step, within
+    Simpson's error ``dt^4 / 2880 max|xd''''|`` of the exact mean of the zig-zag's
+    ``9 cos(t/9)`` (the state is rk4_step's bit for bit: tests/test_glr.py)."""
+    b = scenarios.build(scenarios.load("thesis-ch3", sets=("sim.t_final=1.0",)))
+    p, cfg = b.params, b.spec.loop
+    X = closedloop.as_tuples(closedloop.initial_state(p, cfg, jnp.zeros(6)))
+    nu, dc = jnp.zeros(6), jnp.asarray([0.1, -0.2, 0.0])
+    t0, dt = 2.5, 0.05
+    _, sig, xd_mean = jax.jit(lambda X: closedloop.rk4_step(
+        p, cfg, X, jnp.asarray(t0), dt, nu, dc, stage="xd"))(X)
+    t1 = t0 + dt
+    exact = 81.0 * (np.sin(t1 / 9.0) - np.sin(t0 / 9.0)) / dt  # mean of 9 cos(t/9)
+    simpson = dt**4 / 2880 * 9.0 / 9.0**4  # max |d^4/dt^4 9 cos(t/9)| = 9 / 9^4
+    assert xd_mean.shape == (3,)
+    assert abs(float(xd_mean[0]) - exact) <= simpson + 1e-14, (float(xd_mean[0]), exact)
+    np.testing.assert_allclose(float(xd_mean[1]), (t0 + t1) / 2 / 3, rtol=1e-14)  # t/3
+    assert float(sig["xd"][1]) == float(np.float64(1 / 3) * t0)  # the start-of-step signals
+    with pytest.raises(ValueError, match="unknown stage signal 'tau_hat'"):
+        closedloop.rk4_step(p, cfg, X, jnp.asarray(t0), dt, nu, dc, stage="tau_hat")
 
 
 def test_uncut_step_has_the_duplication():

@@ -11,10 +11,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from jaxftc import sv
 from jaxftc._pytree import pytree_dataclass
-from jaxftc.linalg import mm, mv
 from jaxftc.plants.base import ELPlant
+from jaxftc.sv import Mat, Vec
 
 #: [3.49] body-frame inertia including added mass (kg, kg m^2)
 MV_THESIS = np.array([[80.026, 0.0, 0.0], [0.0, 50.041, 0.0139], [0.0, 0.0139, 10.011]])
@@ -98,52 +97,78 @@ class AUV(ELPlant):
         z = jnp.zeros_like(u)
         return jnp.array([[z, z, -a], [z, z, b], [a, -b, z]])
 
+    # [1.13]-[1.17] as matrices (arrays: design, detectors, the oracle of the closed forms)
     def mass(self, q: Array) -> Array:
         R = rotation(q[2])
-        return mm(mm(R, self.MV), R.T) + self.Jm
+        return R @ self.MV @ R.T + self.Jm  # [1.13]
 
     def coriolis(self, q: Array, qd: Array) -> Array:
         R = rotation(q[2])
-        V = mv(R.T, qd)
+        V = R.T @ qd
         r = V[2]
         z = jnp.zeros_like(r)
         S = jnp.array([[z, -r, z], [r, z, z], [z, z, z]])  # S(r) = R^T R'
-        return mm(mm(R, self.body_coriolis(V) - mm(self.MV, S)), R.T)
+        return R @ (self.body_coriolis(V) - self.MV @ S) @ R.T  # [1.15]
 
     def damping(self, q: Array, qd: Array) -> Array:
         R = rotation(q[2])
-        return mm(mm(R, self.NV), R.T) + self.B
+        return R @ self.NV @ R.T + self.B  # [1.16]
 
     def gravity(self, q: Array) -> Array:
         return jnp.zeros(3, dtype=q.dtype)
 
-    # closed forms on tuples (the hot path of the closed loop; equal to the array forms)
-    def trig_sv(self, q: sv.Vec) -> tuple:
+    # the same on scalars, multiplied out (the hot path of the closed loop; equal to the
+    # matrices, tests/test_sv.py): R is applied as the rotation it is, never as a 3x3 product
+    def trig_sv(self, q) -> tuple:
         """``(cos psi, sin psi)``, the only trigonometry of ``M`` and the bias [1.8]."""
         return jnp.cos(q[2]), jnp.sin(q[2])
 
-    def mass_sv(self, q: sv.Vec, trig: tuple | None = None) -> sv.Mat:
-        """``R MV R^T + Jm`` [1.13] on tuples."""
-        c, s = self.trig_sv(q) if trig is None else trig
-        MVRt = sv.transpose(_rot_rows(c, s, sv.transpose(sv.mat(self.MV))))  # MV R^T
-        return sv.madd(_rot_rows(c, s, MVRt), sv.mat(self.Jm))
+    def mass_sv(self, q, trig: tuple | None = None) -> Mat:
+        """``M = R MV R^T + Jm`` [1.13] on scalars."""
+        R = _Rot(*(self.trig_sv(q) if trig is None else trig))
+        return R @ (self.MV @ R.T) + self.Jm  # [1.13]
 
-    def bias_sv(self, q: sv.Vec, qd: sv.Vec, trig: tuple | None = None) -> sv.Vec:
-        """``C q' + D q'`` = ``R ((CV(V) - MV S(r)) V + NV V) + B q'`` with ``V = R^T q'``."""
-        c, s = self.trig_sv(q) if trig is None else trig
-        u, v, r = c * qd[0] + s * qd[1], -s * qd[0] + c * qd[1], qd[2]
+    def bias_sv(self, q, qd, trig: tuple | None = None) -> Vec:
+        """``C q' + D q' = R ((CV(V) - MV S(r)) V + NV V) + B q'`` with ``V = R^T q'``
+        [1.13-1.17], on scalars."""
+        R = _Rot(*(self.trig_sv(q) if trig is None else trig))
+        qd = Vec(qd)
+        V = R.T @ qd  # [1.10]
+        u, v, r = V
         a = self.m22 * v + self.m23 * r
         b = self.m11 * u
-        cvV = (-a * r, b * r, a * u - b * v)  # CV(V) V [3.51]
-        msV = sv.mv(self.MV, (-r * v, r * u, jnp.zeros_like(r)))  # MV S(r) V
-        nV = sv.mv(self.NV, (u, v, r))
-        body = tuple(cvV[i] - msV[i] + nV[i] for i in range(3))
-        out = (c * body[0] - s * body[1], s * body[0] + c * body[1], body[2])
-        return sv.add(out, sv.mv(self.B, qd))
+        CV_V = Vec((-a * r, b * r, a * u - b * v))  # CV(V) V [3.51]
+        MS_V = self.MV @ Vec((-r * v, r * u, jnp.zeros_like(r)))  # MV S(r) V
+        return R @ (CV_V - MS_V + self.NV @ V) + self.B @ qd
 
 
-def _rot_rows(c, s, X: sv.Mat) -> sv.Mat:
-    """``R(psi) X`` for a 3x3 tuple matrix ``X`` (``c = cos psi``, ``s = sin psi``)."""
-    r0, r1, r2 = X
-    return (tuple(c * a - s * b for a, b in zip(r0, r1, strict=True)),
-            tuple(s * a + c * b for a, b in zip(r0, r1, strict=True)), r2)
+class _Rot:
+    """``R(psi)`` [1.8] (or ``R^T``) from ``c = cos psi``, ``s = sin psi``, applied to scalars as
+    the rotation about z it is: ``R @ v``, ``R @ X`` (3x3, a :class:`Mat`) and ``X @ R.T``."""
+
+    __array_ufunc__ = None  # an array X @ R.T comes here
+
+    def __init__(self, c, s, transposed: bool = False):
+        self.c, self.s, self.transposed = c, s, transposed
+
+    @property
+    def T(self) -> _Rot:
+        return _Rot(self.c, self.s, not self.transposed)
+
+    def __matmul__(self, o):
+        c, s = self.c, self.s
+        if isinstance(o, Vec):
+            x, y, w = o
+            if self.transposed:
+                return Vec((c * x + s * y, -s * x + c * y, w))
+            return Vec((c * x - s * y, s * x + c * y, w))
+        if self.transposed:
+            raise TypeError("R^T @ X is not needed by the AUV's closed forms")
+        r0, r1, r2 = Mat(o).rows
+        return Mat((tuple(c * a - s * b for a, b in zip(r0, r1, strict=True)),
+                    tuple(s * a + c * b for a, b in zip(r0, r1, strict=True)), r2))
+
+    def __rmatmul__(self, X):  # X @ R^T = (R X^T)^T
+        if not self.transposed:
+            raise TypeError("X @ R is not needed by the AUV's closed forms")
+        return (self.T @ Mat(X).T).T

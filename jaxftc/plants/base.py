@@ -8,8 +8,17 @@ with state ``x = [x1; x2] = [q; q']`` (n = 2m). In state-space form [1.25]
 
 A plant is a frozen dataclass pytree: its numbers (masses, lengths, damping) are array leaves,
 so a batch of plants with different parameters vmaps and a parameter can be differentiated.
-Subclasses implement :meth:`mass`, :meth:`coriolis`, :meth:`damping`, :meth:`gravity`; the
-rest is final.
+Subclasses implement :meth:`mass`, :meth:`coriolis`, :meth:`damping`, :meth:`gravity` on
+arrays; that is all a plant has to write.
+
+One API for arrays and the hot loop: :meth:`bias`, :meth:`qddot`, :meth:`inverse_dynamics`,
+:meth:`f` and :meth:`g` are written once (with the operators of :mod:`jaxftc.sv`) and take
+either JAX arrays (they return arrays: design, detectors, tests, notebooks) or small vectors
+(tuples of scalars or :class:`jaxftc.sv.Vec`; they return ``Vec``/``Mat``: the jitted closed
+loop). On vectors the plant's matrices come from :meth:`mass_sv` and :meth:`bias_sv`, which by
+default evaluate the array methods; a plant may override them with closed forms on scalars
+(the AUV does, from the cosine and sine of :meth:`trig_sv`). The ``*_sv`` names of the other
+methods are aliases kept for existing code.
 """
 
 from __future__ import annotations
@@ -20,6 +29,17 @@ import jax.numpy as jnp
 from jax import Array
 
 from jaxftc import linalg, sv
+from jaxftc.sv import Mat, Vec, is_small
+
+
+def solve(M, b):
+    """``M^-1 b`` for an array ``M`` (:func:`jaxftc.linalg.solve`) or a :class:`Mat`."""
+    return M.solve(b) if isinstance(M, Mat) else linalg.solve(M, b)
+
+
+def inv(M):
+    """``M^-1`` for an array ``M`` (:func:`jaxftc.linalg.inv`) or a :class:`Mat`."""
+    return M.inv() if isinstance(M, Mat) else linalg.inv(M)
 
 
 class ELPlant(abc.ABC):
@@ -60,70 +80,75 @@ class ELPlant(abc.ABC):
     def gravity(self, q: Array) -> Array:
         """Gravity/restoring vector ``G(q)``, (m,)."""
 
-    # -- final ----------------------------------------------------------------------------
-    def bias(self, q: Array, qd: Array) -> Array:
-        """``C(q, q') q' + D(q, q') q' + G(q)``, (m,)."""
-        return (linalg.mv(self.coriolis(q, qd), qd) + linalg.mv(self.damping(q, qd), qd)
-                + self.gravity(q))
+    # -- final: written once, on arrays or vectors ---------------------------------------------
+    # ``trig`` is what :meth:`trig_sv` returns for the same ``q``: the cosines and sines the closed
+    # forms need. The closed loop computes it once per configuration and RK4 stage and
+    # materialises it (``closedloop._bar``): XLA:CPU lowers each batched sin/cos to a scalar
+    # libm call and, without multi-output fusion, recomputes it in every kernel that uses it.
+    # ``trig=None`` computes it from ``q``; the results are the same either way. Arrays ignore it.
+    def _mass(self, q, trig):
+        """``(q, trig, M(q))`` in the form of ``q`` (array, or vectors and a Mat)."""
+        if not is_small(q):
+            return q, None, self.mass(q)
+        q = Vec(q)
+        trig = self.trig_sv(q) if trig is None else trig
+        return q, trig, Mat(self.mass_sv(q, trig))
 
-    def f(self, x: Array) -> Array:
+    def bias(self, q, qd, trig: tuple | None = None):
+        """``C(q, q') q' + D(q, q') q' + G(q)``, (m,)."""
+        if is_small(q):
+            return Vec(self.bias_sv(Vec(q), Vec(qd), trig))
+        return self.coriolis(q, qd) @ qd + self.damping(q, qd) @ qd + self.gravity(q)
+
+    def f(self, x, trig: tuple | None = None):
         """Drift of the velocity equation, ``f(x) = -M^-1 (C x2 + D x2 + G)`` [1.25], (m,)."""
         m = self.m
         q, qd = x[:m], x[m:]
-        return -linalg.solve(self.mass(q), self.bias(q, qd))
+        q, trig, M = self._mass(q, trig)
+        return -solve(M, self.bias(q, qd, trig))
 
-    def g(self, x: Array) -> Array:
+    def g(self, x, trig: tuple | None = None):
         """Input matrix ``g(x) = M(x1)^-1`` [1.25], (m, m)."""
-        return linalg.inv(self.mass(x[: self.m]))
+        return inv(self._mass(x[: self.m], trig)[2])
 
-    def qddot(self, q: Array, qd: Array, force: Array) -> Array:
-        """Acceleration ``M^-1 (force - C q' - D q' - G)`` for a total generalised force (m,)."""
-        return linalg.solve(self.mass(q), force - self.bias(q, qd))
+    def qddot(self, q, qd, force, trig: tuple | None = None, M=None):
+        """Acceleration ``M^-1 (force - C q' - D q' - G)`` for a total generalised force (m,)
+        [1.4]. ``M``: the mass matrix at ``q`` when the caller has it."""
+        if M is None:
+            q, trig, M = self._mass(q, trig)
+        return solve(M, force - self.bias(q, qd, trig))
 
-    def inverse_dynamics(self, q: Array, qd: Array, qdd: Array) -> Array:
-        """Force that produces acceleration ``qdd``: ``M qdd + C q' + D q' + G``, (m,)."""
-        return linalg.mv(self.mass(q), qdd) + self.bias(q, qd)
+    def inverse_dynamics(self, q, qd, qdd, trig: tuple | None = None):
+        """Force that produces acceleration ``qdd``: ``M qdd + C q' + D q' + G`` [1.4], (m,)."""
+        q, trig, M = self._mass(q, trig)
+        return M @ (Vec(qdd) if is_small(q) else qdd) + self.bias(q, qd, trig)
 
-    # -- tuple-of-scalars forms used by the jitted closed loop (see :mod:`jaxftc.sv`) -------
-    # Subclasses may override ``trig_sv``, ``mass_sv`` and ``bias_sv`` with closed forms (the
-    # AUV does); the defaults go through the array methods above.
-    #
-    # ``trig`` is what :meth:`trig_sv` returns for the same ``q``: the cosines and sines the
-    # closed forms need. The closed loop computes it once per configuration and RK4 stage and
-    # materialises it (``closedloop._bar``): XLA:CPU lowers each batched sin/cos to a scalar
-    # libm call and, without multi-output fusion, recomputes it in every kernel that uses it.
-    # ``trig=None`` computes it from ``q``; the results are the same either way.
-    def trig_sv(self, q: sv.Vec) -> tuple:
+    # -- closed forms on scalars (optional hooks; the defaults go through the array methods) --
+    def trig_sv(self, q) -> tuple:
         """The trigonometric functions of ``q`` that :meth:`mass_sv` and :meth:`bias_sv`
         use, as a tuple of scalars (empty by default: nothing to share)."""
         return ()
 
-    def mass_sv(self, q: sv.Vec, trig: tuple | None = None) -> sv.Mat:
-        """``M(q)`` as a tuple of rows, from ``q`` as a tuple of m scalars."""
-        return sv.mat(self.mass(sv.arr(q)))
+    def mass_sv(self, q, trig: tuple | None = None) -> Mat:
+        """``M(q)`` as a :class:`Mat`, from ``q`` as m scalars."""
+        return Mat(self.mass(sv.arr(q)))
 
-    def bias_sv(self, q: sv.Vec, qd: sv.Vec, trig: tuple | None = None) -> sv.Vec:
-        """``C(q, q') q' + D(q, q') q' + G(q)`` as a tuple of m scalars."""
-        return sv.vec(self.bias(sv.arr(q), sv.arr(qd)))
+    def bias_sv(self, q, qd, trig: tuple | None = None) -> Vec:
+        """``C(q, q') q' + D(q, q') q' + G(q)`` as a :class:`Vec` of m scalars."""
+        return Vec(self.bias(sv.arr(q), sv.arr(qd)))
 
-    def qddot_sv(self, q: sv.Vec, qd: sv.Vec, force: sv.Vec,
-                 trig: tuple | None = None) -> sv.Vec:
-        """:meth:`qddot` on tuples."""
-        trig = self.trig_sv(q) if trig is None else trig
-        return sv.solve(self.mass_sv(q, trig), sv.sub(force, self.bias_sv(q, qd, trig)))
+    # the names of the vector forms before the two APIs were one
+    def qddot_sv(self, q, qd, force, trig: tuple | None = None) -> Vec:
+        """:meth:`qddot` on vectors."""
+        return self.qddot(Vec(q), qd, force, trig)
 
-    def f_sv(self, x: sv.Vec, trig: tuple | None = None) -> sv.Vec:
-        """:meth:`f` on tuples: ``-M^-1 (C x2 + D x2 + G)`` [1.25]."""
-        m = self.m
-        q, qd = x[:m], x[m:]
-        trig = self.trig_sv(q) if trig is None else trig
-        return sv.neg(sv.solve(self.mass_sv(q, trig), self.bias_sv(q, qd, trig)))
+    def f_sv(self, x, trig: tuple | None = None) -> Vec:
+        """:meth:`f` on vectors."""
+        return self.f(Vec(x), trig)
 
-    def inverse_dynamics_sv(self, q: sv.Vec, qd: sv.Vec, qdd: sv.Vec,
-                            trig: tuple | None = None) -> sv.Vec:
-        """:meth:`inverse_dynamics` on tuples."""
-        trig = self.trig_sv(q) if trig is None else trig
-        return sv.add(sv.mv(self.mass_sv(q, trig), qdd), self.bias_sv(q, qd, trig))
+    def inverse_dynamics_sv(self, q, qd, qdd, trig: tuple | None = None) -> Vec:
+        """:meth:`inverse_dynamics` on vectors."""
+        return self.inverse_dynamics(Vec(q), qd, qdd, trig)
 
     def kinetic_energy(self, q: Array, qd: Array) -> Array:
         """``1/2 q'^T M(q) q'`` (J)."""
