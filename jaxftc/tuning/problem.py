@@ -75,23 +75,30 @@ class Problem(OnBuilt):
     """A scenario made ready for tuning (built once; every evaluation reuses its programs).
 
     Attributes:
-        scenario: the loaded scenario dict. built: the
-        :class:`~jaxftc.scenarios.BuiltScenario` at the tuning horizon (reductions
-        :data:`LOSS_REDUCE`, no trajectories). pz, weights,
-        data, red: see their classes. channels: fault channel names. bounds: the rho bounds
-        used (``rho1``, ``rho2``). notes: what the loss leaves out (e.g. a fault whose
-        estimate window starts after the horizon).
+        built: the :class:`~jaxftc.scenarios.BuiltScenario` at the tuning horizon (reductions
+        :data:`LOSS_REDUCE`, no trajectories); ``scenario``, ``channels`` (fault channel
+        names), ``params`` and ``spec`` are read from it. pz, weights, data, red: see their
+        classes. bounds: the rho bounds used (``rho1``, ``rho2``). notes: what the loss leaves
+        out (e.g. a fault whose estimate window starts after the horizon).
     """
 
-    scenario: dict
     built: Any
     pz: Parametrisation
     weights: LossWeights
     data: LossData
     red: Reductions
-    channels: tuple[str, ...]
     bounds: dict
     notes: tuple[str, ...] = ()
+
+    @property
+    def scenario(self) -> dict:
+        """The loaded scenario dict (``built.scenario``)."""
+        return self.built.scenario
+
+    @property
+    def channels(self) -> tuple[str, ...]:
+        """Fault channel names (``built.channels``)."""
+        return self.built.channels
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -416,6 +423,6 @@ def make_problem(sc: Mapping, *, params: Sequence[str] = DEFAULT_PARAMS,
         notes += [f"channel {built.channels[c]}: no isolation term (no fault, or its decision "
                   "window starts after the horizon)"
                   for c in np.flatnonzero(~iso_mask)]
-    prob = Problem(sc, built, pz, w, data, red, built.channels, bounds, tuple(notes))
+    prob = Problem(built, pz, w, data, red, bounds, tuple(notes))
     prob.u0()  # validates the initial values against the admissible sets
     return prob
