@@ -56,6 +56,11 @@ DEFAULTS = {
     "sigma": None,      # measurement std per output (None: the scenario's noise)
     "q_w": None,        # current random-walk intensity (None: the scenario's)
 }
+#: a plant without a current (every q_w = 0 and dc_nom = 0, e.g. the arm): the filter's
+#: disturbance state gets this random walk (N^2/s, N^2 m^2/s) and initial std (N, N m) unless
+#: q_w / dc_abs0 are given; with none its process noise is zero, its gain decays to zero and
+#: any unmodelled torque (model error, a fault) makes it diverge (docs/detectors.md, the arm)
+NO_CURRENT = {"q_w": 1e-3, "dc_abs0": 1.0}
 
 
 INPUT_WEIGHTINGS = ("stage", "start")
@@ -126,7 +131,8 @@ def make_spec(params: LoopParams, spec: SimSpec, hypotheses: tuple, *,
 def make_params(params: LoopParams, spec: SimSpec, **kw) -> ekf.EKFParams:
     """:class:`EKFParams` from the (nominal) loop: the observers' model, ``C_out``, the
     scenario's noise ``sigma`` and ``q_w`` (or ``sigma=``/``q_w=`` overrides), ``dc_nom``;
-    keywords of :data:`DEFAULTS`. Refuses negative covariances."""
+    keywords of :data:`DEFAULTS`; a plant without a current gets :data:`NO_CURRENT`. Refuses
+    negative covariances."""
     st = {**DEFAULTS, **{k: v for k, v in kw.items() if v is not None}}
     unknown = set(kw) - set(DEFAULTS)
     for k in ("window_s", "substeps", "stride", "input_weighting"):
@@ -138,6 +144,9 @@ def make_params(params: LoopParams, spec: SimSpec, **kw) -> ekf.EKFParams:
     dt = params.x0.dtype
     sigma = params.noise.sigma if st["sigma"] is None else st["sigma"]
     sigma = jnp.broadcast_to(jnp.asarray(sigma, dt), (2 * m,))
+    if not np.any(np.asarray(params.current.q_w) != 0) and \
+            not np.any(np.asarray(params.current.dc_nom) != 0):
+        st = {**st, **{k: v for k, v in NO_CURRENT.items() if kw.get(k) is None}}
     q_w = params.current.q_w if st["q_w"] is None else st["q_w"]
     q_w = jnp.broadcast_to(jnp.asarray(q_w, dt), (m,))
     dc_nom = jnp.asarray(params.current.dc_nom, dt)
