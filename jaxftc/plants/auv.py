@@ -13,7 +13,7 @@ from jax import Array
 
 from jaxftc._pytree import pytree_dataclass
 from jaxftc.plants.base import ELPlant
-from jaxftc.sv import Mat, Vec
+from jaxftc.sv import Mat, Vec, is_small
 
 #: [3.49] body-frame inertia including added mass (kg, kg m^2)
 MV_THESIS = np.array([[80.026, 0.0, 0.0], [0.0, 50.041, 0.0139], [0.0, 0.0139, 10.011]])
@@ -97,11 +97,20 @@ class AUV(ELPlant):
         z = jnp.zeros_like(u)
         return jnp.array([[z, z, -a], [z, z, b], [a, -b, z]])
 
-    # [1.13]-[1.17] as matrices (arrays: design, detectors, the oracle of the closed forms)
-    def mass(self, q: Array) -> Array:
-        R = rotation(q[2])
+    def rotation(self, q, trig: tuple | None = None):
+        """``R(psi)`` [1.8]: a (3, 3) array for an array ``q``; for scalars (a Vec) the
+        rotation as an operator on them, from ``trig = (cos psi, sin psi)`` when at hand."""
+        if not is_small(q):
+            return rotation(q[2])
+        return _Rot(*(self.trig_sv(q) if trig is None else trig))
+
+    def mass(self, q, trig: tuple | None = None):
+        """``M = R MV R^T + Jm`` [1.13]: an array for an array ``q``, a :class:`Mat` for
+        scalars (the closed loop's form, :meth:`mass_sv`)."""
+        R = self.rotation(q, trig)
         return R @ self.MV @ R.T + self.Jm  # [1.13]
 
+    # C and D as matrices [1.15]-[1.16] (arrays: design, detectors, the oracle of bias_sv)
     def coriolis(self, q: Array, qd: Array) -> Array:
         R = rotation(q[2])
         V = R.T @ qd
@@ -117,21 +126,20 @@ class AUV(ELPlant):
     def gravity(self, q: Array) -> Array:
         return jnp.zeros(3, dtype=q.dtype)
 
-    # the same on scalars, multiplied out (the hot path of the closed loop; equal to the
-    # matrices, tests/test_sv.py): R is applied as the rotation it is, never as a 3x3 product
+    # on scalars (the hot path of the closed loop; equal to the matrices, tests/test_sv.py):
+    # R is applied as the rotation it is, never as a 3x3 product, and the bias multiplied out
     def trig_sv(self, q) -> tuple:
         """``(cos psi, sin psi)``, the only trigonometry of ``M`` and the bias [1.8]."""
         return jnp.cos(q[2]), jnp.sin(q[2])
 
     def mass_sv(self, q, trig: tuple | None = None) -> Mat:
-        """``M = R MV R^T + Jm`` [1.13] on scalars."""
-        R = _Rot(*(self.trig_sv(q) if trig is None else trig))
-        return R @ (self.MV @ R.T) + self.Jm  # [1.13]
+        """:meth:`mass` on scalars."""
+        return self.mass(Vec(q), trig)
 
     def bias_sv(self, q, qd, trig: tuple | None = None) -> Vec:
         """``C q' + D q' = R ((CV(V) - MV S(r)) V + NV V) + B q'`` with ``V = R^T q'``
         [1.13-1.17], on scalars."""
-        R = _Rot(*(self.trig_sv(q) if trig is None else trig))
+        R = self.rotation(Vec(q), trig)
         qd = Vec(qd)
         V = R.T @ qd  # [1.10]
         u, v, r = V
@@ -144,7 +152,8 @@ class AUV(ELPlant):
 
 class _Rot:
     """``R(psi)`` [1.8] (or ``R^T``) from ``c = cos psi``, ``s = sin psi``, applied to scalars as
-    the rotation about z it is: ``R @ v``, ``R @ X`` (3x3, a :class:`Mat`) and ``X @ R.T``."""
+    the rotation about z it is: ``R @ v``, ``R.T @ v``, ``R @ X`` (3x3, a :class:`Mat`),
+    ``X @ R.T`` and ``R @ X @ R.T`` (evaluated as ``R (X R^T)``, see :class:`_Sandwich`)."""
 
     __array_ufunc__ = None  # an array X @ R.T comes here
 
@@ -164,7 +173,9 @@ class _Rot:
             return Vec((c * x - s * y, s * x + c * y, w))
         if self.transposed:
             raise TypeError("R^T @ X is not needed by the AUV's closed forms")
-        r0, r1, r2 = Mat(o).rows
+        if not isinstance(o, Mat):
+            return _Sandwich(self, o)
+        r0, r1, r2 = o.rows
         return Mat((tuple(c * a - s * b for a, b in zip(r0, r1, strict=True)),
                     tuple(s * a + c * b for a, b in zip(r0, r1, strict=True)), r2))
 
@@ -172,3 +183,19 @@ class _Rot:
         if not self.transposed:
             raise TypeError("X @ R is not needed by the AUV's closed forms")
         return (self.T @ Mat(X).T).T
+
+
+class _Sandwich:
+    """``R @ X`` for a matrix ``X`` given as an array, waiting for its ``@ R.T``: ``R X R^T`` is
+    evaluated as ``R (X R^T)``, rows then columns (``X R^T = (R X^T)^T``), the order of the
+    closed form; anything else materialises ``R X`` first."""
+
+    __array_ufunc__ = None
+
+    def __init__(self, R: _Rot, X):
+        self.R, self.X = R, X
+
+    def __matmul__(self, o):
+        if isinstance(o, _Rot) and o.transposed and o.c is self.R.c and o.s is self.R.s:
+            return self.R @ o.__rmatmul__(self.X)
+        return (self.R @ Mat(self.X)) @ o
