@@ -255,5 +255,89 @@ plt.show()
 # every channel: the current's random walk and the observers' boundary layers set a floor of
 # their own. Run the full size (or `sweeps/noise-accuracy.toml`) for statistics worth quoting.
 
+# %% [markdown]
+# ## 4. Beyond the thesis: a detector that models what it reads, and two ceilings
+#
+# The residuals above cannot isolate the actuator faults at PSD 0.01. Is that the data or the
+# residuals? Two bounds answer (`jaxftc detectability`, `jaxftc.detectability`):
+#
+# - the **ideal** bound knows the onset, the size, the input, the initial state and the current;
+#   its deflection `d'` per class gives the best detection probability at 1 % false alarms;
+# - the **realistic** bound estimates the state and the current with a Kalman filter (onset
+#   and size still known): the `d'` of the known-size likelihood ratio on the filter's
+#   innovations, averaged over the study's uniform onset distribution (not the best onset).
+#
+# The detector `jaxftc.detectors` (`docs/detectors.md`) is that filter — an EKF on the model
+# plant with the current as a random-walk state — plus a Willsky-Jones GLR bank on its
+# innovations: for each fault hypothesis and each candidate onset in a sliding window, the
+# fault's signature through the filter and the likelihood ratio, with the unknown size
+# (`glr`) and the known one (`llr`); thresholds per decision (`*_decision`) or over the whole
+# run (`*_run`). CLI: `jaxftc thresholds|confusion|roc NAME --detector glr`.
+
+# %%
+from jaxftc import detectability as dt  # noqa: E402
+from jaxftc.detectors import study as glr  # noqa: E402
+
+bound = dt.study(sc, bayes_samples=20_000)
+display(pd.DataFrame({c: {"d' ideal": v["d_prime"], "d' Kalman": v["d_prime_kalman"],
+                          "P_D ideal (best onset)": v["pd_alpha"],
+                          "P_D Kalman (onset-averaged)": v["pd_alpha_kalman"]}
+                      for c, v in bound["classes"].items()}).T.round(3))
+ce = bound["ceiling"]
+print(f"faulty-class ceiling at 1 % false alarms: ideal {ce['faulty_alpha']:.1%} (best onset), "
+      f"{ce['faulty_alpha_avg']:.1%} (onset-averaged); realistic {ce['kalman_faulty_alpha']:.1%}")
+
+# %%
+GLR = (dict(t_final=T_CONF, window_s=4.0, **STUDY) if SMALL
+       else dict(t_final=T_CONF, **STUDY))
+g = glr.confusion(sc, PER_CLASS, seed=0, thresholds_runs=THR_RUNS, chunk=PER_CLASS * 5, **GLR)
+print(glr.table(g))
+
+# %%
+fig, ax = plt.subplots(1, 3, figsize=(13, 4.0))
+for a, (M, labels, title) in zip(ax, (
+        (np.asarray(conf["matrix"]), conf["classes"],
+         f"SMO residuals: {conf['accuracy_faulty']:.0%} faulty"),
+        (np.asarray(g["variants"]["llr_decision"]["matrix"]), g["classes"],
+         f"EKF + GLR (known size, per decision): "
+         f"{g['variants']['llr_decision']['accuracy_faulty']:.0%} faulty"),
+        (np.asarray(mc.THESIS_CONFUSION["matrix"]), mc.THESIS_CONFUSION["rows"],
+         "thesis Table 3.2: 87.5 %")), strict=True):
+    frac = M / np.maximum(M.sum(axis=1, keepdims=True), 1)
+    a.imshow(frac, cmap="Blues", vmin=0, vmax=1)
+    a.set_xticks(range(len(labels)), labels)
+    a.set_yticks(range(len(labels)), labels)
+    a.set_xlabel("isolated as")
+    for i in range(M.shape[0]):
+        for j in range(M.shape[1]):
+            a.text(j, i, str(int(M[i, j])), ha="center", va="center",
+                   color="white" if frac[i, j] > 0.5 else "black")
+    a.set_title(title, fontsize=9)
+ax[0].set_ylabel("injected fault")
+fig.tight_layout()
+plt.show()
+
+# %% [markdown]
+# The small size above shows the calls, not the statistics. Measured at full size
+# (`docs/detectors.md`; 200 runs per class, noise x1.1, thresholds for 1 % false alarms per
+# decision from 1000 fault-free runs, 2-core CPU):
+#
+# | detector | fa1 | fa2 | fa3 | fs | none | faulty classes | overall |
+# |---|---|---|---|---|---|---|---|
+# | SMO residuals (sections 2-3) | 0 | 0 | 0 | 100 | 100 | 25.0 % | 40.0 % |
+# | EKF + GLR, unknown size, per decision | 97.0 | 100 | 3.5 | 100 | 96.0 | 75.1 % | 79.3 % |
+# | EKF + GLR, known size (LLR), per decision | 98.5 | 100 | 10.5 | 100 | 97.5 | 77.2 % | 81.3 % |
+# | realistic ceiling (Kalman filter, onset-averaged) | 99.8 | 100 | 11.0 | 100 | 99 | 77.7 % | 82.0 % |
+# | ideal ceiling (known state and current, best onset) | 100 | 100 | 85.8 | 100 | 99 | 96.4 % | 96.9 % |
+# | thesis Table 3.2 | | | | | | 87.5 % | |
+#
+# The GLR gets within half a point of what any filter-based detector can reach; the rest of
+# the gap to the ideal bound is fa3 (0.01 N m, d' 1.18 once the current is estimated: P_D 11 %
+# at 1 % false alarms). Noise at which the faulty classes reach the thesis' 87.5 % (the
+# scenario's `noise.psd`; the studies add 10 %): the SMO residuals about 3e-9 with the default
+# gains and 2.9e-7 with gains tuned for isolation (`sweeps/noise-accuracy*.toml`), the
+# realistic ceiling 1.2e-3, the ideal one 2.1e-2; the GLR's measured crossing is in
+# `docs/detectors.md` (`sweeps/noise-accuracy-glr.toml`).
+
 # %%
 print(f"notebook wall time {time.perf_counter() - T_START:.1f} s (size {SIZE!r})")

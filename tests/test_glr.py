@@ -395,17 +395,18 @@ def test_confusion_and_roc_summaries_on_known_statistics(noisy):
     assert all(r["llr_decision"][h]["auc"] == 0.5 for h in su.names)
 
 
-def test_plant_without_current_gets_a_disturbance_state():
-    """The arm has no current (q_w = 0, dc_nom = 0): its filter's disturbance state gets
-    NO_CURRENT's random walk and prior (else zero process noise: a gain decaying to zero);
-    given values win; the AUV's own current is kept."""
-    sc = scenarios.load("arm-ftc1", sets=("noise.enabled=true", "noise.psd=1e-4"))
-    b = scenarios.build(sc, decimate=0)
-    ep = R.make_params(b.params, b.spec)
-    np.testing.assert_array_equal(ep.q_w, [R.NO_CURRENT["q_w"]] * 2)
-    np.testing.assert_array_equal(ep.dc_std0, [R.NO_CURRENT["dc_abs0"]] * 2)
-    ep2 = R.make_params(b.params, b.spec, q_w=0.0, dc_abs0=1e-3)
+def test_plant_without_current_gets_a_disturbance_state(noisy):
+    """A loop without a current (q_w = 0, dc_nom = 0, like the arm): the filter's disturbance
+    state gets NO_CURRENT's random walk and prior (else zero process noise: a gain decaying
+    to zero); given values win; the AUV's own current is kept."""
+    su, _ = noisy
+    p, spec = su.prep.built.params, su.prep.spec
+    z = np.zeros(3)
+    p0 = dataclasses.replace(p, current=dataclasses.replace(p.current, q_w=jnp.asarray(z),
+                                                            dc_nom=jnp.asarray(z)))
+    ep = R.make_params(p0, spec)
+    np.testing.assert_array_equal(ep.q_w, [R.NO_CURRENT["q_w"]] * 3)
+    np.testing.assert_array_equal(ep.dc_std0, [R.NO_CURRENT["dc_abs0"]] * 3)
+    ep2 = R.make_params(p0, spec, q_w=0.0, dc_abs0=1e-3)
     assert float(np.max(ep2.q_w)) == 0.0 and float(np.max(ep2.dc_std0)) == 1e-3
-    bn = scenarios.build(scenarios.load("thesis-ch3-noise"), decimate=0)
-    np.testing.assert_array_equal(R.make_params(bn.params, bn.spec).q_w,
-                                  bn.params.current.q_w)
+    np.testing.assert_array_equal(R.make_params(p, spec).q_w, p.current.q_w)
