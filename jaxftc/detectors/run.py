@@ -34,9 +34,7 @@ from jaxftc import sv  # noqa: E402
 from jaxftc.closedloop import (  # noqa: E402
     LoopConfig,
     LoopParams,
-    _axpy,
     as_tuples,
-    evaluate,
     initial_state,
     measure,
     rk4_step,
@@ -158,21 +156,11 @@ def make_params(params: LoopParams, spec: SimSpec, **kw) -> ekf.EKFParams:
 
 
 def rk4_step_tau(p: LoopParams, cfg: LoopConfig, X, t: Array, dt: float, nu, dc):
-    """:func:`jaxftc.closedloop.rk4_step` (the same arithmetic, so the same state) that also
-    returns the input as the plant integrates it over the step: the RK4-weighted commanded
-    input ``(tau_1 + 2 tau_2 + 2 tau_3 + tau_4) / 6`` (m,) of the four stages (the input
-    chatters within a step; its value at the start of the step is biased)."""
-    X = as_tuples(X)
-    bar = jax.lax.optimization_barrier
-    k1, s1 = bar(evaluate(p, cfg, X, t, nu, dc))
-    k2, s2 = bar(evaluate(p, cfg, _axpy(0.5 * dt, k1, X), t + 0.5 * dt, nu, dc))
-    k3, s3 = bar(evaluate(p, cfg, _axpy(0.5 * dt, k2, X), t + 0.5 * dt, nu, dc))
-    k4, s4 = evaluate(p, cfg, _axpy(dt, k3, X), t + dt, nu, dc)
-    Xn = jax.tree_util.tree_map(
-        lambda x, a, b, c, e: x + dt / 6.0 * (a + 2.0 * b + 2.0 * c + e), X, k1, k2, k3, k4
-    )
-    taus = [sv.arr(si["tau"]) for si in (s1, s2, s3, s4)]
-    return Xn, s1, (taus[0] + 2.0 * taus[1] + 2.0 * taus[2] + taus[3]) / 6.0
+    """:func:`jaxftc.closedloop.rk4_step` with ``stage="tau"``: the step and the input as the
+    plant integrates it over the step, the RK4-weighted commanded input ``(tau_1 + 2 tau_2 +
+    2 tau_3 + tau_4) / 6`` (m,) of the four stages (the input chatters within a step; its
+    value at the start of the step is biased)."""
+    return rk4_step(p, cfg, X, t, dt, nu, dc, stage="tau")
 
 
 def _level(h: glr.Hypothesis, age_s: Array) -> Array:
@@ -249,7 +237,8 @@ def simulate_one(params: LoopParams, ep: ekf.EKFParams, key: Array, ds: Detector
             Xi, dci, usum = ci
             t = (b * hold + i).astype(dtype) * spec.dt
             if ds.input_weighting == "stage":
-                Xn, _, tau = rk4_step_tau(params, spec.loop, Xi, t, spec.dt, nu, dci)
+                Xn, _, tau = rk4_step(params, spec.loop, Xi, t, spec.dt, nu, dci,
+                                      stage="tau")
             else:
                 Xn, sig = rk4_step(params, spec.loop, Xi, t, spec.dt, nu, dci)
                 tau = sv.arr(sig["tau"])
