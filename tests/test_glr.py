@@ -4,6 +4,7 @@ thresholds and refused settings. One compiled closed-loop program shared by the 
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import jax
 import jax.numpy as jnp
@@ -52,7 +53,7 @@ def noisy():
     su = S.setup(sc, T_FINAL, window_s=4.0)
     proto = mc.Protocol(classes=("none",), templates=su.templates, onset=PROTO["onset"],
                         window=PROTO["window"], levels=np.full(len(su.prep.channels), np.inf))
-    res = S.run(su, proto, N_RUNS, seed=11, chunk=N_RUNS)
+    res = S.run(su, proto, N_RUNS, seed=11, chunk=N_RUNS // 2)  # the resume test's chunks
     return su, res
 
 
@@ -319,3 +320,93 @@ def test_rk4_step_tau_same_state_as_rk4_step(noisy):
         assert np.array_equal(np.asarray(u), np.asarray(v))
     assert np.array_equal(sv.arr(sig["tau"]), sv.arr(sig_b["tau"]))
     assert tau.shape == (3,) and np.all(np.isfinite(tau))
+
+
+def test_study_resumes_to_the_identical_result(noisy, tmp_path):
+    """The GLR threshold study in chunks with a NetCDF store: interrupted after one chunk
+    (max_chunks), resumed, then its last chunk deleted and resumed again: the same
+    statistics, bit for bit, as the uninterrupted in-memory runs (the fixture's, same seed),
+    and the same thresholds; the file carries CF attributes and the summary."""
+    import xarray as xr
+
+    su, res = noisy
+    sc = scenarios.load("thesis-ch3-noise")
+    kw = dict(seed=11, chunk=N_RUNS // 2, alpha=0.2, t_final=T_FINAL, window_s=4.0, **PROTO)
+    out = tmp_path / "thr.nc"
+    assert S.thresholds(sc, N_RUNS, out=str(out), max_chunks=1, **kw) is None
+    chunks = sorted((tmp_path / "thr.nc.chunks").glob("chunk_*.nc"))
+    assert len(chunks) == 1 and not out.exists()
+    a = S.thresholds(sc, N_RUNS, out=str(out), **kw)
+    assert (a["chunks_loaded"], a["chunks_done"]) == (1, 1)
+    (tmp_path / "thr.nc.chunks" / "chunk_000001.nc").unlink()
+    b = S.thresholds(sc, N_RUNS, out=str(out), **kw)
+    assert (b["chunks_loaded"], b["chunks_done"]) == (1, 1)
+    for s in (a, b):
+        for f in ("glr", "llr", "C_ref"):
+            assert np.array_equal(s["dataset"][f].values, res[f]), f
+    ref = S.summarize_thresholds(su, res, alpha=0.2, confidence=0.95, **PROTO)
+    assert b["thresholds"] == ref["thresholds"] == a["thresholds"]
+    with xr.open_dataset(out, engine="h5netcdf") as ds:
+        assert ds.attrs["detector"] == "glr" and ds.attrs["Conventions"] == "CF-1.8"
+        assert ds["glr"].dims == ("realisation", "sample", "hypothesis")
+        assert ds["sample"].attrs["units"] == "s" and "long_name" in ds["llr"].attrs
+        saved = json.loads(ds.attrs["summary_json"])["thresholds"]
+    assert S.check_thresholds(saved, su.names) == ref["thresholds"]
+    from jaxftc.cli.detector import read_thresholds
+
+    assert read_thresholds(str(out)) == ref["thresholds"]  # --thresholds-file FILE.nc
+    (tmp_path / "smo.json").write_text(json.dumps({"thresholds": {"fa1": 1.0}}))
+    with pytest.raises(ValueError, match="not GLR thresholds"):
+        read_thresholds(str(tmp_path / "smo.json"))
+    with pytest.raises(ValueError, match="not GLR thresholds"):
+        S.check_thresholds({"fa1": 1.0}, su.names)
+    with pytest.raises(ValueError, match="no threshold for the hypotheses"):
+        S.check_thresholds({v: {"fa1": 1.0} for v in S.VARIANTS}, su.names)
+    with pytest.raises(ValueError, match="other arguments"):
+        S.thresholds(sc, N_RUNS, out=str(out), **{**kw, "seed": 12})
+
+
+def test_confusion_and_roc_summaries_on_known_statistics(noisy):
+    """Synthetic statistics where hypothesis h is large exactly in the decision window of
+    the runs of its class: every variant isolates all of them, every AUC is 1, and a
+    statistic equal on both sides gives AUC 1/2."""
+    su, _ = noisy
+    classes = list(su.prep.classes)
+    nb, H, n = su.ds.n_blocks, len(su.hyps), 10 * len(classes)
+    rng = np.random.default_rng(0)
+    code = np.arange(n) % len(classes)
+    onset = rng.uniform(*PROTO["onset"], size=n)
+    tk = np.arange(nb) * su.Ts
+    X = rng.uniform(0.0, 1.0, size=(n, nb, H))
+    a, b = PROTO["window"]
+    for i in range(n):
+        if classes[code[i]] != "none":
+            X[i, (tk >= onset[i] + a) & (tk <= onset[i] + b + 1e-9), code[i]] += 10.0
+    res = {"glr": X, "llr": X.copy(), "C_ref": np.ones((n, nb, H)), "ok": np.ones(n, bool),
+           "onset": onset, "code": code}
+    thr = {v: dict.fromkeys(su.names, 5.0) for v in S.VARIANTS}
+    s = S.summarize_confusion(su, res, thr, **PROTO)
+    for v in S.VARIANTS:
+        assert s["variants"][v]["accuracy"] == 1.0, v
+        for h in su.names:
+            assert s["roc"][v][h]["auc"] == 1.0 and s["roc"][v][h]["n_detect"] == 10
+    res["llr"] = np.ones((n, nb, H))  # ties everywhere
+    r = S.roc_summary(su, res, window=PROTO["window"])
+    assert all(r["llr_decision"][h]["auc"] == 0.5 for h in su.names)
+
+
+def test_plant_without_current_gets_a_disturbance_state(noisy):
+    """A loop without a current (q_w = 0, dc_nom = 0, like the arm): the filter's disturbance
+    state gets NO_CURRENT's random walk and prior (else zero process noise: a gain decaying
+    to zero); given values win; the AUV's own current is kept."""
+    su, _ = noisy
+    p, spec = su.prep.built.params, su.prep.spec
+    z = np.zeros(3)
+    p0 = dataclasses.replace(p, current=dataclasses.replace(p.current, q_w=jnp.asarray(z),
+                                                            dc_nom=jnp.asarray(z)))
+    ep = R.make_params(p0, spec)
+    np.testing.assert_array_equal(ep.q_w, [R.NO_CURRENT["q_w"]] * 3)
+    np.testing.assert_array_equal(ep.dc_std0, [R.NO_CURRENT["dc_abs0"]] * 3)
+    ep2 = R.make_params(p0, spec, q_w=0.0, dc_abs0=1e-3)
+    assert float(np.max(ep2.q_w)) == 0.0 and float(np.max(ep2.dc_std0)) == 1e-3
+    np.testing.assert_array_equal(R.make_params(p, spec).q_w, p.current.q_w)

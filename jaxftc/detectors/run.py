@@ -34,9 +34,7 @@ from jaxftc import sv  # noqa: E402
 from jaxftc.closedloop import (  # noqa: E402
     LoopConfig,
     LoopParams,
-    _axpy,
     as_tuples,
-    evaluate,
     initial_state,
     measure,
     rk4_step,
@@ -56,6 +54,11 @@ DEFAULTS = {
     "sigma": None,      # measurement std per output (None: the scenario's noise)
     "q_w": None,        # current random-walk intensity (None: the scenario's)
 }
+#: a plant without a current (every q_w = 0 and dc_nom = 0, e.g. the arm): the filter's
+#: disturbance state gets this random walk (N^2/s, N^2 m^2/s) and initial std (N, N m) unless
+#: q_w / dc_abs0 are given; with none its process noise is zero, its gain decays to zero and
+#: any unmodelled torque (model error, a fault) makes it diverge (docs/detectors.md, the arm)
+NO_CURRENT = {"q_w": 1e-3, "dc_abs0": 1.0}
 
 
 INPUT_WEIGHTINGS = ("stage", "start")
@@ -126,7 +129,8 @@ def make_spec(params: LoopParams, spec: SimSpec, hypotheses: tuple, *,
 def make_params(params: LoopParams, spec: SimSpec, **kw) -> ekf.EKFParams:
     """:class:`EKFParams` from the (nominal) loop: the observers' model, ``C_out``, the
     scenario's noise ``sigma`` and ``q_w`` (or ``sigma=``/``q_w=`` overrides), ``dc_nom``;
-    keywords of :data:`DEFAULTS`. Refuses negative covariances."""
+    keywords of :data:`DEFAULTS`; a plant without a current gets :data:`NO_CURRENT`. Refuses
+    negative covariances."""
     st = {**DEFAULTS, **{k: v for k, v in kw.items() if v is not None}}
     unknown = set(kw) - set(DEFAULTS)
     for k in ("window_s", "substeps", "stride", "input_weighting"):
@@ -138,6 +142,9 @@ def make_params(params: LoopParams, spec: SimSpec, **kw) -> ekf.EKFParams:
     dt = params.x0.dtype
     sigma = params.noise.sigma if st["sigma"] is None else st["sigma"]
     sigma = jnp.broadcast_to(jnp.asarray(sigma, dt), (2 * m,))
+    if not np.any(np.asarray(params.current.q_w) != 0) and \
+            not np.any(np.asarray(params.current.dc_nom) != 0):
+        st = {**st, **{k: v for k, v in NO_CURRENT.items() if kw.get(k) is None}}
     q_w = params.current.q_w if st["q_w"] is None else st["q_w"]
     q_w = jnp.broadcast_to(jnp.asarray(q_w, dt), (m,))
     dc_nom = jnp.asarray(params.current.dc_nom, dt)
@@ -149,21 +156,11 @@ def make_params(params: LoopParams, spec: SimSpec, **kw) -> ekf.EKFParams:
 
 
 def rk4_step_tau(p: LoopParams, cfg: LoopConfig, X, t: Array, dt: float, nu, dc):
-    """:func:`jaxftc.closedloop.rk4_step` (the same arithmetic, so the same state) that also
-    returns the input as the plant integrates it over the step: the RK4-weighted commanded
-    input ``(tau_1 + 2 tau_2 + 2 tau_3 + tau_4) / 6`` (m,) of the four stages (the input
-    chatters within a step; its value at the start of the step is biased)."""
-    X = as_tuples(X)
-    bar = jax.lax.optimization_barrier
-    k1, s1 = bar(evaluate(p, cfg, X, t, nu, dc))
-    k2, s2 = bar(evaluate(p, cfg, _axpy(0.5 * dt, k1, X), t + 0.5 * dt, nu, dc))
-    k3, s3 = bar(evaluate(p, cfg, _axpy(0.5 * dt, k2, X), t + 0.5 * dt, nu, dc))
-    k4, s4 = evaluate(p, cfg, _axpy(dt, k3, X), t + dt, nu, dc)
-    Xn = jax.tree_util.tree_map(
-        lambda x, a, b, c, e: x + dt / 6.0 * (a + 2.0 * b + 2.0 * c + e), X, k1, k2, k3, k4
-    )
-    taus = [sv.arr(si["tau"]) for si in (s1, s2, s3, s4)]
-    return Xn, s1, (taus[0] + 2.0 * taus[1] + 2.0 * taus[2] + taus[3]) / 6.0
+    """:func:`jaxftc.closedloop.rk4_step` with ``stage="tau"``: the step and the input as the
+    plant integrates it over the step, the RK4-weighted commanded input ``(tau_1 + 2 tau_2 +
+    2 tau_3 + tau_4) / 6`` (m,) of the four stages (the input chatters within a step; its
+    value at the start of the step is biased)."""
+    return rk4_step(p, cfg, X, t, dt, nu, dc, stage="tau")
 
 
 def _level(h: glr.Hypothesis, age_s: Array) -> Array:
@@ -240,7 +237,8 @@ def simulate_one(params: LoopParams, ep: ekf.EKFParams, key: Array, ds: Detector
             Xi, dci, usum = ci
             t = (b * hold + i).astype(dtype) * spec.dt
             if ds.input_weighting == "stage":
-                Xn, _, tau = rk4_step_tau(params, spec.loop, Xi, t, spec.dt, nu, dci)
+                Xn, _, tau = rk4_step(params, spec.loop, Xi, t, spec.dt, nu, dci,
+                                      stage="tau")
             else:
                 Xn, sig = rk4_step(params, spec.loop, Xi, t, spec.dt, nu, dci)
                 tau = sv.arr(sig["tau"])

@@ -12,15 +12,18 @@ from typing import Any
 
 import numpy as np
 
-from jaxftc.studies import engine
-from jaxftc.studies.common import faults_meta, faulty_setup, protocol_meta
-from jaxftc.studies.engine import describe_study, finish, run_study
+from jaxftc.studies.common import (
+    class_protocol,
+    faults_meta,
+    faulty_setup,
+    protocol_meta,
+    run_per_class,
+)
+from jaxftc.studies.engine import describe_study, finish, precompile
 from jaxftc.studies.setup import (
     THESIS_CONFUSION,
     Prepared,
-    Protocol,
     _check_study,
-    class_faults,
     settings,
 )
 from jaxftc.studies.stats import _quantile, clopper_pearson
@@ -85,13 +88,6 @@ def summarize_confusion(ds, prep: Prepared, thr: Mapping[str, float],
     }
 
 
-def _protocol(prep: Prepared, fspecs: Mapping, lo: float, hi: float, st: Mapping,
-              levels: np.ndarray) -> Protocol:
-    return Protocol(classes=prep.classes, templates=class_faults(prep, fspecs),
-                    onset=(lo, hi), window=tuple(float(v) for v in st["window"]),
-                    levels=levels, noise_scale=float(st["noise_scale"]))
-
-
 def confusion(sc: Mapping, runs_per_class: int, *, seed: int = 0, chunk: int | None = None,
               out: str | Path | None = None, thresholds_runs: int = 40,
               thresholds_seed: int | None = None, thr: Mapping[str, float] | None = None,
@@ -127,10 +123,9 @@ def confusion(sc: Mapping, runs_per_class: int, *, seed: int = 0, chunk: int | N
     if thr is None:
         if max_chunks is None:  # compile the confusion runs' programs while the thresholds run
             fspecs, lo, hi, prep = faulty_setup(sc, st, t_final, fault_specs, prep)
-            engine.precompile(prep, _protocol(prep, fspecs, lo, hi, st,
-                                              np.ones(len(prep.channels))),
-                              runs_per_class * len(prep.classes), seed=seed,
-                              chunk=st["chunk"], out=out, shard=shard)
+            proto0 = class_protocol(prep, st, fspecs, lo, hi, np.ones(len(prep.channels)))
+            precompile(prep, proto0, runs_per_class * len(proto0.classes), seed=seed,
+                       chunk=st["chunk"], out=out, shard=shard)
         ts = study_thresholds(sc, thresholds_runs, st, seed=seed,
                               thresholds_seed=thresholds_seed, out=out,
                               t_final=threshold_t_final, prep=thr_prep,
@@ -143,11 +138,9 @@ def confusion(sc: Mapping, runs_per_class: int, *, seed: int = 0, chunk: int | N
                                        "chunks_loaded")}
     fspecs, lo, hi, prep = faulty_setup(sc, st, t_final, fault_specs, prep, thr)
     levels = np.array([float(thr[c]) for c in prep.channels])
-    proto = _protocol(prep, fspecs, lo, hi, st, levels)
-    n = runs_per_class * len(prep.classes)
-    ds, timing = run_study(prep, proto, n, seed=seed, chunk=st["chunk"], out=out,
-                           max_chunks=max_chunks, progress=progress, shard=shard,
-                           study="confusion")
+    proto = class_protocol(prep, st, fspecs, lo, hi, levels)
+    ds, timing = run_per_class(prep, proto, runs_per_class, st, "confusion", seed=seed,
+                               out=out, max_chunks=max_chunks, progress=progress, shard=shard)
     if ds is None:
         return {"interrupted": True, **timing}
     s = summarize_confusion(ds, prep, {c: float(thr[c]) for c in prep.channels},
