@@ -1,0 +1,139 @@
+"""Compiled programs are shared, never built twice: run_batch's programs do not depend on the
+horizon when no trajectory is recorded; the compile cache is thread-safe (a key being compiled
+by another thread is waited for); a study's background precompile hands its programs over."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import jax
+import numpy as np
+import pytest
+from conftest import short_scenario
+
+from jaxftc import metrics, scenarios
+from jaxftc.simulate import COMPILED, monte_carlo, realisation_keys
+from jaxftc.simulate.batch import program_spec, run_batch
+from jaxftc.simulate.compiled import CompileCache
+
+
+def test_cache_compiles_a_key_once_across_threads():
+    cache, calls, out = CompileCache(4), [], {}
+    gate = threading.Event()
+
+    def compile_slowly():
+        calls.append(1)
+        gate.wait(5)
+        return "programs"
+
+    def ask(name):
+        out[name] = cache.get("k", compile_slowly)
+
+    first = threading.Thread(target=ask, args=("first",))
+    first.start()
+    while not calls:  # the first thread owns the compile
+        time.sleep(0.01)
+    second = threading.Thread(target=ask, args=("second",))
+    second.start()
+    time.sleep(0.2)
+    gate.set()
+    first.join(5)
+    second.join(5)
+    assert len(calls) == 1
+    assert out["first"][0] == out["second"][0] == "programs"
+    assert out["second"][1] >= 0.15  # it waited for the other thread's compile
+    assert cache.get("k", compile_slowly) == ("programs", 0.0)
+
+
+def test_cache_waiter_compiles_itself_when_the_owner_fails():
+    cache, started = CompileCache(4), threading.Event()
+
+    def fail():
+        started.set()
+        time.sleep(0.2)
+        raise RuntimeError("boom")
+
+    errors = []
+
+    def owner():
+        try:
+            cache.get("k", fail)
+        except RuntimeError as e:
+            errors.append(e)
+
+    t = threading.Thread(target=owner)
+    t.start()
+    started.wait(5)
+    programs, _ = cache.get("k", lambda: "mine")
+    t.join(5)
+    assert programs == "mine" and len(errors) == 1
+
+
+def test_cache_is_bounded_first_in_first_out():
+    cache = CompileCache(2)
+    for k in "abc":
+        cache.get(k, lambda k=k: k.upper())
+    assert len(cache) == 2 and "a" not in cache and "c" in cache
+
+
+@pytest.fixture(scope="module")
+def reduced():
+    """thesis-ch3-noise, 0.4 s, reductions only (the studies' kind of run)."""
+    sc = short_scenario("thesis-ch3-noise", t_final=0.4)
+    return scenarios.build(sc, reduce=metrics.REDUCE, exceed=metrics.EXCEED, decimate=0)
+
+
+def test_one_program_for_every_horizon(reduced):
+    """Two horizons of the same batch: the second finds the first's programs, and each agrees
+    with the one-call monte_carlo (a different program: equal up to FMA contraction; bit for
+    bit against the old run_batch is benchmarks/identical_results.py's check)."""
+    import dataclasses
+
+    keys = realisation_keys(jax.random.key(5), np.arange(2))
+    red = metrics.reductions_for(reduced.fault_specs, reduced.m,
+                                 reduced.params.design.Ds.shape[-1], reduced.spec.t_final)
+    short = dataclasses.replace(reduced.spec, n_steps=reduced.spec.n_steps // 2)
+    assert program_spec(short) == program_spec(reduced.spec)
+    n0 = len(COMPILED)
+    a, ta = run_batch(reduced.params, keys, reduced.spec, red, chunks=2)
+    b, tb = run_batch(reduced.params, keys, short, red)
+    assert len(COMPILED) <= n0 + 1 and tb["compile_s"] == 0.0
+    for res, spec in ((a, reduced.spec), (b, short)):
+        ref = monte_carlo(reduced.params, keys, spec, red)
+        for x, y in zip(jax.tree_util.tree_leaves((res.final, res.max_abs, res.sumsq,
+                                                   res.first_exceed, res.ok)),
+                        jax.tree_util.tree_leaves((ref.final, ref.max_abs, ref.sumsq,
+                                                   ref.first_exceed, ref.ok)), strict=True):
+            np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-12, atol=1e-14)
+    assert not np.array_equal(np.asarray(a.sumsq), np.asarray(b.sumsq))  # two real horizons
+
+
+def test_recorded_runs_keep_their_horizon_in_the_program(reduced):
+    import dataclasses
+
+    rec = dataclasses.replace(reduced.spec, record=("x",), decimate=10)
+    assert program_spec(rec) is rec
+
+
+def test_precompile_hands_its_programs_to_the_study():
+    """engine.precompile compiles a study's chunk in a thread; the study then compiles
+    nothing and gets the numbers of a study that compiled for itself."""
+    from jaxftc.studies import engine
+    from jaxftc.studies.setup import Protocol, class_faults, prepare
+
+    sc = short_scenario("thesis-ch3-noise", t_final=0.5)
+    prep = prepare(sc, t_final=0.5)
+    proto = Protocol(classes=prep.classes, templates=class_faults(prep, {}), onset=(0.1, 0.2),
+                     window=(0.05, 0.3), levels=np.ones(len(prep.channels)), noise_scale=1.0)
+    COMPILED.clear()
+    thread = engine.precompile(prep, proto, 4, seed=3, chunk=4)
+    thread.join(600)
+    assert thread.error is None
+    ds, timing = engine.run_study(prep, proto, 4, seed=3, chunk=4)
+    assert timing["compile_s"] == 0.0
+    COMPILED.clear()
+    ds2, timing2 = engine.run_study(prep, proto, 4, seed=3, chunk=4)
+    assert timing2["compile_s"] > 0
+    for v in ("max_abs", "mean_abs", "first_exceed", "onset"):
+        np.testing.assert_array_equal(ds[v].values, ds2[v].values)
