@@ -89,6 +89,42 @@ def _emit(s: dict, args, text: str, plot_fn=None) -> None:
         print(f"figure: {s['plot']}")
 
 
+def sweep_point(cfg, sc, label: str, kw: dict) -> tuple[dict, dict]:
+    """One point of a ``detector = "glr"`` sweep (:mod:`jaxftc.detectors.study`); the row's
+    accuracies are those of ``variant`` (default the known-size LLR per decision)."""
+    from jaxftc.detectors import study as glr
+
+    variant = cfg.get("variant", "llr_decision")
+    if variant not in glr.VARIANTS:
+        raise ValueError(f"sweep: variant must be one of {list(glr.VARIANTS)}, got {variant!r}")
+    kw = {**kw, "chunk": kw["chunk"] or 100}
+    kw.pop("progress")
+    if cfg.get("study", "thresholds") == "thresholds":
+        s = glr.thresholds(sc, int(cfg.get("runs", 40)), **kw)
+        return s, {"point": label, "thresholds": s["thresholds"], "nan_runs": s["nan_runs"]}
+    s = glr.confusion(sc, int(cfg.get("runs_per_class", 40)),
+                      thresholds_runs=int(cfg.get("thresholds_runs", 40)),
+                      noise_scale=cfg.get("noise_scale"), **kw)
+    v = s["variants"][variant]
+    none = v["class_accuracy"].get("none", {})
+    return s, {"point": label, "variant": variant,
+               "accuracy_faulty": v["accuracy_faulty"],
+               "accuracy_faulty_ci": v["accuracy_faulty_ci"], "accuracy": v["accuracy"],
+               "matrix": v["matrix"],
+               "false_alarms_none": none.get("n", 0) - none.get("correct", 0),
+               "nan_runs": s["nan_runs"],
+               "accuracy_faulty_variants": {k: r["accuracy_faulty"]
+                                            for k, r in s["variants"].items()}}
+
+
+
+def sweep_text(s: dict, study: str) -> str:
+    """A GLR sweep point's table (thresholds or the four variants' accuracies)."""
+    from jaxftc.detectors import study as glr
+
+    return thresholds_text(s) if study == "thresholds" else glr.table(s)
+
+
 def read_thresholds(path: str) -> dict:
     """GLR thresholds ``{variant: {hypothesis: T}}`` from a ``thresholds --detector glr``
     ``--json`` output or its ``--out`` file (the summary in ``summary_json``)."""

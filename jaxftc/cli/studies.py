@@ -206,6 +206,7 @@ def cmd_sweep(args) -> int:
     the library side: :mod:`jaxftc.studies.sweep`)."""
     from jaxftc import inputs, io
     from jaxftc import montecarlo as mc
+    from jaxftc.cli import detector
     from jaxftc.studies import sweep
 
     cfg = sweep.read_sweep(args.file)
@@ -232,10 +233,12 @@ def cmd_sweep(args) -> int:
         if out_base:
             out = f"{out_base}.{len(results):03d}.nc" if key is not None else out_base
         label, s, row = sweep.run_point(cfg, overlays, key, val, out,
-                                        not args.json and sys.stderr.isatty())
+                                        not args.json and sys.stderr.isatty(),
+                                        glr_point=detector.sweep_point)
         results.append(row)
         if not args.json:
-            text = mc.thresholds_table(s) if study == "thresholds" else mc.confusion_table(s)
+            text = (detector.sweep_text(s, study) if cfg.get("detector") == "glr" else
+                    mc.thresholds_table(s) if study == "thresholds" else mc.confusion_table(s))
             resumed = [r for r in (_resumed({**(s.get("threshold_study") or {}),
                                              "out": f"{out}.thresholds.nc" if out else None},
                                             " (threshold study)")

@@ -62,12 +62,9 @@ def read_sweep(path: str) -> dict:
     if cfg.get("detector", "smo") not in ("smo", "glr"):
         raise ValueError(f"sweep file {path}: detector must be 'smo' or 'glr', got "
                          f"{cfg['detector']!r}")
-    if "variant" in cfg:
-        from jaxftc.detectors.study import VARIANTS
-
-        if cfg.get("detector") != "glr" or cfg["variant"] not in VARIANTS:
-            raise ValueError(f"sweep file {path}: variant (with detector = \"glr\") is one of "
-                             f"{list(VARIANTS)}, got {cfg['variant']!r}")
+    if "variant" in cfg and cfg.get("detector") != "glr":
+        raise ValueError(f"sweep file {path}: variant takes effect only with detector = "
+                         "\"glr\"; add it (or drop variant)")
     grid = cfg.get("grid", {}) or {}
     if len(grid) > 1:
         raise ValueError(f"sweep file {path}: a sweep grid takes one key (several: not yet "
@@ -108,9 +105,11 @@ def sweep_points(cfg: Mapping, overlays: tuple[str, ...]) -> list[tuple[Any, Any
 
 
 def run_point(cfg: Mapping, overlays: tuple[str, ...], key: Any, val: Any,
-              out: str | None, progress: bool) -> tuple[str, dict, dict]:
+              out: str | None, progress: bool, glr_point=None) -> tuple[str, dict, dict]:
     """Run the sweep's study at one point: ``(label, study result, row)``; the row holds
-    the point's numbers for the sweep summary."""
+    the point's numbers for the sweep summary. A ``detector = "glr"`` sweep runs
+    ``glr_point(cfg, scenario, label, kw) -> (study result, row)`` (the detector sits above
+    the studies: :func:`jaxftc.cli.detector.sweep_point`, which ``jaxftc sweep`` passes)."""
     from jaxftc import scenarios
     from jaxftc import studies as mc
 
@@ -122,7 +121,10 @@ def run_point(cfg: Mapping, overlays: tuple[str, ...], key: Any, val: Any,
     sc = scenarios.load(cfg["scenario"], overlays=overlays, sets=tuple(sets))
     kw = dict(seed=int(cfg.get("seed", 0)), chunk=cfg.get("chunk"), out=out, progress=progress)
     if cfg.get("detector", "smo") == "glr":
-        s, row = _glr_point(cfg, sc, label, kw)
+        if glr_point is None:
+            raise ValueError("a detector = \"glr\" sweep needs its point runner: run it with "
+                             "`jaxftc sweep` or pass glr_point=jaxftc.cli.detector.sweep_point")
+        s, row = glr_point(cfg, sc, label, kw)
     elif cfg.get("study", "thresholds") == "thresholds":
         s = mc.thresholds(sc, int(cfg.get("runs", 40)), **kw)
         row = {"point": label, "thresholds": s["thresholds"],
@@ -140,31 +142,6 @@ def run_point(cfg: Mapping, overlays: tuple[str, ...], key: Any, val: Any,
     row["wall_s"] = s["wall_s"]
     row["chunks_loaded"] = s.get("chunks_loaded", 0)
     return label, s, row
-
-
-def _glr_point(cfg: Mapping, sc: Mapping, label: str, kw: dict) -> tuple[dict, dict]:
-    """One point of a ``detector = "glr"`` sweep (:mod:`jaxftc.detectors.study`); the row's
-    accuracies are those of ``variant`` (default the known-size LLR per decision)."""
-    from jaxftc.detectors import study as glr
-
-    kw = {**kw, "chunk": kw["chunk"] or 100}
-    kw.pop("progress")
-    if cfg.get("study", "thresholds") == "thresholds":
-        s = glr.thresholds(sc, int(cfg.get("runs", 40)), **kw)
-        return s, {"point": label, "thresholds": s["thresholds"], "nan_runs": s["nan_runs"]}
-    s = glr.confusion(sc, int(cfg.get("runs_per_class", 40)),
-                      thresholds_runs=int(cfg.get("thresholds_runs", 40)),
-                      noise_scale=cfg.get("noise_scale"), **kw)
-    v = s["variants"][cfg.get("variant", "llr_decision")]
-    none = v["class_accuracy"].get("none", {})
-    return s, {"point": label, "variant": cfg.get("variant", "llr_decision"),
-               "accuracy_faulty": v["accuracy_faulty"],
-               "accuracy_faulty_ci": v["accuracy_faulty_ci"], "accuracy": v["accuracy"],
-               "matrix": v["matrix"],
-               "false_alarms_none": none.get("n", 0) - none.get("correct", 0),
-               "nan_runs": s["nan_runs"],
-               "accuracy_faulty_variants": {k: r["accuracy_faulty"]
-                                            for k, r in s["variants"].items()}}
 
 
 def numeric_confusion_key(cfg: Mapping, rows: list[dict]) -> str | None:
