@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from jaxftc import controllers, observers, sv
+from jaxftc import controllers, observers, signals, sv
 from jaxftc._pytree import pytree_dataclass
 from jaxftc.design.types import Design
 from jaxftc.disturbances import Current, Noise, delta_f, plant_acceleration
@@ -33,26 +33,9 @@ ACTUATOR_OBSERVERS = ("smo", "linearized", "none")
 #: the measured positions, see :func:`jaxftc.observers.eso_rhs`)
 RESIDUALS = ("smo", "eso")
 
-#: per-step signals a simulation can record or reduce, with their meaning and length
-SIGNALS = {
-    "t": "time (s), 1",
-    "x": "plant state [q; q'] (n)",
-    "e": "tracking error x1 - xd (m), units of q",
-    "xd": "reference xd (m)",
-    "tau": "commanded (saturated) input (m)",
-    "fa": "true actuator fault: applied minus commanded input (m)",
-    "fa_hat": "actuator-fault estimate, unfiltered (m)",
-    "fa_err": "fa_hat - fa (m)",
-    "fs": "true sensor fault along the columns of Ds (p)",
-    "fs_hat": "sensor-fault estimate, unfiltered (p)",
-    "fs_err": "fs_hat - fs (p)",
-    "rfa": "low-pass filtered fa_res: actuator residual (m)",
-    "fa_res": "actuator-fault estimate fed to the residual filter: fa_hat (residual 'smo') or "
-              "the ESO's M(q_e) a_e (residual 'eso') (m)",
-    "rfs": "low-pass filtered fs_hat: sensor residual (p)",
-    "x_hat": "fault-corrected state estimate (n)",
-    "dc": "ocean-current force (m)",
-}
+#: per-step signals a simulation can record or reduce, with their meaning and length (from
+#: the one signal table, :data:`jaxftc.signals.TABLE`)
+SIGNALS = signals.descriptions()
 
 
 @dataclasses.dataclass(frozen=True)
