@@ -2,9 +2,9 @@
 
 :func:`parse` turns a spec into a :class:`FaultSpec` with every default filled in and its
 channel numbered among the fault channels ``fa1..fam, fs1..fsp``; the run summary
-(:mod:`jaxftc.metrics`), the tuning losses and the scenario build read specs through it.
-(:func:`jaxftc.faults.build_faults` turns specs into the arrays of the closed loop and checks
-them; the defaults here are its defaults.)
+(:mod:`jaxftc.metrics`), the tuning losses, the scenario build (its late-fault warning) and
+:func:`jaxftc.faults.build_faults` (which checks the specs and turns them into the closed
+loop's arrays) read specs through it.
 """
 
 from __future__ import annotations

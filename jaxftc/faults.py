@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from jaxftc import sv
+from jaxftc import fault_specs, sv
 from jaxftc._pytree import pytree_dataclass
 
 KINDS: tuple[str, ...] = (
@@ -229,13 +229,14 @@ def build_faults(specs: Sequence[Mapping[str, Any]], *, m: int, Ds: Any) -> Faul
             raise ValueError(
                 f"fault {i}: unknown target {target!r}; valid targets are {list(TARGETS)}"
             )
+        f = fault_specs.parse(s, m)  # the defaults and the channel index, in one reader
         act = np.zeros(m)
         sens = np.zeros(n)
         col = np.zeros(p)
         if target == "actuator":
             if "direction" in s:
                 raise ValueError(f"fault {i}: 'direction' is for sensor faults; use 'channel'")
-            ch = int(s.get("channel", 0))
+            ch = f.channel
             if not 0 <= ch < m:
                 raise ValueError(f"fault {i}: actuator channel {ch} out of range 0..{m - 1}")
             act[ch] = 1.0
@@ -248,7 +249,7 @@ def build_faults(specs: Sequence[Mapping[str, Any]], *, m: int, Ds: Any) -> Faul
                         f"got shape {sens.shape}"
                     )
             else:
-                ch = int(s.get("channel", 0))
+                ch = f.channel - m
                 if not 0 <= ch < p:
                     raise ValueError(
                         f"fault {i}: sensor channel {ch} is not a column of Ds (0..{p - 1}); "
@@ -256,18 +257,18 @@ def build_faults(specs: Sequence[Mapping[str, Any]], *, m: int, Ds: Any) -> Faul
                     )
                 sens = Ds[:, ch].copy()
                 col[ch] = 1.0
-        duration = float(s.get("duration", 0.0))
+        duration = f.duration
         if duration < 0:
             raise ValueError(f"fault {i}: duration must be >= 0, got {duration}")
         rows["kind"].append(KINDS.index(kind))
         rows["act_dir"].append(act)
         rows["sens_dir"].append(sens)
         rows["fs_col"].append(col)
-        rows["onset"].append(float(s.get("onset", 0.0)))
-        rows["magnitude"].append(float(s.get("magnitude", 0.0)))
+        rows["onset"].append(f.onset)
+        rows["magnitude"].append(f.magnitude)
         rows["duration"].append(duration)
-        rows["period"].append(float(s.get("period", 0.0)))
-        rows["duty"].append(float(s.get("duty", 0.5)))
+        rows["period"].append(f.period)
+        rows["duty"].append(f.duty)
     K = len(specs)
     return Faults(
         kind=jnp.asarray(np.array(rows["kind"], dtype=np.int32).reshape(K)),
