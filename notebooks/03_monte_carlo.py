@@ -334,10 +334,10 @@ plt.show()
 # The GLR gets within half a point of what any filter-based detector can reach; the rest of
 # the gap to the ideal bound is fa3 (0.01 N m, d' 1.18 once the current is estimated: P_D 11 %
 # at 1 % false alarms). Noise at which the faulty classes reach the thesis' 87.5 % (the
-# scenario's `noise.psd`; the studies add 10 %): the SMO residuals about 3e-9 with the default
+# scenario's `noise.psd`; the studies add 10 %): the SMO residuals 2.7e-9 with the default
 # gains and 2.9e-7 with gains tuned for isolation (`sweeps/noise-accuracy*.toml`), the
-# realistic ceiling 1.2e-3, the ideal one 2.1e-2; the GLR's measured crossing is in
-# `docs/detectors.md` (`sweeps/noise-accuracy-glr.toml`).
+# EKF + GLR (known size, per decision) 1.4e-3 (`sweeps/noise-accuracy-glr.toml`, 40 runs per
+# class), the realistic ceiling 1.2e-3, the ideal one 2.1e-2 (`docs/detectors.md`).
 
 # %%
 print(f"notebook wall time {time.perf_counter() - T_START:.1f} s (size {SIZE!r})")
