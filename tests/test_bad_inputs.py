@@ -12,7 +12,6 @@ import re
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
 
 import jax
@@ -255,24 +254,19 @@ def test_table_has_enough_cases():
 @pytest.mark.parametrize("name, argv, text, code", CLI_CASES, ids=[c[0] for c in CLI_CASES])
 def test_cli_refuses(name, argv, text, code, tmp, tripwire, capsys):
     argv = [a.replace("{tmp}", str(tmp)) for a in argv]
-    t0 = time.perf_counter()
-    rc, out, err = _run_cli(argv, capsys)
-    wall = time.perf_counter() - t0
+    rc, out, err = _run_cli(argv, capsys)  # the tripwire: refused before anything is simulated
     assert rc == code, (rc, out, err)
     assert "Traceback" not in out + err
     assert text in err, err
     assert "error" in err
-    assert wall < 2.0, f"{name} took {wall:.2f} s"
 
 
 @pytest.mark.parametrize("name, call, exc, text", API_CASES, ids=[c[0] for c in API_CASES])
 def test_api_refuses(name, call, exc, text, tmp, tripwire):
     sc = scenarios.load(N3)
-    t0 = time.perf_counter()
-    with pytest.raises(exc) as info:
+    with pytest.raises(exc) as info:  # the tripwire: refused before anything is simulated
         call(sc, tmp)
     assert text in str(info.value)
-    assert time.perf_counter() - t0 < 2.0
 
 
 def test_resume_refusal_names_the_argument(tmp_path, tripwire, capsys):
