@@ -198,7 +198,7 @@ COMMANDS = (
                                       "margin}}, warnings"))),
     Command("simulate", cmd_simulate, "simulate a scenario (one run or a batch) and summarise it",
             description="Simulate SCENARIO with RK4 at its dt. Summary: tracking RMS over the "
-                        "last 20 %% of the horizon (units of q), control RMS (N, N m), per "
+                        "last 20 % of the horizon (units of q), control RMS (N, N m), per "
                         "fault channel the estimation error |f_hat - f| (mean, max) after the "
                         "fault settles, the largest |f_hat| before the first fault, and the "
                         "settling time (s).",
