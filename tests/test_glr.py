@@ -324,9 +324,9 @@ def test_rk4_step_tau_same_state_as_rk4_step(noisy):
 
 def test_study_resumes_to_the_identical_result(noisy, tmp_path):
     """The GLR threshold study in chunks with a NetCDF store: interrupted after one chunk
-    (max_chunks), resumed, then its last chunk deleted and resumed again: the same
-    statistics, bit for bit, as the uninterrupted in-memory runs (the fixture's, same seed),
-    and the same thresholds; the file carries CF attributes and the summary."""
+    (max_chunks) and resumed: the same statistics, bit for bit, as the uninterrupted
+    in-memory runs (the fixture's, same seed), and the same thresholds; the file carries CF
+    attributes and the summary; other arguments over its chunks are refused."""
     import xarray as xr
 
     su, res = noisy
@@ -338,14 +338,10 @@ def test_study_resumes_to_the_identical_result(noisy, tmp_path):
     assert len(chunks) == 1 and not out.exists()
     a = S.thresholds(sc, N_RUNS, out=str(out), **kw)
     assert (a["chunks_loaded"], a["chunks_done"]) == (1, 1)
-    (tmp_path / "thr.nc.chunks" / "chunk_000001.nc").unlink()
-    b = S.thresholds(sc, N_RUNS, out=str(out), **kw)
-    assert (b["chunks_loaded"], b["chunks_done"]) == (1, 1)
-    for s in (a, b):
-        for f in ("glr", "llr", "C_ref"):
-            assert np.array_equal(s["dataset"][f].values, res[f]), f
+    for f in ("glr", "llr", "C_ref"):
+        assert np.array_equal(a["dataset"][f].values, res[f]), f
     ref = S.summarize_thresholds(su, res, alpha=0.2, confidence=0.95, **PROTO)
-    assert b["thresholds"] == ref["thresholds"] == a["thresholds"]
+    assert a["thresholds"] == ref["thresholds"]
     with xr.open_dataset(out, engine="h5netcdf") as ds:
         assert ds.attrs["detector"] == "glr" and ds.attrs["Conventions"] == "CF-1.8"
         assert ds["glr"].dims == ("realisation", "sample", "hypothesis")

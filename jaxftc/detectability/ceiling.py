@@ -166,11 +166,12 @@ def bayes_accuracy(gram: np.ndarray, *, samples: int = BAYES_SAMPLES, seed: int 
     return correct / (K * samples)
 
 
-def _bisect_scale(fun, target: float, s0: float, rtol: float = 1e-6) -> float | None:
+def _bisect_scale(fun, target: float, s0: float, rtol: float = 1e-6,
+                  span: float = 1e6) -> float | None:
     """Noise scale ``s`` (a factor on the nominal sigma) where the non-increasing ``fun(s)``
-    crosses ``target``; None if it is below the target at every scale in
-    ``[1e-6, 1e6] s0``, inf if it is above it there."""
-    lo, hi = s0 * 1e-6, s0 * 1e6
+    crosses ``target`` (to ``rtol``); None if it is below the target at every scale in
+    ``[s0 / span, s0 span]``, inf if it is above it there."""
+    lo, hi = s0 / span, s0 * span
     if fun(lo) < target:
         return None
     if fun(hi) >= target:

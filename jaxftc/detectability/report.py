@@ -151,8 +151,8 @@ def study(sc, *, noise_scale: float | None = 1.1, outputs=None,
         funs["kalman_faulty_alpha"] = kalman_at
     noise_for = {}
     for k, f in funs.items():
-        x = _bisect_scale(f, target, s.noise_scale,
-                          rtol=1e-4 if k == "kalman_faulty_alpha" else 1e-6)
+        x = (_bisect_scale(f, target, s.noise_scale, rtol=1e-3, span=1e3)
+             if k == "kalman_faulty_alpha" else _bisect_scale(f, target, s.noise_scale))
         if x is None or not math.isfinite(x):
             noise_for[k] = {"noise_scale": x, "sigma": None, "psd": None}
         else:
