@@ -137,3 +137,22 @@ def test_precompile_hands_its_programs_to_the_study():
     assert timing2["compile_s"] > 0
     for v in ("max_abs", "mean_abs", "first_exceed", "onset"):
         np.testing.assert_array_equal(ds[v].values, ds2[v].values)
+
+
+def test_float32_loop_runs_in_several_chunks():
+    """A closed loop cast to float32 keeps its carry's types from chunk to chunk (the
+    initial carry is in the loop's precision, not weakly typed float64) and agrees with the
+    one-call batch."""
+    from jaxftc.studies.setup import cast_prepared, prepare
+
+    prep = cast_prepared(prepare(short_scenario("thesis-ch3-noise", t_final=0.5), t_final=0.5))
+    import dataclasses
+
+    spec = dataclasses.replace(prep.spec, reduce=(), exceed=())
+    keys = realisation_keys(jax.random.key(1), np.arange(2))
+    res, _ = run_batch(prep.params, keys, spec, chunks=5)
+    ref = monte_carlo(prep.params, keys, spec)
+    for x, y in zip(jax.tree_util.tree_leaves(res.final), jax.tree_util.tree_leaves(ref.final),
+                    strict=True):
+        assert x.dtype == y.dtype
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)

@@ -206,8 +206,14 @@ def init_carry(params: LoopParams, key: Array, spec: SimSpec, red: Reductions) -
     acc0 = (z, z, z, z, jnp.zeros((W,), dtype), jnp.full((E,), jnp.inf, dtype),
             jnp.full((E,), -jnp.inf, dtype))
     nu0, _ = _draws(params, spec, key, jnp.zeros((), jnp.int32), 1)
-    return (as_tuples(initial_state(params, spec.loop, nu0)),
-            sv.vec(params.current.dc0.astype(dtype)), acc0)
+    carry = (as_tuples(initial_state(params, spec.loop, nu0)),
+             sv.vec(params.current.dc0.astype(dtype)), acc0)
+    # every floating leaf in the loop's precision, as the loop's body returns it (a weakly
+    # typed leaf would otherwise be promoted by the first block, so a program compiled for
+    # the initial carry would not take the carry of a later chunk)
+    return jax.tree_util.tree_map(
+        lambda v: jnp.asarray(v).astype(dtype)
+        if jnp.issubdtype(jnp.result_type(v), jnp.floating) else v, carry)
 
 
 def _accumulate(spec: SimSpec, red: Reductions, acc, sig, t):
