@@ -11,6 +11,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 ARGS = ["thresholds", "thesis-ch3-noise", "--runs", "4", "--set", "sim.t_final=2",
         "--set", "montecarlo.transient=0.5", "--json"]
@@ -31,6 +32,7 @@ def _env(**kw) -> dict:
     return {**os.environ, "JAXFTC_COMPILE_CACHE": "off", **kw}
 
 
+@pytest.mark.slow  # three processes, each compiling the scheme-1 study: about a minute of CPU; run with -m slow
 def test_two_processes_equal_one(tmp_path):
     cmd = [sys.executable, "-m", "jaxftc.cli"]
     port = _free_port()

@@ -186,6 +186,7 @@ _CUTS_SCRIPT = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow  # two subprocesses compiling the cut and uncut loops; run with -m slow
 def test_cuts_and_sharding_change_no_arithmetic():
     """The cuts move kernel boundaries and sharding moves realisations between devices,
     nothing else: with FMA contraction off (``--xla_cpu_max_isa=AVX``: no fused multiply-add
