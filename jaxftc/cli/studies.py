@@ -524,6 +524,9 @@ def commands() -> tuple[Command, ...]:
                     Neyman-Pearson deflection d' over (onset, onset + 15] s, P_D at the
                     false-alarm rate, the accuracy ceilings (at that rate, at the best rate,
                     Bayes-optimal) and the noise at which they reach 87.5 % (the thesis).
+                    Beside it the realistic bound: the known-size LLR's d' when the state and
+                    the current are estimated by the Kalman filter (onset and size known),
+                    with P_D averaged over the study's onset distribution.
                 """,
                 args=(*SCENARIO,
                       NOISE_SCALE.but(help="noise sigma and dc(0) scale (default [montecarlo] "
