@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxftc.detectability.ceiling import _check_alpha
+from jaxftc.disturbances import current_force
 from jaxftc.faults import Faults, apply_actuator_faults, apply_sensor_faults
 
 _TOL = 1e-9  # s, relative slack of the sample-time comparisons (in units of Ts)
@@ -201,7 +202,7 @@ def _signatures(plant, traj, C_out, faults: Faults, t0, dc, dt, *, mapping: str,
     m = plant.m
 
     def ext(q):  # generalised force of the current
-        return dc if mapping == "force" else plant.mass(q) @ dc
+        return current_force(mapping, dc, lambda v: plant.mass(q) @ v)  # [1.25]
 
     def tau(t):  # the input that tracks the reference exactly against the current
         q, qd, qdd = traj(t)

@@ -39,6 +39,7 @@ import numpy as np
 
 from jaxftc.detectability.ideal import _TOL, Setup
 from jaxftc.detectors import ekf, glr
+from jaxftc.disturbances import current_force
 
 #: factor on the standard deviation of outputs a detector does not use
 UNUSED_SIGMA = 1e6
@@ -76,7 +77,7 @@ def _C_of_onset(ep: ekf.EKFParams, plant, traj, dc, dt, *, ecfg: ekf.EKFConfig,
 
     def tau(t):  # the input that makes the (true) plant track the reference against dc
         q, qd, qdd = traj(t)
-        ext = dc if mapping == "force" else plant.mass(q) @ dc
+        ext = current_force(mapping, dc, lambda v: plant.mass(q) @ v)  # [1.25]
         return plant.inverse_dynamics(q, qd, qdd) - ext
 
     def ref_state(t):

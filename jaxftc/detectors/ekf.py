@@ -29,6 +29,7 @@ import jax.numpy as jnp  # noqa: E402
 from jax import Array  # noqa: E402
 
 from jaxftc._pytree import pytree_dataclass  # noqa: E402
+from jaxftc.disturbances import plant_acceleration  # noqa: E402
 from jaxftc.plants.base import ELPlant  # noqa: E402
 
 
@@ -91,10 +92,8 @@ def rhs(model: ELPlant, s: Array, u: Array, force: bool) -> Array:
     """``ds/dt`` (3m,) of the augmented model at state ``s`` (3m,) and input ``u`` (m,) (N)."""
     m = model.m
     q, qd, dc = s[:m], s[m:2 * m], s[2 * m:]
-    if force:
-        qdd = model.qddot(q, qd, u + dc)
-    else:
-        qdd = model.qddot(q, qd, u) + dc
+    qdd = plant_acceleration("force" if force else "acceleration",
+                             lambda f: model.qddot(q, qd, f), u, dc)  # [1.25]
     return jnp.concatenate([qd, qdd, jnp.zeros_like(dc)])
 
 
