@@ -281,6 +281,21 @@ def check_thresholds(thr: Mapping, names: Sequence[str], where: str = "threshold
     return out
 
 
+def _run_classes(su, st: Mapping, runs_per_class: int, **kw):
+    """The confusion protocol's runs (``runs_per_class`` of each class, the settings' onsets,
+    window and noise) through the chunked store, shared by :func:`confusion` and :func:`roc`:
+    ``(results or None if interrupted, dataset, timing)``; ``kw``: ``seed, chunk, out,
+    max_chunks, shard``."""
+    from jaxftc.detectors import store
+
+    proto = mc.Protocol(classes=su.prep.classes, templates=su.templates,
+                        onset=tuple(st["onset"]), window=tuple(st["window"]),
+                        levels=np.full(len(su.prep.channels), np.inf),
+                        noise_scale=st["noise_scale"])
+    return store.run(su, proto, runs_per_class * len(su.prep.classes), study="glr-confusion",
+                     **kw)
+
+
 def confusion(sc: Mapping, runs_per_class: int, *, seed: int = 0, thr: Mapping | None = None,
               thresholds_runs: int = 200, thresholds_seed: int | None = None,
               alpha: float = 0.01, confidence: float = 0.95, chunk: int = 100,
@@ -295,7 +310,6 @@ def confusion(sc: Mapping, runs_per_class: int, *, seed: int = 0, thr: Mapping |
 
     Returns ``{"variants": {variant: {matrix, accuracy, accuracy_faulty, class_accuracy,
     delay}}, "classes", "thresholds", "threshold_study", "d_prime", "timing"...}``."""
-    from jaxftc.detectors import store
     from jaxftc.studies.engine import finish
 
     t0 = time.perf_counter()
@@ -314,13 +328,8 @@ def confusion(sc: Mapping, runs_per_class: int, *, seed: int = 0, thr: Mapping |
         thr = ts["thresholds"]
         max_chunks = None if max_chunks is None else max_chunks - ts["chunks_done"]
     thr = check_thresholds(thr, su.names)
-    proto = mc.Protocol(classes=su.prep.classes, templates=su.templates,
-                        onset=tuple(st["onset"]), window=tuple(st["window"]),
-                        levels=np.full(len(su.prep.channels), np.inf),
-                        noise_scale=st["noise_scale"])
-    res, ds, timing = store.run(su, proto, runs_per_class * len(su.prep.classes), seed=seed,
-                                chunk=chunk, out=out, max_chunks=max_chunks, shard=shard,
-                                study="glr-confusion")
+    res, ds, timing = _run_classes(su, st, runs_per_class, seed=seed, chunk=chunk, out=out,
+                                   max_chunks=max_chunks, shard=shard)
     if res is None:
         return None
     s = summarize_confusion(su, res, thr, confidence=confidence, **st["proto"])
@@ -426,19 +435,13 @@ def roc(sc: Mapping, runs_per_class: int, *, seed: int = 0, chunk: int = 100,
     """ROC study of the detector (:func:`roc_summary`): ``runs_per_class`` runs per class of
     the confusion protocol (the same realisations as :func:`confusion` with the same seed; no
     thresholds needed). ``out``/``max_chunks`` as in :func:`thresholds`."""
-    from jaxftc.detectors import store
     from jaxftc.studies.engine import finish
 
     t0 = time.perf_counter()
     st = _study_settings(sc, **kw)
     su = setup(sc, st["t_final"], fault_specs=fault_specs, **st["detector"])
-    proto = mc.Protocol(classes=su.prep.classes, templates=su.templates,
-                        onset=tuple(st["onset"]), window=tuple(st["window"]),
-                        levels=np.full(len(su.prep.channels), np.inf),
-                        noise_scale=st["noise_scale"])
-    res, ds, timing = store.run(su, proto, runs_per_class * len(su.prep.classes), seed=seed,
-                                chunk=chunk, out=out, max_chunks=max_chunks, shard=shard,
-                                study="glr-confusion")
+    res, ds, timing = _run_classes(su, st, runs_per_class, seed=seed, chunk=chunk, out=out,
+                                   max_chunks=max_chunks, shard=shard)
     if res is None:
         return None
     ok = res["ok"].astype(bool)
