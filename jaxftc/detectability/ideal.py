@@ -59,14 +59,12 @@ class Setup:
 
 
 def _wrap_built(built):
-    """A :class:`~jaxftc.montecarlo.Prepared` around a :class:`~jaxftc.scenarios.Built`
-    (enough for :func:`~jaxftc.montecarlo.class_faults`)."""
+    """The studies' view (:class:`~jaxftc.montecarlo.Prepared`) of a built scenario, one
+    residual channel per fault channel (this bound estimates each fault channel itself)."""
     from jaxftc import montecarlo as mc
+    from jaxftc.scenarios import Residuals
 
-    ch = tuple(built.channels)
-    return mc.Prepared(scenario=dict(built.scenario), built=built, channels=ch,
-                       elem=np.arange(len(ch)), scale=np.ones(len(ch)),
-                       classes=(*ch, "none"), class_channels={c: (i,) for i, c in enumerate(ch)})
+    return mc.Prepared.of(built, Residuals.per_fault_channel(built.channels))
 
 
 def setup(src, *, noise_scale: float | None = None, t_dec: float | None = None,
