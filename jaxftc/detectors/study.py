@@ -401,7 +401,7 @@ def roc_summary(su: Setup, res: dict, *, window, onset=None,
     the variant (:func:`_variant_stats`). Per variant and class: ``auc`` (Mann-Whitney),
     ``pd_at_pfa`` ``{level: {threshold, pfa, pd}}`` (the level's quantile of the ``none``
     runs), ``n_detect``, ``n_false``; ``pd``/``pfa`` on a log grid of thresholds."""
-    from jaxftc.studies.stats import auc_mann_whitney, far_threshold, roc_curve, threshold_grid
+    from jaxftc.studies.stats import auc_mann_whitney, pd_at_pfa, roc_curve, threshold_grid
 
     del onset  # the statistic's timing is each run's own (drawn) onset
     classes = list(su.prep.classes)
@@ -415,12 +415,7 @@ def roc_summary(su: Setup, res: dict, *, window, onset=None,
             sd, sf = X[ok & (true == h), j], X[ok & (true == "none"), j]
             grid = threshold_grid(sd, sf, n=n_thresholds)
             pd, pfa = roc_curve(sd, sf, grid)
-            at = {}
-            for a in pfa_levels:
-                if sf.size:
-                    thr = far_threshold(sf, float(a))["threshold"]
-                    at[f"{a:g}"] = {"threshold": thr, "pfa": float(np.mean(sf > thr)),
-                                    "pd": float(np.mean(sd > thr)) if sd.size else math.nan}
+            at = pd_at_pfa(sd, sf, pfa_levels)
             rows[h] = {"n_detect": int(sd.size), "n_false": int(sf.size),
                        "auc": auc_mann_whitney(sd, sf), "pd_at_pfa": at,
                        "thresholds": grid.tolist(), "pd": np.asarray(pd).tolist(),

@@ -24,7 +24,7 @@ from jaxftc.studies.setup import (
     _check_study,
     settings,
 )
-from jaxftc.studies.stats import auc_mann_whitney, far_threshold, roc_curve, threshold_grid
+from jaxftc.studies.stats import auc_mann_whitney, pd_at_pfa, roc_curve, threshold_grid
 
 
 def summarize_roc(ds, prep: Prepared, n_thresholds: int = 200,
@@ -52,12 +52,7 @@ def summarize_roc(ds, prep: Prepared, n_thresholds: int = 200,
         gx, gy = np.r_[0.0, pfa[::-1], 1.0], np.r_[0.0, pd[::-1], 1.0]
         auc_grid = (float(np.sum(np.diff(gx) * (gy[1:] + gy[:-1]) / 2))
                     if sd.size and sf.size else math.nan)
-        at = {}
-        for a in pfa_levels:
-            if sf.size:
-                t = far_threshold(sf, float(a))["threshold"]
-                at[f"{a:g}"] = {"threshold": t, "pfa": float(np.mean(sf > t)),
-                                "pd": float(np.mean(sd > t)) if sd.size else math.nan}
+        at = pd_at_pfa(sd, sf, pfa_levels)
         out[ch] = {"class": owner[j], "n_detect": int(sd.size), "n_false": int(sf.size),
                    "thresholds": grid, "pd": pd, "pfa": pfa,
                    "auc": auc_mann_whitney(sd, sf), "auc_grid": auc_grid, "pd_at_pfa": at}

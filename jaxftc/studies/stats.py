@@ -80,6 +80,20 @@ def roc_curve(stat_d: np.ndarray, stat_fa: np.ndarray,
     return pd, pfa
 
 
+def pd_at_pfa(stat_d: np.ndarray, stat_fa: np.ndarray, levels) -> dict:
+    """``{f"{a:g}": {threshold, pfa, pd}}`` for each false-alarm level ``a``: the FAR
+    threshold of the fault-free statistics ``stat_fa`` (:func:`far_threshold`, exact, not on a
+    grid), the false-alarm rate it gives and the detection rate of ``stat_d`` (NaN if empty);
+    empty when there are no fault-free statistics."""
+    at = {}
+    if stat_fa.size:
+        for a in levels:
+            t = far_threshold(stat_fa, float(a))["threshold"]
+            at[f"{a:g}"] = {"threshold": t, "pfa": float(np.mean(stat_fa > t)),
+                            "pd": float(np.mean(stat_d > t)) if stat_d.size else math.nan}
+    return at
+
+
 def auc_mann_whitney(stat_d: np.ndarray, stat_fa: np.ndarray) -> float:
     """Area under the empirical ROC curve: ``P(stat_d > stat_fa) + P(tie) / 2`` (the
     Mann-Whitney U statistic over ``n_d n_fa``)."""
