@@ -113,8 +113,6 @@ def _vfin(carry, traj):
     return jax.vmap(finalize)(carry, traj)
 
 
-_vfin_jit = jax.jit(_vfin)
-
 
 def _jits(sh) -> tuple:
     """The init, advance, advance-by-a-traced-number-of-blocks and finalize programs, their
