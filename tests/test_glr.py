@@ -150,7 +150,7 @@ def test_glr_against_numpy_oracle(stride):
     for innov, Sinv, K, F, Gu in seq:
         st, stats = meas(cfg, st, jnp.asarray(innov), jnp.asarray(Sinv),
                                          jnp.asarray(K), jnp.asarray(H), jnp.asarray(True))
-        st = tstep(cfg, st, jnp.asarray(F), jnp.asarray(Gu))
+        st = tstep(cfg, st, jnp.asarray(F), jnp.asarray(Gu), jnp.asarray(K), jnp.asarray(H))
         g_j.append(np.asarray(stats["glr"]))
         l_j.append(np.asarray(stats["llr"]))
     og, ol = _oracle(cfg, seq, H)
@@ -182,12 +182,13 @@ def test_signature_double_integrator_analytic():
     st = glr.init_state(gcfg, 3)
     meas = jax.jit(glr.measurement_step, static_argnums=0)
     tstep = jax.jit(glr.time_step, static_argnums=0)
-    for k in range(W):
+    for k in range(W - 1):
         st, _ = meas(gcfg, st, jnp.zeros(2), jnp.eye(2), jnp.zeros((3, 2)), H, jnp.asarray(True))
         st = tstep(gcfg, st, F, Gu)
-        a = (np.arange(k + 1) + 1) * Ts  # slot i: onset i samples before sample k
-        np.testing.assert_allclose(st.delta[0, :k + 1, 0], a ** 2 / (2 * m0), atol=1e-14)
-        np.testing.assert_allclose(st.delta[0, :k + 1, 1], a / m0, atol=1e-14)
+        # the prior at sample k + 1 (slots moved for it): slot i, onset i samples before it
+        a = np.arange(k + 2) * Ts
+        np.testing.assert_allclose(st.delta[0, :k + 2, 0], a ** 2 / (2 * m0), atol=1e-14)
+        np.testing.assert_allclose(st.delta[0, :k + 2, 1], a / m0, atol=1e-14)
 
 
 def test_signature_matches_filter_response():
@@ -228,9 +229,9 @@ def test_signature_matches_filter_response():
     f0, f1 = filt(truth(False)), filt(truth(True))
     st = glr.init_state(gcfg, 3)
     for k in range(T):
+        K = jnp.zeros((3, 2)) if k == 0 else f0[k]["K"]
         if k == 0:  # the initialising sample, as in the driver
-            st, _ = meas(gcfg, st, jnp.zeros(2), jnp.eye(2), jnp.zeros((3, 2)), H,
-                         jnp.asarray(False))
+            st, _ = meas(gcfg, st, jnp.zeros(2), jnp.eye(2), K, H, jnp.asarray(False))
         else:
             st, stats = meas(gcfg, st, f1[k]["innov"] - f0[k]["innov"],
                                              f0[k]["Sinv"], f0[k]["K"], H, jnp.asarray(True))
@@ -239,7 +240,7 @@ def test_signature_matches_filter_response():
                 np.testing.assert_allclose(float(stats["nu_hat"][0]), nu, rtol=1e-8)
                 np.testing.assert_allclose(float(stats["glr"][0]),
                                            nu ** 2 * float(st.C[0, k - theta]), rtol=1e-8)
-        st = tstep(gcfg, st, f0[k]["F"], f0[k]["Gu"])
+        st = tstep(gcfg, st, f0[k]["F"], f0[k]["Gu"], K, H)
 
 
 def test_bad_settings_refused(noisy):
@@ -288,13 +289,26 @@ def test_accommodation_step(noisy):
     z = jnp.zeros(Hn)
     acc = (z, z, jnp.asarray(0), jnp.asarray(0))
     tb = jnp.asarray(20.0)
-    s1, P1, b1, acc1, fired, _ = R._accommodate(ds, thr, stats, s, P, bank, acc, tb)
+    K, Hm = rng.normal(size=(ns, 6)), rng.normal(size=(6, ns))
+    s1, P1, b1, acc1, fired, _ = R._accommodate(ds, thr, stats, s, P, bank, acc, tb, K, Hm)
     assert int(fired) == -1 and int(acc1[2]) == 1 and np.array_equal(s1, s)
-    s2, P2, b2, acc2, fired, fnu = R._accommodate(ds, thr, stats, s1, P1, bank, acc1, tb)
+    s2, P2, b2, acc2, fired, fnu = R._accommodate(ds, thr, stats, s1, P1, bank, acc1, tb, K,
+                                                  Hm)
     assert int(fired) == 1 and float(fnu) == 1.7
-    np.testing.assert_allclose(s2, 1.7 * bank.delta[1, 5])
+    # the bank holds the prior signature: the correction uses delta+ = delta - K H delta
+    # (fa2 is an actuator hypothesis: no sensor term)
     d = np.asarray(bank.delta[1, 5])
-    np.testing.assert_allclose(P2, np.eye(ns) + np.outer(d, d) / float(bank.C[1, 5]))
+    d = d - K @ (Hm @ d)
+    np.testing.assert_allclose(s2, 1.7 * d, rtol=1e-12)
+    np.testing.assert_allclose(P2, np.eye(ns) + np.outer(d, d) / float(bank.C[1, 5]),
+                               rtol=1e-12)
+    # the sensor hypothesis' posterior has the profile's term D l_s(age) too
+    l0 = float(ds.glr.arrays()["l_meas"][3, 30])
+    d3 = np.asarray(bank.delta[3, 30])
+    sens = np.asarray(ds.glr.arrays()["sens"][3])
+    np.testing.assert_allclose(glr.posterior(ds.glr, bank, K, Hm, 3, 30),
+                               d3 - K @ (Hm @ d3 + sens * l0), rtol=1e-12)
+    assert l0 > 0
     assert float(acc2[0][1]) == 1.7 and abs(float(acc2[1][1]) - (20.0 - 5 * su.Ts)) < 1e-12
     assert float(jnp.abs(b2.delta).max()) == 0.0 and int(b2.k) == 0
     # the sensor ramp (fs: 10 s to 3) half-way, along Ds
@@ -406,3 +420,54 @@ def test_plant_without_current_gets_a_disturbance_state(noisy):
     ep2 = R.make_params(p0, spec, q_w=0.0, dc_abs0=1e-3)
     assert float(np.max(ep2.q_w)) == 0.0 and float(np.max(ep2.dc_std0)) == 1e-3
     np.testing.assert_array_equal(R.make_params(p, spec).q_w, p.current.q_w)
+
+
+def test_noise_free_scenario_gets_the_model_error_floor(noisy):
+    """A scenario without measurement noise (thesis-ch3): the filter's sigma is the stated
+    floor (else its measurement covariance would be singular, refused); a given sigma wins;
+    a noisy scenario keeps its own noise."""
+    su, _ = noisy
+    b = scenarios.build(scenarios.load("thesis-ch3"), decimate=0)
+    assert not np.any(np.asarray(b.params.noise.sigma))
+    ep = R.make_params(b.params, b.spec)
+    np.testing.assert_array_equal(ep.sigma, [R.DEFAULTS["sigma_floor"]] * 6)
+    assert abs(R.DEFAULTS["sigma_floor"] - 0.01 * np.sqrt(0.01 / 0.1)) < 1e-15
+    np.testing.assert_array_equal(R.make_params(b.params, b.spec, sigma_floor=1e-4).sigma,
+                                  [1e-4] * 6)
+    np.testing.assert_array_equal(R.make_params(b.params, b.spec, sigma=0.2).sigma, [0.2] * 6)
+    np.testing.assert_array_equal(su.ep.sigma, su.prep.built.params.noise.sigma)
+    with pytest.raises(ValueError, match="covariance"):
+        R.make_params(b.params, b.spec, sigma_floor=0.0)
+
+
+def test_sequential_refuses_bad_arguments():
+    from jaxftc.detectors import sequential as Q
+
+    thr = {v: dict.fromkeys(("fa1", "fa2", "fa3", "fs"), 5.0) for v in S.VARIANTS}
+    sc = scenarios.load("thesis-ch3")
+    with pytest.raises(ValueError, match="stat must be one of"):
+        Q.run(sc, thr, stat="cusum")
+    with pytest.raises(ValueError, match="confirm must be >= 1"):
+        Q.run(sc, thr, confirm=0)
+    with pytest.raises(ValueError, match="no faults to isolate"):
+        Q.run({**sc, "faults": []}, thr)
+
+
+@pytest.mark.slow
+def test_noise_free_thesis_faults_isolated_in_sequence():
+    """thesis-ch3 (noise-free, four sequential faults) with the noisy study's detector (its
+    hypotheses and current model) at the model-error floor, known-size LLR thresholds of 5
+    (about the noisy study's 1 % whole-run ones): no statistic near a threshold before the
+    first fault, each fault isolated as itself within 5 s, its size within 0.1 %."""
+    from jaxftc.detectors import sequential as Q
+
+    thr = {v: dict.fromkeys(("fa1", "fa2", "fa3", "fs"), 5.0) for v in S.VARIANTS}
+    r = Q.run(scenarios.load("thesis-ch3"), thr,
+              detector_from=scenarios.load("thesis-ch3-noise"))
+    assert not r["alarm_before_first_fault"]
+    assert max(max(m.values()) for m in r["margin_before_first_fault"].values()) < 1e-3
+    for f in r["faults"]:
+        assert f["isolated"], f
+        assert 0 < f["delay_s"] < 5.0, f
+        assert abs(f["size_estimate"] / f["magnitude"] - 1) < 1e-3, f
+    assert [e["hypothesis"] for e in r["events"]] == ["fs", "fa1", "fa2", "fa3"]

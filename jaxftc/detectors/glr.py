@@ -22,6 +22,14 @@ bank keeps, for every hypothesis ``h`` and every candidate onset in a sliding wi
 samples (slot ``i`` = onset ``i`` samples ago), ``delta``, ``d`` and ``C`` in the scan carry,
 and reports per sample the maximum over the window of both statistics.
 
+Cost: the bank is the detector's hot loop, ``H W`` signatures per realisation and hold. The
+measurement step forms only the whitened signature ``L^T G`` (``S^-1 = L L^T``), whose one
+two-output reduction gives both ``d`` and ``C``; the gain's correction and the propagation are
+one product, ``delta <- F (I - K H) delta - F K D l_s + Gu b l_a`` (in :func:`time_step`), and
+the slots move in the same pass. The same sums as the equations above, to rounding (about
+1e-12 relative); three times faster than forming ``G``, ``S^-1 G`` and ``delta+`` each as
+its own pass over the bank (``docs/detectors.md``, cost).
+
 Sample convention: the measurement ``k`` is taken at ``t_k = k Ts`` (start of hold ``k``); a
 candidate onset at ``t_theta``: an actuator fault acts from the start of hold ``theta`` (first
 seen at sample ``theta + 1``), a sensor fault ``l_s(age Ts)`` from sample ``theta`` on.
@@ -153,8 +161,10 @@ class GLRConfig:
 class BankState:
     """Carry of the bank (one realisation).
 
-    Attributes: delta (H, W, ns) error-state signature per hypothesis and candidate onset
-    (prior, at the next sample); d, C (H, W) the W-J sums; k () int, samples accumulated;
+    Attributes: delta (H, W, ns) error-state signature per hypothesis and candidate onset,
+    the prior at the next sample (after :func:`time_step`, slots already moved for it; the
+    same after :func:`measurement_step`, whose correction the next time step applies); d, C
+    (H, W) the W-J sums; k () int, samples accumulated;
     n () int, samples seen; phase () int, samples since the newest slot's onset.
     """
 
@@ -194,42 +204,63 @@ def _shift(a: Array) -> Array:
     return jnp.concatenate([jnp.zeros_like(a[:, :1]), a[:, :-1]], axis=1)
 
 
+def _is_new(cfg: GLRConfig, n_seen: Array) -> Array:
+    """Whether the sample with index ``n_seen`` opens a new candidate onset."""
+    return (n_seen % cfg.stride) == 0
+
+
+def _meas_levels(cfg: GLRConfig, phase: Array) -> Array:
+    """Sensor profiles ``l_s`` (H, W) at the slots' ages ``i stride + phase`` (samples)."""
+    if cfg.stride == 1:
+        return jnp.asarray(cfg.arrays()["l_meas"])
+    return levels(cfg, jnp.arange(cfg.window) * cfg.stride + phase, "sensor")
+
+
 def measurement_step(cfg: GLRConfig, st: BankState, innov: Array, Sinv: Array, K: Array,
                      H: Array, active: Array, sample: Array | None = None
                      ) -> tuple[BankState, dict]:
     """Sample ``k``: a new candidate onset (every ``cfg.stride`` samples), signatures, W-J
     sums and statistics.
 
+    ``st.delta`` stays the prior signature at this sample: the filter's correction
+    ``delta+ = delta - K G`` is applied with the next :func:`time_step` (which takes the same
+    ``K``), in one pass with the propagation; :func:`posterior` gives ``delta+`` of one slot.
+
     Args:
-        innov: (n,) innovation. Sinv: (n, n) inverse innovation covariance. K: (ns, n) gain
-            (zero when the filter did not update). H: (n, ns) output matrix. active: ()
-            bool, accumulate this sample (False on the initialising sample). sample: ()
-            int, the sample index if known outside a ``vmap`` (then the slot shift is a
-            real branch); default the bank's own count.
+        innov: (n,) innovation. Sinv: (n, n) inverse innovation covariance (symmetric
+            positive definite). K: (ns, n) gain (zero when the filter did not update; unused
+            here, kept for the call's symmetry with :func:`time_step`). H: (n, ns) output
+            matrix. active: () bool, accumulate this sample (False on the initialising
+            sample). sample: () int, the sample index if known outside a ``vmap`` (then the
+            slot shift is a real branch); default the bank's own count.
     Returns:
-        (state with ``delta`` after the update, stats): ``glr``, ``llr`` (H,) maxima over the
-        window (0 when empty); ``age`` (H,) int, samples since the onset of the GLR maximum,
-        ``slot`` (H,) its slot; ``nu_hat`` (H,) size estimate there; ``C_llr`` (H,) ``C`` at
-        the LLR maximum; ``C_ref`` (H,) ``C`` of the slot ``cfg.ref_age``.
+        (state, stats): ``glr``, ``llr`` (H,) maxima over the window (0 when empty); ``age``
+        (H,) int, samples since the onset of the GLR maximum, ``slot`` (H,) its slot;
+        ``nu_hat`` (H,) size estimate there; ``C_llr`` (H,) ``C`` at the LLR maximum;
+        ``C_ref`` (H,) ``C`` of the slot ``cfg.ref_age``.
     """
+    del K
     A = cfg.arrays()
     n_seen = st.n if sample is None else sample
-    new = (n_seen % cfg.stride) == 0
+    new = _is_new(cfg, n_seen)
     if cfg.stride == 1:
-        delta, d, C = _shift(st.delta), _shift(st.d), _shift(st.C)
+        d, C = _shift(st.d), _shift(st.C)
     else:
-        delta, d, C = jax.lax.cond(new, lambda t: tuple(_shift(a) for a in t),
-                                   lambda t: t, (st.delta, st.d, st.C))
+        d, C = jax.lax.cond(new, lambda t: tuple(_shift(a) for a in t), lambda t: t,
+                            (st.d, st.C))
     phase = jnp.where(new, 0, st.phase + 1).astype(jnp.int32)
     age = jnp.arange(cfg.window) * cfg.stride + phase
-    l_meas = levels(cfg, age, "sensor") if cfg.stride > 1 else jnp.asarray(A["l_meas"])
-    G = jnp.einsum("ij,hwj->hwi", H, delta) + (jnp.asarray(A["sens"])[:, None, :]
-                                              * l_meas[:, :, None])
-    SG = jnp.einsum("hwi,ij->hwj", G, Sinv)
+    # G^T S^-1 x = (L^T G) . (L^T x) with S^-1 = L L^T: the whitened signature
+    # Gw = L^T (H delta + D l_s) (W-J eqs. 16-18), one small product per slot instead of G,
+    # S^-1 G and their contractions
+    Lt = jnp.linalg.cholesky(Sinv).T
+    Gw = (jnp.einsum("ij,hwj->hwi", Lt @ H, st.delta)
+          + (jnp.asarray(A["sens"]) @ Lt.T)[:, None, :] * _meas_levels(cfg, phase)[:, :, None])
     act = active.astype(d.dtype)
-    d = d + act * jnp.einsum("hwi,i->hw", SG, innov)
-    C = C + act * jnp.einsum("hwi,hwi->hw", SG, G)
-    delta = delta - jnp.einsum("ji,hwi->hwj", K, G)
+    dk, Ck = jax.lax.reduce((Gw * (Lt @ innov)[None, None, :], Gw * Gw), (jnp.zeros((), d.dtype),) * 2,
+                            lambda a, b: (a[0] + b[0], a[1] + b[1]), (2,))
+    d = d + act * dk
+    C = C + act * Ck
     valid = (age <= st.k)[None, :]
     ok = valid & (C > 1e-300)
     glr = jnp.where(ok, d * d / jnp.where(ok, C, 1.0), 0.0)
@@ -244,21 +275,50 @@ def measurement_step(cfg: GLRConfig, st: BankState, innov: Array, Sinv: Array, K
              "nu_hat": jnp.where(Cg > 1e-300, take(d, ig) / jnp.where(Cg > 1e-300, Cg, 1.0),
                                  0.0),
              "C_llr": take(C, il), "C_ref": C[:, cfg.ref_age]}
-    return BankState(delta, d, C, st.k + active.astype(jnp.int32), st.n + 1, phase), stats
+    return dataclasses.replace(st, d=d, C=C, k=st.k + active.astype(jnp.int32), n=st.n + 1,
+                               phase=phase), stats
 
 
-def time_step(cfg: GLRConfig, st: BankState, F: Array, Gu: Array) -> BankState:
-    """Propagate the signatures over one hold: ``delta <- F delta + Gu b l_a``.
-
-    ``F`` (ns, ns) and ``Gu`` (ns, m) are the EKF's Jacobians of the hold's prediction."""
+def posterior(cfg: GLRConfig, st: BankState, K: Array, H: Array, h: Array, slot: Array
+              ) -> Array:
+    """``delta+ = delta - K G`` (ns,) of hypothesis ``h``, slot ``slot`` after the measurement
+    step with gain ``K`` (ns, n) (the error-state effect a confirmed fault corrects)."""
     A = cfg.arrays()
-    delta = jnp.einsum("ij,hwj->hwi", F, st.delta)
+    delta = st.delta[h, slot]
+    lm = _meas_levels(cfg, st.phase)[h, slot]
+    return delta - K @ (H @ delta + jnp.asarray(A["sens"])[h] * lm)
+
+
+def time_step(cfg: GLRConfig, st: BankState, F: Array, Gu: Array, K: Array | None = None,
+              H: Array | None = None, sample: Array | None = None) -> BankState:
+    """The measurement's correction and the propagation over one hold, in one pass:
+    ``delta <- F (delta - K G) + Gu b l_a = F (I - K H) delta - F K D l_s + Gu b l_a``; then
+    the slots move by one when the next sample opens a new onset.
+
+    ``F`` (ns, ns) and ``Gu`` (ns, m) are the EKF's Jacobians of the hold's prediction;
+    ``K`` (ns, n) and ``H`` (n, ns) the gain and output matrix of the preceding
+    :func:`measurement_step` (None: no correction); ``sample``: that step's sample index, as
+    given to it (default the bank's count)."""
+    A = cfg.arrays()
     gb = jnp.asarray(A["act"]) @ Gu.T  # (H, ns)
     if cfg.stride == 1:
         l_act = jnp.asarray(A["l_act"])
     else:
         l_act = levels(cfg, jnp.arange(cfg.window) * cfg.stride + st.phase + 0.5, "actuator")
-    delta = delta + gb[:, None, :] * l_act[:, :, None]
+    c = gb[:, None, :] * l_act[:, :, None]
+    if K is None:
+        Phi = F
+    else:
+        FK = F @ K
+        Phi = F - FK @ H
+        c = c - (jnp.asarray(A["sens"]) @ FK.T)[:, None, :] * \
+            _meas_levels(cfg, st.phase)[:, :, None]
+    delta = jnp.einsum("ij,hwj->hwi", Phi, st.delta) + c
+    if cfg.stride == 1:
+        delta = _shift(delta)
+    else:
+        nxt = _is_new(cfg, st.n if sample is None else sample + 1)
+        delta = jax.lax.cond(nxt, _shift, lambda a: a, delta)
     return dataclasses.replace(st, delta=delta)
 
 

@@ -52,6 +52,8 @@ DEFAULTS = {
     "dc_rel0": 0.2,     # initial current std as a fraction of |dc_nom| ...
     "dc_abs0": 1e-3,    # ... plus this (N)
     "sigma": None,      # measurement std per output (None: the scenario's noise)
+    "sigma_floor": 0.01 * (0.01 / 0.1) ** 0.5,  # ... of a scenario without noise: a stated
+    # model-error floor, 1 % of the thesis' noise (PSD 0.01, Ts 0.1 s: sigma 0.316)
     "q_w": None,        # current random-walk intensity (None: the scenario's)
 }
 #: a plant without a current (every q_w = 0 and dc_nom = 0, e.g. the arm): the filter's
@@ -128,7 +130,8 @@ def make_spec(params: LoopParams, spec: SimSpec, hypotheses: tuple, *,
 
 def make_params(params: LoopParams, spec: SimSpec, **kw) -> ekf.EKFParams:
     """:class:`EKFParams` from the (nominal) loop: the observers' model, ``C_out``, the
-    scenario's noise ``sigma`` and ``q_w`` (or ``sigma=``/``q_w=`` overrides), ``dc_nom``;
+    scenario's noise ``sigma`` and ``q_w`` (or ``sigma=``/``q_w=`` overrides; a scenario
+    without noise gets ``sigma_floor``, the stated model-error floor), ``dc_nom``;
     keywords of :data:`DEFAULTS`; a plant without a current gets :data:`NO_CURRENT`. Refuses
     negative covariances."""
     st = {**DEFAULTS, **{k: v for k, v in kw.items() if v is not None}}
@@ -141,6 +144,8 @@ def make_params(params: LoopParams, spec: SimSpec, **kw) -> ekf.EKFParams:
     m = params.model.m
     dt = params.x0.dtype
     sigma = params.noise.sigma if st["sigma"] is None else st["sigma"]
+    if st["sigma"] is None and not np.any(np.asarray(sigma) != 0):
+        sigma = st["sigma_floor"]  # a noise-free scenario: the model-error floor
     sigma = jnp.broadcast_to(jnp.asarray(sigma, dt), (2 * m,))
     if not np.any(np.asarray(params.current.q_w) != 0) and \
             not np.any(np.asarray(params.current.dc_nom) != 0):
@@ -227,8 +232,10 @@ def simulate_one(params: LoopParams, ep: ekf.EKFParams, key: Array, ds: Detector
                                                ~first, b)
             out = {**stats, "nis": jnp.where(first, jnp.nan, upd["nis"])}
             if accommodate:
-                s, P, bank, acc, fired, fnu = _accommodate(ds, thr, stats, s, P, bank, acc, tb)
+                s, P, bank, acc, fired, fnu = _accommodate(ds, thr, stats, s, P, bank, acc, tb,
+                                                           K, H)
                 out.update(fired=fired, fired_nu=fnu)
+                K = jnp.where(fired >= 0, 0.0, K)  # a restarted bank has nothing to correct
             if ds.record_state:
                 out["s"] = s
 
@@ -252,7 +259,7 @@ def simulate_one(params: LoopParams, ep: ekf.EKFParams, key: Array, ds: Detector
                 u = u + _compensation(ds, acc[0], acc[1], tb + 0.5 * ds.ekf.Ts, "act", m)
             pr = ekf.predict(ep, ds.ekf, s, P, u)
             s, P = pr["s"], pr["P"]
-            bank = glr.time_step(ds.glr, bank, pr["F"], pr["Gu"])
+            bank = glr.time_step(ds.glr, bank, pr["F"], pr["Gu"], K, H, b)
         return (X, dc, s, P, bank, acc), out
 
     carry, outs = jax.lax.scan(block, (X0, dc0, s0, P0, bank0, acc0), jnp.arange(ds.n_blocks))
@@ -262,8 +269,10 @@ def simulate_one(params: LoopParams, ep: ekf.EKFParams, key: Array, ds: Detector
 
 
 def _accommodate(ds: DetectorSpec, thr: Array, stats: dict, s: Array, P: Array,
-                 bank: glr.BankState, acc: tuple, tb: Array):
-    """The confirmation and incorporation step of :func:`simulate_one` (all ``where``)."""
+                 bank: glr.BankState, acc: tuple, tb: Array, K: Array, H: Array):
+    """The confirmation and incorporation step of :func:`simulate_one` (all ``where``);
+    ``K`` (ns, n), ``H`` (n, ns): the measurement's gain and output matrix (the signature
+    corrected is the bank's posterior, :func:`jaxftc.detectors.glr.posterior`)."""
     acc_nu, acc_on, streak, cand = acc
     ex = stats[ds.accommodate_stat] - thr
     h = jnp.argmax(ex)
@@ -272,7 +281,7 @@ def _accommodate(ds: DetectorSpec, thr: Array, stats: dict, s: Array, P: Array,
     fire = streak >= ds.confirm
     age, slot = stats["age"][h], stats["slot"][h]
     nu = stats["nu_hat"][h]
-    delta = bank.delta[h, slot]
+    delta = glr.posterior(ds.glr, bank, K, H, h, slot)
     C = bank.C[h, slot]
     s = jnp.where(fire, s + nu * delta, s)
     P = jnp.where(fire, P + jnp.outer(delta, delta) / jnp.where(C > 0, C, 1.0), P)
