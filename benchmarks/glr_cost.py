@@ -2,15 +2,17 @@
 
 Usage::
 
-    python benchmarks/glr_cost.py [--runs 100] [--t-final 55] [--repeats 3] [--json FILE]
+    python benchmarks/glr_cost.py [--runs 100] [--t-final 55] [--repeats 5] [--json FILE]
 
 One batch of ``--runs`` fault-free ``thesis-ch3-noise`` realisations of ``--t-final`` s through
 the detector's driver (:func:`jaxftc.detectors.run.run_batch`): ``on`` with the detector
 (stride 1: a candidate onset every hold), ``off`` the same driver with ``enabled=False`` (the
 closed loop alone), and ``on, stride 2``. Each compiled once, then run interleaved
-(off, on, on-stride-2, off, on, ...) ``--repeats`` times; the best of each is reported, with
-the load average before and after (other processes on the machine slow every run alike only
-when they are steady: say so when quoting).
+(off, on, on-stride-2, off, on, ...) ``--repeats`` times; reported: the best wall time of
+each and its ratio to the best ``off``, the median over rounds of each round's ratio to that
+round's ``off``, and the best process CPU time (all threads) and its ratio, with the load
+average before and after (other processes on the machine slow every run alike only when
+they are steady: say so when quoting).
 """
 
 from __future__ import annotations
@@ -20,13 +22,14 @@ import dataclasses
 import json
 import os
 import sys
+import time
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=100)
     ap.add_argument("--t-final", type=float, default=55.0)
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
 
@@ -55,20 +58,31 @@ def main(argv=None) -> int:
     for k, su in setups.items():
         _, cs, rs = R.run_batch(pb, su.ep, keys, su.ds, pa)
         compile_s[k] = cs
+    cpu = {k: [] for k in cases}
     for _ in range(a.repeats):
         for k, su in setups.items():
+            c0 = time.process_time()
             _, _, rs = R.run_batch(pb, su.ep, keys, su.ds, pa)
+            cpu[k].append(time.process_time() - c0)
             runs[k].append(rs)
     load1 = os.getloadavg()
     best = {k: min(v) for k, v in runs.items()}
+    # per round (off, on, stride 2 back to back): the ratio to that round's off run; and the
+    # process CPU time (all threads), less sensitive than wall time to other jobs' load
+    rounds = {k: float(np.median(np.asarray(runs[k]) / np.asarray(runs["off"]))) for k in cases}
+    cpu_best = {k: min(v) for k, v in cpu.items()}
     out = {"runs": a.runs, "t_final": a.t_final, "steps": steps, "run_s": runs,
-           "best_s": best, "steps_per_s": {k: steps / v for k, v in best.items()},
-           "cost_vs_off": {k: best[k] / best["off"] for k in best}, "compile_s": compile_s,
-           "loadavg_before": load0, "loadavg_after": load1, "cpus": os.cpu_count(),
-           "device": str(jax.devices()[0])}
+           "cpu_s": cpu, "best_s": best, "steps_per_s": {k: steps / v for k, v in best.items()},
+           "cost_vs_off": {k: best[k] / best["off"] for k in best},
+           "cost_vs_off_median_round": rounds,
+           "cpu_vs_off": {k: cpu_best[k] / cpu_best["off"] for k in cases},
+           "compile_s": compile_s, "loadavg_before": load0, "loadavg_after": load1,
+           "cpus": os.cpu_count(), "device": str(jax.devices()[0])}
     for k in cases:
         print(f"{k:<11} best {best[k]:7.2f} s of {[round(x, 2) for x in runs[k]]}: "
-              f"{steps / best[k]:.3g} realisation-steps/s, {best[k] / best['off']:.2f}x off")
+              f"{steps / best[k]:.3g} realisation-steps/s, {best[k] / best['off']:.2f}x off "
+              f"(median of rounds {rounds[k]:.2f}x; CPU time best {cpu_best[k]:.1f} s, "
+              f"{cpu_best[k] / cpu_best['off']:.2f}x)")
     print(f"load average before {load0}, after {load1} ({os.cpu_count()} CPUs)")
     if a.json:
         with open(a.json, "w") as fh:

@@ -122,7 +122,7 @@ def table(r: Mapping) -> str:
     for f in r["faults"]:
         what = f"{f.get('target', 'actuator')} {f.get('channel', 0)} {f.get('kind', 'step')}"
         d = "-" if f["delay_s"] is None else f"{f['delay_s']:.1f}"
-        e = "-" if f["size_estimate"] is None else f"{f['size_estimate']:.5g}"
+        e = "-" if f["size_estimate"] is None else f"{f['size_estimate']:.6g}"
         iso = f["hypothesis"] if f["isolated"] else "not isolated"
         rows.append(f"| {what} | {f['onset']:g} | {f['magnitude']:g} | {iso} | {d} | {e} |")
     rows.append("")
