@@ -55,3 +55,26 @@ def oracle_gains(g) -> dict:
     """The gains of :class:`jaxftc.closedloop.Gains` as NumPy values for the oracle."""
     return {k: np.asarray(getattr(g, k)) for k in ("K0", "K1", "rho1", "delta1", "rho2",
                                                    "delta2", "rho_c", "delta_c", "tau_f")}
+
+
+#: the spec of notebook 01's runs at its small size (``notebooks/01_thesis_chapter3.py``:
+#: ``run()``, ``RECORD``, ``T_FINAL``): a test that simulates a scheme-1 loop at it runs the
+#: notebook's compiled programs (ftc1, noreconf, linearized), which the persistent
+#: compilation cache hands from the notebook's kernel to this process or back (the
+#: parameters are arguments of ``simulate_jit``, not constants, so fault sizes and gains are
+#: free). Keep the three in step with the notebook, or each test compiles its own program.
+NB01_RECORD = ("e", "x", "fa", "fa_hat", "fs", "fs_hat")
+NB01_T_FINAL = 10.0
+
+
+@functools.cache
+def nb01_run(name: str):
+    """(built, {signal: (T, k) NumPy array}) of built-in ``name`` with SHORT_FAULTS over
+    notebook 01's 10 s, one realisation (key 0); cached for the session."""
+    from jaxftc import scenarios
+    from jaxftc.simulate import simulate_jit
+
+    b = scenarios.build(short_scenario(name, NB01_T_FINAL), record=NB01_RECORD,
+                        t_final=NB01_T_FINAL)
+    r = simulate_jit(b.params, jax.random.key(0), b.spec)
+    return b, {k: np.asarray(v) for k, v in r.traj.items()}

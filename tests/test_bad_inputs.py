@@ -324,17 +324,24 @@ def test_all_diverged_exits_1(capsys):
 
 
 def test_stored_scenario_has_the_cli_horizon(tmp_path, capsys):
-    """``simulate --t-final 0.2 --out`` stores t_final = 0.2 in the file's scenario."""
+    """``simulate --t-final 9 --out`` stores t_final = 9 (not the scenario's 100 s) in the
+    file's scenario. The run is conftest's shortened thesis-ch3 (SHORT_FAULTS as an overlay):
+    the compiled program of ``run_cached`` and test_cli, not one of its own."""
     import tomllib
 
+    import tomli_w
     import xarray as xr
+    from conftest import SHORT_FAULTS
 
-    rc, out, err = _run_cli(["simulate", "thesis-ch3", "--t-final", "0.2", "--out",
-                             str(tmp_path / "s.nc"), "--json"], capsys)
+    faults = tmp_path / "faults.toml"
+    faults.write_text(tomli_w.dumps({"faults": SHORT_FAULTS}))
+    rc, out, err = _run_cli(["simulate", "thesis-ch3", "--t-final", "9", "--overlay",
+                             str(faults), "--out", str(tmp_path / "s.nc"), "--json"], capsys)
     assert rc == 0, err
     with xr.open_dataset(tmp_path / "s.nc", engine="h5netcdf") as ds:
         sc = tomllib.loads(ds.attrs["scenario_toml"])
-        assert sc["sim"]["t_final"] == 0.2
+        assert scenarios.load("thesis-ch3")["sim"]["t_final"] == 100.0
+        assert sc["sim"]["t_final"] == 9.0
         for name in [*ds.data_vars, *ds.coords]:
             assert ds[name].attrs.get("units") and ds[name].attrs.get("long_name"), name
         assert ds["e"].attrs["units"] == "m, m, rad"

@@ -5,6 +5,10 @@ from __future__ import annotations
 import json
 import time
 
+import numpy as np
+import pytest
+from conftest import SHORT_FAULTS, run_cached
+
 from jaxftc.cli import main
 
 
@@ -28,22 +32,36 @@ def test_design_json_is_fast_and_complete(capsys):
 
 
 def test_simulate_json_short(capsys, tmp_path):
+    """``simulate`` end to end (``--overlay``, ``--t-final``, ``--json``, ``--plot``, ``--out``)
+    on the shortened thesis-ch3 of ``conftest`` (9 s, SHORT_FAULTS): the CLI's numbers are the
+    library's (``run_cached``, whose compiled program the CLI reuses: same scenario, same
+    recording). Fault-free exact tracking is checked in test_faults (saturation test)."""
+    import tomli_w
+
+    _, res, ref = run_cached("thesis-ch3")
+    faults = tmp_path / "faults.toml"
+    faults.write_text(tomli_w.dumps({"faults": SHORT_FAULTS}))
     png = tmp_path / "run.png"
     nc = tmp_path / "run.nc"
-    rc = main(["simulate", "thesis-ch3", "--t-final", "9", "--set", "faults=[]", "--json",
+    rc = main(["simulate", "thesis-ch3", "--t-final", "9", "--overlay", str(faults), "--json",
                "--plot", str(png), "--out", str(nc)])
     assert rc == 0
     s = json.loads(capsys.readouterr().out)
     for k in ("runs", "dt", "t_final", "wall_s", "compile_s", "nan_runs", "tracking_rms",
               "control_rms"):
         assert k in s
-    assert s["nan_runs"] == 0 and s["t_final"] == 9.0
-    assert max(s["tracking_rms"].values()) < 1e-9  # fault-free, exact model
+    assert s["nan_runs"] == 0 and s["t_final"] == 9.0 and s["runs"] == 1
+    for k in ("tracking_rms", "control_rms", "tracking_max"):
+        assert s[k] == pytest.approx(ref[k], rel=1e-12, abs=0), k
+    assert s["estimate_error"]["fa2"]["max"] == pytest.approx(
+        ref["estimate_error"]["fa2"]["max"], rel=1e-12, abs=0)
+    assert max(s["pre_fault_max"].values()) < 1e-6  # zero before the first fault (2 s)
     assert png.stat().st_size > 10_000
     import xarray as xr
 
     ds = xr.open_dataset(nc, engine="h5netcdf")
     assert ds["e"].dims == ("realisation", "time", "coord")
+    np.testing.assert_allclose(ds["e"].values, np.asarray(res.traj["e"]), rtol=1e-12, atol=0)
     assert "thesis-ch3" in ds.attrs["scenario_toml"]
 
 

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import oracle
 import pytest
-from conftest import SHORT_FAULTS, oracle_design, oracle_gains, run_cached, short_scenario
+from conftest import SHORT_FAULTS, nb01_run, oracle_design, oracle_gains
 
 from jaxftc import scenarios, sv
 from jaxftc.disturbances import noise_sample
@@ -89,24 +89,31 @@ def test_short_scenario_claims(ch3_short):
     assert s["nan_runs"] == 0
 
 
-def test_reconfiguration_improves_tracking_100x(ch3_short):
-    _, _, s = ch3_short
-    _, _, s0 = run_cached("thesis-ch3-noreconf")
-    for c in ("x", "y"):
-        assert s0["tracking_max"][c] > 100 * s["tracking_max"][c], (c, s0["tracking_max"],
-                                                                    s["tracking_max"])
+def test_reconfiguration_improves_tracking_100x():
+    """Max |e| after the first fault (2 s) of FTC1 against the same loop without
+    reconfiguration (notebook 01's programs, see ``conftest.nb01_run``)."""
+    _, tr = nb01_run("thesis-ch3")
+    _, tr0 = nb01_run("thesis-ch3-noreconf")
+    win = tr["t"][:, 0] >= SHORT_FAULTS[0]["onset"]
+    e, e0 = np.abs(tr["e"][win]).max(0), np.abs(tr0["e"][win]).max(0)
+    assert np.all(e > 0) and np.all(np.isfinite(e0))
+    for c in (0, 1):  # x, y
+        assert e0[c] > 100 * e[c], (e0, e)
 
 
 def test_linearized_baseline_is_worse():
-    """g frozen at psi = 0 while the vehicle holds psi = pi/6: the actuator estimates are off."""
-    sc_b = short_scenario("thesis-ch3-baseline-2")
-    sc_p = short_scenario("thesis-ch3-size-2")
-    from jaxftc.cli import run_scenario
-
-    _, _, sb = run_scenario(sc_b, record=False)
-    _, _, sp = run_scenario(sc_p, record=False)
-    for ch in ("fa1", "fa2"):
-        assert sb["estimate_error"][ch]["mean"] > 10 * sp["estimate_error"][ch]["mean"]
+    """g frozen at psi = 0 while the vehicle holds psi = pi/6: the actuator estimates are off.
+    Mean |fa_hat - fa| from 2 s after each step to the end (notebook 01's programs)."""
+    _, tb = nb01_run("thesis-ch3-baseline-2")
+    _, tp = nb01_run("thesis-ch3-size-2")
+    t = tp["t"][:, 0]
+    np.testing.assert_allclose(tb["fa"], tp["fa"], rtol=1e-12, atol=1e-15)  # the same faults
+    for ch, f in ((0, SHORT_FAULTS[1]), (1, SHORT_FAULTS[2])):
+        w = t >= f["onset"] + 2.0
+        np.testing.assert_allclose(tp["fa"][w, ch], f["magnitude"], rtol=1e-12)
+        ep = np.abs(tp["fa_hat"][w, ch] - tp["fa"][w, ch]).mean()
+        eb = np.abs(tb["fa_hat"][w, ch] - tb["fa"][w, ch]).mean()
+        assert eb > 10 * ep, (ch, eb, ep)
 
 
 def test_short_faults_fixture_is_what_the_tests_say():

@@ -43,7 +43,7 @@ def test_monte_carlo_equals_python_loop(noisy):
 
 
 def test_same_call_twice_is_bitwise_identical(noisy):
-    keys = realisation_keys(jax.random.key(5), np.arange(3))
+    keys = realisation_keys(jax.random.key(5), np.arange(4))  # the batch shape above: no compile
     a = monte_carlo(noisy.params, keys, noisy.spec)
     b = monte_carlo(noisy.params, keys, noisy.spec)
     for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
@@ -62,7 +62,7 @@ def test_realisation_independent_of_batch_size():
 
 
 def test_chunked_run_equals_one_call(noisy):
-    keys = realisation_keys(jax.random.key(2), np.arange(2))
+    keys = realisation_keys(jax.random.key(2), np.arange(4))  # one_call: the program above
     one = monte_carlo(noisy.params, keys, noisy.spec)
     chunked, timing = run_batch(noisy.params, keys, noisy.spec, chunks=5)
     assert timing["compile_s"] > 0
