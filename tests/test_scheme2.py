@@ -158,19 +158,38 @@ def test_design_checks_of_the_builtins():
     assert 0.15 < need < 0.2 and float(b1.params.gains.rho2) > 4 * need
 
 
-def test_short_scenario_estimates_actuator_faults():
-    """thesis-ch4 on 15 s (sensor ramp 2-3 s, actuator steps at 4, 5, 6 s)."""
-    from jaxftc.cli import run_scenario
+#: notebook 02's record list and small-size horizon (``notebooks/02_thesis_chapter4.py``,
+#: ``run()``): simulated at them, the test below runs the notebook's compiled scheme-2 program
+#: (the persistent compilation cache shares it between the kernel and this process)
+NB02_RECORD = ("e", "x", "x_hat", "fa", "fa_hat", "fs", "fs_hat", "dc")
+NB02_T_FINAL = 16.0
 
-    _, _, s = run_scenario(short_scenario("thesis-ch4", 15.0), record=False)
-    assert s["nan_runs"] == 0
-    est = s["estimate_error"]
-    assert est["fa1"]["mean"] < 0.1, est
-    assert est["fa2"]["mean"] < 0.1, est
-    assert est["fa3"]["mean"] < 0.005, est
-    assert est["fs"]["max"] < 2e-3, est
-    assert max(s["pre_fault_max"].values()) < 1e-6, s["pre_fault_max"]
-    assert max(s["tracking_max"].values()) < 2e-3, s["tracking_max"]
+
+def test_short_scenario_estimates_actuator_faults():
+    """thesis-ch4 on 16 s (sensor ramp 2-3 s, actuator steps at 4, 5, 6 s): estimates zero
+    before the faults, accurate from 2 s after each fault to the end, tracking within 2e-3."""
+    b = scenarios.build(short_scenario("thesis-ch4", NB02_T_FINAL), record=NB02_RECORD,
+                        t_final=NB02_T_FINAL)
+    r = simulate_jit(b.params, jax.random.key(0), b.spec)
+    tr = {k: np.asarray(v) for k, v in r.traj.items()}
+    t = tr["t"][:, 0]
+    assert bool(r.ok) and all(np.all(np.isfinite(v)) for v in tr.values())
+    faults = b.fault_specs
+    first = min(f["onset"] for f in faults)
+    pre = (t >= 1.0) & (t < first)
+    assert np.abs(tr["fa_hat"][pre]).max() < 1e-6 and np.abs(tr["fs_hat"][pre]).max() < 1e-6
+    limits = {0: 0.1, 1: 0.1, 2: 0.005}
+    for f in faults:
+        w = t >= f["onset"] + f.get("duration", 0.0) + 2.0
+        if f["target"] == "actuator":
+            ch = f["channel"]
+            np.testing.assert_allclose(tr["fa"][w, ch], f["magnitude"], rtol=1e-12)
+            err = np.abs(tr["fa_hat"][w, ch] - tr["fa"][w, ch]).mean()
+            assert err < limits[ch], (ch, err)
+        else:
+            np.testing.assert_allclose(tr["fs"][w, 0], f["magnitude"], rtol=1e-12)
+            assert np.abs(tr["fs_hat"][w, 0] - tr["fs"][w, 0]).max() < 2e-3
+    assert np.abs(tr["e"][t >= first]).max() < 2e-3, np.abs(tr["e"]).max(0)
 
 
 @pytest.mark.slow
