@@ -184,7 +184,7 @@ def test_signature_double_integrator_analytic():
     tstep = jax.jit(glr.time_step, static_argnums=0)
     for k in range(W - 1):
         st, _ = meas(gcfg, st, jnp.zeros(2), jnp.eye(2), jnp.zeros((3, 2)), H, jnp.asarray(True))
-        st = tstep(gcfg, st, F, Gu)
+        st = tstep(gcfg, st, F, Gu, jnp.zeros((3, 2)), H)
         # the prior at sample k + 1 (slots moved for it): slot i, onset i samples before it
         a = np.arange(k + 2) * Ts
         np.testing.assert_allclose(st.delta[0, :k + 2, 0], a ** 2 / (2 * m0), atol=1e-14)

@@ -96,7 +96,7 @@ def _C_of_onset(ep: ekf.EKFParams, plant, traj, dc, dt, *, ecfg: ekf.EKFConfig,
                                            up["Sinv"], K, H, ~first)
         u = jnp.mean(jax.vmap(tau)(t + (jnp.arange(hold) + 0.5) * dt), axis=0)
         pr = ekf.predict(ep, ecfg, s, P, u)
-        bank = glr.time_step(gcfg, bank, pr["F"], pr["Gu"])
+        bank = glr.time_step(gcfg, bank, pr["F"], pr["Gu"], K, H)
         return (pr["P"], bank), stats["C_ref"]
 
     _, P0 = ekf.initial(ep, H @ ref_state(jnp.zeros((), dc.dtype)))

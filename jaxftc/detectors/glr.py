@@ -289,15 +289,15 @@ def posterior(cfg: GLRConfig, st: BankState, K: Array, H: Array, h: Array, slot:
     return delta - K @ (H @ delta + jnp.asarray(A["sens"])[h] * lm)
 
 
-def time_step(cfg: GLRConfig, st: BankState, F: Array, Gu: Array, K: Array | None = None,
-              H: Array | None = None, sample: Array | None = None) -> BankState:
+def time_step(cfg: GLRConfig, st: BankState, F: Array, Gu: Array, K: Array, H: Array,
+              sample: Array | None = None) -> BankState:
     """The measurement's correction and the propagation over one hold, in one pass:
     ``delta <- F (delta - K G) + Gu b l_a = F (I - K H) delta - F K D l_s + Gu b l_a``; then
     the slots move by one when the next sample opens a new onset.
 
     ``F`` (ns, ns) and ``Gu`` (ns, m) are the EKF's Jacobians of the hold's prediction;
     ``K`` (ns, n) and ``H`` (n, ns) the gain and output matrix of the preceding
-    :func:`measurement_step` (None: no correction); ``sample``: that step's sample index, as
+    :func:`measurement_step` (zero ``K``: no correction); ``sample``: that step's sample index, as
     given to it (default the bank's count)."""
     A = cfg.arrays()
     gb = jnp.asarray(A["act"]) @ Gu.T  # (H, ns)
@@ -305,14 +305,10 @@ def time_step(cfg: GLRConfig, st: BankState, F: Array, Gu: Array, K: Array | Non
         l_act = jnp.asarray(A["l_act"])
     else:
         l_act = levels(cfg, jnp.arange(cfg.window) * cfg.stride + st.phase + 0.5, "actuator")
-    c = gb[:, None, :] * l_act[:, :, None]
-    if K is None:
-        Phi = F
-    else:
-        FK = F @ K
-        Phi = F - FK @ H
-        c = c - (jnp.asarray(A["sens"]) @ FK.T)[:, None, :] * \
-            _meas_levels(cfg, st.phase)[:, :, None]
+    FK = F @ K
+    Phi = F - FK @ H
+    c = (gb[:, None, :] * l_act[:, :, None]
+         - (jnp.asarray(A["sens"]) @ FK.T)[:, None, :] * _meas_levels(cfg, st.phase)[:, :, None])
     delta = jnp.einsum("ij,hwj->hwi", Phi, st.delta) + c
     if cfg.stride == 1:
         delta = _shift(delta)
