@@ -130,13 +130,25 @@ def test_precompile_hands_its_programs_to_the_study():
     proto = Protocol(classes=prep.classes, templates=class_faults(prep, {}), onset=(0.1, 0.2),
                      window=(0.05, 0.1), levels=np.ones(len(prep.channels)), noise_scale=1.0)
     COMPILED.clear()
-    thread = engine.precompile(prep, proto, 4, seed=3, chunk=4)
+    thread = engine.precompile(prep, proto, 4, seed=3, chunk=4, defer=False)
     thread.join(600)
     assert thread.error is None
     assert len(COMPILED) == 1
     ds, timing = engine.run_study(prep, proto, 4, seed=3, chunk=4)
     assert timing["compile_s"] == 0.0 and len(COMPILED) == 1
     assert np.all(ds["ok"].values) and np.all(np.isfinite(ds["max_abs"].values))
+
+    # deferred (the default): the thread waits for the next chunk of this process to lower
+    # its own programs (another batch size here), then compiles the 4-run chunk's
+    COMPILED.clear()
+    thread = engine.precompile(prep, proto, 4, seed=3, chunk=4)
+    assert thread.ident is None  # not started
+    engine.run_study(prep, proto, 2, seed=3, chunk=2)
+    thread.join(600)
+    assert thread.ident is not None and thread.error is None and len(COMPILED) == 2
+    ds2, timing = engine.run_study(prep, proto, 4, seed=3, chunk=4)
+    assert timing["compile_s"] == 0.0
+    np.testing.assert_array_equal(ds2["max_abs"].values, ds["max_abs"].values)
 
 
 def test_float32_loop_runs_in_several_chunks():

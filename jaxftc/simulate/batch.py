@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -151,8 +152,8 @@ def _pick_chunk(nb: int, target_chunks: int) -> int:
 
 def run_batch(params: Any, keys: jax.Array, spec: SimSpec, red: Reductions | None = None, *,
               params_axes: Any = None, red_axes: Any = None, chunks: int = 1,
-              progress: bool = False, shard: bool = True,
-              compile_only: bool = False) -> tuple[SimResult | None, dict]:
+              progress: bool = False, shard: bool = True, compile_only: bool = False,
+              on_lowered: Callable[[], Any] | None = None) -> tuple[SimResult | None, dict]:
     """Run a batch of realisations (leading axis of ``keys``) as one compiled program per time
     chunk. Returns ``(SimResult with batch axis, {"compile_s", "run_s", "devices"})``.
 
@@ -165,6 +166,9 @@ def run_batch(params: Any, keys: jax.Array, spec: SimSpec, red: Reductions | Non
     running them (a study compiles its next batch's programs in the background this way).
     Without recorded trajectories the programs do not depend on the horizon
     (:func:`program_spec`): studies of 100 s and of 60 s of the same closed loop share them.
+    ``on_lowered``: called once this call's programs are traced and lowered (or found
+    compiled), before XLA compiles them: the moment a study starts tracing its next batch's
+    programs in another thread (tracing holds the GIL, XLA's compile and run do not).
     """
     check_args(params, keys, spec, "run_batch", batch=True)
     red = no_reductions() if red is None else red
@@ -197,17 +201,26 @@ def run_batch(params: Any, keys: jax.Array, spec: SimSpec, red: Reductions | Non
                                                weak_type=s.weak_type), carry_shape)
         b0 = jnp.asarray(0)
         if counted:
-            adv_c = vblocks.lower(dyn, keys, red, carry_shape, b0, b0, pspec, baked,
-                                  ra).compile()
+            adv = vblocks.lower(dyn, keys, red, carry_shape, b0, b0, pspec, baked, ra)
         else:
-            adv_c = (vadv.lower(dyn, keys, red, carry_shape, b0, spec, C, 0, baked, ra)
-                     .compile() if C else None)
-        rem_c = (vadv.lower(dyn, keys, red, carry_shape, b0, pspec, 0, rem, baked, ra)
-                 .compile() if rem else None)
-        fin_c = vfin.lower(carry_shape, {}).compile()
-        return init_c, adv_c, rem_c, fin_c
+            adv = (vadv.lower(dyn, keys, red, carry_shape, b0, spec, C, 0, baked, ra)
+                   if C else None)
+        rem_l = (vadv.lower(dyn, keys, red, carry_shape, b0, pspec, 0, rem, baked, ra)
+                 if rem else None)
+        fin = vfin.lower(carry_shape, {})
+        lowered()
+        return (init_c, *(None if lo is None else lo.compile() for lo in (adv, rem_l)),
+                fin.compile())
+
+    hooked = []
+
+    def lowered():
+        if on_lowered is not None and not hooked:
+            hooked.append(True)
+            on_lowered()
 
     (init_c, adv_c, rem_c, fin_c), compile_s = COMPILED.get(ck, compile_programs)
+    lowered()  # found compiled (or compiled by another thread)
     if compile_only:
         return None, {"compile_s": compile_s, "run_s": 0.0,
                       "devices": 1 if sh is None else sh.mesh.size}

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from jaxftc.studies.common import faults_meta, faulty_setup, protocol_meta
-from jaxftc.studies.engine import finish, run_study
+from jaxftc.studies.engine import finish, precompile, run_study
 from jaxftc.studies.setup import (
     Prepared,
     Protocol,
@@ -98,6 +98,16 @@ def summarize_detection(ds, prep: Prepared, proto: Protocol, thr: Mapping[str, f
             "nan_runs": int((~ok).sum()), "thresholds": {c: float(thr[c]) for c in thr}}
 
 
+def _protocol(prep: Prepared, st: Mapping, fspecs: Mapping[str, Mapping], lo: float, hi: float,
+              levels: np.ndarray, noise_scale: float, factors: Sequence[float]) -> Protocol:
+    """The detection runs' protocol: the faulty classes of ``prep``, one fault each of the
+    class' magnitude times the realisation's factor, onsets uniform in ``[lo, hi]``."""
+    return Protocol(classes=tuple(c for c in prep.classes if c != "none"),
+                    templates=class_faults(prep, fspecs), onset=(lo, hi),
+                    window=tuple(float(v) for v in st["window"]), levels=levels,
+                    noise_scale=float(noise_scale), factors=tuple(factors))
+
+
 def detection_vs_size(sc: Mapping, runs_per_point: int, *,
                       factors: Sequence[float] | None = None, seed: int = 0,
                       chunk: int | None = None, out: str | Path | None = None,
@@ -137,6 +147,12 @@ def detection_vs_size(sc: Mapping, runs_per_point: int, *,
         raise ValueError(f"pd_target must be in (0, 1], got {pd_target}")
     thr_info: dict[str, Any] = {}
     if thr is None:
+        if max_chunks is None:  # compile the detection runs' programs while the thresholds run
+            fspecs, lo, hi, prep = faulty_setup(sc, st, t_final, fault_specs, prep)
+            proto0 = _protocol(prep, st, fspecs, lo, hi, np.ones(len(prep.channels)),
+                               noise_scale, factors)
+            precompile(prep, proto0, runs_per_point * len(proto0.classes) * len(factors),
+                       seed=seed, chunk=st["chunk"], out=out, shard=shard)
         ts = study_thresholds(sc, thresholds_runs, st, seed=seed,
                               thresholds_seed=thresholds_seed, out=out,
                               t_final=threshold_t_final, prep=thr_prep,
@@ -148,11 +164,9 @@ def detection_vs_size(sc: Mapping, runs_per_point: int, *,
         thr_info = {k: ts[k] for k in ("runs", "nan_runs", "t_final", "compile_s", "run_s",
                                        "alpha", "far", "thresholds")}
     fspecs, lo, hi, prep = faulty_setup(sc, st, t_final, fault_specs, prep, thr)
-    faulty = tuple(c for c in prep.classes if c != "none")
-    proto = Protocol(classes=faulty, templates=class_faults(prep, fspecs), onset=(lo, hi),
-                     window=tuple(float(v) for v in st["window"]),
-                     levels=np.array([float(thr[c]) for c in prep.channels]),
-                     noise_scale=float(noise_scale), factors=factors)
+    proto = _protocol(prep, st, fspecs, lo, hi,
+                      np.array([float(thr[c]) for c in prep.channels]), noise_scale, factors)
+    faulty = proto.classes
     n = runs_per_point * len(faulty) * len(factors)
     ds, timing = run_study(prep, proto, n, seed=seed, chunk=st["chunk"], out=out,
                            max_chunks=max_chunks, progress=progress, shard=shard,

@@ -49,6 +49,23 @@ def default_chunk(shard: bool = True) -> int:
     return CHUNK_PER_DEVICE * (jax.device_count() if shard else 1)
 
 
+#: background compiles of :func:`precompile` not started yet: the next :func:`run_chunk`
+#: starts them once its own programs are lowered
+_DEFERRED: list[threading.Thread] = []
+_DEFERRED_LOCK = threading.Lock()
+
+
+def _start_deferred() -> None:
+    """Start the deferred background compiles, and the import of xarray (0.6 s, needed for
+    the chunk's dataset) while XLA compiles and runs without the GIL."""
+    _import_in_background("xarray")
+    with _DEFERRED_LOCK:
+        threads = list(_DEFERRED)
+        _DEFERRED.clear()
+    for t in threads:
+        t.start()
+
+
 def run_chunk(prep: Prepared, proto: Protocol, base_key: jax.Array, indices: np.ndarray, *,
               shard: bool = True, progress: bool = False,
               compile_only: bool = False) -> tuple[dict | None, float]:
@@ -57,7 +74,8 @@ def run_chunk(prep: Prepared, proto: Protocol, base_key: jax.Array, indices: np.
     horizon). Returns ``({name: array (B, ...)}, compile_s)`` with per-channel
     ``max_abs``, ``mean_abs`` (over the window), ``first_exceed`` (s), ``count``, ``ok``,
     ``onset``, ``code`` (class index). ``compile_only``: compile the chunk's programs and
-    return ``(None, compile_s)``."""
+    return ``(None, compile_s)``. The background compiles :func:`precompile` deferred start
+    once this chunk's programs are lowered."""
     from jaxftc.simulate.batch import run_batch
 
     params = scaled_params(prep.built.params, proto.noise_scale)
@@ -67,7 +85,7 @@ def run_chunk(prep: Prepared, proto: Protocol, base_key: jax.Array, indices: np.
     pa = dataclasses.replace(pa, faults=0)
     res, timing = run_batch(params_b, keys, prep.spec, red, params_axes=pa, red_axes=0,
                             chunks=20 if progress else 1, progress=progress, shard=shard,
-                            compile_only=compile_only)
+                            compile_only=compile_only, on_lowered=_start_deferred)
     compile_s = timing["compile_s"]
     if compile_only:
         return None, compile_s
@@ -110,17 +128,19 @@ def chunk_size(n: int, chunk: int | None, out: str | Path | None, shard: bool) -
 
 def precompile(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0,
                chunk: int | None = None, out: str | Path | None = None,
-               shard: bool = True) -> threading.Thread | None:
+               shard: bool = True, defer: bool = True) -> threading.Thread | None:
     """Compile the programs of ``run_study(prep, proto, n, ...)`` in a background thread and
-    return it (started), or None when there is nothing to compile (every chunk of ``out`` is
-    already on disk).
+    return it, or None when there is nothing to compile (every chunk of ``out`` is already on
+    disk).
 
-    XLA compiles without holding the GIL, so a study that first runs its thresholds
-    (``confusion``) gets the programs of its faulty runs compiled on another core meanwhile;
-    :data:`jaxftc.simulate.COMPILED` hands them over (a run that needs them first waits for
-    the compile instead of starting a second one). Only the shapes of ``proto.levels``
-    matter here, not their values. A failure in the thread is kept in ``thread.error`` and
-    the study compiles (and reports) it itself."""
+    With ``defer`` (default) the thread starts when the next :func:`run_chunk` of this
+    process has lowered its own programs, else at once (tracing holds the GIL: started at once, the two traces would take turns and
+    delay the first run), so a study that first runs its thresholds (``confusion``,
+    ``detection_vs_size``) traces and compiles the programs of its faulty runs while XLA
+    compiles and runs the thresholds' ones. :data:`jaxftc.simulate.COMPILED` hands them over
+    (a run that needs them first waits for the compile instead of starting a second one).
+    Only the shapes of ``proto.levels`` matter here, not their values. A failure in the
+    thread is kept in ``thread.error`` and the study compiles (and reports) it itself."""
     C = chunk_size(n, chunk, out, shard)
     if out is not None:
         folder = Path(str(out) + ".chunks")
@@ -136,8 +156,22 @@ def precompile(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0,
 
     thread = threading.Thread(target=work, name="jaxftc-precompile", daemon=True)
     thread.error = None
-    thread.start()
+    if defer:
+        with _DEFERRED_LOCK:
+            _DEFERRED.append(thread)
+    else:
+        thread.start()
     return thread
+
+
+def _import_in_background(module: str) -> None:
+    """Import ``module`` in a daemon thread unless it is imported already (its importer's
+    ``import`` then waits for it under Python's per-module import lock)."""
+    if module not in sys.modules:
+        import importlib
+
+        threading.Thread(target=importlib.import_module, args=(module,), daemon=True,
+                         name=f"jaxftc-import-{module}").start()
 
 
 def _fingerprint(obj: Any) -> str:
@@ -299,8 +333,6 @@ def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: 
     Dataset`` (default the residual studies' layout) and ``fingerprint_extra`` (JSON-able,
     what else determines a chunk).
     """
-    import xarray as xr
-
     from jaxftc import scenarios
 
     if n < 1:
@@ -368,6 +400,8 @@ def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: 
             bar.set_postfix(realisations=min((k + 1) * C, n))
     if bar is not None:
         bar.close()
+    import xarray as xr
+
     # class names as objects while concatenating: a chunk read back from disk and a new one
     # may hold strings of other widths ("fa1" vs "none"), and a fixed width would truncate
     parts = [p.assign_coords({"class": ("realisation", np.asarray(p["class"].values,
