@@ -21,7 +21,9 @@ updates ``jax.config`` instead, as far as that is still possible.
   ``JAX_COMPILATION_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/jaxftc/xla`` (by default
   ``~/.cache/jaxftc/xla``). Every program is cached, also those that compile in under JAX's
   default of 1 s (``JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS`` overrides it).
-  :func:`cache_stats` counts the hits and misses of this process.
+  :func:`cache_stats` counts the hits and misses of this process. The LMI solutions of the
+  designs are kept in its subfolder ``jaxftc-design`` (:mod:`jaxftc.design.stored`), and are
+  off when it is.
 
 The command line has ``--cpu-devices N`` and ``--no-compile-cache`` for the same settings.
 """

@@ -13,14 +13,19 @@ returned matrices are checked against the LMI by their eigenvalues.
 from __future__ import annotations
 
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import cvxpy as cp
 import numpy as np
 
 from jaxftc.design.errors import DesignError, fmt_num, fmt_vec
+from jaxftc.design.stored import stored
 
-SOLVER = cp.CLARABEL
+if TYPE_CHECKING:
+    import cvxpy as cp
+
+#: the solver (cvxpy's name for Clarabel); cvxpy itself is imported only when a problem is
+#: solved, not when its answer is read back (:mod:`jaxftc.design.stored`)
+SOLVER = "CLARABEL"
 
 
 def _sym(X: Any) -> Any:
@@ -32,6 +37,8 @@ def solve_problem(problem: cp.Problem, what: str) -> dict[str, Any]:
 
     Returns ``{"solver", "status", "objective", "solve_time_s"}``.
     """
+    import cvxpy as cp
+
     t0 = time.perf_counter()
     try:
         problem.solve(solver=SOLVER)
@@ -58,6 +65,7 @@ def solve_problem(problem: cp.Problem, what: str) -> dict[str, Any]:
     return info
 
 
+@stored
 def solve_S0(
     C_out: np.ndarray,
     Ds: np.ndarray,
@@ -95,6 +103,8 @@ def solve_S0(
     Returns ``(S0, info)`` with the solver status, objective, ``alpha`` and the smallest
     eigenvalue of ``Cs + Cs'``.
     """
+    import cvxpy as cp
+
     n = C_out.shape[0]
     k = n - m
     E = np.linalg.solve(C_out, Ds)
@@ -168,6 +178,7 @@ def unobservable_modes(A: np.ndarray, C: np.ndarray, *, rtol: float = 1e-9) -> n
     return np.linalg.eigvals(N.T @ A @ N)
 
 
+@stored
 def solve_L0(
     T3: np.ndarray,
     C1: np.ndarray,
@@ -223,6 +234,8 @@ def solve_L0(
             f"{fmt_num(mu)}",
             condition="L0_decay",
         )
+    import cvxpy as cp
+
     Pz1 = cp.Variable((m, m), symmetric=True, name="Pz1")
     Z = cp.Variable((m, k), name="Z")
     Pz2 = Z @ N

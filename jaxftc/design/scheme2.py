@@ -22,7 +22,6 @@ import dataclasses
 import warnings as _warnings
 from typing import Any
 
-import cvxpy as cp
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -30,6 +29,7 @@ from jaxftc.design.checks import Check, CheckReport
 from jaxftc.design.core import DesignResult
 from jaxftc.design.errors import DesignError, DesignWarning, fmt_num, fmt_vec, sorted_eigvals
 from jaxftc.design.lmi import SOLVER
+from jaxftc.design.stored import stored
 from jaxftc.design.types import Design
 
 
@@ -73,7 +73,10 @@ def _as_gain(K: ArrayLike, m: int, name: str) -> np.ndarray:
     return a
 
 
+@stored
 def _kyp_lmi(Ah: np.ndarray, C4: np.ndarray, m: int) -> tuple[float, np.ndarray | None, str]:
+    import cvxpy as cp
+
     n = 2 * m
     B = np.vstack([np.zeros((m, m)), np.eye(m)])
     Ch = np.hstack([np.zeros((m, m)), C4])
