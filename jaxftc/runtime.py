@@ -42,6 +42,12 @@ _OFF = ("0", "off", "none", "false", "no", "")
 #: 3-5 s together; cached, a repeated ``thresholds`` took 5.9 s instead of 11.0 s end to end
 MIN_COMPILE_TIME_S = 0.0
 _STATS = {"hits": 0, "misses": 0, "requests": 0}
+#: seconds this process spent tracing, lowering and compiling with XLA, summed over every
+#: program (the small ones too, and those compiled in a background thread meanwhile)
+_TIMES = {"trace_s": 0.0, "lower_s": 0.0, "xla_compile_s": 0.0}
+_DURATIONS = {"/jax/core/compile/jaxpr_trace_duration": "trace_s",
+              "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower_s",
+              "/jax/core/compile/backend_compile_duration": "xla_compile_s"}
 _LISTENING = False
 
 
@@ -152,23 +158,35 @@ def _listener(event: str, **kwargs) -> None:
         _STATS["requests"] += 1
 
 
+def _duration_listener(event: str, duration: float, **kwargs) -> None:
+    name = _DURATIONS.get(event)
+    if name is not None:
+        _TIMES[name] += duration
+
+
 def watch_cache() -> None:
-    """Start counting persistent-cache hits and misses (:func:`cache_stats`); idempotent."""
+    """Start counting persistent-cache hits and misses and the seconds spent tracing,
+    lowering and compiling (:func:`cache_stats`); idempotent."""
     global _LISTENING
     if not _LISTENING:
         import jax
 
         jax.monitoring.register_event_listener(_listener)
+        jax.monitoring.register_event_duration_secs_listener(_duration_listener)
         _LISTENING = True
 
 
 def cache_stats() -> dict:
-    """``{"dir", "hits", "misses", "requests"}`` of the persistent compilation cache in this
-    process since :func:`watch_cache` (``dir`` None: the cache is off). A hit is a program
-    loaded from disk instead of compiled."""
+    """``{"dir", "hits", "misses", "requests", "trace_s", "lower_s", "xla_compile_s"}`` of
+    this process since :func:`watch_cache` (``dir`` None: the persistent compilation cache is
+    off). A hit is a program loaded from disk instead of compiled; the seconds are summed
+    over every program, a study's small ones too (its realisation inputs and reductions) and
+    those compiled in a background thread while another batch ran, so they do not add up to
+    a study's ``compile_s`` (the time it waited for its batch programs)."""
     import jax
 
-    return {"dir": jax.config.jax_compilation_cache_dir, **_STATS}
+    return {"dir": jax.config.jax_compilation_cache_dir, **_STATS,
+            **{k: round(v, 3) for k, v in _TIMES.items()}}
 
 
 def report() -> dict:
