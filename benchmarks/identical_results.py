@@ -95,13 +95,18 @@ def compare(a_path: str, b_path: str) -> int:
     return 0
 
 
-def main(argv: list[str]) -> int:
+def dump_or_compare(argv: list[str], dump, compare, usage: str) -> int:
+    """``dump FILE`` or ``compare A B`` (a check script's two verbs), else ``usage``."""
     if len(argv) == 2 and argv[0] == "dump":
         return dump(argv[1])
     if len(argv) == 3 and argv[0] == "compare":
         return compare(argv[1], argv[2])
-    print(__doc__)
+    print(usage)
     return 2
+
+
+def main(argv: list[str]) -> int:
+    return dump_or_compare(argv, dump, compare, __doc__)
 
 
 if __name__ == "__main__":

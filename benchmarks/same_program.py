@@ -160,12 +160,9 @@ def compare(a_path: str, b_path: str) -> int:
 
 
 def main(argv: list[str]) -> int:
-    if len(argv) == 2 and argv[0] == "dump":
-        return dump(argv[1])
-    if len(argv) == 3 and argv[0] == "compare":
-        return compare(argv[1], argv[2])
-    print(__doc__)
-    return 2
+    from identical_results import dump_or_compare  # this folder's twin check
+
+    return dump_or_compare(argv, dump, compare, __doc__)
 
 
 if __name__ == "__main__":

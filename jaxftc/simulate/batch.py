@@ -114,7 +114,6 @@ def _vfin(carry, traj):
     return jax.vmap(finalize)(carry, traj)
 
 
-
 def _jits(sh) -> tuple:
     """The init, advance, advance-by-a-traced-number-of-blocks and finalize programs, their
     outputs placed explicitly on the batch sharding ``sh`` (None: one device)."""

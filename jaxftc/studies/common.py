@@ -34,13 +34,21 @@ def faulty_setup(sc: Mapping, st: Mapping, t_final: float | None,
 
 
 def class_protocol(prep: Prepared, st: Mapping, fspecs: Mapping[str, Mapping], lo: float,
-                   hi: float, levels: np.ndarray) -> Protocol:
+                   hi: float, levels: np.ndarray, *, faulty_only: bool = False,
+                   noise_scale: float | None = None,
+                   factors: Sequence[float] | None = None) -> Protocol:
     """The protocol of a study with one fault per class (every class of ``prep``, ``none``
-    included): the class templates of ``fspecs``, onsets uniform in ``[lo, hi]``, the
-    settings' decision window and noise scale, exceed ``levels`` (c,) per channel."""
-    return Protocol(classes=prep.classes, templates=class_faults(prep, fspecs),
+    included, or only the faulty ones with ``faulty_only``): the class templates of
+    ``fspecs``, onsets uniform in ``[lo, hi]``, the settings' decision window, the noise scale
+    (default the settings'), exceed ``levels`` (c,) per channel and the fault-size
+    ``factors`` (:class:`Protocol`; None: the class' magnitude)."""
+    classes = tuple(c for c in prep.classes if c != "none") if faulty_only else prep.classes
+    return Protocol(classes=classes, templates=class_faults(prep, fspecs),
                     onset=(lo, hi), window=tuple(float(v) for v in st["window"]),
-                    levels=levels, noise_scale=float(st["noise_scale"]))
+                    levels=levels,
+                    noise_scale=float(st["noise_scale"] if noise_scale is None
+                                      else noise_scale),
+                    factors=None if factors is None else tuple(factors))
 
 
 def run_per_class(prep: Prepared, proto: Protocol, runs_per_class: int, st: Mapping,

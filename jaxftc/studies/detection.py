@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from jaxftc.studies.common import faults_meta, faulty_setup, protocol_meta
+from jaxftc.studies.common import class_protocol, faults_meta, faulty_setup, protocol_meta
 from jaxftc.studies.engine import finish, precompile, run_study
 from jaxftc.studies.setup import (
     Prepared,
@@ -18,7 +18,6 @@ from jaxftc.studies.setup import (
     _channel_class,
     _check_study,
     channel_units,
-    class_faults,
     settings,
 )
 from jaxftc.studies.stats import _min_size, clopper_pearson
@@ -98,16 +97,6 @@ def summarize_detection(ds, prep: Prepared, proto: Protocol, thr: Mapping[str, f
             "nan_runs": int((~ok).sum()), "thresholds": {c: float(thr[c]) for c in thr}}
 
 
-def _protocol(prep: Prepared, st: Mapping, fspecs: Mapping[str, Mapping], lo: float, hi: float,
-              levels: np.ndarray, noise_scale: float, factors: Sequence[float]) -> Protocol:
-    """The detection runs' protocol: the faulty classes of ``prep``, one fault each of the
-    class' magnitude times the realisation's factor, onsets uniform in ``[lo, hi]``."""
-    return Protocol(classes=tuple(c for c in prep.classes if c != "none"),
-                    templates=class_faults(prep, fspecs), onset=(lo, hi),
-                    window=tuple(float(v) for v in st["window"]), levels=levels,
-                    noise_scale=float(noise_scale), factors=tuple(factors))
-
-
 def detection_vs_size(sc: Mapping, runs_per_point: int, *,
                       factors: Sequence[float] | None = None, seed: int = 0,
                       chunk: int | None = None, out: str | Path | None = None,
@@ -149,8 +138,9 @@ def detection_vs_size(sc: Mapping, runs_per_point: int, *,
     if thr is None:
         if max_chunks is None:  # compile the detection runs' programs while the thresholds run
             fspecs, lo, hi, prep = faulty_setup(sc, st, t_final, fault_specs, prep)
-            proto0 = _protocol(prep, st, fspecs, lo, hi, np.ones(len(prep.channels)),
-                               noise_scale, factors)
+            proto0 = class_protocol(prep, st, fspecs, lo, hi, np.ones(len(prep.channels)),
+                                    faulty_only=True, noise_scale=noise_scale,
+                                    factors=factors)
             precompile(prep, proto0, runs_per_point * len(proto0.classes) * len(factors),
                        seed=seed, chunk=st["chunk"], out=out, shard=shard)
         ts = study_thresholds(sc, thresholds_runs, st, seed=seed,
@@ -164,8 +154,9 @@ def detection_vs_size(sc: Mapping, runs_per_point: int, *,
         thr_info = {k: ts[k] for k in ("runs", "nan_runs", "t_final", "compile_s", "run_s",
                                        "alpha", "far", "thresholds")}
     fspecs, lo, hi, prep = faulty_setup(sc, st, t_final, fault_specs, prep, thr)
-    proto = _protocol(prep, st, fspecs, lo, hi,
-                      np.array([float(thr[c]) for c in prep.channels]), noise_scale, factors)
+    proto = class_protocol(prep, st, fspecs, lo, hi,
+                           np.array([float(thr[c]) for c in prep.channels]), faulty_only=True,
+                           noise_scale=noise_scale, factors=factors)
     faulty = proto.classes
     n = runs_per_point * len(faulty) * len(factors)
     ds, timing = run_study(prep, proto, n, seed=seed, chunk=st["chunk"], out=out,

@@ -134,13 +134,14 @@ def precompile(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0,
     disk).
 
     With ``defer`` (default) the thread starts when the next :func:`run_chunk` of this
-    process has lowered its own programs, else at once (tracing holds the GIL: started at once, the two traces would take turns and
-    delay the first run), so a study that first runs its thresholds (``confusion``,
-    ``detection_vs_size``) traces and compiles the programs of its faulty runs while XLA
-    compiles and runs the thresholds' ones. :data:`jaxftc.simulate.COMPILED` hands them over
-    (a run that needs them first waits for the compile instead of starting a second one).
-    Only the shapes of ``proto.levels`` matter here, not their values. A failure in the
-    thread is kept in ``thread.error`` and the study compiles (and reports) it itself."""
+    process has lowered its own programs, else at once (tracing holds the GIL: started at
+    once, the two traces would take turns and delay the first run), so a study that first
+    runs its thresholds (``confusion``, ``detection_vs_size``) traces and compiles the
+    programs of its faulty runs while XLA compiles and runs the thresholds' ones.
+    :data:`jaxftc.simulate.COMPILED` hands them over (a run that needs them first waits for
+    the compile instead of starting a second one). Only the shapes of ``proto.levels``
+    matter here, not their values. A failure in the thread is kept in ``thread.error`` and
+    the study compiles (and reports) it itself."""
     C = chunk_size(n, chunk, out, shard)
     if out is not None:
         folder = Path(str(out) + ".chunks")
