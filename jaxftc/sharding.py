@@ -13,7 +13,6 @@ from __future__ import annotations
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 
@@ -40,9 +39,14 @@ def padded_size(n: int, sharding: jax.sharding.NamedSharding | None) -> int:
     return -(-n // d) * d
 
 
+def _is_key(x: Any) -> bool:
+    return isinstance(x, jax.Array) and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
+
+
 def pad_leading(x: Any, n: int) -> Any:
-    """``x`` with its leading axis padded to ``n`` by repeating its last element (a NumPy or
-    JAX array, or a typed key array)."""
+    """``x`` with its leading axis padded to ``n`` by repeating its last element: a NumPy or
+    JAX array (padded on the host, returned as NumPy; a weak-typed JAX array stays one), or
+    a typed key array."""
     b = np.shape(x)[0] if not isinstance(x, jax.Array) else x.shape[0]
     if b == n:
         return x
@@ -51,18 +55,30 @@ def pad_leading(x: Any, n: int) -> Any:
     if b > n:
         raise ValueError(f"batch of {b} is larger than the padded size {n}")
     idx = np.concatenate([np.arange(b), np.full(n - b, b - 1)])
-    if isinstance(x, np.ndarray):
+    if _is_key(x):  # gathered on the host: no program to compile
+        data = np.asarray(jax.random.key_data(x))[idx]
+        return jax.random.wrap_key_data(data, impl=jax.random.key_impl(x))
+    if getattr(x, "weak_type", False):
         return x[idx]
-    return jnp.asarray(x)[idx] if not jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key) \
-        else x[idx]
+    return np.asarray(x)[idx]
 
 
 def _global(x: Any, sharding: jax.sharding.NamedSharding) -> jax.Array:
     """``x`` (the same value in every process) as an array on ``sharding``: each process
-    provides its own devices' shards (``jax.make_array_from_callback``)."""
+    provides its own devices' shards (``jax.make_array_from_callback``). In one process the
+    shards are cut on the host (a JAX array is copied out first; a key array as its key
+    data): resharding an array on the device would compile a slicing program per shape,
+    0.02-0.3 s each on a cold cache."""
     if jax.process_count() == 1:
-        return jax.device_put(x, sharding)
-    if isinstance(x, jax.Array) and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
+        if isinstance(x, jax.Array) and x.sharding == sharding:
+            return x
+        if _is_key(x):
+            data = jax.device_put(np.asarray(jax.random.key_data(x)), sharding)
+            return jax.random.wrap_key_data(data, impl=jax.random.key_impl(x))
+        if getattr(x, "weak_type", False):  # a host copy would drop the weak type
+            return jax.device_put(x, sharding)
+        return jax.device_put(np.asarray(x), sharding)
+    if _is_key(x):
         data = np.asarray(jax.random.key_data(x))
         arr = jax.make_array_from_callback(data.shape, sharding, lambda i: data[i])
         return jax.random.wrap_key_data(arr, impl=jax.random.key_impl(x))

@@ -79,14 +79,15 @@ def run_chunk(prep: Prepared, proto: Protocol, base_key: jax.Array, indices: np.
     from jaxftc.simulate.batch import run_batch
 
     params = scaled_params(prep.built.params, proto.noise_scale)
-    keys, f, red, onset, code = realisation_inputs(prep, proto, base_key, indices)
+    draws: dict = {}
+    keys, f, red, onset, code = realisation_inputs(prep, proto, base_key, indices, draws)
     params_b = dataclasses.replace(params, faults=f)
     pa = jax.tree_util.tree_map(lambda _: None, params)
     pa = dataclasses.replace(pa, faults=0)
     res, timing = run_batch(params_b, keys, prep.spec, red, params_axes=pa, red_axes=0,
                             chunks=20 if progress else 1, progress=progress, shard=shard,
                             compile_only=compile_only, on_lowered=_start_deferred)
-    compile_s = timing["compile_s"]
+    compile_s = timing["compile_s"] + draws.get("compile_s", 0.0)
     if compile_only:
         return None, compile_s
     wmx = np.asarray(res.max_abs)[:, :, prep.elem] * prep.scale[None, None, :]

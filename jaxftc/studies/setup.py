@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import time
 from collections.abc import Mapping
 from typing import Any
 
@@ -154,10 +155,10 @@ def prepare(sc: Mapping, *, t_final: float | None = None) -> Prepared:
 
     sc = copy.deepcopy(dict(sc))
     sc["faults"] = []
-    probe = scenarios.build(sc, decimate=0, t_final=t_final)
-    built = scenarios.build(sc, decimate=0, t_final=t_final, reduce=("rfa", "rfs"),
-                            exceed=probe.residuals.exceed)
-    return Prepared.of(built)
+    built = scenarios.build(sc, decimate=0, t_final=t_final, reduce=("rfa", "rfs"))
+    # the watched elements come from the design; they enter the SimSpec only (one build)
+    spec = dataclasses.replace(built.spec, exceed=tuple(built.residuals.exceed))
+    return Prepared.of(dataclasses.replace(built, spec=spec))
 
 
 def class_faults(prep: Prepared, fault_specs: Mapping[str, Mapping] | None = None) -> Faults:
@@ -246,37 +247,72 @@ def _cast_floating(tree, dtype):
     """``tree`` with its floating leaves cast to ``dtype`` (other leaves unchanged)."""
     def f(x):
         if hasattr(x, "dtype") and jnp.issubdtype(x.dtype, jnp.floating) and x.dtype != dtype:
-            return jnp.asarray(x, dtype)
+            return x.astype(dtype) if isinstance(x, np.ndarray) else jnp.asarray(x, dtype)
         return x
 
     return jax.tree_util.tree_map(f, tree)
 
 
-def realisation_inputs(prep: Prepared, proto: Protocol, base_key: jax.Array,
-                       indices: np.ndarray):
-    """Keys (B,), batched faults (K = 1), batched reductions and the drawn onsets/class codes
-    of the realisations ``indices``."""
-    idx = np.asarray(indices)
-    keys = jax.vmap(lambda i: jax.random.fold_in(base_key, i))(jnp.asarray(idx))
-    lo, hi = (float(v) for v in proto.onset)
+@jax.jit
+def _keys_and_onsets(base_key: jax.Array, idx: jax.Array, lo: jax.Array, hi: jax.Array):
+    """Realisation keys (B,) and fault onsets (B,) s, uniform on [lo, hi): one program for
+    the draws (eagerly, each of their operations compiled a program of its own)."""
+    keys = jax.vmap(lambda i: jax.random.fold_in(base_key, i))(idx)
     onset = jax.vmap(lambda k: jax.random.uniform(jax.random.fold_in(k, ONSET_STREAM), (),
                                                   minval=lo, maxval=hi))(keys)
+    return keys, onset
+
+
+#: compiled :func:`_keys_and_onsets` per (batch shape, index and key dtypes); at most
+#: _DRAWS_MAX kept
+_DRAWS: dict[tuple, Any] = {}
+_DRAWS_MAX = 16
+
+
+def _draw(base_key: jax.Array, idx: jax.Array, lo: float, hi: float) -> tuple:
+    """``(keys, onsets, compile_s)``: :func:`_keys_and_onsets`, compiled ahead of time the
+    first time a batch shape comes (``compile_s`` the seconds that took, else 0)."""
+    k = (idx.shape, str(idx.dtype), str(base_key.dtype))
+    args = (base_key, idx, np.float64(lo), np.float64(hi))
+    prog, compile_s = _DRAWS.get(k), 0.0
+    if prog is None:
+        t0 = time.perf_counter()
+        prog = _keys_and_onsets.lower(*args).compile()
+        compile_s = time.perf_counter() - t0
+        if len(_DRAWS) >= _DRAWS_MAX:
+            _DRAWS.pop(next(iter(_DRAWS)))
+        _DRAWS[k] = prog
+    return (*prog(*args), compile_s)
+
+
+def realisation_inputs(prep: Prepared, proto: Protocol, base_key: jax.Array,
+                       indices: np.ndarray, timing: dict | None = None):
+    """Keys (B,), batched faults (K = 1), batched reductions and the drawn onsets/class codes
+    of the realisations ``indices``. Only the keys and onsets are drawn by a JAX program
+    (compiled once per batch size; ``timing``, a dict, gets the seconds as ``compile_s``);
+    the rest is indexing and single IEEE operations, done in NumPy (the same numbers, and
+    no program to compile per operation)."""
+    idx = np.asarray(indices)
+    lo, hi = (float(v) for v in proto.onset)
+    keys, onset, draw_s = _draw(base_key, jnp.asarray(idx), lo, hi)
+    if timing is not None:
+        timing["compile_s"] = timing.get("compile_s", 0.0) + draw_s
+    onset = np.asarray(onset)
     names = [proto.classes[i % len(proto.classes)] for i in idx]
     code = np.array([prep.classes.index(c) for c in names], dtype=np.int32)
-    f = jax.tree_util.tree_map(lambda a: a[code][:, None], proto.templates)
+    f = jax.tree_util.tree_map(lambda a: np.asarray(a)[code][:, None], proto.templates)
     f = dataclasses.replace(f, onset=onset[:, None])
     if proto.factors is not None:
-        fac = jnp.asarray(realisation_factors(proto, idx))
+        fac = realisation_factors(proto, idx)
         f = dataclasses.replace(f, magnitude=f.magnitude * fac[:, None])
     a, b = (float(v) for v in proto.window)
     # window 0: the protocol's (decision) window; 1: the BEFORE_S seconds before the onset
-    wins = jnp.stack([jnp.stack([onset + a, onset + b], axis=-1),
-                      jnp.stack([jnp.maximum(onset - BEFORE_S, 0.0), onset], axis=-1)],
-                     axis=1)
-    lv = jnp.asarray(np.asarray(proto.levels, dtype=float) / prep.scale)
+    wins = np.stack([np.stack([onset + a, onset + b], axis=-1),
+                     np.stack([np.maximum(onset - BEFORE_S, 0.0), onset], axis=-1)], axis=1)
+    lv = np.asarray(proto.levels, dtype=float) / prep.scale
     B = idx.shape[0]
-    red = Reductions(wins, jnp.broadcast_to(lv[None, :], (B, lv.shape[0])),
-                     jnp.broadcast_to(onset[:, None], (B, lv.shape[0])))
+    red = Reductions(wins, np.broadcast_to(lv[None, :], (B, lv.shape[0])),
+                     np.broadcast_to(onset[:, None], (B, lv.shape[0])))
     # a closed loop cast to another precision (cast_prepared) gets its inputs in it too
     # (a no-op in float64: the drawn values are those of the float64 draw, rounded)
     dtype = float_dtype(prep)
