@@ -16,6 +16,8 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 #: RK4 accuracy bound of reference §3 on (boundary-layer gain) * dt
@@ -42,14 +44,23 @@ def stiffness(*, rho1=None, delta1=None, P02=None, rho2=None, delta2=None, rho_c
     return out
 
 
+@jax.jit
+def _rho2(model, traj, signs, fa, dc, ts):
+    """``max_t [max over the box vertices signs * fa of |M(xd(t))^-1 f| + the same for dc]``
+    [3.17] over the reference samples ``ts``: one program (traced once per model structure)."""
+    def need(t):
+        Minv = jnp.linalg.inv(model.mass(traj(t)[0]))
+        box = lambda v: jnp.max(jnp.linalg.norm((signs * v[None, :]) @ Minv.T, axis=1))  # noqa: E731
+        return box(fa) + box(dc)
+
+    return jnp.max(jax.vmap(need)(ts))
+
+
 def rho_bounds(fs_max, fa_max, dc_max, model, traj, Ds1, t_final: float) -> dict[str, float]:
     """Sufficient lower bounds on the SMO gains (reference §3): ``rho1 > |Ds1| |fs_max|``
     [3.12] when ``fs_max`` is given and ``rho2 > max_t max_{|f_i| <= fa_max_i} |M(xd(t))^-1 f|
     + (the same for dc_max)`` [3.17] over 200 samples of the reference trajectory when
     ``fa_max`` or ``dc_max`` is (``fa_max``, ``dc_max``: (m,) arrays or None)."""
-    import jax
-    import jax.numpy as jnp
-
     m = model.m
     out: dict[str, float] = {}
     if fs_max is not None:
@@ -62,13 +73,7 @@ def rho_bounds(fs_max, fa_max, dc_max, model, traj, Ds1, t_final: float) -> dict
 
         # |M^-1 f| is convex in f: its max over the box |f_i| <= f_max_i is at a vertex
         signs = jnp.asarray(np.array(np.meshgrid(*[[-1.0, 1.0]] * m)).reshape(m, -1).T)
-
-        def need(t):
-            Minv = jnp.linalg.inv(model.mass(traj(t)[0]))
-            box = lambda v: jnp.max(jnp.linalg.norm((signs * v[None, :]) @ Minv.T, axis=1))  # noqa: E731
-            return box(jnp.asarray(fa)) + box(jnp.asarray(dc))
-
-        out["rho2"] = float(jnp.max(jax.vmap(need)(ts)))
+        out["rho2"] = float(_rho2(model, traj, signs, jnp.asarray(fa), jnp.asarray(dc), ts))
     return out
 
 

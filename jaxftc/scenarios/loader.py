@@ -88,9 +88,9 @@ def build_plant(sec: Mapping):
 
 
 def _check_mass(plant, q0: np.ndarray, what: str) -> None:
-    import jax.numpy as jnp
+    import jax
 
-    M = np.asarray(plant.mass(jnp.asarray(q0)))
+    M = np.asarray(jax.jit(lambda q: plant.mass(q))(np.asarray(q0)))  # one program, not one per op
     if not np.allclose(M, M.T, rtol=1e-10, atol=1e-12):
         raise ScenarioError(f"{what}: mass matrix at the initial state is not symmetric")
     ev = np.linalg.eigvalsh(0.5 * (M + M.T))
