@@ -168,3 +168,83 @@ def test_float32_loop_runs_in_several_chunks():
                     strict=True):
         assert x.dtype == y.dtype
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)
+
+
+def _programs(fn):
+    """``(fn(), names)``: the programs XLA compiled (or loaded from the persistent cache)
+    while ``fn`` ran."""
+    import logging
+
+    names = []
+
+    class Seen(logging.Handler):
+        def emit(self, record):
+            msg = record.getMessage()
+            if msg.startswith("Finished XLA compilation of "):
+                names.append(msg[len("Finished XLA compilation of "):].rsplit(" in ", 1)[0])
+
+    log, seen = logging.getLogger("jax"), Seen()
+    log.addHandler(seen)
+    try:
+        with jax.log_compiles(True):
+            out = fn()
+    finally:
+        log.removeHandler(seen)
+    return out, names
+
+
+def test_study_inputs_compile_one_program():
+    """A study chunk's inputs (keys, onsets, faults, windows, levels) cost one program per
+    batch size, counted in the chunk's compile time, not one per operation."""
+    from jaxftc.studies.setup import Protocol, class_faults, prepare, realisation_inputs
+
+    prep = prepare(short_scenario("thesis-ch3-noise", t_final=0.3), t_final=0.3)
+    proto = Protocol(classes=prep.classes, templates=class_faults(prep, {}), onset=(0.1, 0.2),
+                     window=(0.05, 0.1), levels=np.ones(len(prep.channels)), noise_scale=1.0,
+                     factors=(0.5, 2.0))
+    base, idx = jax.random.key(11), np.arange(100, 137)  # a batch size no other test uses
+    t1, t2 = {}, {}
+    first, names = _programs(lambda: realisation_inputs(prep, proto, base, idx, t1))
+    assert names == ["jit(_keys_and_onsets)"] and t1["compile_s"] > 0
+    again, names = _programs(lambda: realisation_inputs(prep, proto, base, idx, t2))
+    assert names == [] and t2["compile_s"] == 0.0
+    keys, f, red, onset, code = first
+    assert keys.shape == (37,) and f.magnitude.shape[0] == 37 and red.windows.shape == (37, 2, 2)
+    assert np.all((onset >= 0.1) & (onset < 0.2))
+    np.testing.assert_array_equal(red.windows[:, 0, 0], onset + 0.05)
+    np.testing.assert_array_equal(jax.random.key_data(keys), jax.random.key_data(again[0]))
+    # the keys are those of realisation_keys: fold_in of the base key by the index
+    np.testing.assert_array_equal(jax.random.key_data(keys),
+                                  jax.random.key_data(realisation_keys(base, idx)))
+
+
+@pytest.mark.skipif(jax.device_count() < 2, reason="needs several devices")
+def test_sharded_inputs_are_cut_on_the_host():
+    """Placing a batch on the devices compiles nothing (no resharding program per shape) and
+    moves no bit: NumPy leaves, JAX leaves, key arrays, padded to a multiple of the devices."""
+    from jaxftc import sharding
+
+    sh = sharding.batch_sharding()
+    n = sharding.padded_size(7, sh)
+    x = np.linspace(0.0, 1.0, 7 * 3).reshape(7, 3)
+    keys = realisation_keys(jax.random.key(2), np.arange(7))
+    leaves = [x, jax.numpy.asarray(x) * 1.0, keys]
+    out, names = _programs(lambda: sharding.put_batched(leaves, [0, 0, 0], n, sh))
+    assert names == []
+    for y in out:
+        assert y.sharding == sh and y.shape[0] == n
+    np.testing.assert_array_equal(np.asarray(out[0])[:7], x)
+    np.testing.assert_array_equal(np.asarray(out[1])[7:], np.repeat(x[-1:], n - 7, axis=0))
+    np.testing.assert_array_equal(jax.random.key_data(out[2])[:7], jax.random.key_data(keys))
+
+
+def test_prepare_watches_the_residual_elements():
+    """prepare builds once and watches one element per residual channel, those of the
+    scenario's design (Residuals.exceed)."""
+    from jaxftc.studies.setup import prepare
+
+    sc = short_scenario("thesis-ch3-noise", t_final=0.3)
+    prep = prepare(sc, t_final=0.3)
+    b = scenarios.build({**sc, "faults": []}, decimate=0, t_final=0.3)
+    assert prep.spec.exceed == tuple(b.residuals.exceed) and prep.spec.reduce == ("rfa", "rfs")
+    assert prep.spec.n_steps == b.spec.n_steps

@@ -269,9 +269,10 @@ _DRAWS: dict[tuple, Any] = {}
 _DRAWS_MAX = 16
 
 
-def _draw(base_key: jax.Array, idx: jax.Array, lo: float, hi: float) -> tuple:
-    """``(keys, onsets, compile_s)``: :func:`_keys_and_onsets`, compiled ahead of time the
-    first time a batch shape comes (``compile_s`` the seconds that took, else 0)."""
+def _draw(base_key: jax.Array, idx: np.ndarray, lo: float, hi: float) -> tuple:
+    """``(keys, onsets, compile_s)``: :func:`_keys_and_onsets` of the indices ``idx`` (NumPy:
+    no conversion program), compiled ahead of time the first time a batch shape comes
+    (``compile_s`` the seconds that took, else 0)."""
     k = (idx.shape, str(idx.dtype), str(base_key.dtype))
     args = (base_key, idx, np.float64(lo), np.float64(hi))
     prog, compile_s = _DRAWS.get(k), 0.0
@@ -294,7 +295,7 @@ def realisation_inputs(prep: Prepared, proto: Protocol, base_key: jax.Array,
     no program to compile per operation)."""
     idx = np.asarray(indices)
     lo, hi = (float(v) for v in proto.onset)
-    keys, onset, draw_s = _draw(base_key, jnp.asarray(idx), lo, hi)
+    keys, onset, draw_s = _draw(base_key, idx, lo, hi)
     if timing is not None:
         timing["compile_s"] = timing.get("compile_s", 0.0) + draw_s
     onset = np.asarray(onset)
