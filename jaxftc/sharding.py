@@ -65,19 +65,13 @@ def pad_leading(x: Any, n: int) -> Any:
 
 def _global(x: Any, sharding: jax.sharding.NamedSharding) -> jax.Array:
     """``x`` (the same value in every process) as an array on ``sharding``: each process
-    provides its own devices' shards (``jax.make_array_from_callback``). In one process the
-    shards are cut on the host (a JAX array is copied out first; a key array as its key
-    data): resharding an array on the device would compile a slicing program per shape,
-    0.02-0.3 s each on a cold cache."""
-    if jax.process_count() == 1:
-        if isinstance(x, jax.Array) and x.sharding == sharding:
-            return x
-        if _is_key(x):
-            data = jax.device_put(np.asarray(jax.random.key_data(x)), sharding)
-            return jax.random.wrap_key_data(data, impl=jax.random.key_impl(x))
-        if getattr(x, "weak_type", False):  # a host copy would drop the weak type
-            return jax.device_put(x, sharding)
-        return jax.device_put(np.asarray(x), sharding)
+    provides its own devices' shards (``jax.make_array_from_callback``), cut on the host (a
+    JAX array is copied out first, a key array as its key data): resharding an array on the
+    device would compile a slicing program per shape, 0.02-0.3 s each on a cold cache."""
+    if isinstance(x, jax.Array) and x.sharding == sharding:
+        return x
+    if jax.process_count() == 1 and getattr(x, "weak_type", False):
+        return jax.device_put(x, sharding)  # a host copy would drop the weak type
     if _is_key(x):
         data = np.asarray(jax.random.key_data(x))
         arr = jax.make_array_from_callback(data.shape, sharding, lambda i: data[i])

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import time
 from collections.abc import Mapping
 from typing import Any
 
@@ -17,7 +16,7 @@ import numpy as np
 from jaxftc.faults import Faults, build_faults
 from jaxftc.protocol import DECISION_WINDOW, TRANSIENT
 from jaxftc.scenarios.built import OnBuilt
-from jaxftc.simulate import Reductions
+from jaxftc.simulate import CompileCache, Reductions
 
 #: fold_in index of the fault-onset draw (noise and current use 0 and 1)
 ONSET_STREAM = 7
@@ -263,26 +262,17 @@ def _keys_and_onsets(base_key: jax.Array, idx: jax.Array, lo: jax.Array, hi: jax
     return keys, onset
 
 
-#: compiled :func:`_keys_and_onsets` per (batch shape, index and key dtypes); at most
-#: _DRAWS_MAX kept
-_DRAWS: dict[tuple, Any] = {}
-_DRAWS_MAX = 16
+#: compiled :func:`_keys_and_onsets` per (batch shape, index and key dtypes)
+_DRAWS = CompileCache(16)
 
 
 def _draw(base_key: jax.Array, idx: np.ndarray, lo: float, hi: float) -> tuple:
     """``(keys, onsets, compile_s)``: :func:`_keys_and_onsets` of the indices ``idx`` (NumPy:
     no conversion program), compiled ahead of time the first time a batch shape comes
     (``compile_s`` the seconds that took, else 0)."""
-    k = (idx.shape, str(idx.dtype), str(base_key.dtype))
     args = (base_key, idx, np.float64(lo), np.float64(hi))
-    prog, compile_s = _DRAWS.get(k), 0.0
-    if prog is None:
-        t0 = time.perf_counter()
-        prog = _keys_and_onsets.lower(*args).compile()
-        compile_s = time.perf_counter() - t0
-        if len(_DRAWS) >= _DRAWS_MAX:
-            _DRAWS.pop(next(iter(_DRAWS)))
-        _DRAWS[k] = prog
+    prog, compile_s = _DRAWS.get((idx.shape, str(idx.dtype), str(base_key.dtype)),
+                                 lambda: _keys_and_onsets.lower(*args).compile())
     return (*prog(*args), compile_s)
 
 
