@@ -1,4 +1,5 @@
-"""Frozen dataclass pytrees: array fields are leaves, ``static_field`` fields are structure."""
+"""Frozen dataclass pytrees: array fields are leaves, ``static_field`` fields are structure;
+:func:`host_leaf` makes a leaf of a host value without compiling anything."""
 
 from __future__ import annotations
 
@@ -6,6 +7,8 @@ import dataclasses
 from typing import Any, TypeVar
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 
 T = TypeVar("T")
 
@@ -28,3 +31,17 @@ def static_field(**kwargs: Any) -> Any:
 def replace(obj: T, **changes: Any) -> T:
     """``dataclasses.replace`` for pytree dataclasses."""
     return dataclasses.replace(obj, **changes)
+
+
+def host_leaf(x: Any, dtype: Any = None) -> jax.Array:
+    """``jnp.asarray(x, dtype)`` for a host value (a NumPy array, a list, a Python or NumPy
+    number): the same array (dtype, weak type, device) placed with ``jax.device_put``,
+    without the one-operation program per shape and dtype that ``jnp.asarray`` of a host
+    value compiles outside a trace (JAX 0.10's ``lax.stage``: 5-30 ms to compile, 3-10 ms to
+    load from the compilation cache, a dozen per scenario build). Inside a trace it gives the
+    same program. A JAX array or tracer goes to ``jnp.asarray``."""
+    if isinstance(x, (jax.Array, jax.core.Tracer)):
+        return jnp.asarray(x, dtype)
+    if dtype is not None or isinstance(x, (list, tuple)):
+        x = np.asarray(x, dtype=dtype)
+    return jax.device_put(x)

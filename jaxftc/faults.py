@@ -29,7 +29,7 @@ import numpy as np
 from jax import Array
 
 from jaxftc import fault_specs, sv
-from jaxftc._pytree import pytree_dataclass
+from jaxftc._pytree import host_leaf, pytree_dataclass
 
 KINDS: tuple[str, ...] = (
     "step",
@@ -271,13 +271,13 @@ def build_faults(specs: Sequence[Mapping[str, Any]], *, m: int, Ds: Any) -> Faul
         rows["duty"].append(f.duty)
     K = len(specs)
     return Faults(
-        kind=jnp.asarray(np.array(rows["kind"], dtype=np.int32).reshape(K)),
-        act_dir=jnp.asarray(np.array(rows["act_dir"]).reshape(K, m)),
-        sens_dir=jnp.asarray(np.array(rows["sens_dir"]).reshape(K, n)),
-        fs_col=jnp.asarray(np.array(rows["fs_col"]).reshape(K, p)),
-        onset=jnp.asarray(np.array(rows["onset"]).reshape(K)),
-        magnitude=jnp.asarray(np.array(rows["magnitude"]).reshape(K)),
-        duration=jnp.asarray(np.array(rows["duration"]).reshape(K)),
-        period=jnp.asarray(np.array(rows["period"]).reshape(K)),
-        duty=jnp.asarray(np.array(rows["duty"]).reshape(K)),
+        kind=host_leaf(np.array(rows["kind"], dtype=np.int32).reshape(K)),
+        act_dir=host_leaf(np.array(rows["act_dir"]).reshape(K, m)),
+        sens_dir=host_leaf(np.array(rows["sens_dir"]).reshape(K, n)),
+        fs_col=host_leaf(np.array(rows["fs_col"]).reshape(K, p)),
+        onset=host_leaf(np.array(rows["onset"]).reshape(K)),
+        magnitude=host_leaf(np.array(rows["magnitude"]).reshape(K)),
+        duration=host_leaf(np.array(rows["duration"]).reshape(K)),
+        period=host_leaf(np.array(rows["period"]).reshape(K)),
+        duty=host_leaf(np.array(rows["duty"]).reshape(K)),
     )

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from jaxftc._pytree import pytree_dataclass
+from jaxftc._pytree import host_leaf, pytree_dataclass
 
 
 @pytree_dataclass
@@ -68,7 +68,7 @@ def trajectory(offset=0.0, slope=0.0, amp=0.0, freq=0.0, phase=0.0, *, m: int) -
         if a.shape != (m,):
             raise ValueError(f"trajectory '{name}' must be a scalar or a list of length m = {m}, "
                              f"got shape {a.shape}")
-        return jnp.asarray(a)
+        return host_leaf(a)
 
     return Trajectory(vec(offset, "offset"), vec(slope, "slope"), vec(amp, "amp"),
                       vec(freq, "freq"), vec(phase, "phase"))

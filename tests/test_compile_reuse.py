@@ -248,3 +248,44 @@ def test_prepare_watches_the_residual_elements():
     b = scenarios.build({**sc, "faults": []}, decimate=0, t_final=0.3)
     assert prep.spec.exceed == tuple(b.residuals.exceed) and prep.spec.reduce == ("rfa", "rfs")
     assert prep.spec.n_steps == b.spec.n_steps
+
+
+def test_host_values_become_leaves_without_a_program():
+    """host_leaf gives jnp.asarray's array (dtype, weak type, device, values) and compiles
+    nothing, where jnp.asarray of a host value compiles one program per shape and dtype; the
+    fault table, the reference and the noise scaling of a scenario build use it."""
+    from jaxftc._pytree import host_leaf
+    from jaxftc.faults import build_faults
+    from jaxftc.studies.setup import scaled_params
+    from jaxftc.trajectory import trajectory
+
+    # shapes no other test uses, so that a program jnp.asarray compiled would show here
+    cases = [(0.25, None), (np.float64(0.5), None), (np.arange(77.0).reshape(7, 11), None),
+             ([1, 2, 3, 4, 5, 6, 7, 8, 9], None), ([[1, 2]] * 9, float), (3, None),
+             (np.zeros((0, 13)), None), (np.ones(17, dtype=np.float32), None)]
+    for x, dt in cases:
+        got, names = _programs(lambda x=x, dt=dt: host_leaf(x, dt))
+        assert names == [], (x, names)
+        ref = jax.numpy.asarray(x, dt)
+        assert (got.dtype, got.weak_type, got.shape, got.sharding, got.committed) == (
+            ref.dtype, ref.weak_type, ref.shape, ref.sharding, ref.committed), x
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(ref))
+
+    specs = [{"kind": "step", "target": "actuator", "channel": i % 2, "onset": 1.0 + i,
+              "magnitude": 0.5 * i} for i in range(19)]
+    f, names = _programs(lambda: build_faults(specs, m=2, Ds=np.eye(5)[:, :3]))
+    assert names == [] and f.act_dir.shape == (19, 2) and f.sens_dir.shape == (19, 5)
+    np.testing.assert_array_equal(np.asarray(f.magnitude), 0.5 * np.arange(19))
+    tr, names = _programs(lambda: trajectory(offset=1.0, amp=[1, 2, 3, 4, 5, 6, 7], m=7))
+    assert names == [] and tr.amp.shape == (7,)
+
+    b = scenarios.build(scenarios.load("thesis-ch3-noise", sets=("sim.t_final=1.0",)))
+    p = b.params
+    scaled, names = _programs(lambda: scaled_params(p, 1.7))
+    assert names == []
+    # the same IEEE products as JAX's: sigma * s, dc0 * s, (q_w * s) * s
+    for got, ref in ((scaled.noise.sigma, p.noise.sigma * 1.7),
+                     (scaled.current.dc0, p.current.dc0 * 1.7),
+                     (scaled.current.q_w, p.current.q_w * 1.7 * 1.7)):
+        assert got.dtype == ref.dtype and got.weak_type == ref.weak_type
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(ref))

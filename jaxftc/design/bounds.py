@@ -20,6 +20,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxftc._pytree import host_leaf
+
 #: RK4 accuracy bound of reference §3 on (boundary-layer gain) * dt
 STIFF_MAX = 2.5
 #: what each boundary-layer gain of :func:`stiffness` is (for messages)
@@ -72,8 +74,8 @@ def rho_bounds(fs_max, fa_max, dc_max, model, traj, Ds1, t_final: float) -> dict
         ts = jnp.linspace(0.0, t_final, 200)
 
         # |M^-1 f| is convex in f: its max over the box |f_i| <= f_max_i is at a vertex
-        signs = jnp.asarray(np.array(np.meshgrid(*[[-1.0, 1.0]] * m)).reshape(m, -1).T)
-        out["rho2"] = float(_rho2(model, traj, signs, jnp.asarray(fa), jnp.asarray(dc), ts))
+        signs = host_leaf(np.array(np.meshgrid(*[[-1.0, 1.0]] * m)).reshape(m, -1).T)
+        out["rho2"] = float(_rho2(model, traj, signs, host_leaf(fa), host_leaf(dc), ts))
     return out
 
 

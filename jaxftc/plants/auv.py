@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from jaxftc._pytree import pytree_dataclass
+from jaxftc._pytree import host_leaf, pytree_dataclass
 from jaxftc.plants.base import ELPlant
 from jaxftc.sv import Mat, Vec, is_small
 
@@ -80,13 +80,13 @@ class AUV(ELPlant):
         """The AUV with the thesis' numbers (reference §1.1); every matrix can be overridden."""
         z = np.zeros((3, 3))
         return cls(
-            MV=jnp.asarray(MV_THESIS if MV is None else MV, dtype=float),
-            NV=jnp.asarray(NV_THESIS if NV is None else NV, dtype=float),
-            m11=jnp.asarray(CORIOLIS_M11, dtype=float),
-            m22=jnp.asarray(coriolis_m22, dtype=float),
-            m23=jnp.asarray(CORIOLIS_M23, dtype=float),
-            Jm=jnp.asarray(z if Jm is None else Jm, dtype=float),
-            B=jnp.asarray(z if B is None else B, dtype=float),
+            MV=host_leaf(MV_THESIS if MV is None else MV, dtype=float),
+            NV=host_leaf(NV_THESIS if NV is None else NV, dtype=float),
+            m11=host_leaf(CORIOLIS_M11, dtype=float),
+            m22=host_leaf(coriolis_m22, dtype=float),
+            m23=host_leaf(CORIOLIS_M23, dtype=float),
+            Jm=host_leaf(z if Jm is None else Jm, dtype=float),
+            B=host_leaf(z if B is None else B, dtype=float),
         )
 
     def body_coriolis(self, V: Array) -> Array:

@@ -156,8 +156,7 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
     :class:`~jaxftc.plants.ELPlant` (e.g. a :class:`~jaxftc.plants.LagrangianPlant`); every
     check (mass matrix, design size, rho bounds) then runs on it.
     """
-    import jax.numpy as jnp
-
+    from jaxftc._pytree import host_leaf
     from jaxftc.closedloop import Gains, LoopConfig, LoopParams
     from jaxftc.disturbances import MAPPINGS, Current, Noise
     from jaxftc.faults import build_faults
@@ -229,10 +228,10 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
 
     gs = section(sc, "gains")
     gains = Gains(
-        K0=jnp.asarray(_mat(gs["K0"], m, "gains.K0")),
-        K1=jnp.asarray(_mat(gs["K1"], m, "gains.K1")),
-        **{k: jnp.asarray(float(gs[k])) for k in ("rho1", "delta1", "rho2", "delta2", "rho_c",
-                                                  "delta_c", "tau_f", "omega_e")},
+        K0=host_leaf(_mat(gs["K0"], m, "gains.K0")),
+        K1=host_leaf(_mat(gs["K1"], m, "gains.K1")),
+        **{k: host_leaf(float(gs[k])) for k in ("rho1", "delta1", "rho2", "delta2", "rho_c",
+                                                "delta_c", "tau_f", "omega_e")},
     )
     for k in ("rho1", "delta1", "rho2", "delta2", "rho_c", "delta_c", "tau_f", "omega_e"):
         if not float(gs[k]) > 0:
@@ -269,7 +268,7 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
                             f"{cur['mapping']!r}")
 
     ini = section(sc, "initial")
-    xd0, xd0_d, _ = traj(jnp.asarray(0.0))
+    xd0, xd0_d, _ = traj(host_leaf(0.0))
     if ini["x0"] is None:
         x0 = np.concatenate([np.asarray(xd0), np.asarray(xd0_d)])
     else:
@@ -286,14 +285,14 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
     act = section(sc, "actuator")
     params = LoopParams(
         plant=plant, model=model, design=dsg,
-        C_out_inv=jnp.asarray(np.linalg.inv(np.asarray(dsg.C_out))),
+        C_out_inv=host_leaf(np.linalg.inv(np.asarray(dsg.C_out))),
         gains=gains, traj=traj, faults=faults,
-        noise=Noise(jnp.asarray(sigma)),
-        current=Current(jnp.asarray(dc0), jnp.asarray(q_w), jnp.asarray(dc_nom),
+        noise=Noise(host_leaf(sigma)),
+        current=Current(host_leaf(dc0), host_leaf(q_w), host_leaf(dc_nom),
                         mapping=cur["mapping"]),
-        tau_max=jnp.asarray(_vec(act["tau_max"], m, "actuator.tau_max")),
-        q_lin=jnp.asarray(_vec(ini["q_lin"], m, "initial.q_lin")),
-        x0=jnp.asarray(x0),
+        tau_max=host_leaf(_vec(act["tau_max"], m, "actuator.tau_max")),
+        q_lin=host_leaf(_vec(ini["q_lin"], m, "initial.q_lin")),
+        x0=host_leaf(x0),
     )
     _check_stiffness(gains, dsg, dt, cfg)
     _check_rho(sc, model, traj, dsg, gains, cfg, tf)

@@ -22,6 +22,7 @@ import numpy as np
 from jax import Array
 
 from jaxftc import sharding as shd
+from jaxftc._pytree import host_leaf
 from jaxftc.closedloop import LoopParams
 from jaxftc.simulate import stored
 from jaxftc.simulate.compiled import Baked, CompileCache, _hashable_axes, _leaf_axes, _unwrap
@@ -219,7 +220,7 @@ def run_batch(params: Any, keys: jax.Array, spec: SimSpec, red: Reductions | Non
             carry_shape = jax.tree_util.tree_map(
                 lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sh,
                                                weak_type=s.weak_type), carry_shape)
-        b0 = jnp.asarray(0)
+        b0 = host_leaf(0)
         consts = f"{baked._key}|{getattr(ra, '_key', ra)}"
         if counted:  # the big programs: their traces are kept on disk (simulate.stored)
             adv = stored.lower(
@@ -261,15 +262,15 @@ def run_batch(params: Any, keys: jax.Array, spec: SimSpec, red: Reductions | Non
                    leave=False)
     for i in range(n_chunks):
         if counted:
-            carry = adv_c(dyn, keys, red, carry, jnp.asarray(i * C), jnp.asarray(C))
+            carry = adv_c(dyn, keys, red, carry, host_leaf(i * C), host_leaf(C))
         else:
-            carry, tr = adv_c(dyn, keys, red, carry, jnp.asarray(i * C))
+            carry, tr = adv_c(dyn, keys, red, carry, host_leaf(i * C))
             trajs.append(tr)
         if bar is not None:
             jax.block_until_ready(carry)
             bar.update(C * spec.hold_steps)
     if rem_c is not None:
-        carry, tr = rem_c(dyn, keys, red, carry, jnp.asarray(nb))
+        carry, tr = rem_c(dyn, keys, red, carry, host_leaf(nb))
         trajs.append(tr)
     if bar is not None:
         bar.close()

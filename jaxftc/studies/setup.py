@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxftc._pytree import host_leaf
 from jaxftc.faults import Faults, build_faults
 from jaxftc.protocol import DECISION_WINDOW, TRANSIENT
 from jaxftc.scenarios.built import OnBuilt
@@ -193,11 +194,25 @@ def scaled_params(params, noise_scale: float):
     if noise_scale == 1.0:
         return params
     s = float(noise_scale)
-    cur = dataclasses.replace(params.current, dc0=params.current.dc0 * s,
-                              q_w=params.current.q_w * s * s)
+    cur = dataclasses.replace(params.current, dc0=_times(params.current.dc0, s),
+                              q_w=_times(params.current.q_w, s, s))
     return dataclasses.replace(params, noise=dataclasses.replace(params.noise,
-                                                                 sigma=params.noise.sigma * s),
+                                                                 sigma=_times(params.noise.sigma,
+                                                                              s)),
                                current=cur)
+
+
+def _times(x, *factors: float):
+    """``x * f1 * f2 ...`` in that order: NumPy's IEEE products for a concrete array (the same
+    numbers as JAX's, without compiling a one-operation program), JAX's for a tracer."""
+    if isinstance(x, jax.core.Tracer):
+        for f in factors:
+            x = x * f
+        return x
+    out = np.asarray(x)
+    for f in factors:
+        out = out * f
+    return host_leaf(out)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -360,8 +375,9 @@ def channel_units(prep: Prepared) -> list[str]:
 def _spec_of(f: Faults, i: int) -> dict:
     from jaxftc.faults import KINDS
 
-    return {"kind": KINDS[int(f.kind[i])], "magnitude": float(f.magnitude[i]),
-            "duration": float(f.duration[i])}
+    return {"kind": KINDS[int(np.asarray(f.kind)[i])],
+            "magnitude": float(np.asarray(f.magnitude)[i]),
+            "duration": float(np.asarray(f.duration)[i])}
 
 
 def _jsonable(s: Mapping) -> Any:
