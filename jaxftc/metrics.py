@@ -14,9 +14,9 @@ import dataclasses
 import math
 from typing import Any
 
-import jax.numpy as jnp
 import numpy as np
 
+from jaxftc._pytree import host_leaf
 from jaxftc.fault_specs import parse, parse_all
 from jaxftc.simulate import Reductions, SimResult, signal_slices
 
@@ -72,7 +72,7 @@ def reductions_for(fault_specs: list[dict], m: int, p: int, t_final: float) -> R
     has = np.isfinite(cf.onset) & (cf.magnitude > 0)
     level = np.where(has, SETTLE_FRACTION * cf.magnitude, np.inf)
     start = np.where(has, cf.onset, np.inf)
-    return Reductions(jnp.asarray(np.array(wins)), jnp.asarray(level), jnp.asarray(start))
+    return Reductions(host_leaf(np.array(wins)), host_leaf(level), host_leaf(start))
 
 
 def _nanmean_ok(a: np.ndarray, ok: np.ndarray) -> float:

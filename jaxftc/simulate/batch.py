@@ -42,9 +42,11 @@ from jaxftc.simulate.driver import (
 )
 
 
+@jax.jit
 def realisation_keys(key: Array, indices: Array) -> Array:
     """Per-realisation keys ``fold_in(key, i)``: realisation ``i`` does not depend on the
-    batch it runs in."""
+    batch it runs in (one program per batch size; integer arithmetic, the same keys as
+    folding them one by one)."""
     return jax.vmap(lambda i: jax.random.fold_in(key, i))(indices)
 
 
