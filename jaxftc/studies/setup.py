@@ -17,7 +17,7 @@ from jaxftc._pytree import host_leaf
 from jaxftc.faults import Faults, build_faults
 from jaxftc.protocol import DECISION_WINDOW, TRANSIENT
 from jaxftc.scenarios.built import OnBuilt
-from jaxftc.simulate import CompileCache, Reductions
+from jaxftc.simulate import CompileCache, Reductions, realisation_keys
 
 #: fold_in index of the fault-onset draw (noise and current use 0 and 1)
 ONSET_STREAM = 7
@@ -271,7 +271,7 @@ def _cast_floating(tree, dtype):
 def _keys_and_onsets(base_key: jax.Array, idx: jax.Array, lo: jax.Array, hi: jax.Array):
     """Realisation keys (B,) and fault onsets (B,) s, uniform on [lo, hi): one program for
     the draws (eagerly, each of their operations compiled a program of its own)."""
-    keys = jax.vmap(lambda i: jax.random.fold_in(base_key, i))(idx)
+    keys = realisation_keys(base_key, idx)
     onset = jax.vmap(lambda k: jax.random.uniform(jax.random.fold_in(k, ONSET_STREAM), (),
                                                   minval=lo, maxval=hi))(keys)
     return keys, onset
