@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
+from jax.extend.core import jaxpr_as_fun
 
 from jaxftc import sv
 from jaxftc._pytree import pytree_dataclass
@@ -261,10 +262,19 @@ def _own_executor(f, t, *args):
     27.1 at 20; unchanged above 64). The other branch is never taken and returns zeros. In
     the batch programs (:func:`advance_blocks`, with the inputs of
     :data:`jaxftc.simulate.batch.OWN_EXECUTOR_INPUTS`) the branch's kernels are the loop
-    body's: the same results bit for bit (``benchmarks/identical_results.py``)."""
-    shapes = jax.eval_shape(f, *args)
-    return jax.lax.cond(t > -1.0, f, lambda *_: jax.tree_util.tree_map(
-        lambda v: jnp.zeros(v.shape, v.dtype), shapes), *args)
+    body's: the same results bit for bit (``benchmarks/identical_results.py``).
+
+    ``f`` is traced once: its jaxpr gives the other branch's output types, and the taken
+    branch evaluates that jaxpr. The program is the one ``cond(t > -1, f, zeros)`` lowers to
+    (the same StableHLO but for source locations); finding the types with ``jax.eval_shape``
+    traced the whole step a second time (0.4-0.5 s of a block program's 2.2 s trace)."""
+    closed, shapes = jax.make_jaxpr(f, return_shape=True)(*args)
+    run = jaxpr_as_fun(closed)
+    types = jax.tree_util.tree_leaves(shapes)
+    out = jax.lax.cond(t > -1.0, lambda *xs: run(*xs),
+                       lambda *_: [jnp.zeros(v.shape, v.dtype) for v in types],
+                       *jax.tree_util.tree_leaves(args))
+    return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(shapes), out)
 
 
 def _as_scalars(params):
