@@ -291,6 +291,34 @@ def test_own_executor_changes_no_bit(reduced):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
+def test_own_executor_traces_the_step_once(reduced, monkeypatch):
+    """Tracing a block program runs the closed loop's Python once per step program: the
+    untaken branch's output types come from the taken branch's jaxpr, not from a second
+    trace (``jax.eval_shape`` of the step cost 0.4-0.5 s of a 2.2 s block-program trace)."""
+    b, red = reduced
+    keys = realisation_keys(jax.random.key(4), np.arange(4))
+    baked = Baked(b.params, None)
+    calls = []
+    step = driver.rk4_step
+
+    def counted(*a, **k):
+        calls.append(1)
+        return step(*a, **k)
+
+    monkeypatch.setattr(driver, "rk4_step", counted)
+
+    def one(dyn, k, n):
+        p = baked.rebuild(dyn)
+        c = driver.init_carry(p, k, b.spec, red)
+        return driver.advance_blocks(p, k, b.spec, red, c, jnp.asarray(0), n,
+                                     own_executor=True)
+
+    jaxpr = jax.make_jaxpr(jax.vmap(one, in_axes=(None, 0, None)))(
+        baked.dynamic_leaves(b.params), keys, jnp.asarray(2))
+    assert len(calls) == 1, len(calls)
+    assert "cond" in str(jaxpr)
+
+
 @pytest.fixture(scope="module")
 def noisy():
     sc = scenarios.load("thesis-ch3-noise", sets=("sim.t_final=1.0",))
