@@ -18,7 +18,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
-from jax.extend.core import jaxpr_as_fun
+
+try:
+    from jax.extend.core import jaxpr_as_fun
+except ImportError:  # a JAX older than jax.extend.core's
+    from jax.core import jaxpr_as_fun
 
 from jaxftc import sv
 from jaxftc._pytree import pytree_dataclass
