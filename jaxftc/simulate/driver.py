@@ -273,9 +273,8 @@ def _own_executor(f, t, *args):
     (the same StableHLO but for source locations); finding the types with ``jax.eval_shape``
     traced the whole step a second time (0.4-0.5 s of a block program's 2.2 s trace)."""
     closed, shapes = jax.make_jaxpr(f, return_shape=True)(*args)
-    run = jaxpr_as_fun(closed)
     types = jax.tree_util.tree_leaves(shapes)
-    out = jax.lax.cond(t > -1.0, lambda *xs: run(*xs),
+    out = jax.lax.cond(t > -1.0, jaxpr_as_fun(closed),
                        lambda *_: [jnp.zeros(v.shape, v.dtype) for v in types],
                        *jax.tree_util.tree_leaves(args))
     return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(shapes), out)
