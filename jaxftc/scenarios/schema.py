@@ -19,9 +19,7 @@ from typing import Any
 
 import tomli_w
 
-
-class ScenarioError(ValueError):
-    """A scenario file or override is invalid; the message says which key and how to fix."""
+from jaxftc.errors import ScenarioError
 
 
 class FaultOutsideHorizonWarning(UserWarning):
