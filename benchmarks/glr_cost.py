@@ -36,8 +36,8 @@ def main(argv=None) -> int:
     import jax
     import numpy as np
 
-    from jaxftc import montecarlo as mc
     from jaxftc import scenarios
+    from jaxftc import studies as mc
     from jaxftc.detectors import run as R
     from jaxftc.detectors import study as S
 

@@ -11,7 +11,7 @@ realisation, recorded trajectories), ``run_batch`` (4 realisations, 3 time chunk
 over the devices), ``monte_carlo`` (the pure batch), both again on the batch path (no
 trajectories, running reductions: 4 realisations in 3 time chunks, 24 in one, 2 unsharded),
 a Monte Carlo study chunk
-(``montecarlo.run_chunk``, thesis-ch3-noise, 12 s) and the tuning loss and its gradient on
+(``studies.run_chunk``, thesis-ch3-noise, 12 s) and the tuning loss and its gradient on
 thesis-ch3. ``compare`` lists every array that differs (exit 1) or says they are identical.
 
 FMA contraction: XLA:CPU lets LLVM contract ``a * b + c`` into a fused multiply-add inside a
@@ -44,9 +44,9 @@ def dump(path: str) -> int:
     import jax
 
     import jaxftc  # noqa: F401  (x64, devices)
-    from jaxftc import metrics, montecarlo, scenarios, tuning
-    from jaxftc.runner import run_batch
-    from jaxftc.simulate import monte_carlo, realisation_keys, simulate_jit
+    from jaxftc import metrics, scenarios, tuning
+    from jaxftc import studies as montecarlo
+    from jaxftc.simulate import monte_carlo, realisation_keys, run_batch, simulate_jit
 
     warnings.simplefilter("ignore")
     out: dict = {}

@@ -18,7 +18,7 @@ is imported from ``tests/``). Three implementations:
 2. ``numba``: ``@njit(parallel=True, fastmath=False)`` with ``prange`` over realisations; each
    realisation runs its own time loop in scalar/small-array float64 code, drawing its own
    random numbers (``np.random`` seeded per realisation).
-3. ``jaxftc``: :func:`jaxftc.runner.run_batch` (as ``benchmarks/throughput.py`` does).
+3. ``jaxftc``: :func:`jaxftc.simulate.run_batch` (as ``benchmarks/throughput.py`` does).
 
 All three keep the same running reductions and no trajectories: per time window, max |s|,
 sum s, sum |s|, sum s^2 and the sample count of the filtered residuals ``s = [rfa, rfs]``
@@ -860,8 +860,7 @@ def measure(impl: str, npz: str, batch: int, repeat: int, seed: int) -> dict:
         import jax
 
         from jaxftc import scenarios
-        from jaxftc.runner import run_batch
-        from jaxftc.simulate import Reductions, realisation_keys
+        from jaxftc.simulate import Reductions, realisation_keys, run_batch
 
         rss0 = _maxrss_mib()
         b = scenarios.build(scenarios.load(scenario_name), reduce=REDUCED, exceed=(),
@@ -946,8 +945,7 @@ def _worker(impl: str, npz: str, batch: int, seed: int) -> int:
         import jax
 
         from jaxftc import scenarios
-        from jaxftc.runner import run_batch
-        from jaxftc.simulate import Reductions, realisation_keys
+        from jaxftc.simulate import Reductions, realisation_keys, run_batch
 
         b = scenarios.build(scenarios.load(scenario_name), reduce=REDUCED, exceed=(),
                             decimate=0, t_final=n_steps * dt)

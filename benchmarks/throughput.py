@@ -15,7 +15,7 @@ Two configurations of the thesis-ch3 scenario (AUV, zig-zag, dt = 1e-3 s, RK4):
 
 Each (configuration, batch size) runs in a fresh Python subprocess, so the peak resident set
 size (``ru_maxrss``) of one does not mix with another, and goes through
-:func:`jaxftc.runner.run_batch` as the CLI does: reductions only (``decimate = 0``,
+:func:`jaxftc.simulate.run_batch` as the CLI does: reductions only (``decimate = 0``,
 ``reduce = metrics.REDUCE``, ``exceed = metrics.EXCEED``, windows of
 :func:`jaxftc.metrics.reductions_for`), no trajectories. ``run_batch`` compiles ahead of time
 (``lower().compile()``), so compile time and run time are reported apart. The figure of merit
@@ -88,8 +88,7 @@ def measure(config: str, batch: int, t_final: float, repeat: int = 2, seed: int 
     import numpy as np
 
     from jaxftc import metrics, scenarios
-    from jaxftc.runner import run_batch
-    from jaxftc.simulate import realisation_keys
+    from jaxftc.simulate import realisation_keys, run_batch
 
     import_s = time.perf_counter() - t_import
     load0 = os.getloadavg()[0]

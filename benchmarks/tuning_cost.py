@@ -70,7 +70,7 @@ def _time(fn, repeat: int, cpu: list | None = None) -> float:
 def compressed(name: str, t_final: float) -> dict:
     """The scenario with its faults scaled in time by ``t_final / (its horizon)``."""
     from jaxftc import scenarios, tuning
-    from jaxftc.scenarios.loader import section
+    from jaxftc.scenarios.schema import section
 
     sc = scenarios.load(name)
     factor = t_final / float(section(sc, "sim")["t_final"])
@@ -90,6 +90,7 @@ def programs(prob, keys, plain: bool = False, baked: bool = True):
     from jax.flatten_util import ravel_pytree
 
     from jaxftc import tuning
+    from jaxftc.tuning import losses
 
     u = tuning.canonical(prob.u0())
     params = prob.baked if baked else prob.params
@@ -107,20 +108,20 @@ def programs(prob, keys, plain: bool = False, baked: bool = True):
 
     def jvp1(v, t, params, keys, red, data, spec, pz, w):
         def f(x):
-            return tuning._loss_vector(unravel(x), params, keys, red, data, spec, pz, w,
+            return losses._loss_vector(unravel(x), params, keys, red, data, spec, pz, w,
                                        False)[0]
 
         return jax.jvp(f, (v,), (t,))
 
     def rev_plain(u, params, keys, red, data, spec, pz, w):
         def f(u_):
-            vec, _ = tuning._loss_vector(u_, params, keys, red, data, spec, pz, w, False)
+            vec, _ = losses._loss_vector(u_, params, keys, red, data, spec, pz, w, False)
             return vec[0]
 
         return jax.value_and_grad(f)(u)
 
     out = {
-        "forward": entry(jax.jit(tuning._loss_vector, static_argnames=(*stat, "checkpoint")),
+        "forward": entry(jax.jit(losses._loss_vector, static_argnames=(*stat, "checkpoint")),
                          (u,), {"checkpoint": False}),
     }
     if plain:
@@ -128,8 +129,8 @@ def programs(prob, keys, plain: bool = False, baked: bool = True):
         return out
     t = jnp.zeros_like(flat).at[0].set(1.0)
     out["jvp1"] = entry(jax.jit(jvp1, static_argnames=stat), (flat, t))
-    out["jacfwd"] = entry(jax.jit(tuning._fwd, static_argnames=stat), (u,))
-    out["reverse_ckpt"] = entry(jax.jit(tuning._rev, static_argnames=stat), (u,))
+    out["jacfwd"] = entry(jax.jit(losses._fwd, static_argnames=stat), (u,))
+    out["reverse_ckpt"] = entry(jax.jit(losses._rev, static_argnames=stat), (u,))
     return out
 
 

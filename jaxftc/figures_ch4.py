@@ -46,8 +46,7 @@ def _run_one(name: str, t_final: float, sets: tuple[str, ...] = (), seed: int = 
              progress: bool = False):
     """One realisation of a built-in scenario: ``(built, traj {name: (T, k)}, summary)``;
     the summary also holds the warnings raised while building (``"warnings"``)."""
-    from jaxftc.runner import run_batch
-    from jaxftc.simulate import realisation_keys
+    from jaxftc.simulate import realisation_keys, run_batch
 
     sc = scenarios.load(name, sets=sets)
     with warnings.catch_warnings(record=True) as caught:

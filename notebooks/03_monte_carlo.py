@@ -7,7 +7,7 @@
 # Section 3.5 of the thesis sets one detection threshold per residual channel from fault-free
 # Monte Carlo runs with measurement noise and ocean current (Table 3.1), then isolates single
 # faults under noise and current 10 % larger (the confusion matrix of Table 3.2, 87.5 %
-# correct). `jaxftc.montecarlo` runs each study as one `jit(vmap(scan))` batch with running
+# correct). `jaxftc.studies` runs each study as one `jit(vmap(scan))` batch with running
 # reductions in the scan (no trajectories are stored), writes per-realisation results to
 # NetCDF, and reports thresholds with false-alarm bounds, the confusion matrix with
 # confidence intervals, and detection delays (protocol: reference §6, `docs/montecarlo.md`).
@@ -30,7 +30,7 @@ import pandas as pd
 import xarray as xr
 from IPython.display import display
 
-from jaxftc import montecarlo as mc
+from jaxftc import studies as mc
 from jaxftc import scenarios
 
 SIZE = os.environ.get("JAXFTC_NB_SIZE", "full")

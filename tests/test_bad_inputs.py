@@ -18,12 +18,11 @@ import jax
 import numpy as np
 import pytest
 
-from jaxftc import montecarlo as mc
 from jaxftc import scenarios
+from jaxftc import studies as mc
 from jaxftc.cli import main
-from jaxftc.runner import run_batch
 from jaxftc.scenarios import ScenarioError
-from jaxftc.simulate import Trajectories, monte_carlo, realisation_keys, simulate_jit
+from jaxftc.simulate import Trajectories, monte_carlo, realisation_keys, run_batch, simulate_jit
 
 N3 = "thesis-ch3-noise"
 FAULT_NAN = ('faults=[{kind="step", target="actuator", channel=0, onset=1.0, '
@@ -223,7 +222,7 @@ def tmp(tmp_path_factory):
 @pytest.fixture
 def tripwire(monkeypatch):
     """Fail the test if anything is simulated: the batch runners raise."""
-    from jaxftc import runner
+    from jaxftc import simulate
 
     def boom(*a, **k):
         raise AssertionError("simulated before refusing the input")
@@ -231,7 +230,7 @@ def tripwire(monkeypatch):
     from jaxftc.simulate import batch
     from jaxftc.studies import engine
 
-    monkeypatch.setattr(runner, "run_batch", boom)
+    monkeypatch.setattr(simulate, "run_batch", boom)
     monkeypatch.setattr(batch, "run_batch", boom)
     monkeypatch.setattr(mc, "run_chunk", boom)
     monkeypatch.setattr(engine, "run_chunk", boom)
@@ -363,7 +362,7 @@ def test_list_show_help_version_stay_light():
             except SystemExit:
                 pass
         heavy = [m for m in ("cvxpy", "xarray", "matplotlib", "scipy", "jaxftc.simulate",
-                             "jaxftc.closedloop", "jaxftc.montecarlo", "jaxftc.tuning")
+                             "jaxftc.closedloop", "jaxftc.studies", "jaxftc.tuning")
                  if m in sys.modules]
         if not jax_by_init:
             heavy += [m for m in ("jax",) if m in sys.modules]

@@ -11,8 +11,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxftc import montecarlo as mc
 from jaxftc import scenarios
+from jaxftc import studies as mc
 from jaxftc._pytree import pytree_dataclass
 from jaxftc.detectors import ekf, glr
 from jaxftc.detectors import run as R

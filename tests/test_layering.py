@@ -13,11 +13,11 @@ from pathlib import Path
 
 PKG = Path(__file__).resolve().parents[1] / "jaxftc"
 #: the command-line front end: the library never imports it
-CLI = {"jaxftc.cli", "jaxftc.montecarlo_cli", "jaxftc.tuning_cli"}
+CLI = {"jaxftc.cli", "jaxftc.__main__"}
 #: the physics at the bottom: plants know no estimator, controller, loop or study
 PHYSICS = {"jaxftc.plants", "jaxftc.sv", "jaxftc.linalg", "jaxftc._pytree"}
 ABOVE_PHYSICS = {"jaxftc.observers", "jaxftc.controllers", "jaxftc.closedloop",
-                 "jaxftc.simulate", "jaxftc.studies", "jaxftc.montecarlo", "jaxftc.tuning",
+                 "jaxftc.simulate", "jaxftc.studies", "jaxftc.tuning",
                  "jaxftc.scenarios", "jaxftc.design"}
 MAX_LINES = 600
 #: modules still over MAX_LINES, each with the size it may not grow past (to split next);
@@ -95,6 +95,47 @@ def _cycles(g: dict[str, set[str]]) -> list[list[str]]:
 
 def test_no_import_cycles():
     assert _cycles(_graph()) == []
+
+
+def _cli_graph() -> dict[str, set[str]]:
+    """The imports between the modules of ``jaxftc/cli/`` (``from jaxftc.cli import studies``
+    is an edge to ``jaxftc.cli.studies``, not to the package's ``__init__``)."""
+    mods = {m: p for m, p in _modules().items() if m == "jaxftc.cli" or
+            m.startswith("jaxftc.cli.")}
+    g: dict[str, set[str]] = {}
+    for name, path in mods.items():
+        for n in ast.walk(ast.parse(path.read_text())):
+            if isinstance(n, ast.Import):
+                targets = [a.name for a in n.names]
+            elif isinstance(n, ast.ImportFrom) and n.level == 0 and n.module:
+                subs = [f"{n.module}.{a.name}" for a in n.names if f"{n.module}.{a.name}" in mods]
+                targets = subs if len(subs) == len(n.names) else [n.module, *subs]
+            else:
+                continue
+            for t in targets:
+                if t in mods and t != name:
+                    g.setdefault(name, set()).add(t)
+    return g
+
+
+def test_no_import_cycles_between_cli_modules():
+    g = _cli_graph()
+    assert "jaxftc.cli.common" in g or "jaxftc.cli.studies" in g  # the graph was read
+    assert _cycles(g) == []
+
+
+def test_python_m_jaxftc_runs_the_cli():
+    main = PKG / "__main__.py"
+    assert main.exists()
+    tree = ast.parse(main.read_text())
+    assert any(isinstance(n, ast.ImportFrom) and n.module == "jaxftc.cli" and
+               any(a.name == "console" for a in n.names) for n in ast.walk(tree))
+
+
+def test_no_compatibility_modules():
+    """Nothing is released: no old import paths (one name, one home)."""
+    gone = ("montecarlo.py", "montecarlo_cli.py", "tuning_cli.py", "runner.py")
+    assert [g for g in gone if (PKG / g).exists()] == []
 
 
 def test_the_library_never_imports_the_cli():

@@ -16,8 +16,9 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from jaxftc import montecarlo as mc
-from jaxftc import montecarlo_cli, scenarios
+from jaxftc import scenarios
+from jaxftc import studies as mc
+from jaxftc.cli import studies as cli_studies
 
 TF = 6.0
 CHUNK = 10
@@ -218,11 +219,11 @@ def test_plots_and_tables(roc_res, det, prec, tmp_path):
 
 
 def test_parse_factors():
-    assert montecarlo_cli.parse_factors("0.1,1,10") == [0.1, 1.0, 10.0]
-    f = montecarlo_cli.parse_factors("1e-2:1e2:5")
+    assert cli_studies.parse_factors("0.1,1,10") == [0.1, 1.0, 10.0]
+    f = cli_studies.parse_factors("1e-2:1e2:5")
     np.testing.assert_allclose(f, [1e-2, 1e-1, 1.0, 10.0, 100.0])
     with pytest.raises(ValueError, match="factors"):
-        montecarlo_cli.parse_factors("a:b")
+        cli_studies.parse_factors("a:b")
 
 
 def test_cli_roc_and_detect_size(roc_res, det, tmp_path, capsys):

@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from jaxftc import montecarlo as mc
 from jaxftc import scenarios
+from jaxftc import studies as mc
 from jaxftc.faults import build_faults
 from jaxftc.simulate import Reductions, simulate_jit
 
@@ -219,7 +219,7 @@ def test_sharded_equals_unsharded(thr6):
     one of this process to 1e-12 relative; whether it is bitwise equal is printed."""
     code = textwrap.dedent(f"""
         import json, jax
-        from jaxftc import montecarlo as mc, scenarios
+        from jaxftc import scenarios, studies as mc
         assert len(jax.devices()) == 2, jax.devices()
         sc = scenarios.merge(scenarios.load("thesis-ch3-noise"),
                              {{"montecarlo": {{"transient": 2.0, "chunk": {CHUNK}}}}})

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from jaxftc import fault_specs, io, scenarios, signals
-from jaxftc.scenarios import BuiltScenario, Residuals
+from jaxftc.scenarios import Residuals
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +28,8 @@ def ch3():
 
 
 def test_built_is_the_typed_scenario(ch3):
-    assert scenarios.Built is BuiltScenario and isinstance(ch3, scenarios.Built)
+    assert isinstance(ch3, scenarios.BuiltScenario)
+    assert not hasattr(scenarios, "Built")  # one name, one home
     assert (ch3.m, ch3.p, ch3.n) == (3, 1, 6)
     assert ch3.channels == ("fa1", "fa2", "fa3", "fs")
     assert ch3.section("gains")["rho2"] == ch3.scenario["gains"]["rho2"]
@@ -72,7 +73,7 @@ def test_residual_layout_of_several_columns():
 def test_prepared_of_a_built_scenario(ch3):
     """``Prepared.of`` is the one constructor: the built scenario's own layout, or one
     channel per fault channel (the layout a detector of the fault channels takes)."""
-    from jaxftc import montecarlo as mc
+    from jaxftc import studies as mc
 
     p = mc.Prepared.of(ch3)
     assert p.built is ch3 and p.params is ch3.params and p.spec is ch3.spec
@@ -147,7 +148,7 @@ def test_design_report_json_writes_null_for_inf():
 
 
 def test_one_decision_window():
-    from jaxftc import montecarlo as mc
+    from jaxftc import studies as mc
     from jaxftc import tuning
     from jaxftc.protocol import DECISION_WINDOW, TRANSIENT
 

@@ -10,8 +10,7 @@ from conftest import short_scenario
 
 from jaxftc import metrics, scenarios
 from jaxftc.closedloop import LoopConfig
-from jaxftc.runner import run_batch
-from jaxftc.simulate import SimSpec, monte_carlo, realisation_keys, simulate_jit
+from jaxftc.simulate import SimSpec, monte_carlo, realisation_keys, run_batch, simulate_jit
 
 
 @pytest.fixture(scope="module")

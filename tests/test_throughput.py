@@ -18,8 +18,7 @@ import numpy as np
 import pytest
 
 from jaxftc import closedloop, metrics, scenarios, sharding
-from jaxftc.runner import run_batch
-from jaxftc.simulate import Baked, driver, realisation_keys
+from jaxftc.simulate import Baked, driver, realisation_keys, run_batch
 from jaxftc.simulate.batch import COMPILED
 
 #: arithmetic HLO opcodes counted per step
@@ -175,7 +174,7 @@ _CUTS_SCRIPT = textwrap.dedent("""
         out[name] = [bool(np.array_equal(a, c, equal_nan=True)) for a, c in zip(*res)]
         out[name + "/maxdiff"] = max(float(np.nanmax(np.abs(a.astype(float) - c)))
                                      if a.size else 0.0 for a, c in zip(*res))
-    from jaxftc.runner import run_batch
+    from jaxftc.simulate import run_batch
     keys = realisation_keys(jax.random.key(5), np.arange(5))
     one = run_batch(b.params, keys, b.spec, shard=False)[0]
     many, t = run_batch(b.params, keys, b.spec)
@@ -243,7 +242,7 @@ def test_batch_step_has_its_own_executor(reduced):
     realisation), the RK4 step runs as a conditional's branch with only per-realisation
     scalars (so XLA:CPU runs it with a sequential executor up to 64 realisations per device,
     ``driver._own_executor``)."""
-    from jaxftc import montecarlo
+    from jaxftc import studies as montecarlo
 
     b, red = reduced
     B = 8 * jax.device_count()
@@ -365,7 +364,7 @@ def test_float32_draws_only_on_request(noisy):
     sc32 = scenarios.load("thesis-ch3-noise", sets=("sim.t_final=1.0", 'sim.draws="float32"'))
     b32 = scenarios.build(sc32)
     assert b32.spec.draws == "float32"
-    from jaxftc.simulate import _draws
+    from jaxftc.simulate.driver import _draws
 
     keys = realisation_keys(jax.random.key(0), np.arange(400))
     blocks = jnp.arange(10)

@@ -25,6 +25,7 @@ import pytest
 from conftest import SHORT_FAULTS
 
 from jaxftc import scenarios, sv, tuning
+from jaxftc.design.bounds import STIFF_MAX
 
 T = 2.5
 #: SHORT_FAULTS (onsets 2-6 s, ramp 1 s) compressed 0.07x: ramp 0.14-0.21 s, steps at 0.28,
@@ -106,8 +107,8 @@ def test_parametrisation_keeps_the_conditions(prob):
         v = prob.all_physical(u)
         assert min(v["K0"]) > 0 and min(v["K1"]) > 0 and v["tau_f"] > 0
         assert v["rho1"] > pz.rho1_lo > 0 and v["rho2"] > pz.rho2_lo > 0
-        assert v["rho1"] / (2 * v["lambda1"]) / v["delta1"] * dt < tuning.STIFF_MAX
-        assert v["rho2"] / v["delta2"] * dt < tuning.STIFF_MAX
+        assert v["rho1"] / (2 * v["lambda1"]) / v["delta1"] * dt < STIFF_MAX
+        assert v["rho2"] / v["delta2"] * dt < STIFF_MAX
         back = tuning.from_physical(v, prob.params, pz)
         for k in u:
             np.testing.assert_allclose(np.asarray(back[k]), np.asarray(u[k]), rtol=1e-6,
@@ -263,14 +264,14 @@ def test_scheme2_parameters(prob2):
     for _ in range(20):
         u = {k: v + 4.0 * jnp.asarray(rng.standard_normal(np.shape(v))) for k, v in u0.items()}
         v = prob2.all_physical(u)
-        assert v["rho_c"] > lo and v["rho_c"] / v["delta_c"] * dt < tuning.STIFF_MAX
+        assert v["rho_c"] > lo and v["rho_c"] / v["delta_c"] * dt < STIFF_MAX
         back = tuning.from_physical(v, prob2.params, prob2.pz)
         for k in u:
             np.testing.assert_allclose(np.asarray(back[k]), np.asarray(u[k]), rtol=1e-6,
                                        atol=1e-6)
     pz1 = dataclasses.replace(prob2.pz, names=("rho_c",))  # delta_c fixed: sigmoid map
     v = tuning.to_physical({"rho_c": jnp.asarray(30.0)}, prob2.params, pz1)
-    assert lo < float(v["rho_c"]) < tuning.STIFF_MAX * 0.01 / dt
+    assert lo < float(v["rho_c"]) < STIFF_MAX * 0.01 / dt
     good = prob2.all_physical(u0)
     assert tuning.recertify(prob2.scenario, good, prob2.names)["ok"]
     with pytest.raises(tuning.TuningRefused, match="rho_c_bound"):
@@ -318,14 +319,14 @@ def test_overlay_round_trips(prob, tmp_path):
 
 def test_cli_tune_json_and_overlay(prob, tmp_path, capsys):
     """``tune`` end to end with 0 steps (reuses the compiled loss: same spec and problem)."""
-    from jaxftc import tuning_cli
+    from jaxftc.cli import tune as cli_tune
 
     faults = tmp_path / "faults.toml"
     import tomli_w
 
     faults.write_text(tomli_w.dumps({"faults": FAULTS}))
     ap = argparse.ArgumentParser()
-    tuning_cli.add_parsers(ap.add_subparsers())
+    cli_tune.add_parsers(ap.add_subparsers())
     out = tmp_path / "tuned.toml"
     args = ap.parse_args(["tune", "thesis-ch3-noise", "--overlay", str(faults), "--params",
                           ",".join(SCHEME1), "--steps", "0", "--batch", "2",

@@ -23,7 +23,7 @@ from jaxftc.cli.common import (
     load_scenario,
     scenario_arg_list,
 )
-from jaxftc.run import run_scenario  # noqa: F401  (its old import path)
+from jaxftc.run import run_scenario
 
 #: the scenario arguments of show, design and simulate
 SCENARIO = scenario_arg_list(
@@ -55,7 +55,8 @@ def cmd_design(args) -> int:
     """`jaxftc design`: design matrices and the check table (or JSON)."""
     from jaxftc import design as dz
     from jaxftc import io
-    from jaxftc.scenarios.loader import build_design, build_plant, scheme2_for_scenario, section
+    from jaxftc.scenarios.loader import build_design, build_plant, scheme2_for_scenario
+    from jaxftc.scenarios.schema import section
 
     sc = load_scenario(args)
     m = build_plant(section(sc, "plant")).m
@@ -111,7 +112,7 @@ def cmd_simulate(args) -> int:
     if args.t_final is not None:
         # the stored scenario reproduces the run: the CLI's horizon folded in
         sc = scenarios.merge(sc, {"sim": {"t_final": float(args.t_final)}})
-        scenarios.loader.validate(sc)
+        scenarios.schema.validate(sc)
     t0 = time.perf_counter()
     want_traj = bool(args.plot or args.out)
     built, res, summary = run_scenario(sc, runs=args.runs, seed=args.seed, record=want_traj,
@@ -252,11 +253,10 @@ def make_parser() -> argparse.ArgumentParser:
     for cmd in COMMANDS:
         add_command(sub, cmd)
 
-    from jaxftc.cli import studies as montecarlo_cli
-    from jaxftc.cli import tune as tuning_cli
+    from jaxftc.cli import studies, tune
 
-    montecarlo_cli.add_parsers(sub)
-    tuning_cli.add_parsers(sub)
+    studies.add_parsers(sub)
+    tune.add_parsers(sub)
     for p in sub.choices.values():
         _runtime_args(p)
     return ap

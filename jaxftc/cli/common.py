@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import sys
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -175,7 +176,7 @@ def scenario_arg_list(*, scenario_help: str = SCENARIO_HELP, set_help: str = SET
 class Command:
     """A subcommand: ``run(args)`` returns the exit status; ``args`` are declared (and
     checked) in order; ``check(args)`` checks what involves several arguments; ``glr``, when
-    given, is the ``--detector glr`` variant (:func:`jaxftc.cli.detector.attach`)."""
+    given, is the ``--detector glr`` variant (:func:`attach_detector`)."""
 
     name: str
     run: Callable[[Any], int]
@@ -210,9 +211,85 @@ def add_command(sub, cmd: Command) -> argparse.ArgumentParser:
 
     run.__doc__ = cmd.run.__doc__
     if cmd.glr is not None:
-        from jaxftc.cli import detector
-
-        detector.attach(p, run, cmd.glr)
+        attach_detector(p, run, cmd.glr)
     else:
         p.set_defaults(func=run)
     return p
+
+
+#: ``--detector``: the SMO residuals (default) or the EKF + GLR bank (:mod:`jaxftc.detectors`)
+DETECTORS = ("smo", "glr")
+#: options of the SMO studies that mean nothing for the GLR study (refused, not ignored)
+_UNSUPPORTED = ("threshold_kind", "dataset")
+
+
+def attach_detector(p: argparse.ArgumentParser, smo_cmd, glr_cmd) -> None:
+    """Add ``--detector`` to a study's parser; ``glr`` runs ``glr_cmd(args, scenario)``
+    instead of ``smo_cmd(args)``."""
+    add_detector_option(p)
+
+    def run(args):
+        if args.detector != "glr":
+            return smo_cmd(args)
+        _check_glr(args)
+        distributed_init(args)
+        return glr_cmd(args, load_scenario(args))
+
+    p.set_defaults(func=run)
+
+
+def add_detector_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--detector", choices=DETECTORS, default="smo",
+                   help="smo: the thesis' residuals, low-pass-filtered SMO fault estimates "
+                        "(default); glr: an EKF on the model plant with the current as a state "
+                        "and a Willsky-Jones GLR bank on its innovations (docs/detectors.md); "
+                        "prints the four variants (known/unknown size x per decision/whole "
+                        "run); --out, --plot, --thresholds-file (a GLR thresholds --json or "
+                        ".nc) as for smo")
+
+
+def _check_glr(args) -> None:
+    from jaxftc import inputs
+
+    for name in _UNSUPPORTED:
+        v = getattr(args, name, None)
+        if v not in (None, False):
+            raise ValueError(f"--{name.replace('_', '-')} is not supported with --detector glr "
+                             "(its thresholds are per variant); drop it (or use --detector "
+                             "smo)")
+    if getattr(args, "chunk", None) is not None:
+        inputs.count(args.chunk, "--chunk")
+    inputs.positive(getattr(args, "t_final", None), "--t-final")
+    inputs.writable(getattr(args, "out", None), "--out")
+    inputs.writable(getattr(args, "plot", None), "--plot")
+    if getattr(args, "thresholds_file", None):
+        inputs.existing_file(args.thresholds_file, "--thresholds-file")
+
+
+def resumed_line(s: dict, label: str = "") -> str | None:
+    """``resumed: loaded 3 of 5 chunks from X.chunks`` when a run reused finished chunks."""
+    loaded = int(s.get("chunks_loaded", 0) or 0)
+    if not loaded:
+        return None
+    total = loaded + int(s.get("chunks_done", 0) or 0)
+    where = f" from {s['out']}.chunks/" if s.get("out") else ""
+    return (f"resumed{label}: loaded {loaded} of {total} chunks{where}, computed "
+            f"{total - loaded}")
+
+
+def all_failed(s: dict) -> int:
+    """Exit status 1 (with a message) when every realisation went NaN or diverged."""
+    runs = int(s.get("runs", 0) or 0)
+    if runs and int(s.get("nan_runs", 0) or 0) >= runs:
+        print(f"jaxftc: error: every one of the {runs} runs went NaN or diverged: no usable "
+              "result (check the gains, sim.dt and the noise/fault sizes)", file=sys.stderr)
+        return 1
+    return 0
+
+
+def distributed_init(args) -> None:
+    """``jax.distributed.initialize`` when ``--distributed`` was given (before any JAX work)."""
+    if getattr(args, "distributed", False):
+        import jax
+
+        jax.distributed.initialize(num_processes=args.num_processes, process_id=args.process_id)

@@ -3,58 +3,6 @@
 
 from __future__ import annotations
 
-import argparse
-
-DETECTORS = ("smo", "glr")
-#: options of the SMO studies that mean nothing for the GLR study (refused, not ignored)
-_UNSUPPORTED = ("threshold_kind", "dataset")
-
-
-def attach(p: argparse.ArgumentParser, smo_cmd, glr_cmd) -> None:
-    """Add ``--detector`` to a study's parser; ``glr`` runs ``glr_cmd(args, scenario)``
-    instead of ``smo_cmd(args)``."""
-    add_option(p)
-
-    def run(args):
-        if args.detector != "glr":
-            return smo_cmd(args)
-        from jaxftc.cli.common import load_scenario
-        from jaxftc.cli.studies import _distributed
-
-        _check(args)
-        _distributed(args)
-        return glr_cmd(args, load_scenario(args))
-
-    p.set_defaults(func=run)
-
-
-def add_option(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--detector", choices=DETECTORS, default="smo",
-                   help="smo: the thesis' residuals, low-pass-filtered SMO fault estimates "
-                        "(default); glr: an EKF on the model plant with the current as a state "
-                        "and a Willsky-Jones GLR bank on its innovations (docs/detectors.md); "
-                        "prints the four variants (known/unknown size x per decision/whole "
-                        "run); --out, --plot, --thresholds-file (a GLR thresholds --json or "
-                        ".nc) as for smo")
-
-
-def _check(args) -> None:
-    from jaxftc import inputs
-
-    for name in _UNSUPPORTED:
-        v = getattr(args, name, None)
-        if v not in (None, False):
-            raise ValueError(f"--{name.replace('_', '-')} is not supported with --detector glr "
-                             "(its thresholds are per variant); drop it (or use --detector "
-                             "smo)")
-    if getattr(args, "chunk", None) is not None:
-        inputs.count(args.chunk, "--chunk")
-    inputs.positive(getattr(args, "t_final", None), "--t-final")
-    inputs.writable(getattr(args, "out", None), "--out")
-    inputs.writable(getattr(args, "plot", None), "--plot")
-    if getattr(args, "thresholds_file", None):
-        inputs.existing_file(args.thresholds_file, "--thresholds-file")
-
 
 def _plot_path(args) -> str | None:
     from pathlib import Path
@@ -65,7 +13,7 @@ def _plot_path(args) -> str | None:
 
 def _emit(s: dict, args, text: str, plot_fn=None) -> None:
     from jaxftc import io, runtime
-    from jaxftc.cli.studies import _resumed
+    from jaxftc.cli.common import resumed_line
 
     plot = _plot_path(args)
     if plot and plot_fn is not None:
@@ -76,8 +24,8 @@ def _emit(s: dict, args, text: str, plot_fn=None) -> None:
                         "runtime": runtime.report()}))
         return
     ts = s.get("threshold_study") or {}
-    for line in (_resumed({**ts, "out": f"{s['out']}.thresholds.nc" if s.get("out")
-                           else None}, " (threshold study)") if ts else None, _resumed(s)):
+    for line in (resumed_line({**ts, "out": f"{s['out']}.thresholds.nc" if s.get("out")
+                           else None}, " (threshold study)") if ts else None, resumed_line(s)):
         if line:
             print(line)
     print(text)
@@ -171,7 +119,7 @@ def _shard(args) -> bool:
 
 
 def cmd_thresholds(args, sc) -> int:
-    """``jaxftc thresholds NAME --detector glr`` (arguments checked by :func:`attach`)."""
+    """``jaxftc thresholds NAME --detector glr`` (arguments checked by :func:`jaxftc.cli.common.attach_detector`)."""
     from jaxftc.detectors import report, study
 
     s = study.thresholds(sc, args.runs, seed=args.seed,
@@ -183,7 +131,7 @@ def cmd_thresholds(args, sc) -> int:
 
 
 def cmd_confusion(args, sc) -> int:
-    """``jaxftc confusion NAME --detector glr`` (arguments checked by :func:`attach`)."""
+    """``jaxftc confusion NAME --detector glr`` (arguments checked by :func:`jaxftc.cli.common.attach_detector`)."""
     from jaxftc.detectors import report, study
 
     thr = read_thresholds(args.thresholds_file) if args.thresholds_file else None
@@ -197,7 +145,7 @@ def cmd_confusion(args, sc) -> int:
 
 def cmd_roc(args, sc) -> int:
     """``jaxftc roc NAME --detector glr``: AUC and P_D at 1/5/10 % false alarms of every
-    variant's statistic per class (arguments checked by :func:`attach`)."""
+    variant's statistic per class (arguments checked by :func:`jaxftc.cli.common.attach_detector`)."""
     from jaxftc import inputs
     from jaxftc.detectors import report, study
 
@@ -212,6 +160,6 @@ def cmd_roc(args, sc) -> int:
 
 
 def _failed(s: dict) -> int:
-    from jaxftc.cli.studies import _all_failed
+    from jaxftc.cli.common import all_failed
 
-    return _all_failed(s)
+    return all_failed(s)

@@ -18,9 +18,12 @@ from jaxftc.cli.common import (
     WRITABLE,
     Command,
     add_command,
+    all_failed,
     arg,
+    distributed_init,
     load_scenario,
     read_summary,
+    resumed_line,
     scenario_arg_list,
 )
 
@@ -73,38 +76,9 @@ def _check_distributed(args) -> None:
                          "add --distributed (or drop them)")
 
 
-def _resumed(s: dict, label: str = "") -> str | None:
-    """``resumed: loaded 3 of 5 chunks from X.chunks`` when a run reused finished chunks."""
-    loaded = int(s.get("chunks_loaded", 0) or 0)
-    if not loaded:
-        return None
-    total = loaded + int(s.get("chunks_done", 0) or 0)
-    where = f" from {s['out']}.chunks/" if s.get("out") else ""
-    return (f"resumed{label}: loaded {loaded} of {total} chunks{where}, computed "
-            f"{total - loaded}")
-
-
-def _all_failed(s: dict) -> int:
-    """Exit status 1 (with a message) when every realisation went NaN or diverged."""
-    runs = int(s.get("runs", 0) or 0)
-    if runs and int(s.get("nan_runs", 0) or 0) >= runs:
-        print(f"jaxftc: error: every one of the {runs} runs went NaN or diverged: no usable "
-              "result (check the gains, sim.dt and the noise/fault sizes)", file=sys.stderr)
-        return 1
-    return 0
-
-
-def _distributed(args) -> None:
-    """``jax.distributed.initialize`` when ``--distributed`` was given (before any JAX work)."""
-    if getattr(args, "distributed", False):
-        import jax
-
-        jax.distributed.initialize(num_processes=args.num_processes, process_id=args.process_id)
-
-
 def _load(args):
 
-    _distributed(args)
+    distributed_init(args)
     return load_scenario(args)
 
 
@@ -122,7 +96,7 @@ def _finish(s: dict, args, plot_fn, table) -> int:
         print(f"warning: {s['nan_runs']} of {s['runs']} runs went NaN or diverged; excluded",
               file=sys.stderr)
     _print(s, args, table)
-    return _all_failed(s)
+    return all_failed(s)
 
 
 def _print(s: dict, args, table) -> None:
@@ -135,9 +109,9 @@ def _print(s: dict, args, table) -> None:
                         "runtime": runtime.report()}))
     else:
         ts = s.get("threshold_study") or {}
-        for line in (_resumed({**ts, "out": f"{s['out']}.thresholds.nc" if s.get("out")
+        for line in (resumed_line({**ts, "out": f"{s['out']}.thresholds.nc" if s.get("out")
                                else None}, " (threshold study)") if ts else None,
-                     _resumed(s)):
+                     resumed_line(s)):
             if line:
                 print(line)
         print(table(s))
@@ -149,7 +123,7 @@ def _print(s: dict, args, table) -> None:
 
 def cmd_thresholds(args) -> int:
     """`jaxftc thresholds`: the threshold study and its table (or JSON)."""
-    from jaxftc import montecarlo as mc
+    from jaxftc import studies as mc
 
     sc = _load(args)
     s = mc.thresholds(sc, args.runs, seed=args.seed, chunk=args.chunk, out=args.out,
@@ -181,7 +155,7 @@ def _read_thresholds(path: str) -> dict:
 
 def cmd_confusion(args) -> int:
     """`jaxftc confusion`: the isolation study, confusion matrix (or JSON)."""
-    from jaxftc import montecarlo as mc
+    from jaxftc import studies as mc
 
     thr = None
     if args.thresholds_file:
@@ -205,7 +179,7 @@ def cmd_sweep(args) -> int:
     run one study per value (one compiled program serves all values that change only data;
     the library side: :mod:`jaxftc.studies.sweep`)."""
     from jaxftc import inputs, io
-    from jaxftc import montecarlo as mc
+    from jaxftc import studies as mc
     from jaxftc.cli import detector
     from jaxftc.studies import sweep
 
@@ -239,10 +213,10 @@ def cmd_sweep(args) -> int:
         if not args.json:
             text = (detector.sweep_text(s, study) if cfg.get("detector") == "glr" else
                     mc.thresholds_table(s) if study == "thresholds" else mc.confusion_table(s))
-            resumed = [r for r in (_resumed({**(s.get("threshold_study") or {}),
+            resumed = [r for r in (resumed_line({**(s.get("threshold_study") or {}),
                                              "out": f"{out}.thresholds.nc" if out else None},
                                             " (threshold study)")
-                                   if study == "confusion" else None, _resumed(s)) if r]
+                                   if study == "confusion" else None, resumed_line(s)) if r]
             print(f"== {label}\n" + "".join(f"{r}\n" for r in resumed) + text)
     summary = {"study": study, "scenario": cfg["scenario"], "overlays": list(overlays),
                "points": results}
@@ -320,7 +294,7 @@ def _default_plot(args) -> str | None:
 def cmd_roc(args) -> int:
     """`jaxftc roc`: P_D against P_FA per channel over a threshold grid, AUC (or JSON)."""
     from jaxftc import inputs
-    from jaxftc import montecarlo as mc
+    from jaxftc import studies as mc
 
     ds = None
     if args.dataset:
@@ -345,7 +319,7 @@ def cmd_roc(args) -> int:
 
 def cmd_detect_size(args) -> int:
     """`jaxftc detect-size`: P_D against fault size per channel, smallest detectable size."""
-    from jaxftc import montecarlo as mc
+    from jaxftc import studies as mc
 
     thr = None
     if args.thresholds_file:
@@ -364,7 +338,7 @@ def cmd_detect_size(args) -> int:
 
 def cmd_precision(args) -> int:
     """`jaxftc precision`: the threshold study in float32 and float64, compared."""
-    from jaxftc import montecarlo as mc
+    from jaxftc import studies as mc
 
     sc = _load(args)
     s = mc.precision(sc, args.runs, seed=args.seed, chunk=args.chunk, out=args.out,

@@ -220,7 +220,7 @@ def cmd_tune(args) -> int:
     """`jaxftc tune`: tune, report, re-certify (exit 3 if refused), write the overlay."""
     from jaxftc import _tuning_names as tuning_names
     from jaxftc import io, tuning
-    from jaxftc.scenarios.loader import section
+    from jaxftc.scenarios.schema import section
 
     t0 = time.perf_counter()
     sc = load_scenario(args)

@@ -1,11 +1,9 @@
 """Errors and warnings of the design module. (The number formatting their messages share is
-:mod:`jaxftc.design.fmt`; its names are re-exported here for old imports.)"""
+:mod:`jaxftc.design.fmt`.)"""
 
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
-
-from jaxftc.design.fmt import fmt_num, fmt_vec, sorted_eigvals
 
 if TYPE_CHECKING:  # pragma: no cover
     from jaxftc.design.checks import CheckReport
@@ -38,4 +36,4 @@ class DesignWarning(UserWarning):
     """A sufficient condition fails or is marginal (e.g. the KYP LMI of scheme 2 [4.26-4.27])."""
 
 
-__all__ = ["DesignError", "DesignWarning", "fmt_num", "fmt_vec", "sorted_eigvals"]
+__all__ = ["DesignError", "DesignWarning"]

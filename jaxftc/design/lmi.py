@@ -17,7 +17,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from jaxftc.design.errors import DesignError, fmt_num, fmt_vec
+from jaxftc.design.errors import DesignError
+from jaxftc.design.fmt import fmt_num, fmt_vec
 from jaxftc.design.stored import stored
 
 if TYPE_CHECKING:

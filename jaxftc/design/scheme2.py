@@ -27,7 +27,8 @@ from numpy.typing import ArrayLike
 
 from jaxftc.design.checks import Check, CheckReport
 from jaxftc.design.core import DesignResult
-from jaxftc.design.errors import DesignError, DesignWarning, fmt_num, fmt_vec, sorted_eigvals
+from jaxftc.design.errors import DesignError, DesignWarning
+from jaxftc.design.fmt import fmt_num, fmt_vec, sorted_eigvals
 from jaxftc.design.lmi import SOLVER
 from jaxftc.design.stored import stored
 from jaxftc.design.types import Design

@@ -28,7 +28,7 @@ class Setup:
     """Everything the signature integration needs, from a scenario.
 
     Attributes:
-        prep: the :class:`jaxftc.montecarlo.Prepared` fault-free scenario.
+        prep: the :class:`jaxftc.studies.Prepared` fault-free scenario.
         classes: the faulty classes (``fa1..fam``, ``fs`` or ``fs1..fsp``), no ``none``.
         templates: :class:`Faults`, one row per entry of ``prep.classes`` (onset 0).
         sigma: (n,) noise standard deviation per output at ``noise_scale`` (output units).
@@ -59,9 +59,9 @@ class Setup:
 
 
 def _wrap_built(built):
-    """The studies' view (:class:`~jaxftc.montecarlo.Prepared`) of a built scenario, one
+    """The studies' view (:class:`~jaxftc.studies.Prepared`) of a built scenario, one
     residual channel per fault channel (this bound estimates each fault channel itself)."""
-    from jaxftc import montecarlo as mc
+    from jaxftc import studies as mc
     from jaxftc.scenarios import Residuals
 
     return mc.Prepared.of(built, Residuals.per_fault_channel(built.channels))
@@ -70,25 +70,25 @@ def _wrap_built(built):
 def setup(src, *, noise_scale: float | None = None, t_dec: float | None = None,
           fault_specs: Mapping[str, Mapping] | None = None, plant=None,
           sigma: Sequence[float] | None = None, alpha: float | None = None) -> Setup:
-    """Prepare ``src`` (a scenario dict, a :class:`~jaxftc.montecarlo.Prepared` or a
-    :class:`~jaxftc.scenarios.Built`) for the signature integration.
+    """Prepare ``src`` (a scenario dict, a :class:`~jaxftc.studies.Prepared` or a
+    :class:`~jaxftc.scenarios.BuiltScenario`) for the signature integration.
 
     ``noise_scale`` (default the scenario's ``[montecarlo] noise_scale``, 1.1) scales the
-    nominal sigma and ``dc(0)`` (:func:`jaxftc.montecarlo.scaled_params`); ``sigma`` (n,)
+    nominal sigma and ``dc(0)`` (:func:`jaxftc.studies.scaled_params`); ``sigma`` (n,)
     replaces the scaled sigma outright. ``t_dec`` (s) defaults to the decision window's end
     (15 s). ``fault_specs`` overrides the class faults (``{"fa1": {"magnitude": 50}}``, on top
     of ``[montecarlo] faults``). ``plant`` replaces the scenario's plant (scenario dict only).
     """
-    from jaxftc import montecarlo as mc
     from jaxftc import scenarios
+    from jaxftc import studies as mc
 
     if isinstance(src, mc.Prepared):
         if plant is not None:
             raise ValueError("plant= needs a scenario dict, not a Prepared")
         prep = src
-    elif isinstance(src, scenarios.Built):
+    elif isinstance(src, scenarios.BuiltScenario):
         if plant is not None:
-            raise ValueError("plant= needs a scenario dict, not a Built")
+            raise ValueError("plant= needs a scenario dict, not a BuiltScenario")
         prep = _wrap_built(src)
     elif isinstance(src, Mapping):
         if plant is None:
@@ -98,7 +98,7 @@ def setup(src, *, noise_scale: float | None = None, t_dec: float | None = None,
             sc["faults"] = []
             prep = _wrap_built(scenarios.build(sc, decimate=0, plant=plant))
     else:
-        raise ValueError(f"expected a scenario dict, a Prepared or a Built, got {type(src)}")
+        raise ValueError(f"expected a scenario dict, a Prepared or a BuiltScenario, got {type(src)}")
     st = mc.settings(prep.scenario, noise_scale=noise_scale, alpha=alpha)
     ns = float(st["noise_scale"])
     if not ns > 0:
@@ -284,8 +284,8 @@ def _check_class(s: Setup, cls: str) -> None:
 def fault_signature(src, cls: str, onset: float, **kw) -> tuple[np.ndarray, np.ndarray]:
     """The fault signature of class ``cls`` with onset ``onset`` (s).
 
-    ``src``: a scenario dict, a :class:`~jaxftc.montecarlo.Prepared`, a
-    :class:`~jaxftc.scenarios.Built` or a :class:`Setup`; ``kw`` as in :func:`setup`.
+    ``src``: a scenario dict, a :class:`~jaxftc.studies.Prepared`, a
+    :class:`~jaxftc.scenarios.BuiltScenario` or a :class:`Setup`; ``kw`` as in :func:`setup`.
 
     Returns:
         ``t`` (N,) s, the noise-hold sample times in ``(onset, onset + t_dec]``, and ``dy``

@@ -2,7 +2,7 @@
 
 Per noise hold ``b`` (``hold_steps`` loop steps of ``dt``, ``Ts = hold_steps dt``):
 
-1. draw the hold's noise and current increments exactly as :func:`jaxftc.simulate._draws`
+1. draw the hold's noise and current increments exactly as :func:`jaxftc.simulate.driver._draws`
    (the same realisation as :func:`jaxftc.simulate.simulate` and the Monte Carlo studies);
 2. sample the sensor once, ``y_b = measure(x(t_b), t_b, nu_b)`` at the start of the hold (the
    value the loop itself reads there; values within a hold are never used);
@@ -40,7 +40,8 @@ from jaxftc.closedloop import (  # noqa: E402
     rk4_step,
 )
 from jaxftc.detectors import ekf, glr  # noqa: E402
-from jaxftc.simulate import Baked, CompileCache, SimSpec, _draws  # noqa: E402
+from jaxftc.simulate import Baked, CompileCache, SimSpec  # noqa: E402
+from jaxftc.simulate.driver import _draws  # noqa: E402
 
 #: detector settings (all configurable by keyword)
 DEFAULTS = {
@@ -336,7 +337,7 @@ def run_batch(params: LoopParams, ep: ekf.EKFParams, keys: Array, ds: DetectorSp
 
 def hypotheses_from_faults(classes, templates) -> tuple:
     """GLR hypotheses of the study's classes from montecarlo's class templates
-    (:func:`jaxftc.montecarlo.class_faults`, one row per class)."""
+    (:func:`jaxftc.studies.class_faults`, one row per class)."""
     from jaxftc.faults import KINDS
 
     specs = {}

@@ -3,7 +3,7 @@
 The chunks, fingerprints, the durable ``<out>.chunks/`` folder and the resume are those of the
 residual studies (:func:`jaxftc.studies.engine.run_study`); this module supplies the GLR's
 chunk runner (:func:`jaxftc.detectors.run.run_batch` on the realisations of
-:func:`jaxftc.montecarlo.realisation_inputs`) and its dataset: per realisation and noise-hold
+:func:`jaxftc.studies.realisation_inputs`) and its dataset: per realisation and noise-hold
 sample the statistics of every hypothesis (``glr``, ``llr``, ``C_ref``) and the filter's NIS,
 with CF ``long_name``/``units`` attributes.
 """
@@ -17,7 +17,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from jaxftc import montecarlo as mc
+from jaxftc import studies as mc
 from jaxftc.detectors import run as R
 
 #: the per-sample fields stored: (hypothesis-wise?, long_name, units)

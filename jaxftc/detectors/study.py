@@ -1,5 +1,5 @@
 """Threshold and isolation studies of the EKF + GLR detector (the realisations of
-:func:`jaxftc.montecarlo.confusion`: same classes, onsets, fault sizes, noise scale, decision
+:func:`jaxftc.studies.confusion`: same classes, onsets, fault sizes, noise scale, decision
 window and seeds).
 
 Variants: statistic ``glr`` (unknown size, ``d^2/C``) or ``llr`` (known size), each with
@@ -29,7 +29,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from jaxftc import montecarlo as mc
+from jaxftc import studies as mc
 from jaxftc.detectors import run as R
 
 STATS = ("glr", "llr")
@@ -41,7 +41,7 @@ VARIANTS = tuple(f"{s}_{m}" for s in STATS for m in MODES)
 class Setup:
     """A prepared scenario with its detector.
 
-    Attributes: prep (:class:`jaxftc.montecarlo.Prepared`), templates (class faults),
+    Attributes: prep (:class:`jaxftc.studies.Prepared`), templates (class faults),
     hyps (GLR hypotheses, one per faulty class), ep (EKF numbers), ds (static spec).
     """
 
@@ -175,7 +175,7 @@ def thresholds(sc: Mapping, runs: int, *, seed: int = 0, alpha: float = 0.01,
                threshold_noise_scale: float = 1.0, out: str | None = None,
                max_chunks: int | None = None, shard: bool = True, **kw) -> dict | None:
     """Thresholds of every variant from ``runs`` fault-free runs at the nominal noise (times
-    ``threshold_noise_scale``: 1 as in :func:`jaxftc.montecarlo.confusion`).
+    ``threshold_noise_scale``: 1 as in :func:`jaxftc.studies.confusion`).
 
     With ``out`` (FILE.nc) the runs go to ``FILE.nc.chunks/`` as they finish (a re-run with
     the same arguments resumes, :mod:`jaxftc.detectors.store`) and the per-run statistics with
@@ -303,7 +303,7 @@ def confusion(sc: Mapping, runs_per_class: int, *, seed: int = 0, thr: Mapping |
               out: str | None = None, max_chunks: int | None = None, shard: bool = True,
               **kw) -> dict | None:
     """Isolation study of the detector: ``runs_per_class`` runs per class of
-    :func:`jaxftc.montecarlo.confusion`'s protocol (seed ``seed``; thresholds from
+    :func:`jaxftc.studies.confusion`'s protocol (seed ``seed``; thresholds from
     ``thresholds_runs`` fault-free runs with seed ``seed + 1000003`` unless ``thr``, checked
     by :func:`check_thresholds`). ``out``/``max_chunks`` as in :func:`thresholds` (the
     threshold study goes to ``FILE.nc.thresholds.nc``).

@@ -1,11 +1,11 @@
 """Scenario files (TOML): loading, validation, overlays, the built-in thesis scenarios, and
-the built scenario every consumer takes (:class:`BuiltScenario`; ``Built`` is its old name).
+the built scenario every consumer takes (:class:`BuiltScenario`).
 
 ``schema`` reads, merges and validates (no JAX); ``loader`` builds; ``built`` holds the
 :class:`BuiltScenario` and its :class:`Residuals`.
 """
 
-from jaxftc.scenarios.built import Built, BuiltScenario, Residuals
+from jaxftc.scenarios.built import BuiltScenario, Residuals
 from jaxftc.scenarios.loader import build
 from jaxftc.scenarios.schema import (
     FaultOutsideHorizonWarning,
@@ -17,5 +17,5 @@ from jaxftc.scenarios.schema import (
     to_toml,
 )
 
-__all__ = ["Built", "BuiltScenario", "FaultOutsideHorizonWarning", "Residuals", "ScenarioError",
+__all__ = ["BuiltScenario", "FaultOutsideHorizonWarning", "Residuals", "ScenarioError",
            "build", "builtin_names", "load", "merge", "parse_set", "to_toml"]

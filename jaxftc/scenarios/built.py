@@ -10,8 +10,7 @@ layout of the residual channels the studies threshold.
 The consumers add only what is theirs: the Monte Carlo studies' :class:`~jaxftc.studies.Prepared`
 is a fault-free :class:`BuiltScenario` seen through its :class:`Residuals`
 (:meth:`~jaxftc.studies.Prepared.of`), the tuning :class:`~jaxftc.tuning.Problem` a
-:class:`BuiltScenario` with its parameter set and loss data. ``Built`` is the old name of
-:class:`BuiltScenario` (the same class).
+:class:`BuiltScenario` with its parameter set and loss data.
 """
 
 from __future__ import annotations
@@ -156,10 +155,6 @@ class BuiltScenario:
     def replace(self, **changes) -> BuiltScenario:
         """A copy with fields replaced (e.g. ``params=``)."""
         return dataclasses.replace(self, **changes)
-
-
-#: the old name of :class:`BuiltScenario`
-Built = BuiltScenario
 
 
 class OnBuilt:

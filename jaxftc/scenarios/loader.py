@@ -2,8 +2,7 @@
 :class:`~jaxftc.closedloop.LoopParams` and :class:`~jaxftc.simulate.SimSpec`, as one
 :class:`~jaxftc.scenarios.built.BuiltScenario`.
 
-Reading, merging and validating live in :mod:`jaxftc.scenarios.schema` (re-exported here, so
-``jaxftc.scenarios.loader.section``/``load``/``validate`` keep working).
+Reading, merging and validating live in :mod:`jaxftc.scenarios.schema`.
 """
 
 from __future__ import annotations
@@ -15,19 +14,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from jaxftc import fault_specs
-from jaxftc.scenarios.built import Built, BuiltScenario, Residuals, channel_names
+from jaxftc.scenarios.built import BuiltScenario, Residuals, channel_names
 from jaxftc.scenarios.schema import (
-    _SECTIONS_MODEL,
     SCHEMA,
     FaultOutsideHorizonWarning,
     ScenarioError,
-    builtin_names,
-    check_values,
-    load,
     merge,
-    parse_set,
     section,
-    to_toml,
     validate,
 )
 
@@ -36,10 +29,7 @@ from jaxftc.scenarios.schema import (
 if TYPE_CHECKING:  # pragma: no cover
     from jaxftc.closedloop import Gains, LoopConfig
 
-__all__ = ["SCHEMA", "Built", "BuiltScenario", "FaultOutsideHorizonWarning", "Residuals",
-           "ScenarioError", "_SECTIONS_MODEL", "build", "build_design", "build_plant",
-           "builtin_names", "channel_names", "check_values", "load", "merge", "parse_set",
-           "rho_bounds", "scheme2_for_scenario", "section", "to_toml", "validate"]
+__all__ = ["build", "build_design", "build_plant", "rho_bounds", "scheme2_for_scenario"]
 
 
 def _vec(v, k: int, what: str) -> np.ndarray:

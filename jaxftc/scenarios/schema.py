@@ -52,7 +52,7 @@ SCHEMA: dict[str, dict[str, Any]] = {
     "actuator": {"tau_max": math.inf},
     "initial": {"x0": None, "q_lin": 0.0},
     "bounds": {"fs_max": None, "fa_max": None, "dc_max": None},
-    "montecarlo": None,  # free-form, read by jaxftc.montecarlo
+    "montecarlo": None,  # free-form, read by jaxftc.studies
 }
 _SECTIONS_MODEL = SCHEMA["plant"]
 

@@ -11,8 +11,7 @@ Modules: :mod:`~jaxftc.simulate.driver` (the one scan driver: :func:`init_carry`
 :func:`advance`, :func:`finalize`, :func:`simulate` with ``checkpoint=``),
 :mod:`~jaxftc.simulate.batch` (:func:`realisation_keys`, :func:`monte_carlo`,
 :func:`run_batch`, sharded over the devices) and :mod:`~jaxftc.simulate.compiled`
-(:class:`Baked` and the bounded compile cache). ``jaxftc.runner`` re-exports
-:func:`run_batch`.
+(:class:`Baked` and the bounded compile cache).
 """
 
 from __future__ import annotations
@@ -24,27 +23,18 @@ from jaxftc.simulate.batch import (
     run_batch,
     to_numpy,
 )
-from jaxftc.simulate.compiled import (  # noqa: F401  (private names: old import paths)
+from jaxftc.simulate.compiled import (
     KEEP_DYNAMIC,
     Baked,
     CompileCache,
-    _Axes,
-    _hashable_axes,
-    _leaf_axes,
-    _unwrap,
 )
-from jaxftc.simulate.driver import (  # noqa: F401  (private names: old import paths)
+from jaxftc.simulate.driver import (
     DIVERGENCE_BOUND,
     DRAWS,
     Reductions,
     SimResult,
     SimSpec,
     Trajectories,
-    _accumulate,
-    _concat,
-    _draws,
-    _run_block,
-    _signal_shapes,
     advance,
     finalize,
     init_carry,

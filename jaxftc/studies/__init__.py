@@ -31,7 +31,7 @@ fingerprint of everything that determines it; a re-run with the same arguments l
 finished chunks and computes only the missing ones, so it ends with exactly the same result.
 The combined per-realisation :class:`xarray.Dataset` is written to ``out`` (NetCDF, h5netcdf).
 
-``jaxftc.montecarlo`` re-exports this package. Modules: :mod:`~jaxftc.studies.stats` (pure
+Modules: :mod:`~jaxftc.studies.stats` (pure
 statistics), :mod:`~jaxftc.studies.setup` (settings, :class:`Prepared`, :class:`Protocol`,
 realisation inputs), :mod:`~jaxftc.studies.engine` (chunks, the durable NetCDF store), one
 module per study (:mod:`~jaxftc.studies.thresholds`, :mod:`~jaxftc.studies.confusion`,

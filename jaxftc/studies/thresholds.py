@@ -68,7 +68,7 @@ def thresholds(sc: Mapping, runs: int, *, seed: int = 0, chunk: int | None = Non
     _check_study(sc, out, t_final, runs=runs)
     st = settings(sc, chunk=chunk, transient=transient, alpha=alpha)
     if prep is None:
-        from jaxftc.scenarios.loader import section
+        from jaxftc.scenarios.schema import section
 
         tf = float(section(sc, "sim")["t_final"] if t_final is None else t_final)
         if not float(st["transient"]) < tf:

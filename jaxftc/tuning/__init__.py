@@ -76,23 +76,15 @@ from jaxftc._tuning_names import (  # noqa: F401  (re-exported: the CLI reads th
     MODES,
     TUNABLE,
 )
-from jaxftc.tuning.constraints import (  # noqa: F401  (private names: old import paths)
-    _SCALARS,
-    STIFF_MAX,
+from jaxftc.tuning.constraints import (
     Parametrisation,
-    _logit,
-    _plain,
-    _sg,
-    _sp,
-    _sp_inv,
     base_values,
     canonical,
     from_physical,
     inject,
     to_physical,
 )
-from jaxftc.tuning.losses import (  # noqa: F401  (private names: old import paths)
-    _STATIC,
+from jaxftc.tuning.losses import (
     ISOLATION_FLOOR,
     ISOLATION_WEIGHTS,
     ISOLATION_WINDOW,
@@ -100,31 +92,21 @@ from jaxftc.tuning.losses import (  # noqa: F401  (private names: old import pat
     PREFAULT_START,
     LossData,
     LossWeights,
-    _fault_free_axes,
-    _fwd,
-    _hold_values,
-    _index,
-    _isolation_parts,
-    _isolation_terms,
-    _loss_vector,
-    _realisation_loss,
-    _rev,
     component_names,
     fwd_jit,
     loss_jit,
     loss_reductions,
     rev_jit,
 )
-from jaxftc.tuning.optimise import (  # noqa: F401  (private names: old import paths)
+from jaxftc.tuning.optimise import (
     HELDOUT_SEED_OFFSET,
     tune,
 )
-from jaxftc.tuning.problem import (  # noqa: F401  (private names: old import paths)
+from jaxftc.tuning.problem import (
     FORWARD_MAX_DIRECTIONS,
     ISOLATION_PARAMS,
     Problem,
     TuningRefused,
-    _check_names,
     choose_mode,
     compress_faults,
     default_params,
@@ -134,9 +116,7 @@ from jaxftc.tuning.problem import (  # noqa: F401  (private names: old import pa
     physical_gradient,
     rho_c_bound,
 )
-from jaxftc.tuning.recertify import (  # noqa: F401  (private names: old import paths)
-    _finite_or_str,
-    _kyp_ok,
+from jaxftc.tuning.recertify import (
     overlay_dict,
     recertify,
     write_overlay,
@@ -159,7 +139,6 @@ __all__ = [
     "PREFAULT_START",
     "Parametrisation",
     "Problem",
-    "STIFF_MAX",
     "TUNABLE",
     "TuningRefused",
     "base_values",

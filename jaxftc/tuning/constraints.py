@@ -21,7 +21,7 @@ from jaxftc._tuning_names import (
     TUNABLE,
 )
 from jaxftc.closedloop import LoopParams
-from jaxftc.design.bounds import STIFF_MAX  # noqa: F401  (tuning.STIFF_MAX: its old home)
+from jaxftc.design.bounds import STIFF_MAX
 
 #: the scalar gains (``Gains`` fields) the tuner can move
 _SCALARS = ("rho1", "rho2", "delta1", "delta2", "tau_f", "rho_c", "delta_c", "omega_e")

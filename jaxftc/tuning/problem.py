@@ -209,7 +209,7 @@ def default_params(sc: Mapping, loss: str = "default") -> tuple[str, ...]:
     actuator observer; only ``K0, K1`` without observers). ``loss="isolation"``: the gains that
     shape the residuals, :data:`ISOLATION_PARAMS` (``rho2, delta2, tau_f``; scheme 2:
     ``rho_c, delta_c, tau_f``; the ESO residual: ``omega_e, tau_f``)."""
-    from jaxftc.scenarios.loader import section
+    from jaxftc.scenarios.schema import section
 
     loop = section(sc, "loop")
     ftc2 = loop["controller"] == "ftc2"
@@ -241,7 +241,7 @@ def rho_c_bound(sc: Mapping, model, traj, d, t_final: float) -> float | None:
     the scenario's ``[bounds] fa_max`` and ``[current]`` (:func:`jaxftc.design.bounds.rho_c_bound`;
     ``None`` when neither a fault bound nor a current is declared)."""
     from jaxftc.design import bounds
-    from jaxftc.scenarios.loader import section
+    from jaxftc.scenarios.schema import section
 
     return bounds.rho_c_bound(section(sc, "bounds")["fa_max"], section(sc, "current"), model,
                               traj, d.Ds1, t_final)
@@ -265,14 +265,14 @@ def compress_faults(fault_specs: Sequence[Mapping], factor: float) -> list[dict]
 def isolation_faults(channels: Sequence[str], m: int, *, start: float = 25.0,
                      pulse: float = 15.0, gap: float = 5.0) -> list[dict]:
     """One fault at a time, as in the confusion study (reference §6; sizes of
-    :data:`jaxftc.montecarlo.DEFAULT_FAULTS`: steps fa1 = 1, fa2 = 2, fa3 = 0.01, fs a 10 s
+    :data:`jaxftc.studies.DEFAULT_FAULTS`: steps fa1 = 1, fa2 = 2, fa3 = 0.01, fs a 10 s
     ramp to 3): each actuator fault a pulse of ``pulse`` s (kind ``intermittent`` with one
     period), the next ``gap`` s after it ends, from ``start`` s; the sensor faults last, as
     ramps that stay (a sensor ramp cannot be switched off). So every channel's decision window
     ``[onset + 5, onset + 15)`` holds its own fault only; the pre-fault window ends at
     ``start``. Horizon needed: ``start + m (pulse + gap) + 15 (p - 1) + 15`` s (100 s for the
     AUV with one ``Ds`` column)."""
-    from jaxftc.montecarlo import DEFAULT_FAULTS
+    from jaxftc.studies import DEFAULT_FAULTS
 
     out, t = [], float(start)
     period = 1e6
@@ -306,7 +306,8 @@ def make_problem(sc: Mapping, *, params: Sequence[str] = DEFAULT_PARAMS,
     with an explicit ``L1``, ``K0`` not diagonal, an initial value outside its admissible set).
     """
     from jaxftc import scenarios
-    from jaxftc.scenarios.loader import rho_bounds, section
+    from jaxftc.scenarios.loader import rho_bounds
+    from jaxftc.scenarios.schema import section
 
     names = _check_names(params)
     w = LossWeights() if weights is None else weights

@@ -71,7 +71,8 @@ def recertify(sc: Mapping, values: Mapping[str, Any], names: Sequence[str], *,
     """
     from jaxftc import design as dz
     from jaxftc import scenarios
-    from jaxftc.scenarios.loader import build_design, build_plant, merge, rho_bounds, section
+    from jaxftc.scenarios.loader import build_design, build_plant, rho_bounds
+    from jaxftc.scenarios.schema import merge, section
 
     sc2 = merge(sc, overlay_dict(values, names))
     checks: dict[str, dict] = {}

@@ -1,0 +1,5 @@
+"""``python -m jaxftc``: the ``jaxftc`` command."""
+
+from jaxftc.cli import console
+
+console()
