@@ -53,17 +53,36 @@ def dumps(obj: Any) -> str:
 
 
 def _force_unit(unit: str) -> str:
-    """The generalised force conjugate to a coordinate of unit ``unit``."""
-    return {"m": "N", "rad": "N m"}.get(unit, f"N m / ({unit})" if unit else "1")
+    """The generalised force conjugate to a coordinate of unit ``unit`` (UDUNITS)."""
+    return {"m": "N", "rad": "N m"}.get(unit, f"N m/({unit})" if unit else "1")
 
 
-def _joined(units: Sequence[str]) -> str:
-    """One unit if all components share it, else the list (``m, m, rad``)."""
-    return units[0] if len(set(units)) == 1 else ", ".join(units)
+def force_units(units: Sequence[str]) -> list[str]:
+    """Units of the generalised forces conjugate to coordinates of units ``units``."""
+    return [_force_unit(u) for u in units]
 
 
-#: (long_name, units) of the variables and coordinates of the result datasets; a unit list
-#: such as ``m, m, rad`` gives the unit of each component along the variable's last dimension
+def state_units(units: Sequence[str]) -> list[str]:
+    """Units of the state ``[q; q']`` (and the outputs) of coordinates of units ``units``."""
+    return [*units, *(f"{u}/s" for u in units)]
+
+
+def sensor_units(Ds: Any, units: Sequence[str]) -> list[str]:
+    """Unit of each sensor-fault channel (a column of ``Ds`` (n, p)): the unit of the outputs
+    it enters when they share one, else ``"1"`` (e.g. the thesis' ``Ds = [0 -1 0 0 1 0]'``
+    enters a position and a velocity)."""
+    out_u = state_units(units)
+    Ds = np.asarray(Ds, dtype=float)
+    Ds = Ds[:, None] if Ds.ndim == 1 else Ds
+    res = []
+    for j in range(Ds.shape[1]):
+        us = {out_u[r] for r in np.flatnonzero(Ds[:, j]) if r < len(out_u)}
+        res.append(us.pop() if len(us) == 1 else "1")
+    return res
+
+
+#: (long_name, units) of the variables and coordinates of the result datasets; ``{key}`` is
+#: filled per plant (one unit, or one per component: see :func:`describe`)
 TRAJECTORY_ATTRS: dict[str, tuple[str, str]] = {
     "time": ("time", "s"),
     "realisation": ("realisation index", "1"),
@@ -75,34 +94,67 @@ TRAJECTORY_ATTRS: dict[str, tuple[str, str]] = {
     "sensor_fault": ("sensor fault channel (column of Ds)", "1"),
     "state": ("state component (q then q')", "1"),
     # the signals: their (long_name, units) from the one signal table
-    **signals.attrs(),
+    **{k: (long, "{sensor}" if unit == signals.SENSOR_UNIT else unit)
+       for k, (long, unit) in signals.attrs().items()},
 }
 
 
-def describe(ds, table: Mapping[str, tuple[str, str]], subs: Mapping[str, str] | None = None):
+def _units_coord(ds, var: str, units: Sequence[str]) -> str:
+    """Add the per-component units of ``var`` as a string coordinate along its last
+    dimension of ``len(units)`` components (``<dim>_units``, or ``<var>_units`` along
+    ``realisation``); returns the coordinate's name."""
+    dim = next(d for d in reversed(ds[var].dims) if ds.sizes[d] == len(units))
+    name = f"{var}_units" if dim == "realisation" else f"{dim}_units"
+    if name not in ds.coords:
+        ds.coords[name] = (dim, np.asarray([str(u) for u in units]))
+        ds[name].attrs.update(long_name=f"unit of each {dim} component (UDUNITS)", units="1")
+    return name
+
+
+def describe(ds, table: Mapping[str, tuple[str, str]],
+             subs: Mapping[str, str | Sequence[str]] | None = None):
     """Give every data variable and coordinate of ``ds`` ``long_name`` and ``units`` (CF
-    conventions) from ``table`` (``{name: (long_name, units)}``, ``{key}`` in a unit filled
-    from ``subs``); names not in the table keep what they have or get their own name and
-    ``1``. Returns ``ds``."""
+    conventions, one UDUNITS string per variable) from ``table`` (``{name: (long_name,
+    units)}``). A unit ``{key}`` is filled from ``subs``: a string is the unit; a sequence
+    gives one unit per component along the variable's last dimension of that length: the
+    variable's ``units`` when they agree, else they go to a string coordinate along that
+    dimension (``<dim>_units``) that the variable's ``units_by`` attribute names (CF allows
+    one unit per variable). Names not in the table keep what they have or get their own
+    name and ``1``. Returns ``ds``."""
     subs = dict(subs or {})
     for name in [*ds.data_vars, *ds.coords]:
         long, unit = table.get(name, (None, None))
         attrs = ds[name].attrs
         if long is not None:
             attrs["long_name"] = long
-            attrs["units"] = unit.format(**subs) if "{" in unit else unit
-        attrs.setdefault("long_name", str(name))
-        attrs.setdefault("units", "1")
+            key = unit[1:-1] if unit.startswith("{") and unit.endswith("}") else None
+            val = subs.get(key, unit) if key else unit
+            if isinstance(val, str):
+                attrs["units"] = val
+            elif len(set(val)) == 1:
+                attrs["units"] = str(val[0])
+            else:
+                by = _units_coord(ds, name, list(val))  # (a new coordinate: fetch attrs anew)
+                attrs = ds[name].attrs
+                attrs.pop("units", None)
+                attrs["units_by"] = by
+        if "units_by" not in attrs:
+            attrs.setdefault("long_name", str(name))
+            attrs.setdefault("units", "1")
     return ds
 
 
 def trajectories_dataset(traj: Mapping[str, np.ndarray], *, channels: Sequence[str],
                          coords: Sequence[str], seeds: Sequence[int], ok: np.ndarray,
                          scenario_toml: str, summary: Mapping[str, Any] | None = None,
-                         units: Sequence[str] | None = None):
-    """``xarray.Dataset`` of recorded trajectories with dims (realisation, time, ...); every
-    variable and coordinate has ``long_name`` and ``units`` (``units``: those of the
-    coordinates, e.g. ``("m", "m", "rad")``)."""
+                         units: Sequence[str] | None = None, Ds: Any = None,
+                         name: str = ""):
+    """``xarray.Dataset`` of recorded trajectories (``traj``: ``{signal: (R, T, k)}``, ``t``
+    (R, T, 1)) with dims (realisation, time, component): ``time`` (T,) in s, ``realisation``
+    (R,), the coordinate, input and fault channel names as coordinates; every variable has
+    ``long_name`` and one UDUNITS ``units`` (or ``units_by``: see :func:`describe`) from
+    ``units`` (the coordinates', e.g. ``("m", "m", "rad")``) and ``Ds`` (the sensor
+    faults'). :meth:`jaxftc.scenarios.BuiltScenario.dataset` fills every label."""
     import xarray as xr
 
     t = np.asarray(traj["t"])[0, :, 0]
@@ -124,17 +176,13 @@ def trajectories_dataset(traj: Mapping[str, np.ndarray], *, channels: Sequence[s
         },
         attrs={"scenario_toml": scenario_toml, "jaxftc_version": __version__,
                "summary_json": json.dumps(jsonable(summary or {})),
-               "Conventions": "CF-1.8"},
+               "Conventions": "CF-1.8", **({"title": name} if name else {})},
     )
-    if units is not None:
-        u = list(units)
-        force = [_force_unit(x) for x in u]
-        describe(ds, TRAJECTORY_ATTRS, {"coord": _joined(u), "force": _joined(force),
-                                        "state": _joined(u + [f"{x}/s" for x in u])})
-    else:
-        describe(ds, TRAJECTORY_ATTRS, {"coord": "unit of q", "force": "N or N m",
-                                        "state": "units of q and q'"})
-    return ds
+    u = list(units) if units is not None else ["1"] * m
+    p = len(channels) - m
+    sens = sensor_units(Ds, u) if Ds is not None else ["1"] * p
+    return describe(ds, TRAJECTORY_ATTRS, {"coord": u, "force": force_units(u),
+                                           "state": state_units(u), "sensor": sens})
 
 
 def save_dataset(ds, path: str | Path) -> Path:

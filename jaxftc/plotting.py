@@ -11,9 +11,6 @@ import numpy as np
 # No global backend switch: without a display matplotlib picks Agg itself, and a notebook keeps
 # its inline backend. Figures are saved and closed, never shown, by these functions.
 
-FAULT_UNITS = {"fa": "N or N m", "fs": "units of the sensor"}
-
-
 def _save(fig, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -32,15 +29,30 @@ def sensor_fault_units(Ds, units: Sequence[str]) -> list[str]:
                       if r < len(out_u)) or "output units" for j in range(Ds.shape[1])]
 
 
-def plot_run(traj: Mapping[str, np.ndarray], channels: Sequence[str], coords: Sequence[str],
-             units: Sequence[str], path: str | Path, title: str = "",
-             fs_units: Sequence[str] | None = None) -> Path:
-    """One run: actual vs estimated fault per channel (left) and tracking error per
-    coordinate (right). ``traj`` holds (T, k) arrays ``t, fa, fa_hat, fs, fs_hat, e``;
-    ``units`` are the coordinates' (the actuator channels get the conjugate force, N or N m);
-    ``fs_units`` label the sensor channels (from :func:`sensor_fault_units`; default
-    "output units")."""
-    t = np.asarray(traj["t"])[:, 0]
+def plot_run(built, result, path: str | Path, *, realisation: int | None = None,
+             title: str | None = None) -> Path:
+    """One run of ``built`` (a :class:`~jaxftc.scenarios.BuiltScenario`) from ``result``
+    (its :class:`~jaxftc.simulate.SimResult`, recorded trajectories; a batch shows
+    ``realisation``, default the first that finished): actual vs estimated fault per channel
+    (left) and tracking error per coordinate (right), labelled with the scenario's channel
+    and coordinate names and units (the actuator channels get the conjugate force, the
+    sensor channels the units of the outputs their ``Ds`` column enters); ``title``
+    defaults to the scenario's name."""
+    from jaxftc import io
+
+    traj = {k: np.asarray(v) for k, v in result.traj.items()}
+    if "t" not in traj:
+        raise ValueError("the result recorded no trajectories: build the scenario with "
+                         "decimate >= 1 to plot a run")
+    if traj["t"].ndim == 3:
+        if realisation is None:
+            ok = np.flatnonzero(np.atleast_1d(np.asarray(result.ok)))
+            realisation = int(ok[0]) if ok.size else 0
+        traj = {k: v[realisation] for k, v in traj.items()}
+    channels, coords, units = built.channels, built.coords, list(built.units)
+    fs_units = sensor_fault_units(np.asarray(built.params.design.Ds), units)
+    force = io.force_units(units)
+    t = traj["t"][:, 0]
     m = len(coords)
     k = len(channels)
     rows = max(k, m)
@@ -49,10 +61,10 @@ def plot_run(traj: Mapping[str, np.ndarray], channels: Sequence[str], coords: Se
         a = ax[c, 0]
         if c < m:
             f, fh = traj["fa"][:, c], traj["fa_hat"][:, c]
-            unit = "N m" if units[c] == "rad" else "N"
+            unit = force[c]
         else:
             f, fh = traj["fs"][:, c - m], traj["fs_hat"][:, c - m]
-            unit = fs_units[c - m] if fs_units else "output units"
+            unit = fs_units[c - m]
         a.plot(t, f, "k-", lw=1.6, label="actual fault")
         a.plot(t, fh, "r--", lw=1.2, label="estimate")
         a.set_ylabel(f"{name} ({unit})")
@@ -74,6 +86,7 @@ def plot_run(traj: Mapping[str, np.ndarray], channels: Sequence[str], coords: Se
     ax[m - 1, 1].xaxis.set_tick_params(labelbottom=True)
     ax[0, 0].set_title("fault estimation")
     ax[0, 1].set_title("tracking error")
+    title = built.name if title is None else title
     if title:
         fig.suptitle(title)
     return _save(fig, path)

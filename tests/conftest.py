@@ -35,7 +35,7 @@ def short_scenario(name: str = "thesis-ch3", t_final: float = 9.0, **sections) -
 @functools.cache
 def run_cached(name: str, t_final: float = 9.0, runs: int = 1, seed: int = 0):
     """(built, result, summary) of a shortened built-in scenario; cached for the session."""
-    from jaxftc.cli import run_scenario
+    from jaxftc.run import run_scenario
 
     return run_scenario(short_scenario(name, t_final), runs=runs, seed=seed, record=True)
 

@@ -122,7 +122,7 @@ def test_short_faults_fixture_is_what_the_tests_say():
 
 def test_scheme1_on_the_two_link_arm():
     """The same observers and FTC1 on a Lagrangian plant with gravity (LMI design, T3 = I)."""
-    from jaxftc.cli import run_scenario
+    from jaxftc.run import run_scenario
 
     sc = scenarios.load("arm-ftc1", sets=("sim.t_final=20.0",))
     _, _, s = run_scenario(sc, record=False)

@@ -195,7 +195,7 @@ def test_short_scenario_estimates_actuator_faults():
 @pytest.mark.slow
 def test_full_length_thesis_ch4_and_printed():
     """The issue-5 claims at 100 s (about 30 s on a 2-core CPU)."""
-    from jaxftc.cli import run_scenario
+    from jaxftc.run import run_scenario
 
     _, _, s = run_scenario(scenarios.load("thesis-ch4"), record=False)
     assert all(v < 2e-3 for v in s["tracking_max"].values()), s["tracking_max"]

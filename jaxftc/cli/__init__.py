@@ -123,21 +123,12 @@ def cmd_simulate(args) -> int:
     if args.runs > 1 and summary["nan_runs"]:
         print(f"warning: {summary['nan_runs']} of {args.runs} runs went NaN or diverged; they "
               "are excluded from the statistics", file=sys.stderr)
-    traj = {k: np.asarray(v) for k, v in res.traj.items()}
     if args.out:  # the data first: a failing figure never costs the result
         summary["out"] = str(args.out)
-        ds = io.trajectories_dataset(traj, channels=built.channels, coords=built.coords,
-                                     seeds=list(range(args.runs)), ok=np.asarray(res.ok),
-                                     scenario_toml=scenarios.to_toml(sc), summary=summary,
-                                     units=built.units)
+        ds = built.replace(scenario=sc).dataset(res, summary=summary)
         io.save_dataset(ds, args.out)
     if args.plot:
-        ok = np.flatnonzero(np.asarray(res.ok))
-        i = int(ok[0]) if ok.size else 0
-        plotting.plot_run({k: v[i] for k, v in traj.items()}, built.channels, built.coords,
-                          built.units, args.plot, title=summary["scenario"],
-                          fs_units=plotting.sensor_fault_units(built.params.design.Ds,
-                                                               built.units))
+        plotting.plot_run(built, res, args.plot, title=summary["scenario"])
         summary["plot"] = str(args.plot)
     if args.json:
         print(io.dumps({**summary, "runtime": runtime.report()}))

@@ -26,7 +26,8 @@ FIELDS = {
     "llr": (True, "known-size log-likelihood ratio nu0 d - nu0^2 C / 2, maximum over the "
                   "candidate onsets (floored at 0)", "1"),
     "C_ref": (True, "signature energy C of the onset ref_age samples ago (d' = |nu0| "
-                    "sqrt(C_ref))", "unit^-2 of the hypothesis' size"),
+                    "sqrt(C_ref)): the inverse square of the hypothesis' size unit",
+              "{C_ref}"),
     "nis": (False, "normalised innovation squared of the EKF (NaN at the first sample)", "1"),
 }
 ATTRS = {
@@ -37,7 +38,8 @@ ATTRS = {
     "hypothesis": ("fault hypothesis of the GLR bank", "1"),
     "class": ("fault class of the realisation", "1"),
     "onset": ("fault onset", "s"),
-    "magnitude": ("fault magnitude (N or N m for fa classes, sensor unit for fs)", "mixed"),
+    "magnitude": ("fault magnitude (a force for fa classes, the sensor's unit for fs)",
+                  "{magnitude}"),
     "seed": ("random seed of the study", "1"),
 }
 
@@ -63,12 +65,24 @@ def _runner(su, fields: Sequence[str]):
     return run_chunk
 
 
-def describe(ds):
-    """CF ``long_name``/``units`` on the GLR dataset's variables and coordinates."""
+def describe(ds, prep=None):
+    """CF ``long_name``/``units`` on the GLR dataset's variables and coordinates (one
+    UDUNITS unit per variable, per hypothesis or realisation where they differ: see
+    :func:`jaxftc.io.describe`; ``prep`` gives the classes' units)."""
     from jaxftc import io
+    from jaxftc.studies.engine import class_units
 
+    by_class = class_units(prep) if prep is not None else {}
+
+    def inv_sq(u: str) -> str:
+        return "1" if u == "1" else (f"{u}^-2" if u.isalpha() else f"({u})^-2")
+
+    subs = {"magnitude": [by_class.get(str(c), "1") for c in ds["class"].values]
+            if "class" in ds.coords else "1",
+            "C_ref": [inv_sq(by_class.get(str(h), "1")) for h in ds["hypothesis"].values]
+            if "hypothesis" in ds.coords else "1"}
     ds.attrs.setdefault("Conventions", "CF-1.8")
-    return io.describe(ds, ATTRS)
+    return io.describe(ds, ATTRS, subs)
 
 
 def _to_dataset(su, fields: Sequence[str]):
@@ -88,7 +102,7 @@ def _to_dataset(su, fields: Sequence[str]):
                     "magnitude": ("realisation", mags),
                     "seed": ("realisation", np.full(len(indices), seed, dtype=np.int64))},
             attrs={**attrs, "detector": "glr"})
-        return describe(ds)
+        return describe(ds, prep)
 
     return to_dataset
 
@@ -116,7 +130,7 @@ def run(su, proto: mc.Protocol, n: int, *, seed: int = 0, chunk: int = 100,
                            fingerprint_extra=_fingerprint_extra(su))
     if ds is None:
         return None, None, timing
-    describe(ds)
+    describe(ds, su.prep)
     ds.attrs["detector"] = "glr"
     classes = list(su.prep.classes)
     res = {k: np.asarray(ds[k].values) for k in fields}

@@ -156,6 +156,41 @@ class BuiltScenario:
         """A copy with fields replaced (e.g. ``params=``)."""
         return dataclasses.replace(self, **changes)
 
+    @property
+    def name(self) -> str:
+        """The scenario's name (``""`` when it has none)."""
+        return str(self.scenario.get("name", ""))
+
+    def dataset(self, result, *, seeds: Sequence[int] | None = None,
+                summary: dict | None = None):
+        """The recorded trajectories of ``result`` (a :class:`~jaxftc.simulate.SimResult` of
+        this scenario: one realisation, ``traj`` of (T, k), or a batch, (R, T, k)) as an
+        ``xarray.Dataset`` labelled from this scenario: dims (realisation, time, component)
+        with ``time`` (T,) in s, ``realisation`` (R,), the coordinate, input and fault channel
+        names as coordinates, one UDUNITS unit per variable (``units``, or ``units_by``
+        naming a per-component unit coordinate where they differ: :func:`jaxftc.io.describe`)
+        and the scenario (TOML) and ``summary`` as attributes.
+
+        ``seeds``: the realisations' indices (default ``0 .. R-1``). Raises ``ValueError``
+        when ``result`` recorded no trajectories (build with ``decimate`` > 0)."""
+        from jaxftc import io
+        from jaxftc.scenarios.schema import to_toml
+
+        traj = {k: np.asarray(v) for k, v in result.traj.items()}
+        if "t" not in traj:
+            raise ValueError("the result recorded no trajectories: build the scenario with "
+                             "decimate >= 1 (scenarios.build(sc, decimate=1)) or record=True")
+        one = traj["t"].ndim == 2
+        if one:
+            traj = {k: v[None] for k, v in traj.items()}
+        ok = np.atleast_1d(np.asarray(result.ok))
+        runs = traj["t"].shape[0]
+        seeds = list(range(runs)) if seeds is None else list(seeds)
+        return io.trajectories_dataset(traj, channels=self.channels, coords=self.coords,
+                                       seeds=seeds, ok=ok, scenario_toml=to_toml(self.scenario),
+                                       summary=summary, units=self.units,
+                                       Ds=np.asarray(self.params.design.Ds), name=self.name)
+
 
 class OnBuilt:
     """What a consumer's object around a :class:`BuiltScenario` (its attribute ``built``)

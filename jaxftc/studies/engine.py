@@ -240,10 +240,22 @@ STUDY_ATTRS: dict[str, tuple[str, str]] = {
     "window_end": ("end of the window", "s"),
     "class": ("fault class of the realisation", "1"),
     "onset": ("fault onset", "s"),
-    "magnitude": ("fault magnitude (N or N m for fa classes, sensor unit for fs)", "mixed"),
+    "magnitude": ("fault magnitude (a force for fa classes, the sensor's unit for fs)",
+                  "{magnitude}"),
     "seed": ("random seed of the study", "1"),
     "factor": ("fault-size factor of the realisation (times the class' nominal size)", "1"),
 }
+
+
+def class_units(prep: Prepared) -> dict[str, str]:
+    """``{class: unit}``: a class' fault magnitude has the unit of its residual channels (a
+    force for ``fa``, the sensor's for ``fs``; ``"1"`` where they differ or are unknown)."""
+    try:
+        res = [u or "1" for u in channel_units(prep)]
+        return {c: res[ch[0]] if len({res[i] for i in ch}) == 1 else "1"
+                for c, ch in prep.class_channels.items()}
+    except (AttributeError, IndexError, TypeError):
+        return {}
 
 
 def describe_study(ds, prep: Prepared):
@@ -251,12 +263,15 @@ def describe_study(ds, prep: Prepared):
     from jaxftc import io
 
     try:
-        units = channel_units(prep)
-        res = ", ".join(u or "1" for u in units) if len(set(units)) > 1 else (units[0] or "1")
+        res = [u or "1" for u in channel_units(prep)]
     except (AttributeError, IndexError, TypeError):
-        res = "N, N m or sensor unit (per channel)"
+        res = "1"
+    subs = {"res": res}
+    if "class" in ds.coords:
+        by_class = class_units(prep)
+        subs["magnitude"] = [by_class.get(str(c), "1") for c in ds["class"].values]
     ds.attrs.setdefault("Conventions", "CF-1.8")
-    return io.describe(ds, STUDY_ATTRS, {"res": res})
+    return io.describe(ds, STUDY_ATTRS, subs)
 
 
 def _mismatch(old, attrs: Mapping, seed: int) -> str:
