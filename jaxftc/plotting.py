@@ -29,6 +29,10 @@ def sensor_fault_units(Ds, units: Sequence[str]) -> list[str]:
                       if r < len(out_u)) or "output units" for j in range(Ds.shape[1])]
 
 
+#: the recorded signals :func:`plot_run` draws
+PLOT_RUN_SIGNALS = ("e", "fa", "fa_hat", "fs", "fs_hat")
+
+
 def plot_run(built, result, path: str | Path, *, realisation: int | None = None,
              title: str | None = None) -> Path:
     """One run of ``built`` (a :class:`~jaxftc.scenarios.BuiltScenario`) from ``result``
@@ -41,9 +45,11 @@ def plot_run(built, result, path: str | Path, *, realisation: int | None = None,
     from jaxftc import io
 
     traj = {k: np.asarray(v) for k, v in result.traj.items()}
-    if "t" not in traj:
-        raise ValueError("the result recorded no trajectories: build the scenario with "
-                         "decimate >= 1 to plot a run")
+    missing = [k for k in ("t", *PLOT_RUN_SIGNALS) if k not in traj]
+    if missing:
+        raise ValueError(f"plot_run needs the recorded signals {list(PLOT_RUN_SIGNALS)}; the "
+                         f"result lacks {missing}: build with record= including them and "
+                         "decimate >= 1")
     if traj["t"].ndim == 3:
         if realisation is None:
             ok = np.flatnonzero(np.atleast_1d(np.asarray(result.ok)))
