@@ -8,3 +8,15 @@ from jaxftc import runtime as _runtime
 _runtime.configure()
 
 __version__ = "0.1.0"
+
+
+#: names served from :mod:`jaxftc.linearization` on first use (JAX stays unimported until then)
+_LAZY = {"linearize", "linearize_loop", "to_control"}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        from jaxftc import linearization
+
+        return getattr(linearization, name)
+    raise AttributeError(f"module 'jaxftc' has no attribute {name!r}")
