@@ -342,8 +342,11 @@ def test_stored_scenario_has_the_cli_horizon(tmp_path, capsys):
         assert scenarios.load("thesis-ch3")["sim"]["t_final"] == 100.0
         assert sc["sim"]["t_final"] == 9.0
         for name in [*ds.data_vars, *ds.coords]:
-            assert ds[name].attrs.get("units") and ds[name].attrs.get("long_name"), name
-        assert ds["e"].attrs["units"] == "m, m, rad"
+            a = ds[name].attrs
+            assert (a.get("units") or a.get("units_by") in ds.coords) and a.get("long_name"), \
+                name
+        assert "units" not in ds["e"].attrs  # one unit per variable: per coordinate here
+        assert list(ds[ds["e"].attrs["units_by"]].values) == ["m", "m", "rad"]
         assert ds["time"].attrs["units"] == "s"
 
 

@@ -42,7 +42,48 @@ def load_scenario(args):
     sets = list(args.sets)
     if getattr(args, "allow_unverified_design", False):
         sets.append("design.allow_unverified_design=true")
-    return scenarios.load(args.scenario, overlays=tuple(args.overlay), sets=tuple(sets))
+    sc = scenarios.load(args.scenario, overlays=tuple(args.overlay), sets=tuple(sets))
+    return protocol_overrides(sc, args)
+
+
+#: the study flags that set a scenario value: flag dest -> (table, key)
+PROTOCOL_FLAGS = {"onset": ("montecarlo", "onset"), "window": ("montecarlo", "window"),
+                  "glr_window": ("glr", "window_s"), "glr_stride": ("glr", "stride"),
+                  "glr_floor": ("glr", "sigma_floor")}
+
+
+def protocol_overrides(sc: dict, args) -> dict:
+    """``sc`` with the study flags given (``--onset A:B``, ``--window A:B``, ``--glr-window``,
+    ``--glr-stride``, ``--glr-floor``) folded into its ``[montecarlo]`` and ``[glr]`` tables
+    (so the stored scenario reproduces the run), validated."""
+    from jaxftc import scenarios
+
+    over: dict = {}
+    for dest, (table, key) in PROTOCOL_FLAGS.items():
+        v = getattr(args, dest, None)
+        if v is not None:
+            over.setdefault(table, {})[key] = list(v) if isinstance(v, tuple) else v
+    if not over:
+        return sc
+    sc = scenarios.merge(sc, over)
+    scenarios.schema.validate(sc)
+    return sc
+
+
+def parse_range(text: str) -> tuple[float, float]:
+    """``"A:B"`` -> ``(A, B)`` seconds, ``0 <= A <= B`` (argparse type of ``--onset`` and
+    ``--window``)."""
+    import math
+
+    parts = text.split(":")
+    try:
+        a, b = (float(x) for x in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected A:B (two numbers of seconds), got "
+                                         f"{text!r}") from None
+    if not (math.isfinite(a) and math.isfinite(b)) or not 0 <= a <= b:
+        raise argparse.ArgumentTypeError(f"need 0 <= A <= B (finite seconds), got {text!r}")
+    return a, b
 
 
 
@@ -230,6 +271,12 @@ def attach_detector(p: argparse.ArgumentParser, smo_cmd, glr_cmd) -> None:
 
     def run(args):
         if args.detector != "glr":
+            given = [f"--{d.replace('_', '-')}" for d in ("glr_window", "glr_stride",
+                                                          "glr_floor")
+                     if getattr(args, d, None) is not None]
+            if given:
+                raise ValueError(f"{'/'.join(given)} set the GLR detector: add --detector glr "
+                                 "(or drop them)")
             return smo_cmd(args)
         _check_glr(args)
         distributed_init(args)
@@ -246,6 +293,13 @@ def add_detector_option(p: argparse.ArgumentParser) -> None:
                         "prints the four variants (known/unknown size x per decision/whole "
                         "run); --out, --plot, --thresholds-file (a GLR thresholds --json or "
                         ".nc) as for smo")
+    p.add_argument("--glr-window", type=float, default=None, metavar="S",
+                   help="GLR candidate-onset window (s; [glr] window_s, default 20)")
+    p.add_argument("--glr-stride", type=int, default=None, metavar="N",
+                   help="holds between GLR candidate onsets ([glr] stride, default 1)")
+    p.add_argument("--glr-floor", type=float, default=None, metavar="SIGMA",
+                   help="the EKF's measurement-noise floor of a noise-free scenario "
+                        "([glr] sigma_floor, default 0.00316)")
 
 
 def _check_glr(args) -> None:
@@ -259,6 +313,10 @@ def _check_glr(args) -> None:
                              "smo)")
     if getattr(args, "chunk", None) is not None:
         inputs.count(args.chunk, "--chunk")
+    inputs.positive(getattr(args, "glr_window", None), "--glr-window")
+    if getattr(args, "glr_stride", None) is not None:
+        inputs.count(args.glr_stride, "--glr-stride")
+    inputs.positive(getattr(args, "glr_floor", None), "--glr-floor")
     inputs.positive(getattr(args, "t_final", None), "--t-final")
     inputs.writable(getattr(args, "out", None), "--out")
     inputs.writable(getattr(args, "plot", None), "--plot")

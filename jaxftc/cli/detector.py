@@ -135,8 +135,10 @@ def cmd_confusion(args, sc) -> int:
     from jaxftc.detectors import report, study
 
     thr = read_thresholds(args.thresholds_file) if args.thresholds_file else None
+    runs = (study.default_thresholds_runs() if args.thresholds_runs is None
+            else args.thresholds_runs)
     s = study.confusion(sc, args.runs_per_class, seed=args.seed, thr=thr,
-                        thresholds_runs=args.thresholds_runs, chunk=args.chunk or 100,
+                        thresholds_runs=runs, chunk=args.chunk or 100,
                         noise_scale=args.noise_scale, t_final=args.t_final, out=args.out,
                         shard=_shard(args))
     _emit(s, args, study.table(s), report.plot_confusion)

@@ -22,6 +22,7 @@ from jaxftc.cli.common import (
     arg,
     distributed_init,
     load_scenario,
+    parse_range,
     read_summary,
     resumed_line,
     scenario_arg_list,
@@ -41,7 +42,13 @@ STUDY = (*SCENARIO,
              help="per-realisation results (xarray NetCDF); finished chunks go to "
                   "FILE.nc.chunks/ at once and a re-run with the same arguments resumes"),
          arg("--t-final", type=float, default=None, check=POSITIVE,
-             help="override the horizon (s)"),
+             help="the horizon: every run's length (s); default sim.t_final for fault-free "
+                  "runs, onset[1] + montecarlo.horizon for runs with a fault"),
+         arg("--onset", type=parse_range, default=None, metavar="A:B",
+             help="fault onsets uniform in [A, B] s (montecarlo.onset, default 20:40)"),
+         arg("--window", type=parse_range, default=None, metavar="A:B",
+             help="decision window [onset + A, onset + B) s (montecarlo.window, default "
+                  "5:15)"),
          arg("--no-shard", action="store_true", help="do not shard the batch over jax.devices()"),
          arg("--distributed", action="store_true",
              help="multi-host: call jax.distributed.initialize() first (cluster from the "
@@ -60,6 +67,8 @@ ALPHA = arg("--alpha", type=float, default=None, check=PROBABILITY,
             help="target per-run false-alarm probability (default 0.01)")
 NOISE_SCALE = arg("--noise-scale", type=float, default=None, check=NONNEG,
                   help="noise and current scale (default [montecarlo] noise_scale, 1.1)")
+#: the SMO confusion study's default threshold runs (the thesis' 40, Table 3.1)
+SMO_THRESHOLDS_RUNS = 40
 THRESHOLDS_RUNS = arg("--thresholds-runs", type=int, default=40, check=COUNT,
                       help="fault-free runs for the thresholds (default 40)")
 THRESHOLDS_FILE = arg("--thresholds-file", default=None, metavar="FILE",
@@ -166,7 +175,8 @@ def cmd_confusion(args) -> int:
         thr = ts[kind]
     sc = _load(args)
     s = mc.confusion(sc, args.runs_per_class, seed=args.seed, chunk=args.chunk, out=args.out,
-                     thresholds_runs=args.thresholds_runs, thr=thr, t_final=args.t_final,
+                     thresholds_runs=SMO_THRESHOLDS_RUNS if args.thresholds_runs is None
+                     else args.thresholds_runs, thr=thr, t_final=args.t_final,
                      noise_scale=args.noise_scale, threshold_kind=args.threshold_kind,
                      progress=_progress(args), shard=not args.no_shard)
     return _finish(s, args, mc.plot_confusion, mc.confusion_table)
@@ -396,7 +406,12 @@ def commands() -> tuple[Command, ...]:
                     over [onset+5, onset+15] s to its threshold, 'none' if all are below 1.
                     Thresholds from a fault-free study at nominal noise.
                 """,
-                args=(RUNS_PER_CLASS, THRESHOLDS_RUNS, THRESHOLDS_FILE,
+                args=(RUNS_PER_CLASS,
+                      THRESHOLDS_RUNS.but(default=None, help=(
+                          "fault-free runs for the thresholds (default: 40 for --detector smo, "
+                          "the thesis' rule; for --detector glr 10 / alpha, 1000 at its 1 %% "
+                          "false-alarm target, the runs docs/detectors.md's table used)")),
+                      THRESHOLDS_FILE,
                       arg("--threshold-kind", choices=["max", "far"], default=None,
                           help="max (thesis rule, default) or far (alpha quantile)"),
                       NOISE_SCALE.but(help="noise and current scale (default 1.1)"),

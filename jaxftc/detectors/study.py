@@ -231,6 +231,40 @@ def false_alarm_check(su: Setup, res: dict, thr: Mapping, *, confidence: float =
             for v in VARIANTS}
 
 
+#: expected exceedances of the false-alarm target a default threshold study holds
+THRESHOLD_EXCEEDANCES = 10
+
+
+def default_thresholds_runs(alpha: float = 0.01) -> int:
+    """The threshold study's size that follows the false-alarm target ``alpha``:
+    ``ceil(THRESHOLD_EXCEEDANCES / alpha)`` runs (1000 at 1 %), so the ``alpha`` quantile of
+    the per-run maxima rests on about 10 exceedances (40 runs cannot resolve 1 %: the
+    docs' 97 % of fault-free runs kept with 1000 runs fell to 94 % with 40)."""
+    import math
+
+    if not 0 < alpha < 1:
+        raise ValueError(f"alpha must lie in (0, 1), got {alpha}")
+    return math.ceil(THRESHOLD_EXCEEDANCES / alpha - 1e-9)
+
+
+#: keys of the scenario's [glr] table and the detector keyword each sets
+GLR_KEYS = ("window_s", "stride", "sigma_floor", "substeps", "ref_age_s")
+
+
+def glr_settings(sc: Mapping, **overrides) -> dict:
+    """The detector's settings: the scenario's ``[glr]`` table (``window_s`` s, ``stride``
+    holds, ``sigma_floor``, ``substeps``, ``ref_age_s`` s; unset: the detector's defaults,
+    :data:`jaxftc.detectors.run.DEFAULTS`) < ``overrides`` that are not None (the command
+    line's ``--glr-window``/``--glr-stride``/``--glr-floor``)."""
+    table = dict(sc.get("glr") or {})
+    bad = sorted(set(table) - set(GLR_KEYS))
+    if bad:
+        raise ValueError(f"unknown key(s) {bad} in [glr]; valid keys: {list(GLR_KEYS)}")
+    out = {k: v for k, v in table.items() if v is not None}
+    out.update({k: v for k, v in overrides.items() if v is not None})
+    return out
+
+
 def _study_settings(sc: Mapping, *, onset=None, window=None, transient=None,
                     noise_scale=None, t_final=None, **detector) -> dict:
     st = mc.settings(sc, onset=None if onset is None else list(onset),
@@ -241,7 +275,18 @@ def _study_settings(sc: Mapping, *, onset=None, window=None, transient=None,
     if not 0 <= lo <= hi or not 0 <= a < b:
         raise ValueError(f"need 0 <= onset lo <= hi and 0 <= window a < b, got onset "
                          f"{st['onset']}, window {st['window']}")
-    tf = hi + b if t_final is None else float(t_final)
+    # one horizon: onset[1] + montecarlo.horizon; the scenario without one: the decision
+    # window's end (the GLR study needs nothing after it)
+    own = "horizon" in (sc.get("montecarlo") or {})
+    tf = mc.study_horizon(st, t_final, default_after=None if own else b)
+    detector = glr_settings(sc, **detector)
+    from jaxftc.detectors.run import DEFAULTS as _DET
+
+    win = float(detector.get("window_s", _DET["window_s"]))
+    if win > tf + 1e-9:
+        raise ValueError(f"detector window glr.window_s = {win:g} s is longer than the run "
+                         f"(t_final = {tf:g} s): lower it (--glr-window, [glr] window_s) or "
+                         "raise the horizon (--t-final, montecarlo.horizon)")
     return {"onset": [lo, hi], "window": [a, b], "transient": float(st["transient"]),
             "noise_scale": float(st["noise_scale"]), "t_final": tf, "detector": detector,
             "proto": {"onset": [lo, hi], "window": [a, b],
@@ -297,14 +342,15 @@ def _run_classes(su, st: Mapping, runs_per_class: int, **kw):
 
 
 def confusion(sc: Mapping, runs_per_class: int, *, seed: int = 0, thr: Mapping | None = None,
-              thresholds_runs: int = 200, thresholds_seed: int | None = None,
+              thresholds_runs: int | None = None, thresholds_seed: int | None = None,
               alpha: float = 0.01, confidence: float = 0.95, chunk: int = 100,
               fault_specs: Mapping | None = None, threshold_noise_scale: float = 1.0,
               out: str | None = None, max_chunks: int | None = None, shard: bool = True,
               **kw) -> dict | None:
     """Isolation study of the detector: ``runs_per_class`` runs per class of
     :func:`jaxftc.studies.confusion`'s protocol (seed ``seed``; thresholds from
-    ``thresholds_runs`` fault-free runs with seed ``seed + 1000003`` unless ``thr``, checked
+    ``thresholds_runs`` fault-free runs (default :func:`default_thresholds_runs` of ``alpha``:
+    1000 at 1 %) with seed ``seed + 1000003`` unless ``thr``, checked
     by :func:`check_thresholds`). ``out``/``max_chunks`` as in :func:`thresholds` (the
     threshold study goes to ``FILE.nc.thresholds.nc``).
 
@@ -317,6 +363,8 @@ def confusion(sc: Mapping, runs_per_class: int, *, seed: int = 0, thr: Mapping |
     su = setup(sc, st["t_final"], fault_specs=fault_specs, **st["detector"])
     ts: dict = {}
     if thr is None:
+        if thresholds_runs is None:
+            thresholds_runs = default_thresholds_runs(alpha)
         ts = thresholds(sc, thresholds_runs, seed=seed + mc.THRESHOLD_SEED_OFFSET
                         if thresholds_seed is None else thresholds_seed, alpha=alpha,
                         confidence=confidence, chunk=chunk, su=su,

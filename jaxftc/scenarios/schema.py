@@ -32,7 +32,7 @@ SCHEMA: dict[str, dict[str, Any]] = {
     "": {"name": "", "description": "", "extends": None, "plant": None, "model": None,
          "sim": None, "loop": None, "design": None, "gains": None, "trajectory": None,
          "noise": None, "current": None, "actuator": None, "initial": None, "faults": None,
-         "bounds": None, "montecarlo": None},
+         "bounds": None, "montecarlo": None, "glr": None},
     "plant": {"kind": "auv", "coriolis_m22": 80.041, "Jm": 0.0, "B": 0.0, "MV": None,
               "NV": None, "m1": 1.0, "m2": 1.0, "l1": 1.0, "l2": 1.0, "lc1": 0.5, "lc2": 0.5,
               "I1": None, "I2": None, "g": 9.81, "damping": 0.0},
@@ -53,6 +53,9 @@ SCHEMA: dict[str, dict[str, Any]] = {
     "initial": {"x0": None, "q_lin": 0.0},
     "bounds": {"fs_max": None, "fa_max": None, "dc_max": None},
     "montecarlo": None,  # free-form, read by jaxftc.studies
+    # the GLR detector's settings (None: jaxftc.detectors.run.DEFAULTS; docs/scenarios.md)
+    "glr": {"window_s": None, "stride": None, "sigma_floor": None, "substeps": None,
+            "ref_age_s": None},
 }
 _SECTIONS_MODEL = SCHEMA["plant"]
 
@@ -209,6 +212,8 @@ _VALUE_RULES: dict[str, dict[str, str]] = {
     "actuator": {"tau_max": "posinf"},
     "initial": {"x0": "num", "q_lin": "num"},
     "bounds": {"fs_max": "nonneg", "fa_max": "nonneg", "dc_max": "nonneg"},
+    "glr": {"window_s": "pos", "stride": "int1", "sigma_floor": "pos", "substeps": "int1",
+            "ref_age_s": "pos"},
     "design": {"method": "str", "C_out": "matrix", "Ds": "num", "T3_des": "num",
                "lambda1": "pos", "S0": "num", "L0": "num", "allow_unverified_design": "bool"},
     "loop": {"controller": "str", "observers": "bool", "actuator_observer": "str",

@@ -95,6 +95,7 @@ from jaxftc.studies.setup import (
     realisation_inputs,
     scaled_params,
     settings,
+    study_horizon,
 )
 from jaxftc.studies.stats import (
     auc_mann_whitney,
@@ -170,6 +171,7 @@ __all__ = [
     "save_figure",
     "scaled_params",
     "settings",
+    "study_horizon",
     "study_thresholds",
     "summarize_confusion",
     "summarize_detection",

@@ -9,7 +9,14 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from jaxftc.studies.engine import run_study
-from jaxftc.studies.setup import Prepared, Protocol, _spec_of, class_faults, prepare
+from jaxftc.studies.setup import (
+    Prepared,
+    Protocol,
+    _spec_of,
+    class_faults,
+    prepare,
+    study_horizon,
+)
 
 
 def faulty_setup(sc: Mapping, st: Mapping, t_final: float | None,
@@ -24,7 +31,7 @@ def faulty_setup(sc: Mapping, st: Mapping, t_final: float | None,
     lo, hi = (float(v) for v in st["onset"])
     if not 0 <= lo <= hi:
         raise ValueError(f"onset range must satisfy 0 <= lo <= hi, got {st['onset']}")
-    tf = hi + float(st["horizon"]) if t_final is None else float(t_final)
+    tf = study_horizon(st, t_final)
     prep = prep or prepare(sc, t_final=tf)
     if thr is not None:
         missing = set(prep.channels) - set(thr)

@@ -25,6 +25,7 @@ from jaxftc.studies.setup import (
     Prepared,
     _check_study,
     settings,
+    study_horizon,
 )
 from jaxftc.studies.stats import _quantile, clopper_pearson
 from jaxftc.studies.thresholds import study_thresholds
@@ -119,6 +120,7 @@ def confusion(sc: Mapping, runs_per_class: int, *, seed: int = 0, chunk: int | N
     st = settings(sc, chunk=chunk, onset=None if onset is None else list(onset),
                   window=None if window is None else list(window), noise_scale=noise_scale,
                   threshold_kind=threshold_kind, transient=transient)
+    study_horizon(st, t_final)  # refused before the thresholds run, not after
     thr_info: dict[str, Any] = {}
     if thr is None:
         if max_chunks is None:  # compile the confusion runs' programs while the thresholds run

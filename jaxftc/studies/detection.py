@@ -19,6 +19,7 @@ from jaxftc.studies.setup import (
     _check_study,
     channel_units,
     settings,
+    study_horizon,
 )
 from jaxftc.studies.stats import _min_size, clopper_pearson
 from jaxftc.studies.thresholds import study_thresholds
@@ -134,6 +135,7 @@ def detection_vs_size(sc: Mapping, runs_per_point: int, *,
         raise ValueError(f"factors must be positive, got {list(factors)}")
     if not 0 < pd_target <= 1:
         raise ValueError(f"pd_target must be in (0, 1], got {pd_target}")
+    study_horizon(st, t_final)  # refused before the thresholds run, not after
     thr_info: dict[str, Any] = {}
     if thr is None:
         if max_chunks is None:  # compile the detection runs' programs while the thresholds run

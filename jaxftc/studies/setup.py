@@ -104,6 +104,30 @@ def _check_settings(st: Mapping) -> None:
         raise ValueError(f"montecarlo.window = {list(st['window'])} must satisfy a < b")
 
 
+def study_horizon(st: Mapping, t_final: float | None, *, default_after: float | None = None
+                  ) -> float:
+    """The horizon of a study with faults: the run's ``t_final`` (s), ``--t-final`` when
+    given, else ``onset[1] + horizon`` (``montecarlo.horizon``; ``default_after`` when the
+    scenario does not set it and the caller has its own default). Refuses (ValueError, before
+    anything is built) a horizon at or before which the latest onset's decision window
+    ``[onset + window[0], onset + window[1])`` has not started: those runs would never see
+    their fault and read as ``none``."""
+    lo, hi = (float(v) for v in st["onset"])
+    a, b = (float(v) for v in st["window"])
+    after = float(st["horizon"]) if default_after is None else float(default_after)
+    tf = hi + after if t_final is None else float(t_final)
+    if hi + a >= tf:
+        need = hi + b
+        raise ValueError(
+            f"the fault onsets reach {hi:g} s (montecarlo.onset = [{lo:g}, {hi:g}]) and the "
+            f"decision window starts {a:g} s after the onset, at or after the horizon "
+            f"t_final = {tf:g} s: those runs never see their fault and would all read as "
+            f"'none'. Raise the horizon (--t-final {need:g} or more, or leave --t-final out: "
+            f"onset[1] + montecarlo.horizon) or move the onsets earlier (--onset A:B, "
+            f"montecarlo.onset)")
+    return tf
+
+
 def _check_study(sc: Any, out: Any, t_final: Any, **counts: Any) -> None:
     """The arguments every study takes, checked before anything is built."""
     from jaxftc import inputs
