@@ -164,3 +164,13 @@ def test_module_sizes():
     assert over == {}, f"modules over {MAX_LINES} lines: {over}"
     shrunk = {k for k, v in TOO_LONG.items() if sizes.get(k, 0) <= MAX_LINES}
     assert not shrunk, f"drop these from TOO_LONG, they fit now: {sorted(shrunk)}"
+
+
+def test_python_m_jaxftc_prints_the_version():
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "jaxftc", "--version"], capture_output=True,
+                       text=True, timeout=120, cwd=PKG.parent)
+    assert r.returncode == 0, r.stderr
+    assert "jaxftc" in r.stdout + r.stderr
