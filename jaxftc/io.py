@@ -119,7 +119,7 @@ def describe(ds, table: Mapping[str, tuple[str, str]],
     gives one unit per component along the variable's last dimension of that length: the
     variable's ``units`` when they agree, else they go to a string coordinate along that
     dimension (``<dim>_units``) that the variable's ``units_by`` attribute names (CF allows
-    one unit per variable). Names not in the table keep what they have or get their own
+    one unit per variable); along ``realisation`` always the coordinate. Names not in the table keep what they have or get their own
     name and ``1``. Returns ``ds``."""
     subs = dict(subs or {})
     for name in [*ds.data_vars, *ds.coords]:
@@ -129,10 +129,11 @@ def describe(ds, table: Mapping[str, tuple[str, str]],
             attrs["long_name"] = long
             key = unit[1:-1] if unit.startswith("{") and unit.endswith("}") else None
             val = subs.get(key, unit) if key else unit
+            per_run = not isinstance(val, str) and ds[name].dims[-1:] == ("realisation",)
             if isinstance(val, str):
                 attrs["units"] = val
-            elif len(set(val)) == 1:
-                attrs["units"] = str(val[0])
+            elif len(set(val)) == 1 and not per_run:  # (per realisation: the same layout in
+                attrs["units"] = str(val[0])         # every chunk of a study, to concatenate)
             else:
                 by = _units_coord(ds, name, list(val))  # (a new coordinate: fetch attrs anew)
                 attrs = ds[name].attrs

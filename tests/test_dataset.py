@@ -138,6 +138,12 @@ def test_study_units_per_channel_and_class():
     check_units(ds)
     assert units_of(ds, "max_abs") == ["N", "N", "N m", "m", "m/s"]
     assert units_of(ds, "magnitude") == ["N m", "1", "1"]
+    # a chunk whose classes share a unit keeps the same layout (chunks concatenate)
+    one = xr.Dataset(coords={"class": ("realisation", ["fa1", "fa2"]),
+                             "magnitude": ("realisation", [1.0, 2.0])})
+    describe_study(one, prep)
+    assert one["magnitude"].attrs["units_by"] == "magnitude_units"
+    assert list(one["magnitude_units"].values) == ["N", "N"]
 
 
 def test_dataset_netcdf_round_trip(ch3, tmp_path):
