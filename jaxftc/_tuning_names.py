@@ -13,3 +13,12 @@ MODES = ("auto", "forward", "reverse")
 #: the named losses of ``jaxftc tune --loss`` (weights: ``jaxftc.tuning.LossWeights``,
 #: ``jaxftc.tuning.ISOLATION_WEIGHTS``)
 LOSSES = ("default", "isolation")
+#: the scenario tables whose declared parameters are tunable as ``TABLE.NAME`` (a user's
+#: controller, observer or residual generator: ``controller.kp``, ...)
+USER_TABLES = ("controller", "observer", "residual")
+
+
+def is_user(name: str) -> bool:
+    """Whether ``name`` is a declared parameter's name (``controller.kp``, ...)."""
+    head, dot, tail = name.partition(".")
+    return bool(dot) and head in USER_TABLES and tail.isidentifier()

@@ -13,24 +13,28 @@ noise and current levels are data.
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 from jax import Array
 
-from jaxftc import controllers, observers, signals, sv
+from jaxftc import controllers, observers, registry, signals, sv
 from jaxftc._pytree import pytree_dataclass
 from jaxftc.design.types import Design
-from jaxftc.disturbances import Current, Noise, delta_f, plant_acceleration
+from jaxftc.disturbances import Current, Noise, plant_acceleration
+from jaxftc.errors import UnknownKindError
 from jaxftc.faults import Faults, actuator_faults, sensor_fault_value, sensor_faults
+from jaxftc.observers import Context
 from jaxftc.plants.base import ELPlant
-from jaxftc.sv import Mat, Vec, cat
+from jaxftc.sv import Vec, cat
 from jaxftc.trajectory import Trajectory
 
+#: the thesis' actuator observers (built-in :class:`~jaxftc.observers.Observer` kinds)
 ACTUATOR_OBSERVERS = ("smo", "linearized", "none")
-#: residual generators of the actuator channels: ``"smo"`` (the reference-§6 residual: the actuator
-#: SMO's estimate [3.19] through the low-pass filter) or ``"eso"`` (an extended-state observer on
-#: the measured positions, see :func:`jaxftc.observers.eso_rhs`)
+#: the built-in residual generators of the actuator channels: ``"smo"`` (the reference-§6
+#: residual: the actuator SMO's estimate [3.19] through the low-pass filter) or ``"eso"`` (an
+#: extended-state observer on the measured positions, see :func:`jaxftc.observers.eso_rhs`)
 RESIDUALS = ("smo", "eso")
 
 #: per-step signals a simulation can record or reduce, with their meaning and length (from
@@ -38,43 +42,93 @@ RESIDUALS = ("smo", "eso")
 SIGNALS = signals.descriptions()
 
 
+def _resolve(reg, v, what: str, field: str, cls: type):
+    """The protocol object of ``v`` (a registered name or the object itself)."""
+    if isinstance(v, cls):
+        return v
+    if not isinstance(v, str):
+        raise TypeError(f"LoopConfig.{field} must be a registered {what} name or a "
+                        f"{cls.__module__}.{cls.__name__}, got {type(v).__name__} {v!r}")
+    try:
+        return reg.get(v, key=f"loop.{field}")
+    except UnknownKindError as e:
+        raise UnknownKindError(f"unknown {what} {v!r}: {e}") from None
+
+
+def _named(reg, v):
+    """A registered object as its name (so equal configurations hash equal), else ``v``."""
+    if isinstance(v, str):
+        return v
+    ent = reg.entries().get(getattr(v, "name", None))
+    return v.name if ent is not None and ent.obj is v else v
+
+
 @dataclasses.dataclass(frozen=True)
 class LoopConfig:
-    """Static structure of the closed loop.
+    """Static structure of the closed loop (hashable: a ``jit`` static argument).
 
     Attributes:
-        controller: ``"pd"`` (inverse dynamics PD on the raw measurement, thesis 3.20-3.22),
-            ``"noreconf"`` (the same, observers running alongside), ``"ftc1"`` [3.27] or
-            ``"ftc2"`` [4.5].
-        observers: run the sensor-fault SMO [3.3] (and the actuator observer below).
-        actuator_observer: ``"smo"`` [3.4], ``"linearized"`` (input matrix frozen at
-            ``LoopParams.q_lin``: the baseline of Figs 3.9-3.12) or ``"none"``.
+        controller: a registered controller (:data:`jaxftc.registry.CONTROLLERS`) or a
+            :class:`~jaxftc.controllers.Controller`: ``"pd"`` (inverse dynamics PD on the raw
+            measurement, thesis 3.20-3.22), ``"noreconf"`` (the same, observers running
+            alongside), ``"ftc1"`` [3.27], ``"ftc2"`` [4.5], or a user's law.
+        observers: run the observer (False: none, ``x_hat`` is the measurement).
+        actuator_observer: the observer, a registered name (:data:`jaxftc.registry.OBSERVERS`)
+            or a :class:`~jaxftc.observers.Observer`: the built-ins are the sensor SMO [3.3]
+            with the actuator observer ``"smo"`` [3.4], ``"linearized"`` (input matrix frozen
+            at ``LoopParams.q_lin``: the baseline of Figs 3.9-3.12) or ``"none"``.
         stochastic: draw measurement noise and current increments (False skips the draws).
-        residual: actuator residual generator (:data:`RESIDUALS`): ``"smo"`` (reference §6) or
-            ``"eso"`` (extended-state observer on the measured positions; the controller
-            still uses the SMO's ``fa_hat``).
+        residual: the actuator residual generator, a registered name
+            (:data:`jaxftc.registry.RESIDUALS`) or a :class:`~jaxftc.observers.Residual`:
+            ``"smo"`` (reference §6) or ``"eso"`` (extended-state observer on the measured
+            positions; the controller still uses the observer's ``fa_hat``).
     """
 
-    controller: str = "ftc1"
+    controller: Any = "ftc1"
     observers: bool = True
-    actuator_observer: str = "smo"
+    actuator_observer: Any = "smo"
     stochastic: bool = False
-    residual: str = "smo"
+    residual: Any = "smo"
 
     def __post_init__(self):
-        if self.controller not in controllers.CONTROLLERS:
-            raise ValueError(f"unknown controller {self.controller!r}; valid: "
-                             f"{list(controllers.CONTROLLERS)}")
-        if self.actuator_observer not in ACTUATOR_OBSERVERS:
-            raise ValueError(f"unknown actuator_observer {self.actuator_observer!r}; valid: "
-                             f"{list(ACTUATOR_OBSERVERS)}")
-        if self.controller in ("ftc1", "ftc2") and not self.observers:
-            raise ValueError(f"controller {self.controller!r} needs observers = true")
-        if self.residual not in RESIDUALS:
-            raise ValueError(f"unknown residual {self.residual!r}; valid: {list(RESIDUALS)}")
-        if self.controller == "ftc1" and self.actuator_observer == "none":
-            raise ValueError("controller 'ftc1' needs an actuator observer ('smo' or "
-                             "'linearized')")
+        law = _resolve(registry.CONTROLLERS, self.controller, "controller", "controller",
+                       controllers.Controller)
+        obs = _resolve(registry.OBSERVERS, self.actuator_observer, "actuator_observer",
+                       "actuator_observer", observers.Observer)
+        _resolve(registry.RESIDUALS, self.residual, "residual", "residual", observers.Residual)
+        for f, reg in (("controller", registry.CONTROLLERS),
+                       ("actuator_observer", registry.OBSERVERS),
+                       ("residual", registry.RESIDUALS)):
+            object.__setattr__(self, f, _named(reg, getattr(self, f)))
+        if "observers" in law.needs and not self.observers:
+            raise ValueError(f"controller {law.name!r} needs observers = true")
+        if "actuator" in law.needs and not obs.actuator:
+            raise ValueError(f"controller {law.name!r} needs an actuator observer ('smo' or "
+                             "'linearized', or one that estimates the actuator fault)")
+
+    @property
+    def law(self) -> controllers.Controller:
+        """The controller (:class:`~jaxftc.controllers.Controller`)."""
+        return _resolve(registry.CONTROLLERS, self.controller, "controller", "controller",
+                        controllers.Controller)
+
+    @property
+    def observer(self) -> observers.Observer:
+        """The observer that runs (:data:`jaxftc.observers.OFF` without observers)."""
+        if not self.observers:
+            return observers.OFF
+        return _resolve(registry.OBSERVERS, self.actuator_observer, "actuator_observer",
+                        "actuator_observer", observers.Observer)
+
+    @property
+    def residual_gen(self) -> observers.Residual:
+        """The residual generator (:class:`~jaxftc.observers.Residual`)."""
+        return _resolve(registry.RESIDUALS, self.residual, "residual", "residual",
+                        observers.Residual)
+
+    @property
+    def controller_name(self) -> str:
+        return self.law.name
 
 
 @pytree_dataclass
@@ -114,6 +168,10 @@ class LoopParams:
         tau_max: (m,) actuator saturation (inf: none).
         q_lin: (m,) operating point of the linearized baseline observer.
         x0: (n,) initial plant state.
+        user: the declared parameters of a user's controller, observer or residual generator,
+            ``{"controller": {name: array}, "observer": {...}, "residual": {...}}`` (only the
+            parts that declare any; empty for the built-ins, which read ``gains``): leaves like
+            the gains (batched, differentiated, tuned as ``controller.NAME``).
     """
 
     plant: ELPlant
@@ -128,6 +186,7 @@ class LoopParams:
     tau_max: Array
     q_lin: Array
     x0: Array
+    user: dict = dataclasses.field(default_factory=dict)
 
 
 @pytree_dataclass
@@ -136,9 +195,11 @@ class LoopState:
 
     Attributes: x (n) plant; z (n-m) exo-state [2.15]; q1h (m), q2h (n-m) sensor SMO [3.3];
     h2h (m) actuator SMO [3.4]; rfa (m), rfs (p) residual filters; eso (3m: position,
-    velocity, acceleration-disturbance estimates) the ESO residual, empty unless
-    ``LoopConfig.residual = "eso"``. Each field is an array, or inside the scan a tuple of
-    scalars (:func:`as_tuples`, :mod:`jaxftc.sv`).
+    velocity, acceleration-disturbance estimates) the ESO residual: the residual generator's
+    state (:class:`~jaxftc.observers.Residual`), empty for ``"smo"``; obs, ctrl: a user
+    observer's (``slots = "obs"``) and the controller's state, ``()`` when they have none.
+    The built-in observers' state is ``(z, q1h, q2h, h2h)``. Each field is an array, or inside
+    the scan a tuple of scalars (:func:`as_tuples`, :mod:`jaxftc.sv`).
     """
 
     x: Array
@@ -149,6 +210,11 @@ class LoopState:
     rfa: Array
     rfs: Array
     eso: Array
+    obs: Any = ()
+    ctrl: Any = ()
+
+#: the state fields that stay ``()`` (no leaf) when empty
+_EMPTY_AS_TUPLE = ("obs", "ctrl")
 
 
 #: materialise the per-configuration trigonometry and the RK4 stage derivatives between
@@ -193,6 +259,7 @@ def as_arrays(X: LoopState) -> LoopState:
     dtype = jnp.result_type(*jax.tree_util.tree_leaves(X)) if jax.tree_util.tree_leaves(X) \
         else float
     return LoopState(*(sv.arr(getattr(X, f.name)) if len(sv.vec(getattr(X, f.name)))
+                       else () if f.name in _EMPTY_AS_TUPLE
                        else jnp.zeros((0,), dtype) for f in dataclasses.fields(LoopState)))
 
 
@@ -221,51 +288,23 @@ def evaluate(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, nu,
     w = d.S @ y  # [2.8]
     w1, w2, x_meas = _bar((w[:nm], w[nm:], p.C_out_inv @ y), t)
     zero = jnp.zeros((), dtype=jnp.result_type(t, float))
-    zero_m = (zero,) * m
     mapping = p.current.mapping
     dc_nom = Vec(p.current.dc_nom)
+    obs, law, res = cfg.observer, cfg.law, cfg.residual_gen
+    user = p.user
+    ctx = Context(t, model, d, g, p, ref, y, w1, w2, x_meas, x_meas, None, None, None, zero,
+                  lambda q: _trig(model, q, t), lambda tree: _bar(tree, t), mapping, dc_nom)
 
-    if cfg.observers:
-        dq1h, dq2h, _, fs_hat = observers.sensor_smo(d, g.rho1, g.delta1, X.z, X.q1h, X.q2h,
-                                                     w2)  # [3.3]
-        x_hat = observers.corrected_state(p.C_out_inv, d.Ds, y, fs_hat)  # [3.26]
-        h1h, h2m, xx = observers.rebuild_state(d, X.q1h, X.q2h, w2)
-        dz = w1
-        dq1h, dq2h, fs_hat, x_hat, h1h, h2m, xx = _bar((dq1h, dq2h, fs_hat, x_hat, h1h, h2m,
-                                                         xx), t)
-    else:
-        dq1h, dq2h = (zero,) * len(X.q1h), (zero,) * len(X.q2h)
-        dz = (zero,) * len(X.z)
-        fs_hat = Vec((zero,) * n_fs)
-        x_hat = x_meas
-
-    fa_hat = Vec(zero_m)
-    if cfg.observers and cfg.actuator_observer != "none":
-        smo = cfg.actuator_observer == "smo"
-        trig_x = _trig(model, xx[:m], t)  # the model at the rebuilt state
-        q_g = xx[:m] if smo else Vec(p.q_lin)
-        M_g = Mat(model.mass_sv(q_g, trig_x if smo else None))  # g^-1 at the rebuilt state
-        M_g, g_g = _bar((M_g, M_g.inv()), t)  # and g itself
-        nu2 = observers.actuator_injection(g.rho2, g.delta2, h2m, X.h2h)  # [3.7]
-        df_nom = delta_f(mapping, dc_nom, lambda v: g_g @ v)  # Delta_f_nominal [1.25]
-        fa_hat = observers.actuator_fault_estimate(M_g, nu2, df_nom)  # [3.19]
-        fbar_val = observers.fbar(d, model, h1h, h2m, xx, g_g if smo else None, trig_x)
-        fa_hat, fbar_val, nu2 = _bar((fa_hat, fbar_val, nu2), t)
-
-    if cfg.controller in ("pd", "noreconf"):
-        a = controllers.pd_acceleration(g.K0, g.K1, x_meas[:m], x_meas[m:], *ref)  # [3.21]
-        tau = controllers.inverse_dynamics(model, x_meas[:m], x_meas[m:], a,
-                                           _trig(model, x_meas[:m], t))  # [3.20]
-    elif cfg.controller == "ftc1":
-        tau = controllers.ftc1(model, g.K0, g.K1, x_hat, fa_hat, ref,
-                               _trig(model, x_hat[:m], t))  # [3.27]
-    else:  # ftc2
-        trig_c = _trig(model, x_hat[:m], t)
-        nu_c, _ = controllers.ftc2_sliding_term(d, g.rho_c, g.delta_c, h2m, xd, xd_d)  # [4.6]
-        tau = controllers.ftc2(model, g.K0, g.K1, x_hat, nu_c, ref, trig_c)  # [4.5]
-        M_c = Mat(model.mass_sv(x_hat[:m], trig_c))
-        df_nom = delta_f(mapping, dc_nom, M_c.solve)
-        fa_hat = observers.actuator_fault_estimate(M_c, nu_c, df_nom)  # [4.37-4.39]
+    smo_slots = obs.slots == "smo"
+    obs_state = (X.z, X.q1h, X.q2h, X.h2h) if smo_slots else Vec(X.obs)
+    est = obs.estimate(ctx, user.get("observer", {}), obs_state)  # [3.3], [3.4], [3.26]
+    ctx = dataclasses.replace(ctx, x_hat=Vec(est.x_hat), fa_hat=Vec(est.fa_hat),
+                              fs_hat=Vec(est.fs_hat), h2m=est.h2m)
+    out = law.law(ctx, user.get("controller", {}), Vec(X.ctrl))  # e.g. [3.27], [4.5]
+    tau, dctrl = Vec(out[0]), sv.vec(out[1])
+    if len(out) > 2 and "fa_hat" in out[2]:  # a law's own fault estimate (FTC2 [4.37-4.39])
+        ctx = dataclasses.replace(ctx, fa_hat=Vec(out[2]["fa_hat"]))
+    fa_hat, fs_hat, x_hat = ctx.fa_hat, ctx.fs_hat, ctx.x_hat
 
     tau_max = Vec(p.tau_max)
     tau = Vec(sv.clip(tau, -tau_max, tau_max))  # saturation
@@ -278,17 +317,14 @@ def evaluate(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, nu,
                              tau_app, dc)  # [1.25]
     dx = cat(qd, qdd)
 
-    if cfg.observers and cfg.actuator_observer != "none":
-        dh2h = observers.actuator_smo_rhs(fbar_val, M_g, tau, nu2, g_g)  # [3.4]
+    dobs = obs.rhs(ctx, user.get("observer", {}), obs_state, est, tau)  # e.g. [3.4]
+    if smo_slots:
+        (dz, dq1h, dq2h, dh2h), dobs = dobs, ()
     else:
-        dh2h = (zero,) * len(X.h2h)
-    fa_res = fa_hat
-    if cfg.residual == "eso":
-        # raw positions: the sensor-fault correction x_hat [3.26] carries fs_hat's slow noise
-        deso, fa_res = observers.eso_rhs(model, g.omega_e, X.eso, x_meas[:m], tau, dc_nom,
-                                         mapping)
-    else:
-        deso = ()
+        dz, dq1h, dq2h, dh2h = ((zero,) * len(v) for v in (X.z, X.q1h, X.q2h, X.h2h))
+        dobs = sv.vec(dobs)
+    deso, fa_res = res.rhs(ctx, user.get("residual", {}), Vec(X.eso), tau)
+    deso, fa_res = sv.vec(deso), Vec(fa_res)
     drfa = observers.lowpass_rhs(X.rfa, fa_res, g.tau_f)
     drfs = observers.lowpass_rhs(X.rfs, fs_hat, g.tau_f)
 
@@ -312,32 +348,57 @@ def evaluate(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, nu,
         "x_hat": x_hat,
         "dc": dc,
     }
-    dX = LoopState(*(sv.tup(v) for v in (dx, dz, dq1h, dq2h, dh2h, drfa, drfs, deso)))
+    dX = LoopState(*(sv.tup(v) for v in (dx, dz, dq1h, dq2h, dh2h, drfa, drfs, deso, dobs,
+                                           dctrl)))
     return dX, {k: sv.tup(v) for k, v in sig.items()}
 
 
 def initial_state(p: LoopParams, cfg: LoopConfig, nu0: Array) -> LoopState:
     """Initial closed-loop state (reference §5), as arrays: observers start at the measured state,
     ``z(0) = 0``, ``q1h(0) = x1_meas``, ``q2h(0) = 0``, ``h2h(0) = C4^-1 w2(0)``, filters 0;
-    the ESO (residual ``"eso"``) at the measured position and velocity with ``a_e = 0``."""
+    the ESO (residual ``"eso"``) at the measured position and velocity with ``a_e = 0``; a
+    user observer's, residual generator's or controller's state at its ``init`` (zeros
+    without one)."""
     d = p.design
     m = p.model.m
     nm = d.Ds1.shape[0]
-    y0 = sv.arr(measure(p, p.x0, jnp.zeros((), dtype=p.x0.dtype), nu0))
+    n, n_fs = p.x0.shape[0], d.Ds.shape[1]
+    t0 = jnp.zeros((), dtype=p.x0.dtype)
+    y0 = sv.arr(measure(p, p.x0, t0, nu0))
     w0 = d.S @ y0
     zn = jnp.zeros(nm, dtype=p.x0.dtype)
     x_meas = p.C_out_inv @ y0
-    eso = (jnp.concatenate([x_meas, jnp.zeros(m, dtype=p.x0.dtype)]) if cfg.residual == "eso"
-           else jnp.zeros((0,), dtype=p.x0.dtype))
+    h2m0 = d.C4_inv @ w0[nm:]
+
+    def start(part, where: str):
+        size = part.state_size(m, n, n_fs)
+        if size == 0 and where in _EMPTY_AS_TUPLE:
+            return ()
+        if part.init is None or size == 0:
+            return jnp.zeros((size,), dtype=p.x0.dtype)
+        ctx = Context(t0, p.model, d, p.gains, p, tuple(p.traj(t0)), y0, w0[:nm], w0[nm:],
+                      x_meas, x_meas, jnp.zeros(m, p.x0.dtype), jnp.zeros(n_fs, p.x0.dtype),
+                      h2m0, t0, p.model.trig_sv, lambda tree: tree, p.current.mapping,
+                      p.current.dc_nom)
+        v = jnp.asarray(part.init(ctx, p.user.get(where_user[where], {})), dtype=p.x0.dtype)
+        if v.shape != (size,):
+            raise ValueError(f"{type(part).__name__.lower()} {part.name!r}: init returned "
+                             f"shape {v.shape}, its declared state size is ({size},)")
+        return v
+
+    where_user = {"eso": "residual", "obs": "observer", "ctrl": "controller"}
+    obs = cfg.observer
     return LoopState(
         x=p.x0,
         z=zn,
         q1h=x_meas[:m],
         q2h=zn,
-        h2h=d.C4_inv @ w0[nm:],
+        h2h=h2m0,
         rfa=jnp.zeros(m, dtype=p.x0.dtype),
-        rfs=jnp.zeros(d.Ds.shape[1], dtype=p.x0.dtype),
-        eso=eso,
+        rfs=jnp.zeros(n_fs, dtype=p.x0.dtype),
+        eso=start(cfg.residual_gen, "eso"),
+        obs=start(obs, "obs") if obs.slots == "obs" else (),
+        ctrl=start(cfg.law, "ctrl"),
     )
 
 

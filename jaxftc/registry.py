@@ -67,8 +67,9 @@ class Registry:
     """
 
     def __init__(self, group: str, *, what: str, builtins: Iterable[str] = (),
-                 check: Callable[[Any], str | None] | None = None):
+                 check: Callable[[Any], str | None] | None = None, how: str | None = None):
         self.group = group
+        self.how = how or f"@jaxftc.registry.{group.upper()}.register"  # in messages
         self.what = what
         self._builtins = tuple(builtins)  # modules that register the built-in kinds
         self._check = check
@@ -143,9 +144,8 @@ class Registry:
         raise UnknownKindError(
             f"{where}: no such {self.what} kind; registered: {listing}. A kind of your own "
             f"comes from a plugin file (jaxftc --plugin FILE.py, or {PLUGINS_ENV}=FILE.py) "
-            f"that registers it with @jaxftc.registry.{self.group.upper()}.register"
-            f"({name!r}), or from an installed package's entry point in the group "
-            f"'jaxftc.{self.group}'")
+            f"that registers it with {self.how}({name!r}), or from an installed package's "
+            f"entry point in the group 'jaxftc.{self.group}'")
 
     def origin(self, name: str) -> str:
         return self.entries()[name].origin
@@ -241,6 +241,18 @@ def _ident(s: str) -> str:
     return "".join(c if c.isalnum() else "_" for c in s) or "plugin"
 
 
+def _protocol(kind: str, cls: str, how: str) -> Callable[[Any], str | None]:
+    """A check that the object follows the ``kind`` protocol (its class sets
+    ``__jaxftc_protocol__ = kind``)."""
+
+    def check(obj: Any) -> str | None:
+        if getattr(type(obj), "__jaxftc_protocol__", None) == kind:
+            return None
+        return (f"registered object {obj!r} is not a {cls}; register one with {how}")
+
+    return check
+
+
 def _callable(obj: Any) -> str | None:
     return None if callable(obj) else f"registered object {obj!r} is not callable"
 
@@ -248,11 +260,20 @@ def _callable(obj: Any) -> str | None:
 #: plant factories: ``factory(**params) -> ELPlant``, params from the scenario's [plant] table
 PLANTS = Registry("plants", what="plant", builtins=("jaxftc.plants",), check=_callable)
 #: controllers (the controller protocol of :mod:`jaxftc.controllers`)
-CONTROLLERS = Registry("controllers", what="controller", builtins=("jaxftc.controllers",))
+CONTROLLERS = Registry("controllers", what="controller", builtins=("jaxftc.controllers",),
+                       check=_protocol("controller", "jaxftc.controllers.Controller",
+                                       "@jaxftc.controllers.register(name, params=...)"),
+                       how="@jaxftc.controllers.register")
 #: observers (the observer protocol of :mod:`jaxftc.observers`)
-OBSERVERS = Registry("observers", what="observer", builtins=("jaxftc.observers",))
+OBSERVERS = Registry("observers", what="observer", builtins=("jaxftc.observers",),
+                     check=_protocol("observer", "jaxftc.observers.Observer",
+                                     "jaxftc.observers.register_observer(name, estimate, rhs)"),
+                     how="jaxftc.observers.register_observer")
 #: residual generators
-RESIDUALS = Registry("residuals", what="residual", builtins=("jaxftc.observers",))
+RESIDUALS = Registry("residuals", what="residual", builtins=("jaxftc.observers",),
+                     check=_protocol("residual", "jaxftc.observers.Residual",
+                                     "jaxftc.observers.register_residual(name, rhs)"),
+                     how="jaxftc.observers.register_residual")
 
 REGISTRIES = {"plants": PLANTS, "controllers": CONTROLLERS, "observers": OBSERVERS,
               "residuals": RESIDUALS}

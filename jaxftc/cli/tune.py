@@ -91,7 +91,9 @@ def command() -> Command:
                 help=f"comma list of parameters to tune, from {','.join(TUNABLE)} (default "
                      f"{','.join(DEFAULT_PARAMS)}; {','.join(DEFAULT_PARAMS_FTC2)} for the ftc2 "
                      "controller; --loss isolation: rho2,delta2,tau_f, for ftc2 "
-                     "rho_c,delta_c,tau_f, with loop.residual = \"eso\" omega_e,tau_f)"),
+                     "rho_c,delta_c,tau_f, with loop.residual = \"eso\" omega_e,tau_f); a user "
+                     "controller's declared parameters as controller.NAME (observer.NAME, "
+                     "residual.NAME), kept in their declared bounds (docs/controllers.md)"),
             arg("--loss", choices=LOSSES, default="default",
                 help="default: the fixed default loss (tracking + estimate terms); isolation: "
                      "the log inverse signal-to-noise ratio of the residuals per fault "
@@ -225,10 +227,13 @@ def cmd_tune(args) -> int:
     t0 = time.perf_counter()
     sc = load_scenario(args)
     if args.params is not None:
-        bad = [k for k in args.params.split(",") if k.strip() not in tuning_names.TUNABLE]
+        bad = [k for k in args.params.split(",") if k.strip() not in tuning_names.TUNABLE
+               and not tuning_names.is_user(k.strip())]
         if bad:
             raise ValueError(f"--params: unknown parameter(s) {bad}; valid: "
-                             f"{','.join(tuning_names.TUNABLE)}")
+                             f"{','.join(tuning_names.TUNABLE)}, or a declared parameter of "
+                             "the loop's controller/observer/residual as controller.NAME, "
+                             "observer.NAME, residual.NAME")
     names = tuning.default_params(sc, args.loss) if args.params is None else \
         tuning.parse_params(args.params)
     if args.isolation_faults:

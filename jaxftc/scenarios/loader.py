@@ -39,7 +39,8 @@ if TYPE_CHECKING:  # pragma: no cover
 __all__ = ["SCHEMA", "Built", "BuiltScenario", "FaultOutsideHorizonWarning", "Residuals",
            "ScenarioError", "_SECTIONS_MODEL", "build", "build_design", "build_plant",
            "builtin_names", "channel_names", "check_values", "load", "merge", "parse_set",
-           "rho_bounds", "scheme2_for_scenario", "section", "to_toml", "validate"]
+           "rho_bounds", "scheme2_for_scenario", "section", "to_toml", "user_params",
+           "validate"]
 
 
 def _vec(v, k: int, what: str) -> np.ndarray:
@@ -212,6 +213,7 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
                          residual=loopsec["residual"])
     except ValueError as e:
         raise ScenarioError(f"[loop]: {e}") from None
+    user = user_params(sc, cfg, m, n)
     dec = int(simsec["decimate"] if decimate is None else decimate)
     if simsec["draws"] not in DRAWS:
         raise ScenarioError(f"sim.draws must be one of {list(DRAWS)}, got {simsec['draws']!r}")
@@ -293,12 +295,46 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
         tau_max=host_leaf(_vec(act["tau_max"], m, "actuator.tau_max")),
         q_lin=host_leaf(_vec(ini["q_lin"], m, "initial.q_lin")),
         x0=host_leaf(x0),
+        user=user,
     )
     _check_stiffness(gains, dsg, dt, cfg)
     _check_rho(sc, model, traj, dsg, gains, cfg, tf)
     return BuiltScenario(dict(sc), params, spec, dres, channel_names(m, p),
                          plant.coordinate_names, plant.coordinate_units,
                          Residuals.of_design(m, np.asarray(dsg.Ds)))
+
+
+#: the scenario tables of the loop's parts' declared parameters (``LoopParams.user`` keys)
+USER_TABLES = ("controller", "observer", "residual")
+
+
+def user_params(sc: Mapping, cfg: LoopConfig, m: int, n: int) -> dict:
+    """``LoopParams.user``: the declared parameters of the loop's controller, observer and
+    residual generator from the scenario's ``[controller]``, ``[observer]`` and
+    ``[residual]`` tables (defaults filled, shapes and bounds checked; only the parts that
+    declare parameters). Raises :class:`ScenarioError` naming the key."""
+    from jaxftc._pytree import host_leaf
+    from jaxftc.observers import param_values
+
+    parts = {"controller": cfg.law, "observer": cfg.observer, "residual": cfg.residual_gen}
+    out = {}
+    for where in USER_TABLES:
+        tab = sc.get(where)
+        if tab is not None and not isinstance(tab, Mapping):
+            raise ScenarioError(f"[{where}] must be a table")
+        part = parts[where]
+        try:
+            vals = param_values(part.params, tab, m, n, where)
+        except ScenarioError as e:
+            raise ScenarioError(f"{e} ({where} {part.name!r}, loop.{_LOOP_KEY[where]})") \
+                from None
+        if vals:
+            out[where] = {k: host_leaf(v) for k, v in vals.items()}
+    return out
+
+
+_LOOP_KEY = {"controller": "controller", "observer": "actuator_observer",
+             "residual": "residual"}
 
 
 def _check_stiffness(g: Gains, d, dt: float, cfg: LoopConfig) -> None:

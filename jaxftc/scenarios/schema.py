@@ -32,7 +32,8 @@ SCHEMA: dict[str, dict[str, Any]] = {
     "": {"name": "", "description": "", "extends": None, "plant": None, "model": None,
          "sim": None, "loop": None, "design": None, "gains": None, "trajectory": None,
          "noise": None, "current": None, "actuator": None, "initial": None, "faults": None,
-         "bounds": None, "montecarlo": None},
+         "bounds": None, "montecarlo": None, "controller": None, "observer": None,
+         "residual": None},
     "plant": {"kind": "auv", "coriolis_m22": 80.041, "Jm": 0.0, "B": 0.0, "MV": None,
               "NV": None, "m1": 1.0, "m2": 1.0, "l1": 1.0, "l2": 1.0, "lc1": 0.5, "lc2": 0.5,
               "I1": None, "I2": None, "g": 9.81, "damping": 0.0},
@@ -53,6 +54,11 @@ SCHEMA: dict[str, dict[str, Any]] = {
     "initial": {"x0": None, "q_lin": 0.0},
     "bounds": {"fs_max": None, "fa_max": None, "dc_max": None},
     "montecarlo": None,  # free-form, read by jaxftc.montecarlo
+    # the declared parameters of the loop's controller / observer / residual generator
+    # (validated against their declaration when the scenario is built)
+    "controller": None,
+    "observer": None,
+    "residual": None,
 }
 _SECTIONS_MODEL = SCHEMA["plant"]
 

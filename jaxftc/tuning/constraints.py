@@ -3,7 +3,10 @@ conditions of the proofs (the RK4 stiffness bound, the rho bounds, ``K1 > T3`` f
 
 One table, from which :func:`to_physical` and :func:`from_physical` both derive:
 :data:`POSITIVE` (``lo + softplus(u)``), ``lambda1`` (above the sensor observer's RK4 bound
-when ``delta1`` is fixed) and :data:`PAIRS` (each sliding gain over its boundary layer).
+when ``delta1`` is fixed) and :data:`PAIRS` (each sliding gain over its boundary layer). A
+user's declared parameter (``controller.kp``, :class:`jaxftc.observers.Param`) is mapped by
+its declared bounds: ``softplus(u)`` (positive), ``lo + (hi - lo) sigmoid(u)`` (an interval)
+or ``u`` (none); an ``mm`` matrix by its diagonal.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import numpy as np
 
 from jaxftc._tuning_names import (
     TUNABLE,
+    is_user,
 )
 from jaxftc.closedloop import LoopParams
 from jaxftc.design.bounds import STIFF_MAX  # noqa: F401  (tuning.STIFF_MAX: its old home)
@@ -48,6 +52,8 @@ class Parametrisation:
     stiff_max: float = STIFF_MAX
     rho_c_lo: float = 0.0
     k1_lo: float = 0.0
+    #: the tuned declared parameters: ``((name, Param), ...)``, ``name`` like ``controller.kp``
+    user: tuple = ()
 
 
 _sp = jax.nn.softplus
@@ -80,7 +86,40 @@ def base_values(params: LoopParams) -> dict[str, jax.Array]:
         "K0": jnp.diagonal(g.K0), "K1": jnp.diagonal(g.K1), "rho1": g.rho1, "rho2": g.rho2,
         "lambda1": jnp.trace(d.L1 - d.Aq4) / k, "delta1": g.delta1, "delta2": g.delta2,
         "tau_f": g.tau_f, "rho_c": g.rho_c, "delta_c": g.delta_c, "omega_e": g.omega_e,
+        **user_values(params),
     }
+
+
+def user_values(params: LoopParams) -> dict[str, Any]:
+    """``{"controller.kp": value, ...}`` of ``params.user`` (a matrix: its diagonal)."""
+    return {f"{where}.{k}": (jnp.diagonal(v) if jnp.ndim(v) == 2 else v)
+            for where, tab in params.user.items() for k, v in tab.items()}
+
+
+def _user_to(u, pr):
+    """A declared parameter from ``u`` by its bounds (module docstring)."""
+    if pr.bounds == "positive":
+        return _sp(u)
+    if isinstance(pr.bounds, tuple):
+        lo, hi = (float(x) for x in pr.bounds)
+        return lo + (hi - lo) * _sg(u)
+    return u
+
+
+def _user_from(name: str, a, pr):
+    """Inverse of :func:`_user_to` (a value outside the declared bounds raises naming it)."""
+    a = np.asarray(a, dtype=float)
+    if pr.bounds == "positive":
+        if np.any(a <= 0):
+            raise ValueError(f"{name} = {a.tolist()} must be > 0 to be tuned (declared "
+                             "positive)")
+        return np.vectorize(_sp_inv)(a) if a.ndim else _sp_inv(a)
+    if isinstance(pr.bounds, tuple):
+        lo, hi = (float(x) for x in pr.bounds)
+        f = np.vectorize(lambda x: _logit((x - lo) / (hi - lo),
+                                          f"{name} = {x:.6g} in ({lo:g}, {hi:g})"))
+        return f(a) if a.ndim else f(a)[()]
+    return a
 
 
 #: the gains that are ``lo + softplus(u)`` (``lo``: ``Parametrisation.k1_lo`` for ``K1``, else 0)
@@ -155,6 +194,9 @@ def to_physical(u: Mapping[str, jax.Array], params: LoopParams,
                 v[rho] = lo + (hi - lo) * _sg(u[rho])
         if delta in names:
             v[delta] = _times(v[rho], f) * dt / (S * _sg(u[delta]))
+    for name, pr in pz.user:
+        if name in names:
+            v[name] = _user_to(u[name], pr)
     return v
 
 
@@ -167,7 +209,8 @@ def from_physical(values: Mapping[str, Any], params: LoopParams,
     base = {"K0": np.diagonal(np.asarray(g.K0)), "K1": np.diagonal(np.asarray(g.K1)),
             "lambda1": np.trace(np.asarray(d.L1) - np.asarray(d.Aq4)) / k,
             **{n: np.asarray(getattr(g, n), dtype=float)
-               for n in _SCALARS}}
+               for n in _SCALARS},
+            **{k: np.asarray(x, dtype=float) for k, x in user_values(params).items()}}
     v = {**base, **{k: np.asarray(values[k], dtype=float) for k in pz.names if k in values}}
     names, S, dt = pz.names, pz.stiff_max, pz.dt
     u: dict[str, jax.Array] = {}
@@ -209,6 +252,9 @@ def from_physical(values: Mapping[str, Any], params: LoopParams,
             s = _times(r, f) * dt / (S * dv)
             u[delta] = jnp.asarray(_logit(s, f"{delta} = {dv:.6g} (stiffness {pr.gain} * dt = "
                                              f"{S * s:.4g}, must be < {S})"))
+    for name, pr in pz.user:
+        if name in names:
+            u[name] = jnp.asarray(_user_from(name, v[name], pr))
     return canonical(u)
 
 
@@ -225,6 +271,15 @@ def inject(params: LoopParams, values: Mapping[str, jax.Array],
         if k in names:
             ch[k] = jnp.asarray(values[k], dtype=g.rho1.dtype)
     out = dataclasses.replace(params, gains=dataclasses.replace(g, **ch))
+    if any(is_user(n) for n in names):
+        user = {w: dict(tab) for w, tab in params.user.items()}
+        for n in names:
+            if is_user(n):
+                where, k = n.split(".", 1)
+                old = user[where][k]
+                val = jnp.asarray(values[n], dtype=old.dtype)
+                user[where][k] = jnp.diag(val) if jnp.ndim(old) == 2 else val
+        out = dataclasses.replace(out, user=user)
     if "lambda1" in names:
         d = params.design
         eye = jnp.eye(d.Aq4.shape[-1], dtype=d.Aq4.dtype)
@@ -237,7 +292,8 @@ def inject(params: LoopParams, values: Mapping[str, jax.Array],
 def canonical(u: Mapping[str, Any]) -> dict[str, jax.Array]:
     """``u`` as strongly typed float64 arrays in :data:`TUNABLE` order, so every evaluation
     hits the same compiled program (a weakly typed leaf would recompile)."""
-    return {k: jnp.asarray(u[k], dtype=jnp.float64) for k in TUNABLE if k in u}
+    keys = [k for k in TUNABLE if k in u] + sorted(k for k in u if k not in TUNABLE)
+    return {k: jnp.asarray(u[k], dtype=jnp.float64) for k in keys}
 
 
 def _plain(x) -> Any:

@@ -21,6 +21,8 @@ from jaxftc._tuning_names import (
     LOSSES,
     MODES,
     TUNABLE,
+    USER_TABLES,
+    is_user,
 )
 from jaxftc.scenarios.built import OnBuilt
 from jaxftc.sharding import batch_sharding
@@ -119,7 +121,7 @@ class Problem(OnBuilt):
 
     def all_physical(self, u: Mapping[str, jax.Array]) -> dict[str, Any]:
         v = to_physical(u, self.params, self.pz)
-        return {k: _plain(v[k]) for k in TUNABLE}
+        return {k: _plain(v[k]) for k in (*TUNABLE, *(n for n, _ in self.pz.user))}
 
     def keys(self, seed: int, batch: int) -> jax.Array:
         """Realisation keys ``fold_in(key(seed), i)``, ``i < batch``, sharded over the devices
@@ -194,12 +196,39 @@ def choose_mode(mode: str, n_directions: int) -> str:
 
 def _check_names(names: Sequence[str]) -> tuple[str, ...]:
     names = tuple(dict.fromkeys(n.strip() for n in names if n.strip()))
-    bad = [n for n in names if n not in TUNABLE]
+    bad = [n for n in names if n not in TUNABLE and not is_user(n)]
     if bad:
-        raise ValueError(f"unknown tunable parameter(s) {bad}; valid: {list(TUNABLE)}")
+        raise ValueError(f"unknown tunable parameter(s) {bad}; valid: {list(TUNABLE)} and the "
+                         "declared parameters of the loop's controller, observer or residual "
+                         f"as TABLE.NAME, TABLE one of {list(USER_TABLES)} (e.g. controller.kp)")
     if not names:
         raise ValueError(f"no parameter to tune; choose from {list(TUNABLE)}")
-    return tuple(n for n in TUNABLE if n in names)
+    return tuple(n for n in TUNABLE if n in names) + tuple(n for n in names if is_user(n))
+
+
+def user_declarations(built, names: Sequence[str]) -> tuple:
+    """``((name, Param), ...)`` of the tuned declared parameters (``controller.kp``, ...) of
+    the built loop; ``ValueError`` for a name its part does not declare or an ``mm`` matrix
+    that is not diagonal (its diagonal is the tuned parameter)."""
+    cfg = built.spec.loop
+    parts = {"controller": cfg.law, "observer": cfg.observer, "residual": cfg.residual_gen}
+    out = []
+    for n in names:
+        if not is_user(n):
+            continue
+        where, k = n.split(".", 1)
+        part = parts[where]
+        decl = dict(part.params)
+        if k not in decl:
+            raise ValueError(f"{n}: the {where} {part.name!r} declares no parameter {k!r}; "
+                             f"it declares {[f'{where}.{x}' for x in decl] or 'none'}")
+        if decl[k].shape == "mm":
+            K = np.asarray(built.params.user[where][k])
+            if not np.allclose(K, np.diag(np.diagonal(K))):
+                raise ValueError(f"{n} must be diagonal to be tuned (its diagonal is the "
+                                 f"parameter), got {K.tolist()}")
+        out.append((n, decl[k]))
+    return tuple(out)
 
 
 def default_params(sc: Mapping, loss: str = "default") -> tuple[str, ...]:
@@ -215,6 +244,15 @@ def default_params(sc: Mapping, loss: str = "default") -> tuple[str, ...]:
     ftc2 = loop["controller"] == "ftc2"
     if loss not in LOSSES:
         raise ValueError(f"unknown loss {loss!r}; valid: {list(LOSSES)}")
+    from jaxftc.controllers import BUILTINS
+    from jaxftc.registry import CONTROLLERS
+
+    if loss == "default" and loop["controller"] not in BUILTINS:
+        # a user's controller: its declared parameters (the thesis' K0, K1 are not its own)
+        own = tuple(f"controller.{k}" for k, _ in
+                    CONTROLLERS.get(loop["controller"], key="loop.controller").params)
+        if own:
+            return own
     if not loop["observers"]:
         if loss == "isolation":
             raise ValueError("the isolation loss needs the observers (residuals)")
@@ -377,7 +415,8 @@ def make_problem(sc: Mapping, *, params: Sequence[str] = DEFAULT_PARAMS,
     pz = Parametrisation(names=names, m=m, k=k, dt=float(spec.dt),
                          rho1_lo=float(bounds.get("rho1", 0.0)),
                          rho2_lo=float(bounds.get("rho2", 0.0)),
-                         rho_c_lo=float(bounds.get("rho_c", 0.0)), k1_lo=k1_lo)
+                         rho_c_lo=float(bounds.get("rho_c", 0.0)), k1_lo=k1_lo,
+                         user=user_declarations(built, names))
     fs = built.fault_specs
     from jaxftc.metrics import channel_faults
 

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from jaxftc._tuning_names import is_user
 from jaxftc.design.bounds import STIFF_MAX, stiffness
 from jaxftc.tuning.problem import TuningRefused, rho_c_bound
 
@@ -17,13 +18,19 @@ from jaxftc.tuning.problem import TuningRefused, rho_c_bound
 def overlay_dict(values: Mapping[str, Any], names: Sequence[str]) -> dict:
     """Scenario overlay (``[gains]``, ``[design] lambda1``) with the tuned values (a tuned
     ``omega_e`` also sets ``[loop] residual = "eso"``, the residual it belongs to)."""
-    gains = {}
+    gains: dict = {}
+    out: dict = {}
     for k in names:
         if k == "lambda1":
             continue
+        if is_user(k):  # a declared parameter: its own table ([controller], ...)
+            where, key = k.split(".", 1)
+            v = values[k]
+            out.setdefault(where, {})[key] = ([float(x) for x in v] if isinstance(
+                v, list | tuple | np.ndarray) else float(v))
+            continue
         v = values[k]
         gains[k] = [float(x) for x in v] if isinstance(v, list | tuple | np.ndarray) else float(v)
-    out: dict = {}
     if gains:
         out["gains"] = gains
     if "lambda1" in names:
