@@ -25,7 +25,7 @@ from jaxftc.sv import Vec
 
 PARAMS = {
     "lam": Param(1.0, "m", "positive", "position error gain (1/s)"),
-    "kd": Param(2.0, "m", "positive", "composite error damping (force per m/s)"),
+    "kd": Param(50.0, "m", "positive", "composite error damping (force per m/s)"),
     "ki": Param(0.05, "m", (0.0, 2.0), "integral gain (1/s^2)"),
 }
 
