@@ -7,7 +7,8 @@ Usage::
                                  [--scenario thesis-ch3-noise]
 
 Each round runs one fresh subprocess per tree, A then B (interleaved, so a change of the
-machine's load hits both alike), with ``PYTHONPATH=TREE``: it builds the scenario (reductions
+machine's load hits both alike), with ``PYTHONPATH=TREE`` run in ``TREE`` (the module file
+it imported is printed): it builds the scenario (reductions
 only, as the studies run it), compiles ``jaxftc.simulate.run_batch``'s program once, then
 times 3 warm runs and keeps the best. Prints realisation-steps per second per tree (best over
 the rounds), the ratio B / A and ``uptime``'s load before and after.
@@ -61,9 +62,11 @@ def main(argv: list[str]) -> int:
     for r in range(args.rounds):
         for label, tree in (("A", args.a), ("B", args.b)):
             env = {**os.environ, "PYTHONPATH": os.path.abspath(tree)}
+            # cwd = the tree: ``python -c`` puts the working directory before PYTHONPATH
             out = subprocess.run([sys.executable, "-c", CHILD, args.scenario,
                                   str(args.t_final), str(args.batch)], env=env,
-                                 capture_output=True, text=True, check=True)
+                                 cwd=os.path.abspath(tree), capture_output=True, text=True,
+                                 check=True)
             rec = json.loads(out.stdout.strip().splitlines()[-1])
             print(f"round {r} {label}: {rec['steps_per_s']:.4g} steps/s (run {rec['run_s']:.3f} s,"
                   f" compile {rec['compile_s']:.1f} s) {rec['file']}", flush=True)
