@@ -89,25 +89,54 @@ def test_clear_errors_before_any_compile():
                 "observer.omega=0.0"))
 
 
+DQ0 = (0.2, -0.1, 0.05)
+
+
+def _linear_error(t, kp, kd, ki, m=3):
+    """``e(t)`` of ``e'' = -kp e - kd e' - ki z``, ``z' = e``, ``e(0) = DQ0``, ``e'(0) = 0``."""
+    A = np.block([[np.zeros((m, m)), np.eye(m), np.zeros((m, m))],
+                  [-np.diag(kp), -kd, -ki * np.eye(m)],
+                  [np.eye(m), np.zeros((m, m)), np.zeros((m, m))]])
+    s0 = np.concatenate([DQ0, np.zeros(m), np.zeros(m)])
+    return np.stack([(scipy.linalg.expm(A * tk) @ s0)[:m] for tk in t])
+
+
 def test_pid_error_dynamics_are_the_linear_ode():
     """Inverse dynamics on the exact model, no observer, no fault: ``e'' = -kp e - kd e' -
     ki z``, ``z' = e`` exactly; the simulated error against ``expm`` of that system."""
     b0 = _build()
     kp, kd, ki = np.array([2.0, 3.0, 1.5]), np.array([[3.0, 0, 0], [0, 2.5, 0], [0, 0, 4.0]]), 0.4
-    b = _build(('loop.controller="pid_test"', "loop.observers=false", _x0(b0),
+    b = _build(('loop.controller="pid_test"', "loop.observers=false", _x0(b0, DQ0),
                 f"controller.kp={kp.tolist()}", f"controller.kd={np.diag(kd).tolist()}",
                 f"controller.ki={ki}"), record=("e",), decimate=100)
     assert b.params.user["controller"]["kd"].shape == (3, 3)
     r = simulate_jit(b.params, jax.random.key(0), b.spec)
     t, e = np.asarray(r.traj["t"])[:, 0], np.asarray(r.traj["e"])
-    m = 3
-    A = np.block([[np.zeros((m, m)), np.eye(m), np.zeros((m, m))],
-                  [-np.diag(kp), -kd, -ki * np.eye(m)],
-                  [np.eye(m), np.zeros((m, m)), np.zeros((m, m))]])
-    s0 = np.concatenate([[0.2, -0.1, 0.05], np.zeros(m), np.zeros(m)])
-    want = np.stack([(scipy.linalg.expm(A * tk) @ s0)[:m] for tk in t])
-    np.testing.assert_allclose(e, want, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(e, _linear_error(t, kp, kd, ki), rtol=0, atol=1e-9)
     assert np.abs(e[-1]).max() < 0.5 * np.abs(e[0]).max()
+
+
+def test_batched_parameter():
+    """A declared parameter batched per realisation (``params_axes``) in ``monte_carlo``:
+    each realisation follows its own ``kp``."""
+    from jaxftc.simulate import monte_carlo, realisation_keys
+
+    b0 = _build()
+    b = _build(('loop.controller="pid_test"', "loop.observers=false", _x0(b0, DQ0)),
+               record=("e",), decimate=100)
+    kps = np.array([[1.0, 2.0, 3.0], [4.0, 0.5, 2.0]])
+    user = {"controller": {**b.params.user["controller"], "kp": jnp.asarray(kps)}}
+    p = b.params.__class__(**{**{f: getattr(b.params, f) for f in
+                                 b.params.__dataclass_fields__}, "user": user})
+    axes = jax.tree_util.tree_map(lambda _: None, b.params)
+    axes = axes.__class__(**{**{f: getattr(axes, f) for f in axes.__dataclass_fields__},
+                             "user": {"controller": {"kp": 0, "kd": None, "ki": None}}})
+    r = monte_carlo(p, realisation_keys(jax.random.key(0), np.arange(2)), b.spec,
+                    params_axes=axes)
+    t = np.asarray(r.traj["t"])[0, :, 0]
+    for i in range(2):
+        np.testing.assert_allclose(np.asarray(r.traj["e"])[i],
+                                   _linear_error(t, kps[i], np.eye(3), 0.1), rtol=0, atol=1e-9)
 
 
 def test_example_backstepping_on_the_auv():
