@@ -20,7 +20,9 @@ from jaxftc.cli.common import (
     Command,
     add_command,
     arg,
+    load_plugin_files,
     load_scenario,
+    plugin_args,
     scenario_arg_list,
 )
 from jaxftc.run import run_scenario  # noqa: F401  (its old import path)
@@ -34,9 +36,16 @@ SCENARIO = scenario_arg_list(
 
 
 def cmd_list(args) -> int:
-    """`jaxftc list`: one line per built-in scenario."""
+    """`jaxftc list`: one line per built-in scenario; ``--plants``: the registered plant
+    kinds with their origins (built-in, entry point, plugin file) instead."""
     from jaxftc import scenarios
 
+    if args.plants:
+        from jaxftc.registry import PLANTS
+
+        for name, ent in PLANTS.entries().items():
+            print(f"{name:28s} {ent.origin}")
+        return 0
     for name in scenarios.builtin_names():
         sc = scenarios.load(name)
         print(f"{name:28s} {sc.get('description', '')}")
@@ -55,10 +64,10 @@ def cmd_design(args) -> int:
     """`jaxftc design`: design matrices and the check table (or JSON)."""
     from jaxftc import design as dz
     from jaxftc import io
-    from jaxftc.scenarios.loader import build_design, build_plant, scheme2_for_scenario, section
+    from jaxftc.scenarios.loader import build_design, plants_of, scheme2_for_scenario
 
     sc = load_scenario(args)
-    m = build_plant(section(sc, "plant")).m
+    m = plants_of(sc)[0].m
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -187,7 +196,10 @@ def cmd_figures(args) -> int:
 
 #: the scenario subcommands, as data (:class:`~jaxftc.cli.common.Command`)
 COMMANDS = (
-    Command("list", cmd_list, "list the built-in scenarios, one line each"),
+    Command("list", cmd_list, "list the built-in scenarios (or, --plants, the plant kinds)",
+            args=(arg("--plants", action="store_true",
+                      help="list the registered plant kinds and where each comes from "
+                           "(imports the plants, and the --plugin files)"),)),
     Command("show", cmd_show, "print a scenario (after overlays/overrides) as TOML",
             args=SCENARIO),
     Command("design", cmd_design, "compute and check the decoupling design of a scenario",
@@ -225,7 +237,9 @@ COMMANDS = (
 
 
 def _runtime_args(p: argparse.ArgumentParser, top: bool = False) -> None:
-    """``--cpu-devices`` and ``--no-compile-cache`` (before or after the subcommand)."""
+    """``--cpu-devices``, ``--no-compile-cache`` and ``--plugin`` (before or after the
+    subcommand)."""
+    plugin_args(p, top)
     kw = {} if top else {"default": argparse.SUPPRESS}
     p.add_argument("--cpu-devices", metavar="N", **({"default": None} if top else kw),
                    help="host devices on CPU: an integer or 'auto' (default: JAXFTC_CPU_DEVICES, "
@@ -290,6 +304,7 @@ def main(argv: list[str] | None = None) -> int:
     show = warnings.showwarning
     warnings.showwarning = _show_warning
     try:
+        load_plugin_files(args)  # after the runtime is configured: a plugin may import JAX
         return args.func(args)
     except BrokenPipeError:  # the reader stopped early (`jaxftc list | head`): not an error
         return 0

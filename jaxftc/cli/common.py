@@ -45,6 +45,35 @@ def load_scenario(args):
 
 
 
+PLUGIN_HELP = ("a Python file that registers your own kinds (plants: "
+               "@jaxftc.plants.register('name')); repeatable, before or after the subcommand; "
+               "also JAXFTC_PLUGINS=FILE.py[:FILE2.py]")
+
+
+def plugin_args(p: argparse.ArgumentParser, top: bool = False) -> None:
+    """``--plugin FILE.py`` (repeatable), on the top-level parser (``top``) and on every
+    subcommand's; the two lists are kept apart (:func:`plugin_files` joins them)."""
+    p.add_argument("--plugin", dest="plugins_top" if top else "plugins", action="append",
+                   default=[] if top else argparse.SUPPRESS, metavar="FILE.py",
+                   help=PLUGIN_HELP)
+
+
+def plugin_files(args) -> list[str]:
+    """The ``--plugin`` files of ``args``, before the subcommand first, in order."""
+    return [*getattr(args, "plugins_top", []), *getattr(args, "plugins", [])]
+
+
+def load_plugin_files(args) -> None:
+    """Import the ``--plugin`` files of ``args`` (their registrations run); a file that is
+    missing or fails to import raises :class:`~jaxftc.errors.PluginError` (exit 2). Nothing
+    is imported when none is given (``list``/``show`` stay light)."""
+    files = plugin_files(args)
+    if files:
+        from jaxftc.registry import load_plugins
+
+        load_plugins(files)
+
+
 def read_summary(path: str, option: str, what: str) -> Any:
     """The JSON summary of a study: a ``--json`` output file, or a study's ``--out`` .nc (its
     ``summary_json`` attribute); a file that is neither is refused as not ``what``."""

@@ -8,6 +8,7 @@ Reading, merging and validating live in :mod:`jaxftc.scenarios.schema` (re-expor
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
@@ -16,6 +17,15 @@ import numpy as np
 
 from jaxftc import fault_specs
 from jaxftc.scenarios.built import Built, BuiltScenario, Residuals, channel_names
+from jaxftc.scenarios.plants import (
+    _check_mass,
+    _check_plants,
+    build_plant,
+    check_design_Ds,
+    check_sizes,
+    plant_tables,
+    plants_of,
+)
 from jaxftc.scenarios.schema import (
     _SECTIONS_MODEL,
     SCHEMA,
@@ -38,8 +48,9 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = ["SCHEMA", "Built", "BuiltScenario", "FaultOutsideHorizonWarning", "Residuals",
            "ScenarioError", "_SECTIONS_MODEL", "build", "build_design", "build_plant",
-           "builtin_names", "channel_names", "check_values", "load", "merge", "parse_set",
-           "rho_bounds", "scheme2_for_scenario", "section", "to_toml", "validate"]
+           "builtin_names", "channel_names", "check_design_Ds", "check_sizes", "check_values",
+           "load", "merge", "parse_set", "plant_tables", "plants_of", "rebuild", "rho_bounds",
+           "scenario_dict", "scheme2_for_scenario", "section", "to_toml", "validate"]
 
 
 def _vec(v, k: int, what: str) -> np.ndarray:
@@ -63,41 +74,6 @@ def _mat(v, k: int, what: str) -> np.ndarray:
         return a
     raise ScenarioError(f"{what} must be a scalar, a diagonal of length {k} or a {k}x{k} "
                         f"matrix, got shape {a.shape}")
-
-
-def build_plant(sec: Mapping):
-    """A plant from a [plant] (or [model]) table."""
-    from jaxftc import plants
-
-    kind = sec.get("kind", "auv")
-    if kind == "auv":
-        return plants.AUV.thesis(
-            coriolis_m22=float(sec.get("coriolis_m22", 80.041)),
-            Jm=_mat(sec.get("Jm", 0.0), 3, "plant.Jm"),
-            B=_mat(sec.get("B", 0.0), 3, "plant.B"),
-            MV=None if sec.get("MV") is None else _mat(sec["MV"], 3, "plant.MV"),
-            NV=None if sec.get("NV") is None else _mat(sec["NV"], 3, "plant.NV"),
-        )
-    if kind == "two_link_arm":
-        from jaxftc.plants.manipulator import two_link_arm
-
-        kw = {k: float(sec[k]) for k in ("m1", "m2", "l1", "l2", "lc1", "lc2", "I1", "I2",
-                                         "g", "damping") if sec.get(k) is not None}
-        return two_link_arm(**kw)
-    raise ScenarioError(f"unknown plant kind {kind!r}; valid: ['auv', 'two_link_arm']")
-
-
-def _check_mass(plant, q0: np.ndarray, what: str) -> None:
-    import jax
-
-    M = np.asarray(jax.jit(lambda q: plant.mass(q))(np.asarray(q0)))  # one program, not one per op
-    if not np.allclose(M, M.T, rtol=1e-10, atol=1e-12):
-        raise ScenarioError(f"{what}: mass matrix at the initial state is not symmetric")
-    ev = np.linalg.eigvalsh(0.5 * (M + M.T))
-    if ev.min() <= 0:
-        raise ScenarioError(f"{what}: mass matrix at the initial state is not positive "
-                            f"definite (eigenvalues {np.round(ev, 6).tolist()}); check the "
-                            "inertia parameters")
 
 
 def build_design(sc: Mapping, m: int):
@@ -146,7 +122,7 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
                                                         "fs_hat", "rfa", "rfs"),
           reduce: tuple[str, ...] = (), exceed: tuple[str, ...] = (),
           decimate: int | None = None, t_final: float | None = None, plant=None,
-          model=None) -> BuiltScenario:
+          model=None, design=None) -> BuiltScenario:
     """Turn a (loaded) scenario into a :class:`BuiltScenario`: :class:`LoopParams`,
     :class:`SimSpec`, the checked design, the fault and residual channels.
 
@@ -154,7 +130,13 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
     and ``t_final`` override the scenario's [sim] values. ``plant`` (and ``model``, default
     the plant) replace the scenario's [plant]/[model] tables with your own
     :class:`~jaxftc.plants.ELPlant` (e.g. a :class:`~jaxftc.plants.LagrangianPlant`); every
-    check (mass matrix, design size, rho bounds) then runs on it.
+    check (mass matrix, sizes, design size, rho bounds, RK4 stiffness) then runs on it.
+    ``design``: a :class:`~jaxftc.design.DesignResult` to use instead of the scenario's
+    [design] table; its ``Ds`` must be the scenario's ``design.Ds`` (the faults and the
+    residual channels are mapped through it), else :class:`ScenarioError`.
+
+    To build again with other outputs or another horizon while keeping a built scenario's
+    plant, model and design, use :func:`rebuild`.
     """
     from jaxftc._pytree import host_leaf
     from jaxftc.closedloop import Gains, LoopConfig, LoopParams
@@ -164,14 +146,13 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
     from jaxftc.trajectory import trajectory
 
     validate(sc)
-    plant_sec = section(sc, "plant")
     if plant is None:
-        plant = build_plant(plant_sec)
-        if model is None:
-            model = (build_plant(merge(plant_sec, sc.get("model", {}))) if "model" in sc
-                     else plant)
+        plant, model0 = plants_of(sc)
+        model = model0 if model is None else model
     elif model is None:
         model = plant
+    _check_plants(plant, model)
+    check_sizes(sc, plant)
     m, n = plant.m, plant.n
 
     simsec = section(sc, "sim")
@@ -219,8 +200,15 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
                    record=tuple(record) if dec else (), reduce=tuple(reduce),
                    exceed=tuple(exceed), draws=simsec["draws"])
 
-    dres = build_design(sc, m)
+    if design is None:
+        dres = build_design(sc, m)
+    elif hasattr(design, "design") and hasattr(design, "report"):
+        dres = design
+    else:
+        raise TypeError(f"build(design=...) takes a jaxftc.design.DesignResult (from "
+                        f"design.decouple or design.from_matrices), got {type(design).__name__}")
     dsg = dres.design
+    check_design_Ds(sc, dsg)
     p = dsg.Ds.shape[1]
     if dsg.C_out.shape != (n, n):
         raise ScenarioError(f"design is for n = {dsg.C_out.shape[0]} outputs but the plant has "
@@ -299,6 +287,27 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
     return BuiltScenario(dict(sc), params, spec, dres, channel_names(m, p),
                          plant.coordinate_names, plant.coordinate_units,
                          Residuals.of_design(m, np.asarray(dsg.Ds)))
+
+
+def rebuild(src, scenario: Mapping | None = None, **opts) -> BuiltScenario:
+    """:func:`build` again: of a scenario dict ``src``, or of a :class:`BuiltScenario` with its
+    plant, model and design carried over (the design in its ``params``; every check runs again
+    on them). ``scenario`` replaces the scenario dict (e.g. without its faults); ``opts`` are
+    :func:`build`'s keywords (``record``, ``reduce``, ``exceed``, ``decimate``, ``t_final``).
+    Gains, trajectory, noise and faults come from the scenario dict: change them there."""
+    if not isinstance(src, BuiltScenario):
+        return build(src if scenario is None else scenario, **opts)
+    p = src.params
+    dres = src.design_result
+    if getattr(dres, "design", None) is not p.design:  # a design swapped into the params
+        dres = dataclasses.replace(dres, design=p.design)
+    return build(src.scenario if scenario is None else scenario, plant=p.plant, model=p.model,
+                 design=dres, **opts)
+
+
+def scenario_dict(sc) -> dict:
+    """The scenario dict of a scenario dict or of a :class:`BuiltScenario`."""
+    return sc.scenario if isinstance(sc, BuiltScenario) else sc
 
 
 def _check_stiffness(g: Gains, d, dt: float, cfg: LoopConfig) -> None:

@@ -55,6 +55,32 @@ SCHEMA: dict[str, dict[str, Any]] = {
     "montecarlo": None,  # free-form, read by jaxftc.montecarlo
 }
 _SECTIONS_MODEL = SCHEMA["plant"]
+#: the built-in plant kinds (registered in :mod:`jaxftc.plants`), whose [plant]/[model] keys
+#: the schema knows; another kind's table holds that factory's parameters, checked against
+#: its signature when the scenario is built (validating imports no plugin, so no JAX)
+BUILTIN_PLANT_KINDS = ("auv", "two_link_arm")
+
+
+def plant_kind(sc: Mapping, table: str = "plant") -> str:
+    """The kind of the scenario's [plant] (default ``"auv"``) or [model] (default: the
+    plant's kind)."""
+    def tab(name):
+        t = sc.get(name)
+        return t if isinstance(t, Mapping) else {}
+
+    base = tab("plant").get("kind", SCHEMA["plant"]["kind"])
+    return base if table == "plant" else tab("model").get("kind", base)
+
+
+def merge_scenario(base: Mapping, top: Mapping) -> dict:
+    """:func:`merge` of two scenarios, but a [plant] or [model] table of another plant kind
+    than the base's replaces the base's table (its keys are another factory's parameters)."""
+    out = merge(base, top)
+    for t in ("plant", "model"):
+        if isinstance(top.get(t), Mapping) and \
+                top[t].get("kind", plant_kind(base, t)) != plant_kind(base, t):
+            out[t] = copy.deepcopy(dict(top[t]))
+    return out
 
 
 def builtin_names() -> list[str]:
@@ -92,7 +118,7 @@ def _resolve(raw: dict, seen: tuple[str, ...] = ()) -> dict:
     if ext in seen:
         raise ScenarioError(f"scenario 'extends' loops: {' -> '.join((*seen, ext))}")
     base = _resolve(_read_builtin(ext), (*seen, ext))
-    out = merge(base, {k: v for k, v in raw.items() if k != "extends"})
+    out = merge_scenario(base, {k: v for k, v in raw.items() if k != "extends"})
     out.pop("extends", None)
     return out
 
@@ -149,7 +175,7 @@ def load(source: str | Path, *, overlays: tuple[str | Path, ...] = (),
             raise ScenarioError(f"overlay file {ov}: 'extends' is read only in a scenario "
                                 "file (an overlay is merged on top of the loaded scenario); "
                                 "remove it from the overlay")
-        sc = merge(sc, top)
+        sc = merge_scenario(sc, top)
     for s in sets:
         if not isinstance(s, str):
             raise TypeError(f"each --set item must be a 'key=value' string, got {s!r}")
@@ -158,7 +184,7 @@ def load(source: str | Path, *, overlays: tuple[str | Path, ...] = (),
             raise ScenarioError("--set extends=... is not applied ('extends' is resolved when "
                                 "the scenario file is read); load the other scenario by name, "
                                 "or write a .toml file with extends = \"...\"")
-        sc = merge(sc, top)
+        sc = merge_scenario(sc, top)
     validate(sc)
     return sc
 
@@ -179,12 +205,18 @@ def validate(sc: Mapping) -> None:
     for sec, keys in SCHEMA.items():
         if not sec or keys is None or sec not in sc:
             continue
+        if sec == "plant" and plant_kind(sc) not in BUILTIN_PLANT_KINDS:
+            if not isinstance(sc[sec], Mapping):
+                raise ScenarioError(f"[{sec}] must be a table")
+            continue  # a user kind: its factory's parameters, checked at build
         if not isinstance(sc[sec], Mapping):
             raise ScenarioError(f"[{sec}] must be a table")
         for k in sc[sec]:
             if k not in keys:
                 raise ScenarioError(f"unknown key {k!r} in [{sec}]; valid keys: {sorted(keys)}")
-    if "model" in sc:
+    if "model" in sc and plant_kind(sc, "model") in BUILTIN_PLANT_KINDS:
+        if not isinstance(sc["model"], Mapping):
+            raise ScenarioError("[model] must be a table")
         for k in sc["model"]:
             if k not in _SECTIONS_MODEL:
                 raise ScenarioError(f"unknown key {k!r} in [model]; valid keys: "
@@ -283,6 +315,8 @@ def check_values(sc: Mapping) -> None:
     for sec, rules in _VALUE_RULES.items():
         for name in ((sec, "model") if sec == "plant" else (sec,)):
             tab = sc.get(name)
+            if sec == "plant" and plant_kind(sc, name) not in BUILTIN_PLANT_KINDS:
+                tab = {k: v for k, v in (tab or {}).items() if k == "kind"}
             if not isinstance(tab, Mapping):
                 continue
             for k, v in tab.items():

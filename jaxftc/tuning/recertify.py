@@ -55,9 +55,13 @@ def _kyp_ok(dres, K0, K1) -> tuple[bool, list[str]]:
     return bool(r.kyp_holds), [str(c.message) for c in caught]
 
 
-def recertify(sc: Mapping, values: Mapping[str, Any], names: Sequence[str], *,
+def recertify(sc: Mapping | Any, values: Mapping[str, Any], names: Sequence[str], *,
               raise_on_failure: bool = True) -> dict:
     """Re-run the design checks on the scenario with the tuned values merged in (reference §2-4).
+
+    ``sc``: a scenario dict or a :class:`~jaxftc.scenarios.BuiltScenario` (a ``Problem``'s
+    ``built``): the checks run on its plant and model (the design is re-solved from the
+    scenario's [design] table with the tuned values).
 
     Checks: the design (``from_matrices``/``check_design`` via the scenario's design method,
     with the tuned ``lambda1``: ``Aq4 - L1`` Hurwitz, ``P02 > 0``, Lyapunov residual, ...),
@@ -71,15 +75,22 @@ def recertify(sc: Mapping, values: Mapping[str, Any], names: Sequence[str], *,
     """
     from jaxftc import design as dz
     from jaxftc import scenarios
-    from jaxftc.scenarios.loader import build_design, build_plant, merge, rho_bounds, section
+    from jaxftc.scenarios.built import BuiltScenario
+    from jaxftc.scenarios.loader import build_design, merge, plants_of, rho_bounds, section
 
+    built = sc if isinstance(sc, BuiltScenario) else None
+    if built is not None:
+        sc = built.scenario
+        plants = {"plant": built.params.plant, "model": built.params.model}
     sc2 = merge(sc, overlay_dict(values, names))
     checks: dict[str, dict] = {}
 
     def add(name, ok, value, bound, note=""):
         checks[name] = {"ok": bool(ok), "value": value, "bound": bound, "note": note}
 
-    m = build_plant(section(sc2, "plant")).m
+    if built is None:
+        plants = dict(zip(("plant", "model"), plants_of(sc2), strict=True))
+    m = plants["model"].m
     try:
         dres = build_design(sc2, m)
         rep = dres.report
@@ -104,7 +115,7 @@ def recertify(sc: Mapping, values: Mapping[str, Any], names: Sequence[str], *,
     if dres is not None:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            b0 = scenarios.build(sc, t_final=dt * 2, decimate=0)
+            b0 = scenarios.build(sc, t_final=dt * 2, decimate=0, **plants)
         model, traj = b0.params.model, b0.params.traj
         d = dres.design
         bounds = rho_bounds(sc2, model, traj, d, tf)
@@ -159,7 +170,7 @@ def recertify(sc: Mapping, values: Mapping[str, Any], names: Sequence[str], *,
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
-            scenarios.build(sc2, t_final=dt * 2, decimate=0)
+            scenarios.build(sc2, t_final=dt * 2, decimate=0, **plants)
             err = None
         except ValueError as e:
             err = str(e)
