@@ -61,7 +61,7 @@ class Setup:
 def _wrap_built(built):
     """The studies' view (:class:`~jaxftc.montecarlo.Prepared`) of a built scenario, one
     residual channel per fault channel (this bound estimates each fault channel itself)."""
-    from jaxftc import montecarlo as mc
+    from jaxftc import studies as mc
     from jaxftc.scenarios import Residuals
 
     return mc.Prepared.of(built, Residuals.per_fault_channel(built.channels))
@@ -71,7 +71,7 @@ def setup(src, *, noise_scale: float | None = None, t_dec: float | None = None,
           fault_specs: Mapping[str, Mapping] | None = None, plant=None,
           sigma: Sequence[float] | None = None, alpha: float | None = None) -> Setup:
     """Prepare ``src`` (a scenario dict, a :class:`~jaxftc.montecarlo.Prepared` or a
-    :class:`~jaxftc.scenarios.Built`) for the signature integration.
+    :class:`~jaxftc.scenarios.BuiltScenario`) for the signature integration.
 
     ``noise_scale`` (default the scenario's ``[montecarlo] noise_scale``, 1.1) scales the
     nominal sigma and ``dc(0)`` (:func:`jaxftc.montecarlo.scaled_params`); ``sigma`` (n,)
@@ -79,16 +79,16 @@ def setup(src, *, noise_scale: float | None = None, t_dec: float | None = None,
     (15 s). ``fault_specs`` overrides the class faults (``{"fa1": {"magnitude": 50}}``, on top
     of ``[montecarlo] faults``). ``plant`` replaces the scenario's plant (scenario dict only).
     """
-    from jaxftc import montecarlo as mc
     from jaxftc import scenarios
+    from jaxftc import studies as mc
 
     if isinstance(src, mc.Prepared):
         if plant is not None:
             raise ValueError("plant= needs a scenario dict, not a Prepared")
         prep = src
-    elif isinstance(src, scenarios.Built):
+    elif isinstance(src, scenarios.BuiltScenario):
         if plant is not None:
-            raise ValueError("plant= needs a scenario dict, not a Built")
+            raise ValueError("plant= needs a scenario dict, not a BuiltScenario")
         prep = _wrap_built(src)
     elif isinstance(src, Mapping):
         if plant is None:
@@ -98,7 +98,7 @@ def setup(src, *, noise_scale: float | None = None, t_dec: float | None = None,
             sc["faults"] = []
             prep = _wrap_built(scenarios.build(sc, decimate=0, plant=plant))
     else:
-        raise ValueError(f"expected a scenario dict, a Prepared or a Built, got {type(src)}")
+        raise ValueError(f"expected a scenario dict, a Prepared or a BuiltScenario, got {type(src)}")
     st = mc.settings(prep.scenario, noise_scale=noise_scale, alpha=alpha)
     ns = float(st["noise_scale"])
     if not ns > 0:
@@ -285,7 +285,7 @@ def fault_signature(src, cls: str, onset: float, **kw) -> tuple[np.ndarray, np.n
     """The fault signature of class ``cls`` with onset ``onset`` (s).
 
     ``src``: a scenario dict, a :class:`~jaxftc.montecarlo.Prepared`, a
-    :class:`~jaxftc.scenarios.Built` or a :class:`Setup`; ``kw`` as in :func:`setup`.
+    :class:`~jaxftc.scenarios.BuiltScenario` or a :class:`Setup`; ``kw`` as in :func:`setup`.
 
     Returns:
         ``t`` (N,) s, the noise-hold sample times in ``(onset, onset + t_dec]``, and ``dy``

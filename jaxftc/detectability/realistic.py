@@ -56,7 +56,7 @@ def filter_params(s: Setup, mask: np.ndarray | None = None, sigma=None, **kw) ->
     (:func:`jaxftc.detectors.run.make_params`, keywords ``kw``) with the current's random walk
     at the study's noise scale and the measurement ``sigma`` (n,) (default the setup's, the
     unselected outputs of ``mask`` made uninformative)."""
-    from jaxftc import montecarlo as mc
+    from jaxftc import studies as mc
     from jaxftc.detectors import run as R
 
     sig = np.asarray(s.sigma if sigma is None else sigma, dtype=float)

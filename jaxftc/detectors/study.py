@@ -29,7 +29,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from jaxftc import montecarlo as mc
+from jaxftc import studies as mc
 from jaxftc.detectors import run as R
 
 STATS = ("glr", "llr")

@@ -72,17 +72,6 @@ def plant_kind(sc: Mapping, table: str = "plant") -> str:
     return base if table == "plant" else tab("model").get("kind", base)
 
 
-def merge_scenario(base: Mapping, top: Mapping) -> dict:
-    """:func:`merge` of two scenarios, but a [plant] or [model] table of another plant kind
-    than the base's replaces the base's table (its keys are another factory's parameters)."""
-    out = merge(base, top)
-    for t in ("plant", "model"):
-        if isinstance(top.get(t), Mapping) and \
-                top[t].get("kind", plant_kind(base, t)) != plant_kind(base, t):
-            out[t] = copy.deepcopy(dict(top[t]))
-    return out
-
-
 def builtin_names() -> list[str]:
     """Names of the built-in scenarios."""
     root = importlib.resources.files("jaxftc.scenarios") / "builtin"
@@ -101,10 +90,15 @@ def _read_builtin(name: str) -> dict:
 
 
 def merge(base: Mapping, top: Mapping) -> dict:
-    """Deep merge: tables merge key by key, everything else (lists included) is replaced."""
+    """Deep merge: tables merge key by key, everything else (lists included) is replaced. A
+    [plant] or [model] table of another plant ``kind`` than the base's replaces the base's
+    table (its keys are another factory's parameters)."""
     out = copy.deepcopy(dict(base))
     for k, v in top.items():
-        if isinstance(v, Mapping) and isinstance(out.get(k), Mapping):
+        if k in ("plant", "model") and isinstance(v, Mapping) and \
+                v.get("kind", plant_kind(base, k)) != plant_kind(base, k):
+            out[k] = copy.deepcopy(dict(v))
+        elif isinstance(v, Mapping) and isinstance(out.get(k), Mapping):
             out[k] = merge(out[k], v)
         else:
             out[k] = copy.deepcopy(v)
@@ -118,7 +112,7 @@ def _resolve(raw: dict, seen: tuple[str, ...] = ()) -> dict:
     if ext in seen:
         raise ScenarioError(f"scenario 'extends' loops: {' -> '.join((*seen, ext))}")
     base = _resolve(_read_builtin(ext), (*seen, ext))
-    out = merge_scenario(base, {k: v for k, v in raw.items() if k != "extends"})
+    out = merge(base, {k: v for k, v in raw.items() if k != "extends"})
     out.pop("extends", None)
     return out
 
@@ -175,7 +169,7 @@ def load(source: str | Path, *, overlays: tuple[str | Path, ...] = (),
             raise ScenarioError(f"overlay file {ov}: 'extends' is read only in a scenario "
                                 "file (an overlay is merged on top of the loaded scenario); "
                                 "remove it from the overlay")
-        sc = merge_scenario(sc, top)
+        sc = merge(sc, top)
     for s in sets:
         if not isinstance(s, str):
             raise TypeError(f"each --set item must be a 'key=value' string, got {s!r}")
@@ -184,7 +178,7 @@ def load(source: str | Path, *, overlays: tuple[str | Path, ...] = (),
             raise ScenarioError("--set extends=... is not applied ('extends' is resolved when "
                                 "the scenario file is read); load the other scenario by name, "
                                 "or write a .toml file with extends = \"...\"")
-        sc = merge_scenario(sc, top)
+        sc = merge(sc, top)
     validate(sc)
     return sc
 

@@ -95,6 +95,7 @@ from jaxftc.studies.setup import (
     realisation_inputs,
     scaled_params,
     settings,
+    thesis_plant,
 )
 from jaxftc.studies.stats import (
     auc_mann_whitney,
@@ -113,6 +114,7 @@ from jaxftc.studies.thresholds import (
 )
 
 __all__ = [
+    "thesis_plant",
     "STUDY_ATTRS",
     "SWEEP_KEYS",
     "BEFORE_S",

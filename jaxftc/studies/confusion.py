@@ -25,6 +25,7 @@ from jaxftc.studies.setup import (
     Prepared,
     _check_study,
     settings,
+    thesis_plant,
 )
 from jaxftc.studies.stats import _quantile, clopper_pearson
 from jaxftc.studies.thresholds import study_thresholds
@@ -150,7 +151,7 @@ def confusion(sc: Mapping, runs_per_class: int, *, seed: int = 0, chunk: int | N
     describe_study(ds, prep)
     s.update({**protocol_meta(prep, proto, seed, ("runs_per_class", runs_per_class)),
               "threshold_kind": st["threshold_kind"], "threshold_study": thr_info,
-              "faults": faults_meta(prep, proto, prep.classes), "thesis": THESIS_CONFUSION,
+              "faults": faults_meta(prep, proto, prep.classes), "thesis": THESIS_CONFUSION if thesis_plant(prep) else None,
               **timing})
     s["compile_s"] = timing["compile_s"] + thr_info.get("compile_s", 0.0)
     return finish(s, ds, out, t0)

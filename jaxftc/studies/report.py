@@ -23,19 +23,21 @@ def _table(s: Mapping, *blocks: Iterable[str]) -> str:
 
 def thresholds_table(s: Mapping) -> str:
     """Human table of a :func:`thresholds` result beside the thesis' Table 3.1/4.1."""
-    th = s.get("thesis") or {}
+    th = s.get("thesis")  # None: not the thesis' plant, no thesis column
     tab = "4.1" if s.get("controller") == "ftc2" else "3.1"
     a = s["alpha"]
     lines = [f"thresholds of {s.get('scenario', '')}: {s['ok_runs']} fault-free run(s) "
              f"({s['nan_runs']} NaN/diverged excluded), max |r| over [{s['transient']:g}, "
              f"{s['t_final']:g}) s, dt {s['dt']:g} s",
-             f"{'channel':8s} {'max (thesis rule)':>18s} {'thesis T' + tab:>11s} "
-             f"{f'FAR {a:g} thr':>13s} {'exceed':>7s} {'FAR upper':>10s}"]
+             f"{'channel':8s} {'max (thesis rule)' if th else 'max over runs':>18s}"
+             + (f" {'thesis T' + tab:>11s}" if th else "")
+             + f" {f'FAR {a:g} thr':>13s} {'exceed':>7s} {'FAR upper':>10s}"]
 
     def row(ch: str, v: float) -> str:
-        f, tv = s["far"][ch], th.get(ch)
-        return (f"{ch:8s} {v:18.4g} {'' if tv is None else f'{tv:g}':>11s} "
-                f"{f['threshold']:13.4g} {f['exceed']:7d} {f['upper']:10.3g}")
+        f = s["far"][ch]
+        tv = th.get(ch) if th else None
+        return (f"{ch:8s} {v:18.4g}" + (f" {'' if tv is None else f'{tv:g}':>11s}" if th else "")
+                + f" {f['threshold']:13.4g} {f['exceed']:7d} {f['upper']:10.3g}")
 
     return _table(s, lines, (row(ch, v) for ch, v in s["thresholds"].items()),
                   [f"(FAR upper: one-sided {s['confidence']:.0%} Clopper-Pearson bound on the "
@@ -62,12 +64,13 @@ def confusion_table(s: Mapping) -> str:
                  f"[{s['accuracy_faulty_ci'][0]:.3f}, {s['accuracy_faulty_ci'][1]:.3f}], "
                  f"all classes {s['accuracy']:.3f}; false alarms on 'none' "
                  f"{s['false_alarms_none']}; NaN runs {s['nan_runs']}")
-    th = s["thesis"]
-    lines.append("thesis Table 3.2 (40 runs per location, noise +10 %): rows/cols "
-                 + " ".join(th["rows"]))
-    for r, row in zip(th["rows"], th["matrix"], strict=True):
-        lines.append(f"{r:6s}" + "".join(f"{v:6d}" for v in row))
-    lines.append(f"thesis accuracy {th['accuracy']:.3f} (175 of 200)")
+    th = s.get("thesis")
+    if th:  # the thesis' plant only
+        lines.append("thesis Table 3.2 (40 runs per location, noise +10 %): rows/cols "
+                     + " ".join(th["rows"]))
+        for r, row in zip(th["rows"], th["matrix"], strict=True):
+            lines.append(f"{r:6s}" + "".join(f"{v:6d}" for v in row))
+        lines.append(f"thesis accuracy {th['accuracy']:.3f} (175 of 200)")
     lines.append(_timing_line(s))
     return "\n".join(lines)
 

@@ -66,8 +66,10 @@ THRESHOLD_SEED_OFFSET = 1000003
 def settings(sc: Mapping, **overrides) -> dict:
     """Monte Carlo settings: :data:`DEFAULTS` < the scenario's [montecarlo] table < keywords
     that are not None."""
+    from jaxftc.scenarios.loader import scenario_dict
+
     out = copy.deepcopy(DEFAULTS)
-    mc = sc.get("montecarlo") or {}
+    mc = scenario_dict(sc).get("montecarlo") or {}
     for k, v in mc.items():
         if k not in DEFAULTS and k != "faults":
             raise ValueError(f"unknown key {k!r} in [montecarlo]; valid keys: "
@@ -107,8 +109,10 @@ def _check_settings(st: Mapping) -> None:
 def _check_study(sc: Any, out: Any, t_final: Any, **counts: Any) -> None:
     """The arguments every study takes, checked before anything is built."""
     from jaxftc import inputs
+    from jaxftc.scenarios.built import BuiltScenario
 
-    inputs.scenario(sc)
+    if not isinstance(sc, BuiltScenario):
+        inputs.scenario(sc)
     for k, v in counts.items():
         if v is not None:
             inputs.count(v, k)
@@ -148,17 +152,49 @@ class Prepared(OnBuilt):
                    r.class_channels)
 
 
-def prepare(sc: Mapping, *, t_final: float | None = None) -> Prepared:
+def prepare(sc: Mapping | Any, *, t_final: float | None = None) -> Prepared:
     """Build ``sc`` without its faults, reducing ``rfa``/``rfs`` and watching one exceed
-    element per residual channel (no trajectories)."""
-    from jaxftc import scenarios
+    element per residual channel (no trajectories).
 
+    ``sc``: a scenario dict, or a :class:`~jaxftc.scenarios.BuiltScenario` whose plant, model
+    and design are kept (:func:`~jaxftc.scenarios.loader.rebuild`: every build check runs on
+    them); ``t_final`` defaults to the scenario's horizon (a built one's own)."""
+    from jaxftc.scenarios.built import BuiltScenario
+    from jaxftc.scenarios.loader import rebuild
+
+    src = sc
+    if isinstance(sc, BuiltScenario):
+        sc = sc.scenario
+        if t_final is None:
+            t_final = src.spec.t_final
     sc = copy.deepcopy(dict(sc))
     sc["faults"] = []
-    built = scenarios.build(sc, decimate=0, t_final=t_final, reduce=("rfa", "rfs"))
+    built = rebuild(src, scenario=sc, decimate=0, t_final=t_final, reduce=("rfa", "rfs"))
     # the watched elements come from the design; they enter the SimSpec only (one build)
     spec = dataclasses.replace(built.spec, exceed=tuple(built.residuals.exceed))
     return Prepared.of(dataclasses.replace(built, spec=spec))
+
+
+def horizon(sc: Mapping | Any, t_final: float | None) -> float:
+    """``t_final`` (s), else the horizon of ``sc``: a built scenario's own, a dict's
+    ``sim.t_final``."""
+    from jaxftc.scenarios.built import BuiltScenario
+    from jaxftc.scenarios.loader import section
+
+    if t_final is not None:
+        return float(t_final)
+    if isinstance(sc, BuiltScenario):
+        return float(sc.spec.t_final)
+    return float(section(sc, "sim")["t_final"])
+
+
+def thesis_plant(prep: Prepared) -> bool:
+    """Whether ``prep`` runs the thesis' AUV with its residual channels (then its tables
+    are set beside the thesis'; a plant of one's own gets no thesis column)."""
+    from jaxftc.plants import AUV
+
+    return isinstance(prep.built.params.model, AUV) and tuple(prep.channels) == (
+        "fa1", "fa2", "fa3", "fs1", "fs2")
 
 
 def class_faults(prep: Prepared, fault_specs: Mapping[str, Mapping] | None = None) -> Faults:

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxftc.scenarios.built import BuiltScenario
 from jaxftc.studies.engine import describe_study, finish, run_study
 from jaxftc.studies.setup import (
     THESIS_THRESHOLDS,
@@ -21,8 +22,10 @@ from jaxftc.studies.setup import (
     _check_study,
     channel_units,
     class_faults,
+    horizon,
     prepare,
     settings,
+    thesis_plant,
 )
 from jaxftc.studies.stats import far_threshold
 
@@ -52,14 +55,15 @@ def summarize_thresholds(ds, channels: Sequence[str], alpha: float, confidence: 
             "confidence": confidence}
 
 
-def thresholds(sc: Mapping, runs: int, *, seed: int = 0, chunk: int | None = None,
+def thresholds(sc: Mapping | BuiltScenario, runs: int, *, seed: int = 0, chunk: int | None = None,
                out: str | Path | None = None, t_final: float | None = None,
                transient: float | None = None, alpha: float | None = None,
                max_chunks: int | None = None, progress: bool = False, shard: bool = True,
                prep: Prepared | None = None) -> dict:
     """Threshold study (reference §6, Tables 3.1/4.1) of scenario ``sc`` (its faults removed).
 
-    Returns a dict with ``runs, dt, t_final, thresholds {channel: value}, far_thresholds,
+    ``sc``: a scenario dict or a :class:`~jaxftc.scenarios.BuiltScenario` (its plant, model
+    and design: :func:`~jaxftc.studies.setup.prepare`). Returns a dict with ``runs, dt, t_final, thresholds {channel: value}, far_thresholds,
     far {channel: {threshold, rank, exceed, rate, upper, ci}}, nan_runs, compile_s, run_s,
     wall_s, thesis`` and ``dataset`` (the per-realisation :class:`xarray.Dataset`), or
     ``{"interrupted": True, ...}`` when ``max_chunks`` stopped it.
@@ -68,9 +72,7 @@ def thresholds(sc: Mapping, runs: int, *, seed: int = 0, chunk: int | None = Non
     _check_study(sc, out, t_final, runs=runs)
     st = settings(sc, chunk=chunk, transient=transient, alpha=alpha)
     if prep is None:
-        from jaxftc.scenarios.loader import section
-
-        tf = float(section(sc, "sim")["t_final"] if t_final is None else t_final)
+        tf = horizon(sc, t_final)
         if not float(st["transient"]) < tf:
             raise ValueError(f"transient {st['transient']} s must lie in [0, t_final = {tf:g} "
                              "s): lower --transient (montecarlo.transient) or raise the horizon")
@@ -86,7 +88,8 @@ def thresholds(sc: Mapping, runs: int, *, seed: int = 0, chunk: int | None = Non
               "t_final": prep.spec.t_final, "transient": float(st["transient"]),
               "controller": prep.controller, "channels": list(prep.channels),
               "units": dict(zip(prep.channels, channel_units(prep), strict=True)),
-              "thesis": THESIS_THRESHOLDS.get(prep.controller), **timing})
+              "thesis": THESIS_THRESHOLDS.get(prep.controller) if thesis_plant(prep) else None,
+              **timing})
     # the thresholds as variables too (not only inside summary_json)
     ds["threshold"] = ("channel", np.array([s["thresholds"][c] for c in prep.channels], float))
     ds["far_threshold"] = ("channel", np.array([s["far_thresholds"][c] for c in prep.channels],

@@ -292,12 +292,16 @@ def isolation_faults(channels: Sequence[str], m: int, *, start: float = 25.0,
     return out
 
 
-def make_problem(sc: Mapping, *, params: Sequence[str] = DEFAULT_PARAMS,
+def make_problem(sc: Mapping | Any, *, params: Sequence[str] = DEFAULT_PARAMS,
                  t_final: float | None = None, weights: LossWeights | None = None,
                  prefault_start: float = PREFAULT_START,
                  isolation_window: tuple[float, float] = ISOLATION_WINDOW) -> Problem:
     """Build a tuning :class:`Problem` from a loaded scenario (faults as in the scenario, the
     same for every realisation; noise and current differ by realisation key).
+
+    ``sc``: a scenario dict, or a :class:`~jaxftc.scenarios.BuiltScenario` whose plant, model
+    and design are kept (:func:`~jaxftc.scenarios.loader.rebuild`; the bounds of the
+    constraint maps are then its model's); ``t_final`` defaults to its own horizon.
 
     ``prefault_start``: start (s) of the window of the pre-fault (and isolation) terms;
     ``isolation_window``: ``(a, b)``, the isolation term's decision window ``[onset + a,
@@ -305,15 +309,20 @@ def make_problem(sc: Mapping, *, params: Sequence[str] = DEFAULT_PARAMS,
     ``ValueError`` when a parameter cannot be tuned in this scenario (e.g. ``lambda1``
     with an explicit ``L1``, ``K0`` not diagonal, an initial value outside its admissible set).
     """
-    from jaxftc import scenarios
-    from jaxftc.scenarios.loader import rho_bounds, section
+    from jaxftc.scenarios.built import BuiltScenario
+    from jaxftc.scenarios.loader import rebuild, rho_bounds, section
 
     names = _check_names(params)
     w = LossWeights() if weights is None else weights
+    src = sc
+    if isinstance(sc, BuiltScenario):
+        sc = sc.scenario
+        t_final = src.spec.t_final if t_final is None else t_final
     sc = copy.deepcopy(dict(sc))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the scenario's own warnings are re-certified later
-        built = scenarios.build(sc, reduce=LOSS_REDUCE, exceed=(), decimate=0, t_final=t_final)
+        built = rebuild(src, scenario=sc, reduce=LOSS_REDUCE, exceed=(), decimate=0,
+                        t_final=t_final)
     p0, spec = built.params, built.spec
     cfg = spec.loop
     m, p = built.m, built.p
