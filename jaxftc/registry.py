@@ -161,11 +161,13 @@ _ENV_SEEN: str | None = None
 
 
 def _current_origin(obj: Any) -> str:
-    if _LOADING:
-        return f"plugin file {_LOADING[-1]}"
+    # jaxftc's own modules first: a plugin file's import of jaxftc.plants registers the
+    # built-ins while the file is loading
     mod = getattr(obj, "__module__", None) or "?"
     if mod == "jaxftc" or mod.startswith("jaxftc."):
         return f"built-in ({mod})"
+    if _LOADING:
+        return f"plugin file {_LOADING[-1]}"
     return f"module {mod}"
 
 
