@@ -272,19 +272,23 @@ def test_consumers_take_the_built_object_and_keep_its_plant(vessel_mod, vessel_s
 
 
 def test_reaching_condition_bound_on_the_built_model(vessel_mod, vessel_sc):
-    """(4.6): make_problem's rho_c bound of an FTC2 scenario is the built model's."""
+    """(4.6): make_problem's rho_c bound of an FTC2 scenario is the built model's (a heavier
+    vessel passed in Python), not the scenario table's vessel's nor the AUV's."""
     from jaxftc.tuning import make_problem
     from jaxftc.tuning.problem import rho_c_bound
 
     sc = scenarios.merge(vessel_sc, {"loop": {"controller": "ftc2",
                                               "actuator_observer": "none"}})
-    b, _ = _build(sc, t_final=4.0)
+    heavy = vessel_mod.make_vessel(mass=60.0, Iz=8.0)
+    b, _ = _build(sc, t_final=4.0, plant=heavy)
     prob = make_problem(b, params=("rho_c",))
     p = b.params
-    want = max(rho_c_bound(sc, p.model, p.traj, p.design, tf) for tf in (60.0, 4.0))
-    auv = max(rho_c_bound(sc, AUV.thesis(), p.traj, p.design, tf) for tf in (60.0, 4.0))
+    bound = lambda model: max(rho_c_bound(sc, model, p.traj, p.design, tf)  # noqa: E731
+                              for tf in (60.0, 4.0))
+    want = bound(heavy)
     assert prob.bounds["rho_c"] == pytest.approx(want, rel=1e-12)
-    assert abs(want - auv) > 1e-3 * want
+    for other in (vessel_mod.make_vessel(), AUV.thesis()):
+        assert abs(bound(other) - want) > 1e-3 * want
 
 
 def test_plant_kind_of_another_kind_replaces_the_extended_table(vessel_mod, tmp_path):
