@@ -104,7 +104,7 @@ def test_thresholds(results):
 
 def test_confusion_glr(results):
     rc, s, _ = results["confusion_glr"]
-    assert rc == 0 and s["detector"] == "glr"
+    assert rc == 0 and s["detector"] == "glr" and s["scenario"] == "vessel"
     assert s["classes"] == ["fa1", "fa2", "fa3", "fs", "none"]
 
 

@@ -301,3 +301,44 @@ def test_plant_kind_of_another_kind_replaces_the_extended_table(vessel_mod, tmp_
     assert sc["plant"] == {"kind": "vessel", "mass": 35.0}
     b, _ = _build(sc, t_final=1.0)
     assert isinstance(b.params.plant, ELPlant) and float(b.params.plant.mass_) == 35.0
+
+
+# -- the command line: --plugin before and after the subcommand, JAXFTC_PLUGINS, light show ---
+
+
+def test_plugin_option_before_and_after_the_subcommand(tmp_path, capsys):
+    from jaxftc.cli import main
+
+    files = []
+    for name in ("kind_a", "kind_b"):
+        f = tmp_path / f"{name}.py"
+        f.write_text("from jaxftc.plants import register, two_link_arm\n\n"
+                     f"@register({name!r})\ndef make():\n    return two_link_arm()\n")
+        files.append(str(f))
+    try:
+        assert main(["--plugin", files[0], "list", "--plants", "--plugin", files[1]]) == 0
+        out = capsys.readouterr().out
+        assert f"kind_a                       plugin file {Path(files[0]).resolve()}" in out
+        assert f"kind_b                       plugin file {Path(files[1]).resolve()}" in out
+    finally:
+        for name in ("kind_a", "kind_b"):
+            registry.PLANTS.unregister(name)
+
+
+def test_show_of_a_user_kind_stays_light_and_the_env_variable_loads_plugins():
+    import os
+    import subprocess
+
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    code = ("import sys\nfrom jaxftc.cli import main\n"
+            f"assert main(['show', {str(VESSEL_TOML)!r}]) == 0\n"
+            "assert 'jax' not in sys.modules, 'show imported JAX'\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                       timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert 'kind = "vessel"' in p.stdout and "mass = 30.0" in p.stdout
+    p = subprocess.run([sys.executable, "-m", "jaxftc.cli", "list", "--plants"],
+                       capture_output=True, text=True, timeout=120,
+                       env={**env, "JAXFTC_PLUGINS": str(VESSEL_PY)})
+    assert p.returncode == 0, p.stderr
+    assert f"vessel                       plugin file {VESSEL_PY.resolve()}" in p.stdout

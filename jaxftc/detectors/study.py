@@ -60,10 +60,11 @@ class Setup:
         return self.ds.ekf.Ts
 
 
-def setup(sc: Mapping, t_final: float, *, fault_specs: Mapping | None = None,
+def setup(sc: Mapping | Any, t_final: float, *, fault_specs: Mapping | None = None,
           hypotheses: Sequence[str] | None = None, enabled: bool = True,
           ref_age_s: float = 15.0, **detector) -> Setup:
-    """Prepare ``sc`` (faults removed) over ``t_final`` with the detector (keywords of
+    """Prepare ``sc`` (a scenario dict or a :class:`~jaxftc.scenarios.BuiltScenario`, whose
+    plant, model and design are kept; faults removed) over ``t_final`` with the detector (keywords of
     :data:`jaxftc.detectors.run.DEFAULTS`, e.g. ``window_s``)."""
     prep = mc.prepare(sc, t_final=t_final)
     fspecs = dict(mc.settings(sc).get("faults") or {})
@@ -201,7 +202,7 @@ def thresholds(sc: Mapping, runs: int, *, seed: int = 0, alpha: float = 0.01,
     if res is None:
         return None
     s = {**summarize_thresholds(su, res, alpha=alpha, confidence=confidence, **st["proto"]),
-         "detector": "glr", "runs": runs, "nan_runs": int((~res["ok"].astype(bool)).sum()),
+         "detector": "glr", "scenario": su.prep.scenario.get("name", ""), "runs": runs, "nan_runs": int((~res["ok"].astype(bool)).sum()),
          "compile_s": res["compile_s"], "run_s": res["run_s"], "settings": st, "seed": seed,
          "noise_scale": float(threshold_noise_scale), "chunks_done": timing["chunks_done"],
          "chunks_loaded": timing["chunks_loaded"]}
@@ -333,7 +334,7 @@ def confusion(sc: Mapping, runs_per_class: int, *, seed: int = 0, thr: Mapping |
     if res is None:
         return None
     s = summarize_confusion(su, res, thr, confidence=confidence, **st["proto"])
-    s.update(detector="glr",
+    s.update(detector="glr", scenario=su.prep.scenario.get("name", ""),
              threshold_study={k: v for k, v in ts.items() if k not in ("settings", "dataset")},
              runs_per_class=runs_per_class, seed=seed, settings=st,
              compile_s=res["compile_s"] + ts.get("compile_s", 0.0),
@@ -440,7 +441,8 @@ def roc(sc: Mapping, runs_per_class: int, *, seed: int = 0, chunk: int = 100,
     if res is None:
         return None
     ok = res["ok"].astype(bool)
-    s = {"detector": "glr", "classes": list(su.prep.classes), "hypotheses": list(su.names),
+    s = {"detector": "glr", "scenario": su.prep.scenario.get("name", ""),
+         "classes": list(su.prep.classes), "hypotheses": list(su.names),
          "roc": roc_summary(su, res, window=st["window"]), "runs_per_class": runs_per_class,
          "runs": int(ok.size), "nan_runs": int((~ok).sum()), "seed": seed, "settings": st,
          "compile_s": res["compile_s"], "run_s": res["run_s"], **timing}
@@ -504,10 +506,13 @@ def _delays(X, T, names, true, ok, onset, tk, classes, transient) -> dict:
 
 
 def table(s: Mapping) -> str:
-    """Markdown table of the four variants: per-class accuracy, faulty and overall."""
+    """Markdown table of the four variants: per-class accuracy, faulty and overall (under a
+    title line naming the scenario)."""
     classes = s["classes"]
+    title = [f"GLR isolation of {s['scenario']}: {s.get('runs_per_class', '?')} run(s) per "
+             "class, accuracy (%)"] if s.get("scenario") else []
     head = "| variant | " + " | ".join(classes) + " | faulty | overall |"
-    lines = [head, "|" + "---|" * (len(classes) + 3)]
+    lines = [*title, head, "|" + "---|" * (len(classes) + 3)]
     for v, r in s["variants"].items():
         ca = r["class_accuracy"]
         lines.append(f"| {v} | " + " | ".join(f"{100 * ca[c]['accuracy']:.1f}"
