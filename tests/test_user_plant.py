@@ -342,3 +342,11 @@ def test_show_of_a_user_kind_stays_light_and_the_env_variable_loads_plugins():
                        env={**env, "JAXFTC_PLUGINS": str(VESSEL_PY)})
     assert p.returncode == 0, p.stderr
     assert f"vessel                       plugin file {VESSEL_PY.resolve()}" in p.stdout
+
+
+def test_missing_plugin_file_exits_2(tmp_path, capsys):
+    from jaxftc.cli import main
+
+    assert main(["--plugin", str(tmp_path / "nothere.py"), "list"]) == 2
+    err = capsys.readouterr().err
+    assert f"jaxftc: error: --plugin {tmp_path / 'nothere.py'}: no such file" in err
