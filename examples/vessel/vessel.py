@@ -25,9 +25,6 @@ import jax.numpy as jnp
 
 from jaxftc.plants import ELPlant, register
 
-#: d R / d psi = R S
-_S = jnp.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
-
 
 def rotation(psi):
     """``R(psi)`` (3, 3): body to earth frame."""
@@ -72,12 +69,14 @@ class Vessel(ELPlant):
         return R @ self.Mb() @ R.T
 
     def coriolis(self, q, qd):
-        # M depends on psi only: N = dM/dpsi = R (S Mb - Mb S) R^T, and the Christoffel form
-        # c_kj = 1/2 (N_kj psi' + delta_j3 (N q')_k - delta_k3 (N q')_j)  [1.6]
+        # M depends on psi only: N = dM/dpsi = R (S Mb - Mb S) R^T with dR/dpsi = R S, and the
+        # Christoffel form c_kj = 1/2 (N_kj psi' + delta_j3 (N q')_k - delta_k3 (N q')_j) [1.6]
+        # (constants in q's dtype: the loop also runs in float32, e.g. `jaxftc precision`)
+        S = jnp.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]], dtype=q.dtype)
         R = rotation(q[2])
-        N = R @ (_S @ self.Mb() - self.Mb() @ _S) @ R.T
+        N = R @ (S @ self.Mb() - self.Mb() @ S) @ R.T
         Nq = N @ qd
-        e3 = jnp.array([0.0, 0.0, 1.0])
+        e3 = jnp.array([0.0, 0.0, 1.0], dtype=q.dtype)
         return 0.5 * (N * qd[2] + jnp.outer(Nq, e3) - jnp.outer(e3, Nq))
 
     def damping(self, q, qd):
