@@ -64,6 +64,21 @@ SCHEMA: dict[str, dict[str, Any]] = {
     "residual": None,
 }
 _SECTIONS_MODEL = SCHEMA["plant"]
+#: the built-in plant kinds (registered in :mod:`jaxftc.plants`), whose [plant]/[model] keys
+#: the schema knows; another kind's table holds that factory's parameters, checked against
+#: its signature when the scenario is built (validating imports no plugin, so no JAX)
+BUILTIN_PLANT_KINDS = ("auv", "two_link_arm")
+
+
+def plant_kind(sc: Mapping, table: str = "plant") -> str:
+    """The kind of the scenario's [plant] (default ``"auv"``) or [model] (default: the
+    plant's kind)."""
+    def tab(name):
+        t = sc.get(name)
+        return t if isinstance(t, Mapping) else {}
+
+    base = tab("plant").get("kind", SCHEMA["plant"]["kind"])
+    return base if table == "plant" else tab("model").get("kind", base)
 
 
 def builtin_names() -> list[str]:
@@ -84,10 +99,15 @@ def _read_builtin(name: str) -> dict:
 
 
 def merge(base: Mapping, top: Mapping) -> dict:
-    """Deep merge: tables merge key by key, everything else (lists included) is replaced."""
+    """Deep merge: tables merge key by key, everything else (lists included) is replaced. A
+    [plant] or [model] table of another plant ``kind`` than the base's replaces the base's
+    table (its keys are another factory's parameters)."""
     out = copy.deepcopy(dict(base))
     for k, v in top.items():
-        if isinstance(v, Mapping) and isinstance(out.get(k), Mapping):
+        if k in ("plant", "model") and isinstance(v, Mapping) and \
+                v.get("kind", plant_kind(base, k)) != plant_kind(base, k):
+            out[k] = copy.deepcopy(dict(v))
+        elif isinstance(v, Mapping) and isinstance(out.get(k), Mapping):
             out[k] = merge(out[k], v)
         else:
             out[k] = copy.deepcopy(v)
@@ -188,12 +208,18 @@ def validate(sc: Mapping) -> None:
     for sec, keys in SCHEMA.items():
         if not sec or keys is None or sec not in sc:
             continue
+        if sec == "plant" and plant_kind(sc) not in BUILTIN_PLANT_KINDS:
+            if not isinstance(sc[sec], Mapping):
+                raise ScenarioError(f"[{sec}] must be a table")
+            continue  # a user kind: its factory's parameters, checked at build
         if not isinstance(sc[sec], Mapping):
             raise ScenarioError(f"[{sec}] must be a table")
         for k in sc[sec]:
             if k not in keys:
                 raise ScenarioError(f"unknown key {k!r} in [{sec}]; valid keys: {sorted(keys)}")
-    if "model" in sc:
+    if "model" in sc and plant_kind(sc, "model") in BUILTIN_PLANT_KINDS:
+        if not isinstance(sc["model"], Mapping):
+            raise ScenarioError("[model] must be a table")
         for k in sc["model"]:
             if k not in _SECTIONS_MODEL:
                 raise ScenarioError(f"unknown key {k!r} in [model]; valid keys: "
@@ -294,6 +320,8 @@ def check_values(sc: Mapping) -> None:
     for sec, rules in _VALUE_RULES.items():
         for name in ((sec, "model") if sec == "plant" else (sec,)):
             tab = sc.get(name)
+            if sec == "plant" and plant_kind(sc, name) not in BUILTIN_PLANT_KINDS:
+                tab = {k: v for k, v in (tab or {}).items() if k == "kind"}
             if not isinstance(tab, Mapping):
                 continue
             for k, v in tab.items():

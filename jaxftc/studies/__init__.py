@@ -96,6 +96,7 @@ from jaxftc.studies.setup import (
     scaled_params,
     settings,
     study_horizon,
+    thesis_plant,
 )
 from jaxftc.studies.stats import (
     auc_mann_whitney,
@@ -114,6 +115,7 @@ from jaxftc.studies.thresholds import (
 )
 
 __all__ = [
+    "thesis_plant",
     "STUDY_ATTRS",
     "SWEEP_KEYS",
     "BEFORE_S",
