@@ -42,18 +42,23 @@ T_START = time.perf_counter()
 np.set_printoptions(precision=4, suppress=True)
 
 # %% [markdown]
-# ## 1. The plugin: a plant kind
+# ## 1. The plugins: a plant kind and a controller kind
 #
-# Importing the file runs its `@jaxftc.plants.register("vessel")`; on the command line that is
+# Importing `vessel.py` runs its `@jaxftc.plants.register("vessel")`, importing
+# `vessel_controller.py` its `@jaxftc.controllers.register("backstepping", ...)` (a law of one's
+# own, with declared, bounded parameters: docs/controllers.md); on the command line that is
 # `--plugin FILE.py` (or `JAXFTC_PLUGINS`). The registry keeps where each kind came from.
 
 # %%
 # --- user code ---
-registry.load_plugin(EXAMPLE / "vessel.py")
+registry.load_plugin(EXAMPLE / "vessel.py")  # the plant kind "vessel"
+registry.load_plugin(EXAMPLE / "vessel_controller.py")  # the controller kind "backstepping"
 
 # %%
-for name, entry in registry.PLANTS.entries().items():
-    print(f"{name:14s} {entry.origin.replace(str(EXAMPLE.parent.parent) + '/', '')}")
+for group in (registry.PLANTS, registry.CONTROLLERS):
+    for name, entry in group.entries().items():
+        print(f"{group.what:10s} {name:14s} "
+              f"{entry.origin.replace(str(EXAMPLE.parent.parent) + '/', '')}")
 
 # %% [markdown]
 # ## 2. The scenario names the kind; the build checks it against the vessel
@@ -106,7 +111,7 @@ for a in ax:
     a.set_xlabel("time (s)")
     a.grid(alpha=0.3)
     a.legend(fontsize=8)
-fig.suptitle("Surface vessel (plugin plant), scheme 1 / FTC1")
+fig.suptitle("Surface vessel (plugin plant), backstepping (plugin controller) on the SMOs")
 fig.tight_layout()
 plt.show()
 late = t > 40.0

@@ -3,6 +3,9 @@ through the command line at small size: ``design``, ``simulate``, ``thresholds``
 --detector glr``, ``tune`` and ``detectability``, each with ``--plugin
 examples/vessel/vessel.py``.
 
+The scenario runs the example's own controller (``loop.controller = "backstepping"``, from
+``--plugin examples/vessel/vessel_controller.py``), not one of the built-ins.
+
 One real process (``python -m jaxftc.cli --plugin ... design``: the option parsed from a
 shell's argv, the plugin imported there); the others through :func:`jaxftc.cli.main` in this
 process with the same arguments, run once per module (the compiled programs and the design
@@ -29,6 +32,7 @@ from jaxftc.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 PLUGIN = str(ROOT / "examples" / "vessel" / "vessel.py")
+CONTROLLER = str(ROOT / "examples" / "vessel" / "vessel_controller.py")
 TOML = str(ROOT / "examples" / "vessel" / "vessel.toml")
 #: the small size: a coarser step (RK4 bounds still hold: 0.5 / 1e-3 * 4e-3 = 2 < 2.5)
 SMALL = ("--set", "sim.dt=0.004")
@@ -40,7 +44,8 @@ COMMANDS = {
     "confusion_glr": ["confusion", TOML, *SMALL, "--detector", "glr", "--runs-per-class", "1",
                       "--thresholds-runs", "2", "--set", "montecarlo.onset=[21.0,21.0]",
                       "--set", "montecarlo.window=[1.0,2.0]", "--json"],
-    "tune": ["tune", TOML, *SMALL, "--params", "rho2", "--steps", "1", "--batch", "1",
+    "tune": ["tune", TOML, *SMALL, "--params", "controller.lam,controller.kd", "--steps", "1",
+             "--batch", "1",
              "--heldout", "1", "--t-final", "4", "--compress-faults", "--json"],
     "detectability": ["detectability", TOML, "--onsets", "2", "--json"],
 }
@@ -49,7 +54,7 @@ COMMANDS = {
 def _main(argv: list[str]) -> tuple[int, str, str]:
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = main(["--plugin", PLUGIN, *argv])
+        rc = main(["--plugin", PLUGIN, "--plugin", CONTROLLER, *argv])
     return rc, out.getvalue(), err.getvalue()
 
 
@@ -67,7 +72,7 @@ def results() -> dict:
 def test_design_from_the_shell():
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     p = subprocess.run([sys.executable, "-m", "jaxftc.cli", "design", TOML, "--json",
-                        "--plugin", PLUGIN], capture_output=True, text=True, env=env,
+                        "--plugin", PLUGIN, "--plugin", CONTROLLER], capture_output=True, text=True, env=env,
                        timeout=300, cwd=ROOT)
     assert p.returncode == 0, p.stderr
     d = json.loads(p.stdout)
@@ -89,6 +94,7 @@ def test_list_plants_names_the_plugin(capsys):
 def test_simulate(results):
     rc, s, _ = results["simulate"]
     assert rc == 0 and s["nan_runs"] == 0 and s["scenario"] == "vessel"
+    assert s["controller"] == "backstepping"  # the plugin's law, not a built-in
     assert list(s["tracking_rms"]) == ["x", "y", "psi"]  # the plant's coordinate names
     assert max(s["tracking_rms"].values()) < 0.1
 
@@ -112,6 +118,9 @@ def test_tune(results):
     rc, s, _ = results["tune"]
     assert rc in (0, 3)
     rec = s["recertify"]
+    # the example's own controller's declared parameters are what was tuned, and they moved
+    assert set(s["params"]) == {"controller.lam", "controller.kd"}
+    assert s["params_after"] != s["params_before"]
     # re-certified on the vessel: its [3.17] bound, not the AUV's (0.097 for this fa_max)
     assert rec["checks"]["rho2_bound"]["bound"] == pytest.approx(0.1646, abs=5e-4)
 

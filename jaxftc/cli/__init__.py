@@ -129,6 +129,7 @@ def cmd_simulate(args) -> int:
                                        t_final=args.t_final)
     summary["wall_s"] = time.perf_counter() - t0
     summary["scenario"] = sc.get("name", args.scenario)
+    summary["controller"] = built.controller
     if args.runs > 1 and summary["nan_runs"]:
         print(f"warning: {summary['nan_runs']} of {args.runs} runs went NaN or diverged; they "
               "are excluded from the statistics", file=sys.stderr)

@@ -141,7 +141,8 @@ class BuiltScenario:
 
     @property
     def controller(self) -> str:
-        return self.spec.loop.controller
+        """The name of the loop's controller (a registered kind, or a user's object's name)."""
+        return self.spec.loop.controller_name
 
     @property
     def design(self):
@@ -210,5 +211,5 @@ class OnBuilt:
 
     @property
     def controller(self) -> str:
-        return self.built.spec.loop.controller
+        return self.built.controller
 
