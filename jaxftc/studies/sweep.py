@@ -45,6 +45,11 @@ def read_sweep(path: str) -> dict:
                              f"{' or '.join(t.__name__ for t in SWEEP_KEYS[k])}, got {v!r}")
     if "scenario" not in cfg:
         raise ValueError(f"sweep file {path}: needs scenario = \"name or file.toml\"")
+    if cfg["scenario"].endswith(".toml") and not Path(cfg["scenario"]).is_absolute():
+        # a scenario file beside the sweep file (as its overlays), else the working directory's
+        beside = p.resolve().parent / cfg["scenario"]
+        if beside.is_file():
+            cfg["scenario"] = str(beside)
     for k in ("runs", "runs_per_class", "thresholds_runs", "chunk"):
         if k in cfg:
             inputs.count(cfg[k], f"sweep file {path}: {k}")
