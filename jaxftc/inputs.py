@@ -26,12 +26,15 @@ def _is_real(v: Any) -> bool:
 
 
 def count(v: Any, name: str, *, minimum: int = 1) -> int:
-    """An integer ``>= minimum`` (run counts, chunk sizes)."""
+    """An integer ``minimum .. INT_MAX`` (run counts, chunk sizes)."""
     if not _is_int(v):
         raise TypeError(f"{name} must be an integer >= {minimum}, got {v!r} "
                         f"({type(v).__name__})")
     if v < minimum:
         raise ValueError(f"{name} must be >= {minimum}, got {v}")
+    if v > INT_MAX:
+        raise ValueError(f"{name} must be at most 2**31 - 1 = {INT_MAX}, got {v}; split the "
+                         "work (several --seed values, or --chunk) instead")
     return int(v)
 
 
@@ -57,15 +60,33 @@ def real(v: Any, name: str, *, lo: float | None = None, hi: float | None = None,
     return v
 
 
+#: the largest seed: ``jax.random.key`` takes a signed 64-bit integer (a non-negative int64)
+SEED_MAX = 2**63 - 1
+#: the largest count of anything that becomes a JAX integer or array length (steps, hold
+#: lengths, runs): a signed 32-bit integer
+INT_MAX = 2**31 - 1
+
+
 def seed(v: Any, name: str) -> int:
-    """A random seed: an integer >= 0 (``jax.random.key(seed)``; realisation ``i`` uses
-    ``fold_in(key(seed), i)``)."""
+    """A random seed: a non-negative 64-bit signed integer, ``0 .. 2**63 - 1``
+    (``jax.random.key(seed)``; realisation ``i`` uses ``fold_in(key(seed), i)``)."""
     if not _is_int(v):
         raise TypeError(f"{name} must be an integer >= 0, got {v!r} ({type(v).__name__})")
     if v < 0:
         raise ValueError(f"{name} must be an integer >= 0 (a random seed), got {v}; give a "
                          "non-negative seed")
+    if v > SEED_MAX:
+        raise ValueError(f"{name} must be at most 2**63 - 1 = {SEED_MAX} (a seed is a "
+                         f"non-negative int64), got {v}; give a smaller seed")
     return int(v)
+
+
+def bounded_count(v: Any, name: str, *, minimum: int = 1, maximum: int = INT_MAX) -> int:
+    """:func:`count` with an upper bound (default :data:`INT_MAX`, what a JAX int32 holds)."""
+    n = count(v, name, minimum=minimum)
+    if n > maximum:
+        raise ValueError(f"{name} must be at most {maximum}, got {n}")
+    return n
 
 
 def probability(v: Any, name: str, *, allow_none: bool = True) -> Any:
@@ -111,7 +132,9 @@ def writable_dir(path: Any, option: str) -> Path:
 
 def writable(path: Any, option: str) -> Path | None:
     """Check up front that ``path`` can be written (its folder is created if missing and a
-    probe file is made and removed there), so a finished result is never lost to a bad path.
+    probe file is made and removed there), so a finished result is never lost to a bad path,
+    and that writing it destroys nothing: what is at ``path`` (a symlink followed to its
+    target) must be a regular file or nothing, and its parent a folder (:func:`output_target`).
     ``None`` passes through."""
     if path is None:
         return None
@@ -119,9 +142,64 @@ def writable(path: Any, option: str) -> Path | None:
     if str(path) == "" or p.is_dir():
         raise ValueError(f"{option} {str(path)!r}: is a folder or empty; give a file name "
                          "(e.g. results.nc)")
-    folder = p.parent if str(p.parent) else Path(".")
+    target = output_target(p, option)
+    folder = target.parent if str(target.parent) else Path(".")
     _probe(folder, f"{option} {path}: cannot write to {folder}", "choose a writable path")
     return p
+
+
+def output_target(path: Any, option: str = "output") -> Path:
+    """The file an output ``path`` writes (a symlink resolved to its target), refused with a
+    ``ValueError`` naming ``option`` when writing it would replace something that is not a
+    regular file (a device, a FIFO, a socket, a folder) or when a parent is not a folder; a
+    new file is written beside the target under a unique temporary name and renamed over it
+    (:func:`jaxftc.io.save_dataset`), so nothing else at or near the path is touched."""
+    import stat
+
+    p = Path(path)
+    target = p.resolve() if p.is_symlink() else p
+    for parent in target.parents:
+        if parent.exists() and not parent.is_dir():
+            raise ValueError(f"{option} {path}: {parent} is not a folder; choose a path "
+                             "inside a folder")
+        if parent.exists():
+            break
+    try:
+        mode = target.stat().st_mode
+    except FileNotFoundError:
+        return target
+    except OSError as e:
+        raise ValueError(f"{option} {path}: cannot inspect it ({e.strerror or e}); choose "
+                         "another path") from None
+    if not stat.S_ISREG(mode):
+        kind = ("a folder" if stat.S_ISDIR(mode) else "a device" if stat.S_ISCHR(mode) or
+                stat.S_ISBLK(mode) else "a FIFO (named pipe)" if stat.S_ISFIFO(mode) else
+                "a socket" if stat.S_ISSOCK(mode) else "not a regular file")
+        via = f" (the symlink's target {target})" if target != p else ""
+        raise ValueError(f"{option} {path}{via} is {kind}, not a regular file: jaxftc "
+                         "replaces only regular files; choose a file path")
+    return target
+
+
+def figure_formats() -> tuple[str, ...]:
+    """The file suffixes matplotlib can save a figure as (matplotlib imported here)."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    return tuple(sorted(FigureCanvasBase.get_supported_filetypes()))
+
+
+def figure_path(path: Any, option: str = "--plot") -> Path | None:
+    """A writable figure path (:func:`writable`) whose suffix is a format matplotlib saves
+    (``.png``, ``.pdf``, ``.svg``, ...), checked before anything runs. ``None`` passes."""
+    if path is None:
+        return None
+    suffix = Path(path).suffix.lower().lstrip(".")
+    formats = figure_formats()
+    if suffix not in formats:
+        got = f"'.{suffix}'" if suffix else "no suffix"
+        raise ValueError(f"{option} {path}: {got} is not a figure format matplotlib writes; "
+                         f"give one of {', '.join('.' + f for f in formats)} (e.g. plot.png)")
+    return writable(path, option)
 
 
 def _probe(folder: Path, what: str, fix: str) -> None:

@@ -138,10 +138,33 @@ def trajectories_dataset(traj: Mapping[str, np.ndarray], *, channels: Sequence[s
 
 
 def save_dataset(ds, path: str | Path) -> Path:
-    """Write an ``xarray.Dataset`` as NetCDF (h5netcdf engine); returns the path."""
+    """Write an ``xarray.Dataset`` as NetCDF (h5netcdf engine); returns the path.
+
+    The file is written under a unique temporary name beside its target and renamed over it,
+    so a reader never sees half a file, a leftover temporary of an earlier run is never in
+    the way, and only a regular file (or nothing) is replaced: a device, FIFO, folder or a
+    symlink to one at ``path`` is refused (:func:`jaxftc.inputs.output_target`), a symlink to
+    a file has its target replaced."""
+    from jaxftc import inputs
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    ds.to_netcdf(tmp, engine="h5netcdf")  # a temporary file and a rename: never half a file
-    tmp.replace(path)
+    target = inputs.output_target(path, "output")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    write_via_temp(target, lambda tmp: ds.to_netcdf(tmp, engine="h5netcdf"))
     return path
+
+
+def write_via_temp(target: Path, write) -> None:
+    """``write(tmp)`` to a unique temporary file beside ``target`` (``tempfile.mkstemp`` in
+    its folder), then rename it over ``target``; the temporary is removed on failure."""
+    import os
+    import tempfile
+
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, target)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)

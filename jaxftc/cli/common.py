@@ -145,7 +145,8 @@ def _probability(v: Any, name: str) -> Any:
 def _writable(v: Any, name: str) -> Any:
     from jaxftc import inputs
 
-    return inputs.writable(v, name)
+    # a figure's format is checked with its path (before the run, naming the option)
+    return inputs.figure_path(v, name) if name == "--plot" else inputs.writable(v, name)
 
 
 #: the value checks of :class:`Arg`: a count >= 1 (None passes), a count >= 2, a seed (an

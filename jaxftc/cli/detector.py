@@ -51,7 +51,7 @@ def _check(args) -> None:
         inputs.count(args.chunk, "--chunk")
     inputs.positive(getattr(args, "t_final", None), "--t-final")
     inputs.writable(getattr(args, "out", None), "--out")
-    inputs.writable(getattr(args, "plot", None), "--plot")
+    inputs.figure_path(getattr(args, "plot", None), "--plot")
     if getattr(args, "thresholds_file", None):
         inputs.existing_file(args.thresholds_file, "--thresholds-file")
 

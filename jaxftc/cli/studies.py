@@ -224,7 +224,7 @@ def cmd_sweep(args) -> int:
     grid = cfg.get("grid", {}) or {}
     out_base = args.out or cfg.get("out")
     inputs.writable(f"{out_base}.000.nc" if out_base and grid else out_base, "--out")
-    inputs.writable(args.plot, "--plot")
+    inputs.figure_path(args.plot, "--plot")
     # every point's scenario is loaded (and so validated) before the first study runs
     points = sweep.sweep_points(cfg, overlays)
     results = []

@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
 import sys
 import threading
 import time
@@ -24,6 +23,8 @@ import jax
 import numpy as np
 
 from jaxftc import __version__
+from jaxftc.studies import durable
+from jaxftc.studies.durable import lock, unlock
 from jaxftc.studies.setup import (
     WINDOWS,
     Prepared,
@@ -38,7 +39,7 @@ from jaxftc.studies.setup import (
 
 #: part of the chunk fingerprint; bump when the per-chunk dataset layout changes (a re-run
 #: over chunk files of another format then stops with the fingerprint message)
-CHUNK_FORMAT = 2
+CHUNK_FORMAT = 3
 #: default realisations per compiled call and device: each device gets an efficient batch
 #: (10^3-10^4 measured; beyond ~5e4 per device memory traffic slows it down)
 CHUNK_PER_DEVICE = 1000
@@ -259,38 +260,148 @@ def describe_study(ds, prep: Prepared):
     return io.describe(ds, STUDY_ATTRS, {"res": res})
 
 
+#: how a fingerprint entry is named in the resume refusal (the argument that sets it)
+_FLAGS = {
+    "study": "the study",
+    "format": "the chunk format (chunks of another jaxftc version)",
+    "C": "--chunk (realisations per chunk)",
+    "seed": "--seed",
+    "onset": "--transient (montecarlo.transient), the onset range or the decision window",
+    "window": "--transient (montecarlo.transient), the onset range or the decision window",
+    "levels": "the exceed levels (the thresholds)",
+    "noise_scale": "--noise-scale",
+    "classes": "the fault classes",
+    "templates": "the fault sizes (--sizes / the class templates)",
+    "factors": "--factors",
+    "dtype": "the float dtype",
+    "devices": "the device count (--cpu-devices / JAXFTC_CPU_DEVICES: results differ in the "
+               "last bits between device counts)",
+    "extra": "the detector's settings",
+}
+
+
+def fingerprint_parts(prep: Prepared, proto: Protocol, *, study: str, seed: int, C: int,
+                      shard: bool, extra: Mapping | None = None) -> dict:
+    """What determines a chunk, as JSON data (its SHA-256 is the chunk's fingerprint): the
+    validated scenario (its horizon and step as the built ``SimSpec`` has them, so ``--set
+    sim.t_final=40`` and ``--t-final 40`` agree), the study's protocol, the seed, the chunk
+    size and the device count the batch is sharded over."""
+    from jaxftc import scenarios
+
+    sc = dict(prep.scenario)
+    sc["sim"] = {**dict(sc.get("sim", {})), "t_final": float(prep.spec.t_final),
+                 "dt": float(prep.spec.dt)}
+    parts = {"study": study, "format": CHUNK_FORMAT, "scenario": scenarios.to_toml(sc),
+             "seed": int(seed), "C": int(C), "classes": list(proto.classes),
+             "onset": [float(v) for v in proto.onset],
+             "window": [float(v) for v in proto.window],
+             "levels": np.asarray(proto.levels).tolist(),
+             "noise_scale": float(proto.noise_scale), "spec": repr(prep.spec),
+             "templates": [np.asarray(x).tolist() for x in
+                           jax.tree_util.tree_leaves(proto.templates)],
+             "devices": len(jax.devices()) if shard else 1}
+    # keys only where they differ from the defaults
+    if proto.factors is not None:
+        parts["factors"] = [float(v) for v in proto.factors]
+    if float_dtype(prep) != np.float64:
+        parts["dtype"] = str(float_dtype(prep))
+    if extra is not None:
+        parts["extra"] = extra
+    return json.loads(json.dumps(parts, sort_keys=True, default=str))
+
+
+def _scenario_diff(old: str, new: str) -> str:
+    """The scenario keys that differ between two TOML texts (``sim.t_final: 3.0 -> 4.0``)."""
+    import tomllib
+
+    def flat(d, pre=""):
+        out = {}
+        for k, v in d.items():
+            if isinstance(v, dict):
+                out.update(flat(v, f"{pre}{k}."))
+            else:
+                out[f"{pre}{k}"] = v
+        return out
+
+    try:
+        a, b = flat(tomllib.loads(old)), flat(tomllib.loads(new))
+    except (tomllib.TOMLDecodeError, TypeError):
+        return "the scenario"
+    keys = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+    shown = "; ".join(f"{k}: {a.get(k, '(unset)')!r} -> {b.get(k, '(unset)')!r}"
+                      for k in keys[:6])
+    return f"the scenario (--set/--overlay/file: {shown})" if keys else "the scenario"
+
+
 def _mismatch(old, attrs: Mapping, seed: int) -> str:
     """Which argument differs between a stored chunk and this run (for the resume refusal)."""
-    diffs = []
     a = old.attrs
-    if a.get("study") != attrs["study"]:
-        diffs.append(f"the study ({a.get('study')} vs {attrs['study']})")
-    if "chunk" in a and int(a["chunk"]) != int(attrs["chunk"]):
-        diffs.append(f"--chunk (realisations per chunk: {a['chunk']} vs {attrs['chunk']})")
-    if "seed" in old.coords and int(np.asarray(old["seed"])[0]) != int(seed):
-        diffs.append(f"--seed ({int(np.asarray(old['seed'])[0])} vs {seed})")
-    for k, flag in (("t_final", "--t-final / sim.t_final"), ("dt", "sim.dt")):
-        if k in a and float(a[k]) != float(attrs[k]):
-            diffs.append(f"{flag} ({float(a[k]):g} vs {float(attrs[k]):g} s)")
-    if "scenario_toml" in a and a["scenario_toml"] != attrs["scenario_toml"]:
-        import difflib
+    try:
+        was = json.loads(a["fingerprint_json"])
+        now = json.loads(attrs["fingerprint_json"])
+    except (KeyError, TypeError, ValueError):  # a chunk of an older format: what it says
+        diffs = []
+        if a.get("study") != attrs["study"]:
+            diffs.append(f"the study ({a.get('study')} vs {attrs['study']})")
+        if "chunk" in a and int(a["chunk"]) != int(attrs["chunk"]):
+            diffs.append(f"{_FLAGS['C']} ({a['chunk']} vs {attrs['chunk']})")
+        if "seed" in old.coords and int(np.asarray(old["seed"])[0]) != int(seed):
+            diffs.append(f"--seed ({int(np.asarray(old['seed'])[0])} vs {seed})")
+        return ", ".join(diffs + ["the chunk format (no fingerprint record: a chunk of "
+                                  "another jaxftc version)"])
+    diffs = []
+    for k in sorted(set(was) | set(now)):
+        if was.get(k) == now.get(k) or k == "spec":
+            continue
+        if k == "scenario":
+            diffs.append(_scenario_diff(was.get(k, ""), now.get(k, "")))
+        elif k in ("seed", "C", "devices", "noise_scale", "study", "format"):
+            diffs.append(f"{_FLAGS[k]} ({was.get(k)} vs {now.get(k)})")
+        else:
+            diffs.append(_FLAGS.get(k, k))
+    if not diffs and was.get("spec") != now.get("spec"):
+        diffs.append("the simulation settings (the built SimSpec)")
+    return ", ".join(dict.fromkeys(diffs)) or "the study's settings"
 
-        lines = [ln for ln in difflib.unified_diff(a["scenario_toml"].splitlines(),
-                                                   attrs["scenario_toml"].splitlines(),
-                                                   lineterm="", n=0)
-                 if ln[:1] in "+-" and not ln.startswith(("+++", "---"))]
-        diffs.append("the scenario (--set/--overlay/file: " + "; ".join(lines[:6]) + ")")
-    return ", ".join(diffs) or ("the study's settings (onset, window, noise scale, fault sizes "
-                                "or thresholds)")
+
+def _load_chunk(path: Path, k: int, idx: np.ndarray, fp: str, attrs: Mapping, seed: int):
+    """The finished chunk ``k`` at ``path`` when it exists and can be used, else None (and a
+    :class:`ChunkRecomputedWarning` saying why it is recomputed); a chunk made with other
+    arguments is refused (:class:`ResumeMismatchError`, naming them)."""
+    import warnings
+
+    from jaxftc.errors import ChunkRecomputedWarning, ResumeMismatchError
+
+    if not path.is_file():
+        return None
+    try:
+        ds = _read(path)
+    except Exception as e:  # noqa: BLE001  (a truncated or foreign file: recomputed)
+        warnings.warn(f"recomputed chunk {k}: {path} cannot be read ({type(e).__name__}: "
+                      f"{str(e)[:120]})", ChunkRecomputedWarning, stacklevel=3)
+        return None
+    if ds.attrs.get("fingerprint") != fp:
+        folder = path.parent
+        raise ResumeMismatchError(
+            f"{path} was made with other arguments (fingerprint mismatch: "
+            f"{_mismatch(ds, attrs, seed)} differs); run with the same arguments to resume, "
+            f"or delete {folder} or choose another --out to start afresh")
+    why = durable.check(ds, k, idx)
+    if why is not None:
+        warnings.warn(f"recomputed chunk {k}: {path}: {why}", ChunkRecomputedWarning,
+                      stacklevel=3)
+        return None
+    return ds
 
 
 def _write_atomic(ds, path: Path) -> None:
-    """Write ``ds`` to ``path`` via a temporary file and a rename (multi-host: process 0)."""
+    """Write ``ds`` to ``path`` via a unique temporary file beside it and a rename (multi-host:
+    process 0); only a regular file (or nothing) at ``path`` is replaced."""
+    from jaxftc import io
+
     if jax.process_index() != 0:
         return
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    ds.to_netcdf(tmp, engine="h5netcdf")
-    os.replace(tmp, path)
+    io.save_dataset(ds, path)
 
 
 def _read(path: Path):
@@ -343,65 +454,62 @@ def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: 
     n_chunks = -(-n // C)
     base_key = jax.random.key(seed)
     toml = scenarios.to_toml(prep.scenario)
-    fp = _fingerprint({"study": study, "format": CHUNK_FORMAT, "scenario": toml, "seed": seed,
-                       "C": C,
-                       "classes": proto.classes, "onset": proto.onset, "window": proto.window,
-                       "levels": np.asarray(proto.levels).tolist(),
-                       "noise_scale": proto.noise_scale, "spec": repr(prep.spec),
-                       "templates": [np.asarray(x).tolist() for x in
-                                     jax.tree_util.tree_leaves(proto.templates)],
-                       # keys only where they differ from the defaults
-                       **({} if proto.factors is None else
-                          {"factors": [float(v) for v in proto.factors]}),
-                       **({} if float_dtype(prep) == np.float64 else
-                          {"dtype": str(float_dtype(prep))}),
-                       **({} if fingerprint_extra is None else {"extra": fingerprint_extra})})
+    parts = fingerprint_parts(prep, proto, study=study, seed=seed, C=C, shard=shard,
+                              extra=fingerprint_extra)
+    fp = _fingerprint(parts)
     attrs = {"study": study, "scenario_toml": toml, "jaxftc_version": __version__,
-             "fingerprint": fp, "chunk": C, "dt": prep.spec.dt, "t_final": prep.spec.t_final}
+             "fingerprint": fp, "fingerprint_json": json.dumps(parts, sort_keys=True,
+                                                                default=str),
+             "chunk": C, "dt": prep.spec.dt, "t_final": prep.spec.t_final}
     folder = None
     if out is not None:
         folder = Path(str(out) + ".chunks")
+        if folder.exists() and not folder.is_dir():
+            raise ValueError(f"--out {out}: {folder} (its chunks folder) is not a folder; "
+                             "move it away or choose another --out")
+        lock(out)  # held until finish() writes the result (or this process ends)
         folder.mkdir(parents=True, exist_ok=True)
-    parts, compile_s, t0 = [], 0.0, time.perf_counter()
-    done = loaded = 0
-    bar = None
-    if progress and n_chunks > 1:  # one chunk: run_chunk's bar over the horizon
-        from tqdm import tqdm
+    try:
+        parts, compile_s, t0 = [], 0.0, time.perf_counter()
+        done = loaded = 0
+        bar = None
+        if progress and n_chunks > 1:  # one chunk: run_chunk's bar over the horizon
+            from tqdm import tqdm
 
-        bar = tqdm(total=n_chunks, unit="chunk", desc=f"{study} {n} x {prep.spec.t_final:g} s",
-                   file=sys.stderr)
-    for k in range(n_chunks):
-        path = folder / f"chunk_{k:06d}.nc" if folder is not None else None
-        if path is not None and path.is_file():
-            ds = _read(path)
-            if ds.attrs.get("fingerprint") != fp:
-                raise ValueError(f"{path} was made with other arguments (fingerprint "
-                                 f"mismatch: {_mismatch(ds, attrs, seed)} differs); run with "
-                                 f"the same arguments to resume, or delete {folder} or choose "
-                                 "another --out to start afresh")
-            parts.append(ds)
-            loaded += 1
-        else:
-            if max_chunks is not None and done >= max_chunks:
-                if bar is not None:
-                    bar.close()
-                return None, {"compile_s": compile_s, "run_s": time.perf_counter() - t0,
-                              "chunks_done": done, "chunks_loaded": loaded}
+            bar = tqdm(total=n_chunks, unit="chunk", desc=f"{study} {n} x {prep.spec.t_final:g} s",
+                       file=sys.stderr)
+        for k in range(n_chunks):
+            path = folder / f"chunk_{k:06d}.nc" if folder is not None else None
             idx = np.arange(k * C, (k + 1) * C)
-            data, cs = (runner or run_chunk)(prep, proto, base_key, idx, shard=shard,
-                                             progress=progress and n_chunks == 1)
-            compile_s += cs
-            ds = (describe_study(_chunk_dataset(prep, proto, data, idx, seed, attrs), prep)
-                  if to_dataset is None else to_dataset(prep, proto, data, idx, seed, attrs))
-            if path is not None:
-                _write_atomic(ds, path)
-            parts.append(ds)
-            done += 1
+            ds = _load_chunk(path, k, idx, fp, attrs, seed) if path is not None else None
+            if ds is not None:
+                parts.append(ds)
+                loaded += 1
+            else:
+                if max_chunks is not None and done >= max_chunks:
+                    if bar is not None:
+                        bar.close()
+                    unlock(out)
+                    return None, {"compile_s": compile_s, "run_s": time.perf_counter() - t0,
+                                  "chunks_done": done, "chunks_loaded": loaded}
+                data, cs = (runner or run_chunk)(prep, proto, base_key, idx, shard=shard,
+                                                 progress=progress and n_chunks == 1)
+                compile_s += cs
+                ds = (describe_study(_chunk_dataset(prep, proto, data, idx, seed, attrs), prep)
+                      if to_dataset is None else to_dataset(prep, proto, data, idx, seed, attrs))
+                if path is not None:
+                    durable.seal(ds, k, idx)
+                    _write_atomic(ds, path)
+                parts.append(ds)
+                done += 1
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(realisations=min((k + 1) * C, n))
         if bar is not None:
-            bar.update(1)
-            bar.set_postfix(realisations=min((k + 1) * C, n))
-    if bar is not None:
-        bar.close()
+            bar.close()
+    except BaseException:  # the lock is not kept by a failed study
+        unlock(out)
+        raise
     import xarray as xr
 
     # class names as objects while concatenating: a chunk read back from disk and a new one
@@ -425,11 +533,14 @@ def finish(s: dict, ds, out: str | Path | None, t0: float, *, store: bool = True
     ``ds.attrs["summary_json"]`` and ``ds`` written to ``out`` (atomically) when given; the
     dataset into the summary as ``s["dataset"]``."""
     s["wall_s"] = time.perf_counter() - t0
-    if store:
-        ds.attrs["summary_json"] = json.dumps(_jsonable(s))
-        if out is not None:
-            _write_atomic(ds, Path(out))
-            s["out"] = str(out)
+    try:
+        if store:
+            ds.attrs["summary_json"] = json.dumps(_jsonable(s))
+            if out is not None:
+                _write_atomic(ds, Path(out))
+                s["out"] = str(out)
+    finally:
+        unlock(out)
     s["dataset"] = ds
     return s
 
