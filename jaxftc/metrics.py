@@ -98,6 +98,8 @@ def summarize(res: SimResult, params: Any, fault_specs: list[dict], channels: tu
     def rms(name, w=0):
         s = sl[name]
         v = np.sqrt(sq[:, w, s] / np.maximum(cnt[:, w, None], 1))
+        if not (ok.any() and cnt[ok, w].max() > 0):  # an empty window: NaN (JSON null)
+            return [math.nan] * v.shape[1]
         return [_nanmean_ok(v[:, i], ok) for i in range(v.shape[1])]
 
     out: dict[str, Any] = {
@@ -118,8 +120,9 @@ def summarize(res: SimResult, params: Any, fault_specs: list[dict], channels: tu
     hat_idx = list(range(sl["fa_hat"].start, sl["fa_hat"].stop)) + list(
         range(sl["fs_hat"].start, sl["fs_hat"].stop))
     for c, name in enumerate(channels):
-        pre[name] = float(np.max(mx[ok, 2, hat_idx[c]])) if ok.any() else math.nan
-        if not np.isfinite(cf.onset[c]) or cf.end[c] + 2.0 >= t_final:
+        pre[name] = (float(np.max(mx[ok, 2, hat_idx[c]])) if ok.any() and cnt[ok, 2].max() > 0
+                     else math.nan)
+        if not np.isfinite(cf.onset[c]) or cf.end[c] + 2.0 >= t_final or not ok.any():
             continue  # no settled fault on this channel within the horizon
         w = 3 + c
         n_ok = cnt[ok, w]

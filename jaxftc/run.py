@@ -15,12 +15,23 @@ def run_scenario(sc: dict, *, runs: int = 1, seed: int = 0, record: bool = True,
     import jax
     import numpy as np
 
-    from jaxftc import metrics, scenarios
+    from jaxftc import budget, inputs, metrics, scenarios, signals
     from jaxftc.simulate.batch import realisation_keys, run_batch
 
+    inputs.scenario(sc)
+    runs = inputs.count(runs, "runs")
+    seed = inputs.seed(seed, "seed")
     built = scenarios.build(sc, reduce=metrics.REDUCE, exceed=metrics.EXCEED,
                             decimate=None if record else 0, t_final=t_final)
     spec = built.spec
+    # the trajectories' memory and the run's time, before anything is compiled
+    sizes = signals.sizes(built.m, built.n, built.p)
+    samples = spec.n_steps // spec.decimate + 1 if spec.decimate else 0
+    budget.check(f"{runs} run(s) of {spec.n_steps} steps",
+                 budget.estimate(runs, spec.n_steps, samples,
+                                 1 + sum(sizes.get(k, 1) for k in spec.record), per_run=64),
+                 "lower --runs, raise sim.decimate, record fewer signals (record=...), or "
+                 "drop --out/--plot (no trajectories are kept then)")
     red = metrics.reductions_for(built.fault_specs, built.m, built.p, spec.t_final)
     keys = realisation_keys(jax.random.key(seed), np.arange(runs))
     res, timing = run_batch(built.params, keys, spec, red, chunks=20 if progress else 1,

@@ -20,8 +20,10 @@ from jaxftc.scenarios.schema import (
     _SECTIONS_MODEL,
     SCHEMA,
     FaultOutsideHorizonWarning,
+    HorizonRoundedWarning,
     ScenarioError,
     builtin_names,
+    check_steps,
     check_values,
     load,
     merge,
@@ -181,7 +183,13 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
     tf = float(simsec["t_final"] if t_final is None else t_final)
     if not tf > 0:
         raise ScenarioError(f"sim.t_final must be > 0 s, got {tf}")
+    check_steps(tf, dt, "sim.t_final" if t_final is None else "t_final (--t-final)")
     n_steps = int(round(tf / dt))
+    if n_steps >= 1 and abs(n_steps * dt - tf) > 1e-9 * tf:
+        warnings.warn(f"t_final = {tf:g} s is not a multiple of sim.dt = {dt:g} s: the run "
+                      f"has n_steps = round(t_final / dt) = {n_steps} steps, a horizon of "
+                      f"{n_steps * dt:g} s; give a multiple of sim.dt to silence this",
+                      HorizonRoundedWarning, stacklevel=2)
     if n_steps < 1:
         raise ScenarioError(f"t_final = {tf:g} s is shorter than one step (sim.dt = {dt:g} s): "
                             "n_steps = round(t_final / dt) must be >= 1; lower sim.dt or raise "

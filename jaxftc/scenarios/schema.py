@@ -27,6 +27,11 @@ class FaultOutsideHorizonWarning(UserWarning):
     ``t_final`` is legitimate: a probe build, a quick look; the warning says what is lost)."""
 
 
+class HorizonRoundedWarning(UserWarning):
+    """``t_final`` is not a multiple of ``sim.dt``: the run has ``round(t_final / dt)`` steps,
+    and the warning says the horizon that gives."""
+
+
 #: valid keys per section, with their defaults (None: required or computed)
 SCHEMA: dict[str, dict[str, Any]] = {
     "": {"name": "", "description": "", "extends": None, "plant": None, "model": None,
@@ -107,6 +112,10 @@ def parse_set(item: str) -> dict:
         value = tomllib.loads(f"v = {val}")["v"]
     except tomllib.TOMLDecodeError:
         value = val
+    except RecursionError:
+        raise ScenarioError(f"--set {key.strip()}=...: the value is nested too deeply (arrays "
+                            "or tables inside each other); give a number, a string, a list or a "
+                            "matrix") from None
     out: dict = {}
     cur = out
     parts = key.strip().split(".")
@@ -239,9 +248,36 @@ def _numbers(v) -> list | None:
     return None
 
 
+#: the largest step count, hold length or index a scenario may give (a JAX int32)
+INT_MAX = 2**31 - 1
+#: fault keys that take one number (the other "nonneg"/"num" keys may take a list)
+_SCALAR_FAULT_KEYS = ("onset", "duration", "period", "channel")
+
+
+def _row_lengths(v) -> list | None:
+    """The row lengths of a list of lists when they differ (a ragged matrix), else None."""
+    if not isinstance(v, list | tuple) or not any(isinstance(x, list | tuple) for x in v):
+        return None
+    lens = [len(x) if isinstance(x, list | tuple) else None for x in v]
+    return lens if len(set(lens)) > 1 else None
+
+
+def _check_shape(key: str, v, rule: str) -> None:
+    """A list where one number goes, or a ragged matrix, is refused naming ``key``."""
+    scalar = rule == "pos" or key.rsplit(".", 1)[-1] in _SCALAR_FAULT_KEYS and "[" in key
+    if scalar and isinstance(v, list | tuple):
+        raise ScenarioError(f"{key} must be a single number, got a list {v!r}; give one "
+                            "value")
+    lens = _row_lengths(v)
+    if lens is not None:
+        raise ScenarioError(f"{key} must be a rectangular matrix (every row of the same "
+                            f"length), got rows of lengths {lens}: {v!r}")
+
+
 def _check_value(key: str, v, rule: str) -> None:
     if v is None:
         return
+    _check_shape(key, v, rule)
     if rule == "bool":
         if not isinstance(v, bool):
             raise ScenarioError(f"{key} must be true or false, got {v!r}")
@@ -258,6 +294,8 @@ def _check_value(key: str, v, rule: str) -> None:
         if not isinstance(v, int) or isinstance(v, bool) or v < (1 if rule == "int1" else 0):
             raise ScenarioError(f"{key} must be an integer >= {1 if rule == 'int1' else 0}, "
                                 f"got {v!r}")
+        if v > INT_MAX:
+            raise ScenarioError(f"{key} must be at most 2**31 - 1 = {INT_MAX}, got {v}")
         return
     xs = _numbers(v)
     if xs is None:
@@ -293,12 +331,22 @@ def check_values(sc: Mapping) -> None:
         raise ScenarioError(f"sim.t_final = {sim['t_final']:g} s is shorter than one step "
                             f"(sim.dt = {sim['dt']:g} s): n_steps = round(t_final / dt) must "
                             "be >= 1; lower sim.dt or raise sim.t_final")
+    check_steps(sim["t_final"], sim["dt"], "sim.t_final")
     for i, f in enumerate(sc.get("faults", []) or []):
         if not isinstance(f, Mapping):
             raise ScenarioError(f"faults[{i}] must be a table ([[faults]]), got {f!r}")
         for k, v in f.items():
             if k in _FAULT_RULES:
                 _check_value(f"faults[{i}].{k}", v, _FAULT_RULES[k])
+
+
+def check_steps(t_final: float, dt: float, what: str = "sim.t_final") -> None:
+    """Refuse a horizon of more steps than a JAX int32 counts (``round(t_final / dt) >
+    2**31 - 1``), naming ``what`` (the key or option that set the horizon) and ``sim.dt``."""
+    if t_final / dt > INT_MAX:
+        raise ScenarioError(f"{what} = {t_final:g} s with sim.dt = {dt:g} s is "
+                            f"{t_final / dt:.3g} steps, more than 2**31 - 1 = {INT_MAX}; "
+                            f"lower {what} or raise sim.dt")
 
 
 def section(sc: Mapping, name: str) -> dict:

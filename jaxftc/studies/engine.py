@@ -452,6 +452,13 @@ def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: 
         raise ValueError(f"need at least one realisation, got {n}")
     C = chunk_size(n, chunk, out, shard)
     n_chunks = -(-n // C)
+    from jaxftc import budget
+
+    # what the study keeps per realisation (its reductions), before anything is compiled
+    per_run = len(prep.channels) * (3 + 2 * len(WINDOWS)) + 2 * len(WINDOWS) + 8
+    budget.check(f"{study}: {n} realisations of {prep.spec.n_steps} steps",
+                 budget.estimate(n, prep.spec.n_steps, 0, 0, per_run=per_run),
+                 "lower --runs (or split the study over several --seed values)")
     base_key = jax.random.key(seed)
     toml = scenarios.to_toml(prep.scenario)
     parts = fingerprint_parts(prep, proto, study=study, seed=seed, C=C, shard=shard,
