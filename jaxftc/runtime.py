@@ -21,7 +21,12 @@ updates ``jax.config`` instead, as far as that is still possible.
   ``JAX_COMPILATION_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/jaxftc/xla`` (by default
   ``~/.cache/jaxftc/xla``). Every program is cached, also those that compile in under JAX's
   default of 1 s (``JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS`` overrides it).
-  :func:`cache_stats` counts the hits and misses of this process. The LMI solutions of the
+  :func:`cache_stats` counts the hits and misses of this process. XLA's own caches in that
+  folder (``JAX_PERSISTENT_CACHE_ENABLE_XLA_CACHES``, on a GPU the per-fusion autotune cache)
+  are off unless that variable asks for them: they put the folder's path into every key, so
+  a moved cache would never hit. jaxftc seals the entries it writes there with the SHA-256
+  of their key and content and checks them on read (:func:`verify_compile_cache`): a
+  truncated, swapped or altered entry is a miss and is replaced, with one warning. The LMI solutions of the
   designs are kept in its subfolder ``jaxftc-design`` (:mod:`jaxftc.design.stored`), and are
   off when it is.
 
@@ -130,6 +135,9 @@ def configure(cpu_devices: int | str | None = None,
             os.environ["JAX_COMPILATION_CACHE_DIR"] = cache
             os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS",
                                   str(MIN_COMPILE_TIME_S))
+            # XLA's own caches under the folder put its path into every cache key (a moved
+            # cache would never hit): off unless asked for
+            os.environ.setdefault("JAX_PERSISTENT_CACHE_ENABLE_XLA_CACHES", "none")
     else:
         import jax
 
@@ -148,6 +156,8 @@ def configure(cpu_devices: int | str | None = None,
                     os.environ:
                 jax.config.update("jax_persistent_cache_min_compile_time_secs",
                                   MIN_COMPILE_TIME_S)
+            if cache is not None and "JAX_PERSISTENT_CACHE_ENABLE_XLA_CACHES" not in os.environ:
+                jax.config.update("jax_persistent_cache_enable_xla_caches", "none")
     SETTINGS.update(cpu_devices=n, compile_cache=cache)
     return dict(SETTINGS)
 
@@ -190,6 +200,95 @@ def write_atomic(path: Path, data: bytes) -> bool:
         return False
 
 
+#: the seal after an entry of JAX's compilation cache written by jaxftc: this tag and the
+#: SHA-256 of the entry's key and content (:func:`verify_compile_cache`)
+SEAL_TAG = b"jaxftc-sealed-1:"
+_VERIFYING = False
+#: entries of the caches found damaged or foreign this process (each warned about once)
+DAMAGED: dict = {"xla": 0, "trace": 0, "design": 0}
+_WARNED: set = set()
+
+
+def seal(key: str, data: bytes) -> bytes:
+    """``data`` with its seal appended: :data:`SEAL_TAG` and SHA-256 of ``key`` and
+    ``data`` (what :func:`unseal` checks)."""
+    import hashlib
+
+    return data + SEAL_TAG + hashlib.sha256(key.encode() + b"\0" + data).digest()
+
+
+def unseal(key: str, blob: bytes) -> bytes | None:
+    """The content of a sealed ``blob`` when its seal matches ``key`` and the content, else
+    None (truncated, altered, written under another key, or not sealed)."""
+    import hashlib
+
+    n = len(SEAL_TAG) + 32
+    if len(blob) < n or blob[-n:-32] != SEAL_TAG:
+        return None
+    data = blob[:-n]
+    ok = hashlib.sha256(key.encode() + b"\0" + data).digest() == blob[-32:]
+    return data if ok else None
+
+
+def damaged(store: str, path) -> None:
+    """Count a damaged or foreign cache entry of ``store`` (read as a miss and replaced) and
+    warn once per store and process."""
+    import warnings
+
+    DAMAGED[store] = DAMAGED.get(store, 0) + 1
+    if store not in _WARNED:
+        _WARNED.add(store)
+        warnings.warn(f"compile cache: a damaged or foreign entry was ignored and is replaced "
+                      f"({path}; further ones this run are not reported)", stacklevel=3)
+
+
+def verify_compile_cache() -> None:
+    """Seal the entries jaxftc writes to JAX's persistent compilation cache and check them on
+    read (idempotent; JAX imported): an entry whose seal does not match its key and content
+    (truncated by a killed process, swapped with another key's, altered, or unsealed) is a
+    miss, removed so that the fresh compile replaces it, and warned about once. JAX's own
+    entry writer (``LRUCache.put``) neither replaces an existing file nor writes atomically;
+    this one does both."""
+    global _VERIFYING
+    if _VERIFYING:
+        return
+    try:
+        from jax._src import lru_cache
+    except ImportError:  # another JAX layout: JAX's cache as it is
+        return
+    cls = lru_cache.LRUCache
+    if not all(hasattr(cls, k) for k in ("get", "put")):
+        return
+    get0, put0 = cls.get, cls.put
+    suffix = getattr(lru_cache, "_CACHE_SUFFIX", "-cache")
+
+    def get(self, key):
+        blob = get0(self, key)
+        if blob is None:
+            return None
+        data = unseal(key, bytes(blob))
+        if data is None:
+            path = Path(str(self.path)) / f"{key}{suffix}"
+            try:
+                path.unlink()
+            except OSError:
+                pass
+            damaged("xla", path)
+        return data
+
+    def put(self, key, value):
+        path = Path(str(self.path)) / f"{key}{suffix}"
+        if path.exists() and get(self, key) is not None:
+            return  # a good entry of this key is there already
+        if getattr(self, "eviction_enabled", False):  # JAX's writer keeps its size account
+            put0(self, key, seal(key, bytes(value)))
+        else:
+            write_atomic(path, seal(key, bytes(value)))
+
+    cls.get, cls.put = get, put
+    _VERIFYING = True
+
+
 def _listener(event: str, **kwargs) -> None:
     if event == "/jax/compilation_cache/cache_hits":
         _STATS["hits"] += 1
@@ -209,6 +308,7 @@ def watch_cache() -> None:
     """Start counting persistent-cache hits and misses and the seconds spent tracing,
     lowering and compiling (:func:`cache_stats`); idempotent."""
     global _LISTENING
+    verify_compile_cache()
     if not _LISTENING:
         import jax
 

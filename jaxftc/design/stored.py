@@ -31,7 +31,7 @@ import numpy as np
 from jaxftc import runtime
 
 #: bump when the stored layout changes
-FORMAT = 1
+FORMAT = 2
 
 
 def folder() -> Path | None:
@@ -96,20 +96,41 @@ def _key(fn: Callable, args: tuple, kwargs: dict) -> str:
     return hashlib.sha256(json.dumps(ident, sort_keys=True).encode()).hexdigest()
 
 
-def _read(path: Path) -> Any | None:
+def _digest(key: str, result: Any) -> str:
+    """SHA-256 of a stored answer's key and its encoded content."""
+    text = json.dumps(result, sort_keys=True)
+    return hashlib.sha256(f"{key}\0{text}".encode()).hexdigest()
+
+
+def _read(path: Path, key: str) -> Any | None:
+    """The answer stored at ``path`` when it records ``key`` and its checksum matches, else
+    None (truncated, altered, or a file of another key: solved afresh and replaced, warned
+    about once)."""
     try:
         with open(path, encoding="utf-8") as f:
             data = json.load(f)
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError):
+        runtime.damaged("design", path)
+        return None
+    try:
         if data.get("format") != FORMAT:
             return None
+        if data.get("key") != key or data.get("sha256") != _digest(key, data["result"]):
+            runtime.damaged("design", path)
+            return None
         return decode(data["result"])
-    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+    except (ValueError, KeyError, TypeError, AttributeError):
+        runtime.damaged("design", path)
         return None
 
 
-def _write(path: Path, result: Any) -> None:
+def _write(path: Path, key: str, result: Any) -> None:
     try:
-        text = json.dumps({"format": FORMAT, "result": encode(result)})
+        enc = encode(result)
+        text = json.dumps({"format": FORMAT, "key": key, "sha256": _digest(key, enc),
+                           "result": enc})
     except TypeError:  # an answer this store cannot keep
         return
     runtime.write_atomic(path, text.encode("utf-8"))
@@ -126,16 +147,17 @@ def stored(fn: Callable) -> Callable:
         if where is None:
             return fn(*args, **kwargs)
         try:
-            path = where / f"{fn.__name__}-{_key(fn, args, kwargs)}.json"
+            key = _key(fn, args, kwargs)
+            path = where / f"{fn.__name__}-{key}.json"
         except TypeError:  # an argument this store cannot key: solve as usual
             return fn(*args, **kwargs)
-        hit = _read(path)
+        hit = _read(path, key)
         if hit is not None:
             if isinstance(hit, tuple) and hit and isinstance(hit[-1], dict):
                 hit = (*hit[:-1], {**hit[-1], "stored": True})
             return hit
         out = fn(*args, **kwargs)
-        _write(path, out)
+        _write(path, key, out)
         return out
 
     return wrapper

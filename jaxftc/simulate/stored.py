@@ -17,8 +17,11 @@ shape, dtype and sharding, the input tree, the output sharding and donation, the
 of the whole jaxftc package, the versions of jax, jaxlib and numpy, and JAX's configuration
 (x64, PRNG implementation, ...). A change of any of them traces afresh. The file is a
 serialized ``jax.export.Exported`` (flatbuffers and StableHLO bytecode): data, never executed
-by Python or unpickled. A file that cannot be read, or does not match its inputs, is ignored
-and replaced; one that cannot be written is skipped. Turning the compilation cache off
+by Python or unpickled, sealed with the SHA-256 of its key and content
+(:func:`jaxftc.runtime.seal`): a file that cannot be read, is truncated, was written under
+another key (swapped) or does not match its inputs is ignored and replaced (one warning per
+process); one that cannot be written is skipped. The key holds no path: a cache folder moved
+elsewhere (``JAXFTC_COMPILE_CACHE=DIR``) is found again. Turning the compilation cache off
 (``--no-compile-cache``, ``JAXFTC_COMPILE_CACHE=off``) turns the store off too, and so does
 a run over several processes (``--distributed``).
 """
@@ -38,7 +41,7 @@ import numpy as np
 from jaxftc import runtime
 
 #: bump when the stored layout or the key changes
-FORMAT = 1
+FORMAT = 2
 
 #: JAX configuration entries that do not change a traced program (caches, logging, timeouts)
 _CONFIG_IGNORED = re.compile(r"cache|log|timeout|traceback|pprint|dump|transfer|visible_devices"
@@ -46,6 +49,9 @@ _CONFIG_IGNORED = re.compile(r"cache|log|timeout|traceback|pprint|dump|transfer|
 
 #: counts of this process' loads and stores (``--json`` reports them)
 STATS = runtime.TRACE_STATS
+
+# JAX's compilation cache, the trace store's neighbour, verified the same way
+runtime.verify_compile_cache()
 
 
 def folder() -> Path | None:
@@ -94,10 +100,17 @@ def key_of(name: str, static: str, leaves: list, in_tree: Any, out_shardings: An
     return h.hexdigest()
 
 
-def _read(path: Path):
+def _read(path: Path, key: str):
+    """The export stored at ``path`` when its seal (:func:`jaxftc.runtime.seal`) matches
+    ``key`` and its content, else None (a truncated, altered or swapped file: traced afresh
+    and replaced, warned about once)."""
     try:
-        return jax.export.deserialize(bytearray(path.read_bytes()))
-    except Exception:  # a missing, truncated or foreign file: trace afresh
+        data = runtime.unseal(key, path.read_bytes())
+        if data is None:
+            runtime.damaged("trace", path)
+            return None
+        return jax.export.deserialize(bytearray(data))
+    except Exception:  # a missing or unreadable file: trace afresh
         return None
 
 
@@ -137,11 +150,11 @@ def lower(name: str, fn: Callable, args: tuple, static: str, out_tree: Any, *,
     donated = tuple(i for p in donate for i in range(starts[p], starts[p + 1]))
     kw = {} if out_shardings is None else {"out_shardings": out_shardings}
     where = folder()
-    path = None
+    path = key = None
     if where is not None:
-        path = where / (key_of(name, static, leaves, in_tree, out_shardings, donated)
-                        + ".jaxexport")
-    exported = _read(path) if path is not None and path.exists() else None
+        key = key_of(name, static, leaves, in_tree, out_shardings, donated)
+        path = where / (key + ".jaxexport")
+    exported = _read(path, key) if path is not None and path.exists() else None
     if exported is not None:
         try:
             lowered = jax.jit(exported.call, donate_argnums=donated, **kw).lower(*leaves)
@@ -164,7 +177,8 @@ def lower(name: str, fn: Callable, args: tuple, static: str, out_tree: Any, *,
         raise RuntimeError(f"{name}: traced output {traced[0]} is not the expected "
                            f"{out_tree}")
     STATS["traced"] += 1
-    if path is not None and runtime.write_atomic(path, bytes(exported.serialize())):
+    if path is not None and runtime.write_atomic(path, runtime.seal(key, bytes(
+            exported.serialize()))):
         STATS["stored"] += 1
     lowered = jax.jit(exported.call, donate_argnums=donated, **kw).lower(*leaves)
     return Flat(lowered, out_tree)
