@@ -212,3 +212,30 @@ def _probe(folder: Path, what: str, fix: str) -> None:
         os.unlink(probe)
     except OSError as e:
         raise ValueError(f"{what} ({e.strerror or e}); {fix}") from None
+
+
+def signal_names(v: Any, name: str) -> tuple[str, ...]:
+    """A tuple of signal names (``record=``, ``reduce=``, ``exceed=``): a sequence of
+    strings, not one string (which would be read letter by letter)."""
+    if isinstance(v, str):
+        raise TypeError(f"{name} must be a tuple of signal names, got the string {v!r}; "
+                        f"write {name}=({v!r},)")
+    if not isinstance(v, list | tuple) or not all(isinstance(x, str) for x in v):
+        raise TypeError(f"{name} must be a tuple of signal names (strings), got {v!r}")
+    return tuple(v)
+
+
+def build_args(sc: Any, *, record: Any = (), reduce: Any = (), exceed: Any = (),
+               decimate: Any = None, t_final: Any = None) -> None:
+    """The arguments of :func:`jaxftc.scenarios.build`, checked as the command line checks
+    them (a loaded scenario, tuples of signal names, an integer ``decimate >= 0``, a positive
+    finite ``t_final``)."""
+    if isinstance(sc, str | Path):
+        raise TypeError(f"build() takes a loaded scenario (a dict), got {type(sc).__name__} "
+                        f"{str(sc)!r}: pass jaxftc.scenarios.load({str(sc)!r})")
+    scenario(sc)
+    for key, v in (("record", record), ("reduce", reduce), ("exceed", exceed)):
+        signal_names(v, key)
+    if decimate is not None:
+        count(decimate, "decimate", minimum=0)
+    positive(t_final, "t_final")

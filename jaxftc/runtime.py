@@ -74,35 +74,58 @@ def default_cache_dir() -> Path:
 
 
 def _cpu_devices(cpu_devices: int | str | None) -> int:
-    if cpu_devices is None:
-        cpu_devices = os.environ.get("JAXFTC_CPU_DEVICES")
+    from jaxftc.errors import EnvironmentSettingError
+
+    source = "--cpu-devices"
+    if cpu_devices is None and os.environ.get("JAXFTC_CPU_DEVICES") is not None:
+        cpu_devices, source = os.environ["JAXFTC_CPU_DEVICES"], "JAXFTC_CPU_DEVICES"
     if cpu_devices is None and os.environ.get("JAX_NUM_CPU_DEVICES"):
-        cpu_devices = os.environ["JAX_NUM_CPU_DEVICES"]
+        cpu_devices, source = os.environ["JAX_NUM_CPU_DEVICES"], "JAX_NUM_CPU_DEVICES"
     if cpu_devices is None or str(cpu_devices).strip().lower() == "auto":
         return usable_cores()
+    err = ValueError if source == "--cpu-devices" else EnvironmentSettingError
     try:
         n = int(str(cpu_devices).strip())
     except ValueError:
-        raise ValueError(f"the number of CPU devices must be a positive integer or 'auto', got "
-                         f"{cpu_devices!r} (--cpu-devices / JAXFTC_CPU_DEVICES)") from None
-    if n < 1:
-        raise ValueError(f"the number of CPU devices must be >= 1, got {n} (--cpu-devices / "
-                         f"JAXFTC_CPU_DEVICES)")
+        raise err(f"{source}: the number of CPU devices must be a positive integer or "
+                  f"'auto', got {cpu_devices!r} (--cpu-devices / JAXFTC_CPU_DEVICES)") from None
+    if not 1 <= n <= 4096:
+        raise err(f"{source}: the number of CPU devices must lie in 1 .. 4096 (or 'auto'), "
+                  f"got {n} (--cpu-devices / JAXFTC_CPU_DEVICES)")
     return n
 
 
 def _cache_dir(compile_cache: str | os.PathLike | bool | None) -> str | None:
+    from jaxftc.errors import EnvironmentSettingError
+
     if compile_cache is False:
         return None
     if compile_cache is None or compile_cache is True:
         env = os.environ.get("JAXFTC_COMPILE_CACHE")
-        if env is not None:
-            return None if env.strip().lower() in _OFF else env
-        if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
-            return os.environ["JAX_COMPILATION_CACHE_DIR"]
-        return str(default_cache_dir())
+        name = "JAXFTC_COMPILE_CACHE"
+        if env is not None and env.strip().lower() in _OFF:
+            return None
+        if env is None and os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+            env, name = os.environ["JAX_COMPILATION_CACHE_DIR"], "JAX_COMPILATION_CACHE_DIR"
+        if env is None:
+            return str(default_cache_dir())
+        if os.path.exists(env) and not os.path.isdir(env):
+            raise EnvironmentSettingError(
+                f"{name}={env!r}: is a file, not a folder; give a folder for the compilation "
+                f"cache, or {name}=off")
+        if "\0" in env:
+            raise EnvironmentSettingError(f"{name}: a path cannot hold a NUL character")
+        return env
     text = os.fspath(compile_cache)
     return None if text.strip().lower() in _OFF else text
+
+
+def check_environment() -> None:
+    """Raise :class:`~jaxftc.errors.EnvironmentSettingError` (naming the variable and the
+    values it takes) when an environment variable jaxftc reads has a value it cannot use;
+    the command line refuses such a value with exit status 2 before anything runs."""
+    _cpu_devices(None)
+    _cache_dir(None)
 
 
 def _backend_started() -> bool:

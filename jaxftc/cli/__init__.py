@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+from jaxftc.cli._startup import _interrupted_at_start  # first: Ctrl-C during the imports
+
+# isort: split
 import argparse
+import signal
 import sys
 import time
 import warnings
@@ -276,6 +280,8 @@ def main(argv: list[str] | None = None) -> int:
     gains were refused by the re-certification; 130 interrupted (Ctrl-C; finished chunks are
     kept and a re-run resumes).
     """
+    if signal.getsignal(signal.SIGINT) is _interrupted_at_start:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     ap = make_parser()
     args = ap.parse_args(argv)
     try:  # before JAX starts: host devices and the compilation cache (jaxftc.runtime)
@@ -328,11 +334,17 @@ def exit_now(status: int) -> None:
         several = distributed.global_state.client is not None
     except Exception:  # noqa: BLE001  (another JAX: exit the ordinary way)
         several = True
-    if several:
+    if several and status != 130:  # interrupted: JAX may be half imported, skip its teardown
         sys.exit(status)
     os._exit(status)
 
 
 def console() -> None:
-    """The ``jaxftc`` command: :func:`main`, then :func:`exit_now` with its status."""
-    exit_now(main())
+    """The ``jaxftc`` command: :func:`main`, then :func:`exit_now` with its status (130,
+    without a traceback, when Ctrl-C comes at any moment: during start-up too)."""
+    try:
+        status = main()
+    except KeyboardInterrupt:
+        print("jaxftc: interrupted", file=sys.stderr)
+        status = 130
+    exit_now(status)

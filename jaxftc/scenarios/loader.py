@@ -158,6 +158,7 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
     :class:`~jaxftc.plants.ELPlant` (e.g. a :class:`~jaxftc.plants.LagrangianPlant`); every
     check (mass matrix, design size, rho bounds) then runs on it.
     """
+    from jaxftc import inputs
     from jaxftc._pytree import host_leaf
     from jaxftc.closedloop import Gains, LoopConfig, LoopParams
     from jaxftc.disturbances import MAPPINGS, Current, Noise
@@ -165,6 +166,8 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
     from jaxftc.simulate import DRAWS, SimSpec
     from jaxftc.trajectory import trajectory
 
+    inputs.build_args(sc, record=record, reduce=reduce, exceed=exceed, decimate=decimate,
+                      t_final=t_final)
     validate(sc)
     plant_sec = section(sc, "plant")
     if plant is None:

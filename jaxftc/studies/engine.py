@@ -446,13 +446,14 @@ def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: 
     Dataset`` (default the residual studies' layout) and ``fingerprint_extra`` (JSON-able,
     what else determines a chunk).
     """
-    from jaxftc import scenarios
+    from jaxftc import budget, inputs, scenarios
 
-    if n < 1:
-        raise ValueError(f"need at least one realisation, got {n}")
+    n = inputs.count(n, "runs")
+    seed = inputs.seed(seed, "seed")
+    if chunk is not None:
+        inputs.count(chunk, "chunk")
     C = chunk_size(n, chunk, out, shard)
     n_chunks = -(-n // C)
-    from jaxftc import budget
 
     # what the study keeps per realisation (its reductions), before anything is compiled
     per_run = len(prep.channels) * (3 + 2 * len(WINDOWS)) + 2 * len(WINDOWS) + 8
