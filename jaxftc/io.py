@@ -168,3 +168,65 @@ def write_via_temp(target: Path, write) -> None:
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
+
+
+def _scenario_name(toml_text: str | None) -> str | None:
+    import tomllib
+
+    try:
+        return tomllib.loads(toml_text or "").get("name") or None
+    except (tomllib.TOMLDecodeError, TypeError):
+        return None
+
+
+def check_study_dataset(ds, option: str, path: Any, *, kinds: Sequence[str],
+                        scenario: Mapping | None = None) -> None:
+    """Refuse (:class:`~jaxftc.errors.InputKindError`) a dataset read for ``option`` that is
+    not the ``--out`` of one of the studies ``kinds`` (a ``simulate --out`` file, a thresholds
+    file, a chunk) or that was made for another scenario than ``scenario``; the message names
+    what the file holds and what was expected."""
+    from jaxftc.errors import InputKindError
+
+    want = " or ".join(kinds)
+    study = ds.attrs.get("study")
+    if study is None:
+        what = ("a `jaxftc simulate --out` file (trajectories)" if "time" in ds.dims
+                else "no study's --out file")
+        raise InputKindError(f"{option} {path}: is {what}, not the --out of a {want} study; "
+                             f"give the .nc that `jaxftc {kinds[0]} ... --out` wrote")
+    if "chunk_index" in ds.attrs:
+        raise InputKindError(f"{option} {path}: is one chunk of a {study} study, not its "
+                             "result; give the --out file (beside the .chunks folder)")
+    if study not in kinds:
+        raise InputKindError(f"{option} {path}: is the --out of a {study} study, not of a "
+                             f"{want} study; give the .nc that `jaxftc {kinds[0]} ... --out` "
+                             "wrote")
+    if scenario is not None:
+        made = _scenario_name(ds.attrs.get("scenario_toml"))
+        name = scenario.get("name")
+        if made and name and made != name:
+            raise InputKindError(f"{option} {path}: was made for scenario {made!r}, not "
+                                 f"{name!r}; give the file of this scenario, or run "
+                                 f"`jaxftc {study} {made} ...`")
+
+
+def check_thresholds(s: Mapping, option: str, path: Any, *,
+                     scenario: Mapping | None = None) -> None:
+    """Refuse (:class:`~jaxftc.errors.InputKindError`, ``ValueError``) a thresholds summary
+    read for ``option`` whose thresholds are not finite and positive, or that was recorded
+    for another scenario than ``scenario``."""
+    from jaxftc.errors import InputKindError
+
+    for key in ("thresholds", "far_thresholds"):
+        vals = s.get(key)
+        if isinstance(vals, Mapping):
+            bad = {k: v for k, v in vals.items()
+                   if isinstance(v, float) and not math.isfinite(v)}
+            if bad:
+                raise ValueError(f"{option} {path}: '{key}' must be finite positive numbers, "
+                                 f"got {bad}; give thresholds of a finished study")
+    made, name = s.get("scenario"), (scenario or {}).get("name")
+    if made and name and made != name:
+        raise InputKindError(f"{option} {path}: holds the thresholds of scenario {made!r}, "
+                             f"not {name!r}; run `jaxftc thresholds {name} --json` for this "
+                             "scenario, or give its file")

@@ -191,6 +191,10 @@ def cmd_confusion(args) -> int:
             raise ValueError(f"--thresholds-file {args.thresholds_file}: has no '{kind}'")
         thr = ts[kind]
     sc = _load(args)
+    if args.thresholds_file:  # finite, and recorded for this scenario
+        from jaxftc import io
+
+        io.check_thresholds(ts, "--thresholds-file", args.thresholds_file, scenario=sc)
     s = mc.confusion(sc, args.runs_per_class, seed=args.seed, chunk=args.chunk, out=args.out,
                      thresholds_runs=args.thresholds_runs, thr=thr, t_final=args.t_final,
                      noise_scale=args.noise_scale, threshold_kind=args.threshold_kind,
@@ -336,6 +340,11 @@ def cmd_roc(args) -> int:
     elif args.runs_per_class is None:
         raise ValueError("roc needs --runs-per-class N (or --dataset FILE.nc)")
     sc = _load(args)
+    if ds is not None:  # the --out of a confusion/roc study of this scenario
+        from jaxftc import io
+
+        io.check_study_dataset(ds, "--dataset", args.dataset, kinds=("confusion", "roc"),
+                               scenario=sc)
     s = mc.roc(sc, args.runs_per_class or 0, seed=args.seed, chunk=args.chunk, out=args.out,
                t_final=args.t_final, noise_scale=args.noise_scale,
                n_thresholds=args.n_thresholds, dataset=ds, progress=_progress(args),
