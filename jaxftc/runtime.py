@@ -226,6 +226,8 @@ def write_atomic(path: Path, data: bytes) -> bool:
 #: the seal after an entry of JAX's compilation cache written by jaxftc: this tag and the
 #: SHA-256 of the entry's key and content (:func:`verify_compile_cache`)
 SEAL_TAG = b"jaxftc-sealed-1:"
+#: the file suffix of a sealed entry in JAX's compilation cache folder (JAX's own: ``-cache``)
+SEALED_SUFFIX = "-jaxftc-cache"
 _VERIFYING = False
 #: entries of the caches found damaged or foreign this process (each warned about once)
 DAMAGED: dict = {"xla": 0, "trace": 0, "design": 0}
@@ -268,10 +270,12 @@ def damaged(store: str, path) -> None:
 def verify_compile_cache() -> None:
     """Seal the entries jaxftc writes to JAX's persistent compilation cache and check them on
     read (idempotent; JAX imported): an entry whose seal does not match its key and content
-    (truncated by a killed process, swapped with another key's, altered, or unsealed) is a
+    (truncated by a killed process, swapped with another key's, or altered) is a
     miss, removed so that the fresh compile replaces it, and warned about once. JAX's own
     entry writer (``LRUCache.put``) neither replaces an existing file nor writes atomically;
-    this one does both."""
+    this one does both. Sealed entries end in :data:`SEALED_SUFFIX`, so JAX's own entries in
+    a shared folder are left alone; with a size limit (``jax_compilation_cache_max_size``,
+    JAX's eviction) JAX's entries are used as they are."""
     global _VERIFYING
     if _VERIFYING:
         return
@@ -283,15 +287,22 @@ def verify_compile_cache() -> None:
     if not all(hasattr(cls, k) for k in ("get", "put")):
         return
     get0, put0 = cls.get, cls.put
-    suffix = getattr(lru_cache, "_CACHE_SUFFIX", "-cache")
+
+    def entry(self, key):
+        # sealed entries under their own suffix: JAX's unsealed ones (another jaxftc version,
+        # a plain JAX program sharing the folder) are neither read nor removed
+        return Path(str(self.path)) / f"{key}{SEALED_SUFFIX}"
 
     def get(self, key):
-        blob = get0(self, key)
-        if blob is None:
+        if getattr(self, "eviction_enabled", False):  # JAX's size account: its own entries
+            return get0(self, key)
+        path = entry(self, key)
+        try:
+            blob = path.read_bytes()
+        except OSError:
             return None
-        data = unseal(key, bytes(blob))
+        data = unseal(key, blob)
         if data is None:
-            path = Path(str(self.path)) / f"{key}{suffix}"
             try:
                 path.unlink()
             except OSError:
@@ -300,13 +311,13 @@ def verify_compile_cache() -> None:
         return data
 
     def put(self, key, value):
-        path = Path(str(self.path)) / f"{key}{suffix}"
+        if getattr(self, "eviction_enabled", False):
+            return put0(self, key, value)
+        path = entry(self, key)
         if path.exists() and get(self, key) is not None:
-            return  # a good entry of this key is there already
-        if getattr(self, "eviction_enabled", False):  # JAX's writer keeps its size account
-            put0(self, key, seal(key, bytes(value)))
-        else:
-            write_atomic(path, seal(key, bytes(value)))
+            return None  # a good entry of this key is there already
+        write_atomic(path, seal(key, bytes(value)))
+        return None
 
     cls.get, cls.put = get, put
     _VERIFYING = True

@@ -7,6 +7,7 @@ subprocess to show the console entry point prints no traceback either."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import subprocess
@@ -17,10 +18,13 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+from conftest import run_cached
 
+from jaxftc import inputs, io, runtime, scenarios
 from jaxftc import montecarlo as mc
-from jaxftc import scenarios
 from jaxftc.cli import main
+from jaxftc.errors import EnvironmentSettingError
+from jaxftc.run import run_scenario
 from jaxftc.runner import run_batch
 from jaxftc.scenarios import ScenarioError
 from jaxftc.simulate import Trajectories, monte_carlo, realisation_keys, simulate_jit
@@ -408,3 +412,282 @@ def test_simulation_api_refuses(name, call, exc, text, built_short):
     read of an unrecorded signal names the fix."""
     with pytest.raises(exc, match=re.escape(text)):
         call(built_short)
+
+
+# -- issue 27: outputs that never destroy, bounded work, inputs of the wrong kind, start-up ---
+
+DEEP = "[" * 3000 + "1" + "]" * 3000
+FAULT_ONSET_LIST = FAULT_NAN.replace("onset=1.0", "onset=[1.0, 2.0]").replace("nan", "1.0")
+
+
+def _files27(tmp: Path) -> None:
+    """What the issue-27 cases read or must not destroy."""
+    import xarray as xr
+
+    for name in ("fifo", "fifo.toml", "fifo.png"):
+        if not (tmp / name).exists():
+            os.mkfifo(tmp / name)
+    if not (tmp / "null.nc").is_symlink():
+        (tmp / "null.nc").symlink_to("/dev/null")
+    (tmp / "afile").write_text("a file, not a folder")
+    (tmp / "blocked.nc.chunks").write_text("a file where the chunks folder goes")
+    ch = ["fa1", "fa2"]
+    study = lambda kind, name, **a: xr.Dataset(  # noqa: E731
+        {"mean_abs": (("realisation", "channel"), np.ones((2, 2)))},
+        coords={"realisation": [0, 1], "channel": ch},
+        attrs={"study": kind, "scenario_toml": f'name = "{name}"\n', **a})
+    study("thresholds", N3).to_netcdf(tmp / "thr.nc", engine="h5netcdf")
+    study("confusion", "thesis-ch4-noise").to_netcdf(tmp / "other.nc", engine="h5netcdf")
+    study("confusion", N3, chunk_index=0).to_netcdf(tmp / "chunk.nc", engine="h5netcdf")
+    xr.Dataset({"e": (("realisation", "time", "coord"), np.zeros((1, 3, 3)))},
+               coords={"time": [0.0, 0.1, 0.2]},
+               attrs={"scenario_toml": 'name = "thesis-ch3"\n'}).to_netcdf(
+        tmp / "sim.nc", engine="h5netcdf")
+    thr = {"thresholds": {"fa1": 1.0, "fa2": 1.0, "fa3": 1.0, "fs": 1.0}, "scenario": N3}
+    (tmp / "thr_inf.json").write_text(json.dumps(
+        {**thr, "thresholds": {**thr["thresholds"], "fa1": math.inf}}))
+    (tmp / "thr_other.json").write_text(json.dumps({**thr, "scenario": "thesis-ch4-noise"}))
+    (tmp / "thr_far_inf.json").write_text(json.dumps(
+        {**thr, "far_thresholds": {**thr["thresholds"], "fs": math.inf}}))
+
+
+# (id, argv, text the message must contain, exit status)
+CLI_CASES_27 = [
+    # outputs that never destroy: refused before the run
+    ("out-device", ["simulate", "thesis-ch3", "--out", "/dev/null"], "is a device", 2),
+    ("out-fifo", ["simulate", "thesis-ch3", "--out", "{tmp}/fifo"], "FIFO", 2),
+    ("out-symlink-to-device", ["simulate", "thesis-ch3", "--out", "{tmp}/null.nc"],
+     "symlink's target /dev/null", 2),
+    ("out-parent-is-a-file", ["simulate", "thesis-ch3", "--out", "{tmp}/afile/x.nc"],
+     "is not a folder", 2),
+    ("thresholds-out-device", ["thresholds", N3, "--runs", "2", "--out", "/dev/null"],
+     "is a device", 2),
+    ("thresholds-out-fifo", ["thresholds", N3, "--runs", "2", "--out", "{tmp}/fifo"], "FIFO",
+     2),
+    ("thresholds-chunks-folder-is-a-file",
+     ["thresholds", N3, "--runs", "2", "--set", "sim.t_final=2", "--transient", "1", "--out",
+      "{tmp}/blocked.nc"], "its chunks folder", 2),
+    ("tune-out-fifo", ["tune", "thesis-ch3", "--out", "{tmp}/fifo.toml"], "FIFO", 2),
+    ("plot-unknown-format", ["thresholds", N3, "--runs", "2", "--plot", "{tmp}/h.xyz"],
+     "--plot {tmp}/h.xyz: '.xyz' is not a figure format", 2),
+    ("plot-no-suffix", ["simulate", "thesis-ch3", "--plot", "{tmp}/h"], "--plot", 2),
+    ("confusion-plot-format", ["confusion", N3, "--runs-per-class", "2", "--plot",
+                               "{tmp}/c.doc"], "'.doc' is not a figure format", 2),
+    ("roc-plot-format", ["roc", N3, "--runs-per-class", "2", "--plot", "{tmp}/r.bmp"],
+     "--plot", 2),
+    ("detect-size-plot-format", ["detect-size", N3, "--runs-per-point", "2", "--plot",
+                                 "{tmp}/d.txt"], "--plot", 2),
+    ("plot-fifo", ["simulate", "thesis-ch3", "--plot", "{tmp}/fifo.png"],
+     "--plot {tmp}/fifo.png is a FIFO", 2),
+    # bounds on every integer that reaches JAX
+    ("t-final-huge", ["simulate", "thesis-ch3", "--t-final", "1e300"], "more than 2**31 - 1", 2),
+    ("thresholds-t-final-huge", ["thresholds", N3, "--runs", "2", "--t-final", "1e300"],
+     "more than 2**31 - 1", 2),
+    ("set-t-final-huge", ["show", "thesis-ch3", "--set", "sim.t_final=1e300"], "sim.t_final",
+     2),
+    ("set-dt-tiny", ["show", "thesis-ch3", "--set", "sim.dt=1e-12"], "sim.dt", 2),
+    ("hold-steps-float-huge", ["show", "thesis-ch3", "--set", "sim.hold_steps=1e20"],
+     "sim.hold_steps", 2),
+    ("hold-steps-over-int32", ["show", "thesis-ch3", "--set", "sim.hold_steps=3000000000"],
+     "sim.hold_steps must be at most", 2),
+    ("decimate-over-int32", ["show", "thesis-ch3", "--set", "sim.decimate=99999999999"],
+     "sim.decimate must be at most", 2),
+    ("fault-channel-over-int32", ["show", "thesis-ch3", "--set", FAULT_NAN.replace(
+        "channel=0", "channel=9999999999").replace("nan", "1.0")], "faults[0].channel", 2),
+    ("seed-uint64-max", ["simulate", "thesis-ch3", "--seed", "18446744073709551615"],
+     "--seed must be at most 2**63 - 1", 2),
+    ("thresholds-seed-2-63", ["thresholds", N3, "--runs", "2", "--seed",
+                              "9223372036854775808"], "--seed", 2),
+    ("tune-seed-huge", ["tune", "thesis-ch3", "--seed", "99999999999999999999"], "--seed", 2),
+    ("simulate-runs-over-int32", ["simulate", "thesis-ch3", "--runs", "3000000000"],
+     "--runs must be at most", 2),
+    ("thresholds-runs-over-int32", ["thresholds", N3, "--runs", "3000000000"], "--runs", 2),
+    ("thresholds-chunk-over-int32", ["thresholds", N3, "--runs", "2", "--chunk", "3000000000"],
+     "--chunk", 2),
+    ("simulate-memory", ["simulate", "thesis-ch3", "--runs", "100000000", "--out",
+                         "{tmp}/big.nc"], "of memory (estimated before compiling)", 2),
+    ("thresholds-memory", ["thresholds", N3, "--runs", "2000000000"], "of memory", 2),
+    ("set-deeply-nested", ["show", "thesis-ch3", "--set", f"gains.rho2={DEEP}"],
+     "nested too deeply", 2),
+    ("set-deeply-nested-matrix", ["show", "thesis-ch3", "--set", f"gains.K0={DEEP}"],
+     "gains.K0", 2),
+    # value types and shapes, named by key
+    ("list-for-scalar-gain", ["show", "thesis-ch3", "--set", "gains.rho2=[1, 2]"],
+     "gains.rho2 must be a single number", 2),
+    ("list-for-dt", ["show", "thesis-ch3", "--set", "sim.dt=[0.001]"], "sim.dt", 2),
+    ("list-for-lambda1", ["show", "thesis-ch3", "--set", "design.lambda1=[0.1, 0.2]"],
+     "design.lambda1", 2),
+    ("list-for-noise-Ts", ["show", N3, "--set", "noise.Ts=[0.1]"], "noise.Ts", 2),
+    ("matrix-for-delta1", ["show", "thesis-ch3", "--set", "gains.delta1=[[1.0]]"],
+     "gains.delta1", 2),
+    ("list-for-fault-onset", ["show", "thesis-ch3", "--set", FAULT_ONSET_LIST],
+     "faults[0].onset must be a single number", 2),
+    ("ragged-K0", ["show", "thesis-ch3", "--set", "gains.K0=[[1, 2], [3]]"],
+     "gains.K0 must be a rectangular matrix", 2),
+    ("ragged-Ds", ["show", "thesis-ch3", "--set", "design.Ds=[[1], [1, 2]]"], "design.Ds", 2),
+    ("ragged-x0", ["show", "thesis-ch3", "--set", "initial.x0=[[1, 2], [3]]"], "initial.x0",
+     2),
+    # inputs of the wrong kind
+    ("roc-dataset-simulate-out", ["roc", N3, "--dataset", "{tmp}/sim.nc"],
+     "is a `jaxftc simulate --out` file", 2),
+    ("roc-dataset-thresholds-out", ["roc", N3, "--dataset", "{tmp}/thr.nc"],
+     "is the --out of a thresholds study", 2),
+    ("roc-dataset-a-chunk", ["roc", N3, "--dataset", "{tmp}/chunk.nc"], "is one chunk", 2),
+    ("roc-dataset-other-scenario", ["roc", N3, "--dataset", "{tmp}/other.nc"],
+     "made for scenario 'thesis-ch4-noise', not 'thesis-ch3-noise'", 2),
+    ("thresholds-file-infinite", ["confusion", N3, "--runs-per-class", "2",
+                                  "--thresholds-file", "{tmp}/thr_inf.json"], "finite", 2),
+    ("thresholds-file-far-infinite", ["confusion", N3, "--runs-per-class", "2",
+                                      "--threshold-kind", "far", "--thresholds-file",
+                                      "{tmp}/thr_far_inf.json"], "far_thresholds", 2),
+    ("thresholds-file-other-scenario", ["confusion", N3, "--runs-per-class", "2",
+                                        "--thresholds-file", "{tmp}/thr_other.json"],
+     "scenario 'thesis-ch4-noise', not 'thesis-ch3-noise'", 2),
+    ("cpu-devices-0", ["show", "thesis-ch3", "--cpu-devices", "0"], "--cpu-devices", 2),
+    ("cpu-devices-word", ["show", "thesis-ch3", "--cpu-devices", "many"], "--cpu-devices", 2),
+]
+
+# (id, environment, argv, text)
+ENV_CASES = [
+    ("cpu-devices-word", {"JAXFTC_CPU_DEVICES": "abc"}, ["list"], "JAXFTC_CPU_DEVICES"),
+    ("cpu-devices-0", {"JAXFTC_CPU_DEVICES": "0"}, ["show", "thesis-ch3"], "1 .. 4096"),
+    ("cpu-devices-negative", {"JAXFTC_CPU_DEVICES": "-3"}, ["show", "thesis-ch3"],
+     "JAXFTC_CPU_DEVICES"),
+    ("jax-num-cpu-devices-word", {"JAX_NUM_CPU_DEVICES": "two"}, ["list"],
+     "JAX_NUM_CPU_DEVICES"),
+    ("compile-cache-a-file", {"JAXFTC_COMPILE_CACHE": "{tmp}/afile"}, ["show", "thesis-ch3"],
+     "JAXFTC_COMPILE_CACHE"),
+]
+
+# (id, call, exception type, text)
+API_CASES_27 = [
+    ("build-given-a-name", lambda sc, tmp: scenarios.build("thesis-ch3"), TypeError,
+     "scenarios.load('thesis-ch3')"),
+    ("build-record-as-string", lambda sc, tmp: scenarios.build(sc, record="fa_hat"),
+     TypeError, "record=('fa_hat',)"),
+    ("build-reduce-as-string", lambda sc, tmp: scenarios.build(sc, reduce="rfa"), TypeError,
+     "reduce"),
+    ("build-decimate-float", lambda sc, tmp: scenarios.build(sc, decimate=2.5), TypeError,
+     "decimate"),
+    ("build-decimate-negative", lambda sc, tmp: scenarios.build(sc, decimate=-1), ValueError,
+     "decimate"),
+    ("build-t-final-inf", lambda sc, tmp: scenarios.build(sc, t_final=math.inf), ValueError,
+     "t_final"),
+    ("build-t-final-huge", lambda sc, tmp: scenarios.build(sc, t_final=1e300), ScenarioError,
+     "t_final (--t-final)"),
+    ("thresholds-seed-negative", lambda sc, tmp: mc.thresholds(sc, 2, seed=-1), ValueError,
+     "seed"),
+    ("thresholds-seed-2-64", lambda sc, tmp: mc.thresholds(sc, 2, seed=2**64), ValueError,
+     "2**63 - 1"),
+    ("thresholds-seed-float", lambda sc, tmp: mc.thresholds(sc, 2, seed=1.5), TypeError,
+     "seed"),
+    ("thresholds-runs-over-int32", lambda sc, tmp: mc.thresholds(sc, 2**31), ValueError,
+     "runs must be at most"),
+    ("thresholds-out-fifo", lambda sc, tmp: mc.thresholds(sc, 2, out=tmp / "fifo"),
+     ValueError, "FIFO"),
+    ("run-scenario-runs-0", lambda sc, tmp: run_scenario(sc, runs=0), ValueError, "runs"),
+    ("run-scenario-seed-negative", lambda sc, tmp: run_scenario(sc, seed=-1), ValueError,
+     "seed"),
+    ("run-scenario-given-a-name", lambda sc, tmp: run_scenario(N3), TypeError,
+     "scenarios.load"),
+    ("save-dataset-device", lambda sc, tmp: io.save_dataset(None, "/dev/null"), ValueError,
+     "is a device"),
+    ("figure-path-format", lambda sc, tmp: inputs.figure_path(tmp / "f.xyz", "plot"),
+     ValueError, "not a figure format"),
+    ("check-environment", lambda sc, tmp: _env_check({"JAXFTC_CPU_DEVICES": "x"}),
+     EnvironmentSettingError, "JAXFTC_CPU_DEVICES"),
+]
+
+
+def _env_check(env):
+    old = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        runtime.check_environment()
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+@pytest.fixture(scope="module")
+def tmp27(tmp):
+    _files27(tmp)
+    return tmp
+
+
+def test_issue27_table_has_enough_cases():
+    assert len(CLI_CASES_27) + len(ENV_CASES) + len(API_CASES_27) >= 60
+    assert len({c[0] for c in CLI_CASES_27}) == len(CLI_CASES_27)
+
+
+@pytest.mark.parametrize("name, argv, text, code", CLI_CASES_27,
+                         ids=[c[0] for c in CLI_CASES_27])
+def test_cli_refuses_27(name, argv, text, code, tmp27, tripwire, capsys):
+    argv = [a.replace("{tmp}", str(tmp27)) for a in argv]
+    rc, out, err = _run_cli(argv, capsys)  # the tripwire: refused before anything is simulated
+    assert rc == code, (rc, out, err)
+    assert "Traceback" not in out + err
+    assert text.replace("{tmp}", str(tmp27)) in err, err
+    assert err.startswith("jaxftc: error:") or "\njaxftc: error:" in err, err
+    assert (tmp27 / "fifo").is_fifo() and os.path.islink(tmp27 / "null.nc")  # untouched
+
+
+@pytest.mark.parametrize("name, env, argv, text", ENV_CASES, ids=[c[0] for c in ENV_CASES])
+def test_environment_refused(name, env, argv, text, tmp27, tripwire, monkeypatch, capsys):
+    for k in ("JAXFTC_CPU_DEVICES", "JAX_NUM_CPU_DEVICES", "JAXFTC_COMPILE_CACHE"):
+        monkeypatch.delenv(k, raising=False)
+    for k, v in env.items():
+        monkeypatch.setenv(k, v.replace("{tmp}", str(tmp27)))
+    settings = dict(runtime.SETTINGS)
+    rc, out, err = _run_cli(argv, capsys)
+    assert rc == 2 and "Traceback" not in out + err
+    assert err.startswith("jaxftc: error:") and text in err, err
+    assert runtime.SETTINGS == settings  # nothing configured from the bad value
+
+
+@pytest.mark.parametrize("name, call, exc, text", API_CASES_27,
+                         ids=[c[0] for c in API_CASES_27])
+def test_api_refuses_27(name, call, exc, text, tmp27, tripwire):
+    sc = scenarios.load(N3)
+    with pytest.raises(exc) as info:  # the tripwire: refused before anything is simulated
+        call(sc, tmp27)
+    assert text in str(info.value)
+
+
+def test_import_with_a_bad_environment_warns_and_runs():
+    """``import jaxftc`` with a bad JAXFTC_CPU_DEVICES: one warning naming it, no traceback,
+    the defaults in force; the command refuses it with exit 2."""
+    env = {**os.environ, "JAXFTC_CPU_DEVICES": "abc", "JAX_PLATFORMS": "cpu"}
+    r = subprocess.run([sys.executable, "-c", "import jaxftc; print('ok', "
+                        "jaxftc.runtime.SETTINGS['cpu_devices'] >= 1)"],
+                       capture_output=True, text=True, timeout=60, env=env)
+    assert r.returncode == 0 and "ok True" in r.stdout, r
+    assert "JAXFTC_CPU_DEVICES" in r.stderr and "Traceback" not in r.stderr
+    r = subprocess.run([sys.executable, "-m", "jaxftc.cli", "list"], capture_output=True,
+                       text=True, timeout=60, env=env)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "jaxftc: error: JAXFTC_CPU_DEVICES" in r.stderr
+
+
+def test_empty_window_is_nan_not_zero(capsys):
+    """A horizon shorter than the summary windows reports no value (NaN, JSON null), not 0.0;
+    a horizon not a multiple of dt is warned with the horizon it gives."""
+    with pytest.warns(scenarios.HorizonRoundedWarning, match="n_steps = round"):
+        scenarios.build(scenarios.load("thesis-ch3"), t_final=0.0105, decimate=0)
+    from jaxftc import metrics
+
+    b, res, s = run_cached("thesis-ch3", 9.0)
+    cnt = np.zeros_like(np.asarray(res.count))
+    empty = res._replace(count=cnt) if hasattr(res, "_replace") else None
+    if empty is None:
+        import dataclasses
+
+        empty = dataclasses.replace(res, count=cnt)
+    out = metrics.summarize(empty, b.params, b.fault_specs, b.channels, b.coords,
+                            b.spec.t_final, b.spec.dt)
+    assert all(math.isnan(v) for v in out["control_rms"].values())
+    assert all(math.isnan(v) for v in out["pre_fault_max"].values())
+    assert json.loads(io.dumps(out["control_rms"])) == {f"tau{i}": None for i in (1, 2, 3)}

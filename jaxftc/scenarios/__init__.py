@@ -9,6 +9,7 @@ from jaxftc.scenarios.built import Built, BuiltScenario, Residuals
 from jaxftc.scenarios.loader import build
 from jaxftc.scenarios.schema import (
     FaultOutsideHorizonWarning,
+    HorizonRoundedWarning,
     ScenarioError,
     builtin_names,
     load,
@@ -17,5 +18,5 @@ from jaxftc.scenarios.schema import (
     to_toml,
 )
 
-__all__ = ["Built", "BuiltScenario", "FaultOutsideHorizonWarning", "Residuals", "ScenarioError",
-           "build", "builtin_names", "load", "merge", "parse_set", "to_toml"]
+__all__ = ["Built", "BuiltScenario", "FaultOutsideHorizonWarning", "HorizonRoundedWarning",
+           "Residuals", "ScenarioError", "build", "builtin_names", "load", "merge", "parse_set", "to_toml"]
