@@ -331,7 +331,7 @@ def check_values(sc: Mapping) -> None:
         raise ScenarioError(f"sim.t_final = {sim['t_final']:g} s is shorter than one step "
                             f"(sim.dt = {sim['dt']:g} s): n_steps = round(t_final / dt) must "
                             "be >= 1; lower sim.dt or raise sim.t_final")
-    check_steps(sim["t_final"], sim["dt"], "sim.t_final")
+    check_steps(sim["t_final"], sim["dt"], "sim.t_final (or --t-final)")
     for i, f in enumerate(sc.get("faults", []) or []):
         if not isinstance(f, Mapping):
             raise ScenarioError(f"faults[{i}] must be a table ([[faults]]), got {f!r}")
