@@ -412,16 +412,16 @@ def _read(path: Path):
 
 
 def _existing_chunk(out: str | Path | None) -> int | None:
-    """The chunk size recorded in the first finished chunk of ``<out>.chunks/`` (None: none)."""
+    """The chunk size recorded in the first readable finished chunk of ``<out>.chunks/``
+    (None: none; a damaged chunk 0 does not hide the size the others record)."""
     if out is None:
         return None
-    first = Path(str(out) + ".chunks") / "chunk_000000.nc"
-    if not first.is_file():
-        return None
-    try:
-        return int(_read(first).attrs["chunk"])
-    except (KeyError, ValueError, OSError):
-        return None
+    for path in sorted((Path(str(out) + ".chunks")).glob("chunk_*.nc"))[:8]:
+        try:
+            return int(_read(path).attrs["chunk"])
+        except Exception:  # noqa: BLE001  (damaged: recomputed by the study; try the next)
+            continue
+    return None
 
 
 def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: int | None = None,
