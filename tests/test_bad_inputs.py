@@ -596,7 +596,17 @@ API_CASES_27 = [
      ValueError, "not a figure format"),
     ("check-environment", lambda sc, tmp: _env_check({"JAXFTC_CPU_DEVICES": "x"}),
      EnvironmentSettingError, "JAXFTC_CPU_DEVICES"),
+    ("tune-seed-negative", lambda sc, tmp: _tune(seed=-1), ValueError, "seed"),
+    ("tune-batch-float", lambda sc, tmp: _tune(batch=2.5), TypeError, "batch"),
+    ("tune-lr-zero", lambda sc, tmp: _tune(lr=0.0), ValueError, "lr"),
 ]
+
+
+def _tune(**kw):
+    """``tune`` checks its arguments before it touches the problem (None here)."""
+    from jaxftc.tuning.optimise import tune
+
+    return tune(None, **kw)
 
 
 def _env_check(env):

@@ -35,8 +35,16 @@ def tune(prob: Problem, *, steps: int = 12, batch: int = 4, heldout: int | None 
     """
     import optax
 
-    if steps < 0 or batch < 1:
-        raise ValueError(f"steps must be >= 0 and batch >= 1, got {steps}, {batch}")
+    from jaxftc import inputs
+
+    # the command line's checks (jaxftc.inputs), with the argument named
+    inputs.count(steps, "steps", minimum=0)
+    inputs.count(batch, "batch")
+    if heldout is not None:
+        inputs.count(heldout, "heldout", minimum=0)
+    inputs.seed(seed, "seed")
+    inputs.positive(lr, "lr", allow_none=False)
+    inputs.positive(clip, "clip", allow_none=False)
     heldout = batch if heldout is None else heldout
     t0 = time.perf_counter()
     train_keys = prob.keys(seed, batch)
