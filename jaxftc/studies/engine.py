@@ -355,6 +355,8 @@ def _mismatch(old, attrs: Mapping, seed: int) -> str:
             continue
         if k == "scenario":
             diffs.append(_scenario_diff(was.get(k, ""), now.get(k, "")))
+        elif k == "C" and was.get("devices") != now.get("devices"):
+            continue  # the chunk size follows the device count (a multiple of it)
         elif k in ("seed", "C", "devices", "noise_scale", "study", "format"):
             diffs.append(f"{_FLAGS[k]} ({was.get(k)} vs {now.get(k)})")
         else:
