@@ -21,7 +21,12 @@ updates ``jax.config`` instead, as far as that is still possible.
   ``JAX_COMPILATION_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/jaxftc/xla`` (by default
   ``~/.cache/jaxftc/xla``). Every program is cached, also those that compile in under JAX's
   default of 1 s (``JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS`` overrides it).
-  :func:`cache_stats` counts the hits and misses of this process. The LMI solutions of the
+  :func:`cache_stats` counts the hits and misses of this process. XLA's own caches in that
+  folder (``JAX_PERSISTENT_CACHE_ENABLE_XLA_CACHES``, on a GPU the per-fusion autotune cache)
+  are off unless that variable asks for them: they put the folder's path into every key, so
+  a moved cache would never hit. jaxftc seals the entries it writes there with the SHA-256
+  of their key and content and checks them on read (:func:`verify_compile_cache`): a
+  truncated, swapped or altered entry is a miss and is replaced, with one warning. The LMI solutions of the
   designs are kept in its subfolder ``jaxftc-design`` (:mod:`jaxftc.design.stored`), and are
   off when it is.
 
@@ -69,35 +74,58 @@ def default_cache_dir() -> Path:
 
 
 def _cpu_devices(cpu_devices: int | str | None) -> int:
-    if cpu_devices is None:
-        cpu_devices = os.environ.get("JAXFTC_CPU_DEVICES")
+    from jaxftc.errors import EnvironmentSettingError
+
+    source = "--cpu-devices"
+    if cpu_devices is None and os.environ.get("JAXFTC_CPU_DEVICES") is not None:
+        cpu_devices, source = os.environ["JAXFTC_CPU_DEVICES"], "JAXFTC_CPU_DEVICES"
     if cpu_devices is None and os.environ.get("JAX_NUM_CPU_DEVICES"):
-        cpu_devices = os.environ["JAX_NUM_CPU_DEVICES"]
+        cpu_devices, source = os.environ["JAX_NUM_CPU_DEVICES"], "JAX_NUM_CPU_DEVICES"
     if cpu_devices is None or str(cpu_devices).strip().lower() == "auto":
         return usable_cores()
+    err = ValueError if source == "--cpu-devices" else EnvironmentSettingError
     try:
         n = int(str(cpu_devices).strip())
     except ValueError:
-        raise ValueError(f"the number of CPU devices must be a positive integer or 'auto', got "
-                         f"{cpu_devices!r} (--cpu-devices / JAXFTC_CPU_DEVICES)") from None
-    if n < 1:
-        raise ValueError(f"the number of CPU devices must be >= 1, got {n} (--cpu-devices / "
-                         f"JAXFTC_CPU_DEVICES)")
+        raise err(f"{source}: the number of CPU devices must be a positive integer or "
+                  f"'auto', got {cpu_devices!r} (--cpu-devices / JAXFTC_CPU_DEVICES)") from None
+    if not 1 <= n <= 4096:
+        raise err(f"{source}: the number of CPU devices must lie in 1 .. 4096 (or 'auto'), "
+                  f"got {n} (--cpu-devices / JAXFTC_CPU_DEVICES)")
     return n
 
 
 def _cache_dir(compile_cache: str | os.PathLike | bool | None) -> str | None:
+    from jaxftc.errors import EnvironmentSettingError
+
     if compile_cache is False:
         return None
     if compile_cache is None or compile_cache is True:
         env = os.environ.get("JAXFTC_COMPILE_CACHE")
-        if env is not None:
-            return None if env.strip().lower() in _OFF else env
-        if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
-            return os.environ["JAX_COMPILATION_CACHE_DIR"]
-        return str(default_cache_dir())
+        name = "JAXFTC_COMPILE_CACHE"
+        if env is not None and env.strip().lower() in _OFF:
+            return None
+        if env is None and os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+            env, name = os.environ["JAX_COMPILATION_CACHE_DIR"], "JAX_COMPILATION_CACHE_DIR"
+        if env is None:
+            return str(default_cache_dir())
+        if os.path.exists(env) and not os.path.isdir(env):
+            raise EnvironmentSettingError(
+                f"{name}={env!r}: is a file, not a folder; give a folder for the compilation "
+                f"cache, or {name}=off")
+        if "\0" in env:
+            raise EnvironmentSettingError(f"{name}: a path cannot hold a NUL character")
+        return env
     text = os.fspath(compile_cache)
     return None if text.strip().lower() in _OFF else text
+
+
+def check_environment() -> None:
+    """Raise :class:`~jaxftc.errors.EnvironmentSettingError` (naming the variable and the
+    values it takes) when an environment variable jaxftc reads has a value it cannot use;
+    the command line refuses such a value with exit status 2 before anything runs."""
+    _cpu_devices(None)
+    _cache_dir(None)
 
 
 def _backend_started() -> bool:
@@ -130,6 +158,9 @@ def configure(cpu_devices: int | str | None = None,
             os.environ["JAX_COMPILATION_CACHE_DIR"] = cache
             os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS",
                                   str(MIN_COMPILE_TIME_S))
+            # XLA's own caches under the folder put its path into every cache key (a moved
+            # cache would never hit): off unless asked for
+            os.environ.setdefault("JAX_PERSISTENT_CACHE_ENABLE_XLA_CACHES", "none")
     else:
         import jax
 
@@ -148,6 +179,8 @@ def configure(cpu_devices: int | str | None = None,
                     os.environ:
                 jax.config.update("jax_persistent_cache_min_compile_time_secs",
                                   MIN_COMPILE_TIME_S)
+            if cache is not None and "JAX_PERSISTENT_CACHE_ENABLE_XLA_CACHES" not in os.environ:
+                jax.config.update("jax_persistent_cache_enable_xla_caches", "none")
     SETTINGS.update(cpu_devices=n, compile_cache=cache)
     return dict(SETTINGS)
 
@@ -190,6 +223,106 @@ def write_atomic(path: Path, data: bytes) -> bool:
         return False
 
 
+#: the seal after an entry of JAX's compilation cache written by jaxftc: this tag and the
+#: SHA-256 of the entry's key and content (:func:`verify_compile_cache`)
+SEAL_TAG = b"jaxftc-sealed-1:"
+#: the file suffix of a sealed entry in JAX's compilation cache folder (JAX's own: ``-cache``)
+SEALED_SUFFIX = "-jaxftc-cache"
+_VERIFYING = False
+#: entries of the caches found damaged or foreign this process (each warned about once)
+DAMAGED: dict = {"xla": 0, "trace": 0, "design": 0}
+_WARNED: set = set()
+
+
+def seal(key: str, data: bytes) -> bytes:
+    """``data`` with its seal appended: :data:`SEAL_TAG` and SHA-256 of ``key`` and
+    ``data`` (what :func:`unseal` checks)."""
+    import hashlib
+
+    return data + SEAL_TAG + hashlib.sha256(key.encode() + b"\0" + data).digest()
+
+
+def unseal(key: str, blob: bytes) -> bytes | None:
+    """The content of a sealed ``blob`` when its seal matches ``key`` and the content, else
+    None (truncated, altered, written under another key, or not sealed)."""
+    import hashlib
+
+    n = len(SEAL_TAG) + 32
+    if len(blob) < n or blob[-n:-32] != SEAL_TAG:
+        return None
+    data = blob[:-n]
+    ok = hashlib.sha256(key.encode() + b"\0" + data).digest() == blob[-32:]
+    return data if ok else None
+
+
+def damaged(store: str, path) -> None:
+    """Count a damaged or foreign cache entry of ``store`` (read as a miss and replaced) and
+    warn once per store and process."""
+    import warnings
+
+    DAMAGED[store] = DAMAGED.get(store, 0) + 1
+    if store not in _WARNED:
+        _WARNED.add(store)
+        warnings.warn(f"compile cache: a damaged or foreign entry was ignored and is replaced "
+                      f"({path}; further ones this run are not reported)", stacklevel=3)
+
+
+def verify_compile_cache() -> None:
+    """Seal the entries jaxftc writes to JAX's persistent compilation cache and check them on
+    read (idempotent; JAX imported): an entry whose seal does not match its key and content
+    (truncated by a killed process, swapped with another key's, or altered) is a
+    miss, removed so that the fresh compile replaces it, and warned about once. JAX's own
+    entry writer (``LRUCache.put``) neither replaces an existing file nor writes atomically;
+    this one does both. Sealed entries end in :data:`SEALED_SUFFIX`, so JAX's own entries in
+    a shared folder are left alone; with a size limit (``jax_compilation_cache_max_size``,
+    JAX's eviction) JAX's entries are used as they are."""
+    global _VERIFYING
+    if _VERIFYING:
+        return
+    try:
+        from jax._src import lru_cache
+    except ImportError:  # another JAX layout: JAX's cache as it is
+        return
+    cls = lru_cache.LRUCache
+    if not all(hasattr(cls, k) for k in ("get", "put")):
+        return
+    get0, put0 = cls.get, cls.put
+
+    def entry(self, key):
+        # sealed entries under their own suffix: JAX's unsealed ones (another jaxftc version,
+        # a plain JAX program sharing the folder) are neither read nor removed
+        return Path(str(self.path)) / f"{key}{SEALED_SUFFIX}"
+
+    def get(self, key):
+        if getattr(self, "eviction_enabled", False):  # JAX's size account: its own entries
+            return get0(self, key)
+        path = entry(self, key)
+        try:
+            blob = path.read_bytes()
+        except OSError:
+            return None
+        data = unseal(key, blob)
+        if data is None:
+            try:
+                path.unlink()
+            except OSError:
+                pass
+            damaged("xla", path)
+        return data
+
+    def put(self, key, value):
+        if getattr(self, "eviction_enabled", False):
+            return put0(self, key, value)
+        path = entry(self, key)
+        if path.exists() and get(self, key) is not None:
+            return None  # a good entry of this key is there already
+        write_atomic(path, seal(key, bytes(value)))
+        return None
+
+    cls.get, cls.put = get, put
+    _VERIFYING = True
+
+
 def _listener(event: str, **kwargs) -> None:
     if event == "/jax/compilation_cache/cache_hits":
         _STATS["hits"] += 1
@@ -209,6 +342,7 @@ def watch_cache() -> None:
     """Start counting persistent-cache hits and misses and the seconds spent tracing,
     lowering and compiling (:func:`cache_stats`); idempotent."""
     global _LISTENING
+    verify_compile_cache()
     if not _LISTENING:
         import jax
 

@@ -216,7 +216,8 @@ def _probability(v: Any, name: str) -> Any:
 def _writable(v: Any, name: str) -> Any:
     from jaxftc import inputs
 
-    return inputs.writable(v, name)
+    # a figure's format is checked with its path (before the run, naming the option)
+    return inputs.figure_path(v, name) if name == "--plot" else inputs.writable(v, name)
 
 
 #: the value checks of :class:`Arg`: a count >= 1 (None passes), a count >= 2, a seed (an
@@ -348,7 +349,7 @@ def _check_glr(args) -> None:
     inputs.positive(getattr(args, "glr_floor", None), "--glr-floor")
     inputs.positive(getattr(args, "t_final", None), "--t-final")
     inputs.writable(getattr(args, "out", None), "--out")
-    inputs.writable(getattr(args, "plot", None), "--plot")
+    inputs.figure_path(getattr(args, "plot", None), "--plot")
     if getattr(args, "thresholds_file", None):
         inputs.existing_file(args.thresholds_file, "--thresholds-file")
 

@@ -26,7 +26,9 @@ from jaxftc.scenarios.plants import (
 from jaxftc.scenarios.schema import (
     SCHEMA,
     FaultOutsideHorizonWarning,
+    HorizonRoundedWarning,
     ScenarioError,
+    check_steps,
     section,
     validate,
 )
@@ -125,6 +127,7 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
     To build again with other outputs or another horizon while keeping a built scenario's
     plant, model and design, use :func:`rebuild`.
     """
+    from jaxftc import inputs
     from jaxftc._pytree import host_leaf
     from jaxftc.closedloop import Gains, LoopConfig, LoopParams
     from jaxftc.disturbances import MAPPINGS, Current, Noise
@@ -132,6 +135,8 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
     from jaxftc.simulate import DRAWS, SimSpec
     from jaxftc.trajectory import trajectory
 
+    inputs.build_args(sc, record=record, reduce=reduce, exceed=exceed, decimate=decimate,
+                      t_final=t_final)
     validate(sc)
     if plant is None:
         plant, model0 = plants_of(sc)
@@ -149,7 +154,13 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
     tf = float(simsec["t_final"] if t_final is None else t_final)
     if not tf > 0:
         raise ScenarioError(f"sim.t_final must be > 0 s, got {tf}")
+    check_steps(tf, dt, "sim.t_final" if t_final is None else "t_final (--t-final)")
     n_steps = int(round(tf / dt))
+    if n_steps >= 1 and abs(n_steps * dt - tf) > 1e-9 * tf:
+        warnings.warn(f"t_final = {tf:g} s is not a multiple of sim.dt = {dt:g} s: the run "
+                      f"has n_steps = round(t_final / dt) = {n_steps} steps, a horizon of "
+                      f"{n_steps * dt:g} s; give a multiple of sim.dt to silence this",
+                      HorizonRoundedWarning, stacklevel=2)
     if n_steps < 1:
         raise ScenarioError(f"t_final = {tf:g} s is shorter than one step (sim.dt = {dt:g} s): "
                             "n_steps = round(t_final / dt) must be >= 1; lower sim.dt or raise "
