@@ -24,10 +24,13 @@ from jaxftc.plants import AUV, ELPlant
 ROOT = Path(__file__).resolve().parents[1]
 VESSEL_PY = ROOT / "examples" / "vessel" / "vessel.py"
 VESSEL_TOML = ROOT / "examples" / "vessel" / "vessel.toml"
+#: the example's controller (vessel.toml selects loop.controller = "backstepping")
+CONTROLLER_PY = ROOT / "examples" / "vessel" / "vessel_controller.py"
 
 
 @pytest.fixture(scope="module")
 def vessel_mod():
+    registry.load_plugin(CONTROLLER_PY)
     return sys.modules[registry.load_plugin(VESSEL_PY)]
 
 
@@ -279,6 +282,7 @@ def test_reaching_condition_bound_on_the_built_model(vessel_mod, vessel_sc):
 
     sc = scenarios.merge(vessel_sc, {"loop": {"controller": "ftc2",
                                               "actuator_observer": "none"}})
+    sc.pop("controller")  # the example's backstepping parameters: FTC2 declares none
     heavy = vessel_mod.make_vessel(mass=60.0, Iz=8.0)
     b, _ = _build(sc, t_final=4.0, plant=heavy)
     prob = make_problem(b, params=("rho_c",))
