@@ -25,16 +25,25 @@ updates ``jax.config`` instead, as far as that is still possible.
   designs are kept in its subfolder ``jaxftc-design`` (:mod:`jaxftc.design.stored`), and are
   off when it is.
 
+- **Vector width** (XLA:CPU's ``--xla_cpu_prefer_vector_width``): XLA keeps 256-bit vectors
+  by default; where the CPU has AVX-512 (``avx512f`` in ``/proc/cpuinfo``) jaxftc asks for
+  512 (the batched step ran 1.13x faster, ``docs/performance.md``). ``JAXFTC_VECTOR_WIDTH``
+  (``256``, ``512`` or ``auto``) overrides it; a ``--xla_cpu_prefer_vector_width`` the user
+  put in ``XLA_FLAGS`` is kept as it is. It is added to ``XLA_FLAGS`` before JAX starts its
+  CPU backend (XLA reads the flags once) and reported in ``--json``'s ``runtime``.
+
 The command line has ``--cpu-devices N`` and ``--no-compile-cache`` for the same settings.
 """
 
 from __future__ import annotations
 
 import os
+import re
 import sys
 from pathlib import Path
 
-#: settings of the last :func:`configure` call: {"cpu_devices": int, "compile_cache": str|None}
+#: settings of the last :func:`configure` call: {"cpu_devices": int, "compile_cache": str|None,
+#: "vector_width": int|None, "vector_width_source": str}
 SETTINGS: dict = {}
 _OFF = ("0", "off", "none", "false", "no", "")
 #: cache every program, the small ones too (JAX's default caches only programs that compile in
@@ -100,6 +109,58 @@ def _cache_dir(compile_cache: str | os.PathLike | bool | None) -> str | None:
     return None if text.strip().lower() in _OFF else text
 
 
+#: the vector widths (bits) ``JAXFTC_VECTOR_WIDTH`` may name, besides ``auto``
+VECTOR_WIDTHS = (256, 512)
+_VW_FLAG = "--xla_cpu_prefer_vector_width"
+_XLA_FLAGS_AS_GIVEN: str | None = None
+
+
+def cpu_has_avx512(cpuinfo: str = "/proc/cpuinfo") -> bool:
+    """True when the CPU's flags (``/proc/cpuinfo``) include ``avx512f``; False elsewhere
+    (not Linux, not x86, unreadable)."""
+    try:
+        with open(cpuinfo) as f:
+            for line in f:
+                if line.startswith("flags"):
+                    return "avx512f" in line.split(":", 1)[-1].split()
+    except OSError:
+        pass
+    return False
+
+
+def _user_vector_width(xla_flags: str) -> int | None:
+    """The width set by a ``--xla_cpu_prefer_vector_width=N`` in ``xla_flags``, else None."""
+    m = re.findall(_VW_FLAG + r"=(\d+)", xla_flags)
+    return int(m[-1]) if m else None
+
+
+def vector_width(env: str | None = None, xla_flags: str | None = None,
+                 avx512: bool | None = None) -> tuple[int | None, str]:
+    """``(bits, source)``: the vector width XLA:CPU is asked for and why. ``source`` is
+    ``"XLA_FLAGS"`` (the user's flag, kept), ``"JAXFTC_VECTOR_WIDTH"``, ``"avx512"`` (auto,
+    the CPU has it) or ``"default"`` (auto without AVX-512: XLA's own, ``bits`` None).
+    Arguments default to the environment and the CPU; a bad ``JAXFTC_VECTOR_WIDTH`` raises
+    a ValueError naming it and the values it takes."""
+    env = os.environ.get("JAXFTC_VECTOR_WIDTH") if env is None else env
+    xla_flags = os.environ.get("XLA_FLAGS", "") if xla_flags is None else xla_flags
+    user = _user_vector_width(xla_flags)
+    if user is not None:
+        return user, "XLA_FLAGS"
+    text = (env or "auto").strip().lower()
+    if text != "auto":
+        try:
+            bits = int(text)
+        except ValueError:
+            bits = None
+        if bits not in VECTOR_WIDTHS:
+            raise ValueError(f"JAXFTC_VECTOR_WIDTH must be 256, 512 or auto, got {env!r} (the "
+                             f"XLA:CPU vector width in bits; unset it for auto)")
+        return bits, "JAXFTC_VECTOR_WIDTH"
+    if cpu_has_avx512() if avx512 is None else avx512:
+        return 512, "avx512"
+    return None, "default"
+
+
 def _backend_started() -> bool:
     from jax._src import xla_bridge
 
@@ -117,10 +178,23 @@ def configure(cpu_devices: int | str | None = None,
         compile_cache: a directory, ``False`` (off) or ``None`` (the environment, else
             ``~/.cache/jaxftc/xla``).
     Returns:
-        The settings in force: ``{"cpu_devices": int, "compile_cache": str | None}``.
+        The settings in force: ``{"cpu_devices": int, "compile_cache": str | None,
+        "vector_width": int | None, "vector_width_source": str}`` (:func:`vector_width`).
     """
     n = _cpu_devices(cpu_devices)
     cache = _cache_dir(compile_cache)
+    global _XLA_FLAGS_AS_GIVEN
+    if _XLA_FLAGS_AS_GIVEN is None:  # XLA_FLAGS as the user set it, before jaxftc's flag
+        _XLA_FLAGS_AS_GIVEN = os.environ.get("XLA_FLAGS", "")
+    width, width_source = vector_width(xla_flags=_XLA_FLAGS_AS_GIVEN)
+    flags = os.environ.get("XLA_FLAGS", "")
+    if width_source != "XLA_FLAGS" and _user_vector_width(flags) != width:
+        if "jax" in sys.modules and _backend_started():  # too late: XLA has read its flags
+            width, width_source = _user_vector_width(flags), "default"
+        else:
+            flags = re.sub(_VW_FLAG + r"=\d+", "", flags)
+            flags = flags if width is None else f"{flags} {_VW_FLAG}={width}"
+            os.environ["XLA_FLAGS"] = " ".join(flags.split())
     if "jax" not in sys.modules:
         os.environ["JAX_ENABLE_X64"] = "1"
         os.environ["JAX_NUM_CPU_DEVICES"] = str(n)
@@ -148,7 +222,8 @@ def configure(cpu_devices: int | str | None = None,
                     os.environ:
                 jax.config.update("jax_persistent_cache_min_compile_time_secs",
                                   MIN_COMPILE_TIME_S)
-    SETTINGS.update(cpu_devices=n, compile_cache=cache)
+    SETTINGS.update(cpu_devices=n, compile_cache=cache, vector_width=width,
+                    vector_width_source=width_source)
     return dict(SETTINGS)
 
 
@@ -233,8 +308,12 @@ def cache_stats() -> dict:
 
 def report() -> dict:
     """What ran where, for ``--json``: ``{"platform", "devices", "processes",
-    "compile_cache": cache_stats()}``."""
+    "vector_width", "vector_width_source", "compile_cache": cache_stats()}`` (the vector
+    width in bits XLA:CPU was asked for, None: XLA's default)."""
     import jax
 
     return {"platform": jax.default_backend(), "devices": jax.device_count(),
-            "processes": jax.process_count(), "compile_cache": cache_stats()}
+            "processes": jax.process_count(),
+            "vector_width": SETTINGS.get("vector_width"),
+            "vector_width_source": SETTINGS.get("vector_width_source", "default"),
+            "compile_cache": cache_stats()}

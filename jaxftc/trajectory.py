@@ -6,10 +6,10 @@ chapter 4 uses ``[9 cos t, t/3, 1]``. Each field is an (m,) array, so trajectori
 
 from __future__ import annotations
 
-import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from jaxftc import trig
 from jaxftc._pytree import host_leaf, pytree_dataclass
 
 
@@ -27,7 +27,7 @@ class Trajectory:
     def __call__(self, t: Array) -> tuple[Array, Array, Array]:
         """``(xd, xd', xd'')`` at time ``t`` (s), each (m,)."""
         arg = self.freq * t + self.phase
-        c, s = jnp.cos(arg), jnp.sin(arg)
+        s, c = trig.sincos(arg)
         xd = self.offset + self.slope * t + self.amp * c
         xd_d = self.slope - self.amp * self.freq * s
         xd_dd = -self.amp * self.freq**2 * c
@@ -51,7 +51,7 @@ class Trajectory:
                 xd_dd.append(zero)
                 continue
             arg = lin(self.phase[i], times(w, t))
-            c, s = jnp.cos(arg), jnp.sin(arg)
+            s, c = trig.sincos(arg)
             xd.append(line + amp * c)
             xd_d.append(slope - amp * w * s)
             xd_dd.append(-amp * w * w * c)

@@ -26,11 +26,14 @@ from jaxftc.simulate.batch import COMPILED
 ARITH = ("add", "subtract", "multiply", "divide", "negate", "sqrt", "rsqrt", "sine", "cosine",
          "maximum", "minimum", "select", "compare", "abs", "clamp", "power", "exponential",
          "log", "tanh")
-#: measured on the scheme-1 step (thesis-ch3-noise, batch 16) after the cuts: 48 sin/cos (12
-#: angles x (cos, sin): 3 configurations per RK4 stage), 4951 arithmetic ops, 366 fusions;
-#: before them 206 sin/cos, 6695 ops, 309 fusions. The guards allow ~5 % of drift.
-MAX_TRIG = 48
-MAX_ARITH = 5200
+#: measured on the scheme-1 step (thesis-ch3-noise, batch 16) after the cuts, with every angle
+#: through jaxftc.trig: no sine/cosine op (each was a scalar libm call per element on CPU) and
+#: no custom call, 36 sincos argument reductions (one rounding each; 16 in the traced step, some
+#: recomputed in a second kernel), 7447 arithmetic ops, 366 fusions. With jnp.sin/jnp.cos: 48
+#: sin/cos and 4951 ops; before the cuts 206 sin/cos, 6695 ops, 309 fusions (uncut now: 103
+#: reductions, 14008 ops). The guards allow ~5 % of drift.
+MAX_SINCOS = 38
+MAX_ARITH = 7800
 MAX_KERNELS = 390
 
 
@@ -65,7 +68,11 @@ def step_hlo_counts(name: str, batch: int = 16) -> dict:
     txt = jax.jit(step).lower(*args).compile().as_text()
     ops = Counter(re.findall(r"=\s*f64\[[^\]]*\](?:\{[^}]*\})?\s+([a-z\-]+)\(", txt))
     return {"trig": ops["sine"] + ops["cosine"], "arith": sum(ops[k] for k in ARITH),
-            "kernels": len(re.findall(r"^\s*\S+\s*=.*\bfusion\(", txt, re.M))}
+            "kernels": len(re.findall(r"^\s*\S+\s*=.*\bfusion\(", txt, re.M)),
+            # libm: any sine/cosine/tan op (any type) or call out of the program
+            "libm": len(re.findall(r"\b(?:sine|cosine|tan|custom-call)\(", txt)),
+            # one round-to-nearest per jaxftc.trig.sincos (its argument reduction)
+            "sincos": ops["round-nearest-even"]}
 
 
 #: jaxpr primitives counted as arithmetic
@@ -73,20 +80,21 @@ JAXPR_ARITH = ("add", "sub", "mul", "div", "neg", "sqrt", "rsqrt", "sin", "cos",
                "select_n", "eq", "ne", "lt", "le", "gt", "ge", "abs", "clamp", "pow",
                "integer_pow", "exp", "log", "tanh")
 #: the traced program of one step (``jax.make_jaxpr``, sub-programs included), measured with
-#: JAX 0.10.2 after the operator rewrite of the closed loop (the same program as before it:
-#: equal dataflow graphs): (equations, arithmetic, sin + cos, cuts). A change that adds one
-#: operation to the step fails here; lower a bound when a change removes operations.
+#: JAX 0.10.2 after jaxftc.trig replaced every sin/cos (before it: (7047, 5350, 32, 39),
+#: (6271, 4602, 24, 27), (13053, 6322, 400, 27)): (equations, arithmetic, libm sin + cos,
+#: cuts, jaxftc.trig.sincos calls). A change that adds one operation to the step fails here;
+#: lower a bound when a change removes operations.
 JAXPR_PINNED_WITH = "0.10.2"
 JAXPR_COUNTS = {
-    "thesis-ch3-noise": (7047, 5350, 32, 39),
-    "thesis-ch4-noise": (6271, 4602, 24, 27),
-    "arm-ftc1": (13053, 6322, 400, 27),  # the Lagrangian arm: autodiff, no shared trig
+    "thesis-ch3-noise": (8471, 6598, 0, 39, 16),
+    "thesis-ch4-noise": (7339, 5538, 0, 27, 12),
+    "arm-ftc1": (19549, 12034, 0, 27, 80),  # the Lagrangian arm: autodiff, no shared trig
 }
 _ARM = ("noise.enabled=true", "noise.psd=1e-4")
 
 
-def step_jaxpr_counts(name: str, sets: tuple = ()) -> tuple[int, int, int, int]:
-    """``(equations, arithmetic, sin + cos, cuts)`` of the traced step of ``name``."""
+def step_jaxpr_counts(name: str, sets: tuple = ()) -> tuple[int, int, int, int, int]:
+    """``(equations, arithmetic, sin + cos, cuts, sincos)`` of the traced step of ``name``."""
     step, args = _step(name, sets)
     c: Counter = Counter()
 
@@ -99,25 +107,30 @@ def step_jaxpr_counts(name: str, sets: tuple = ()) -> tuple[int, int, int, int]:
                         walk(getattr(sub, "jaxpr", sub))
 
     walk(jax.make_jaxpr(step)(*args).jaxpr)
-    return (sum(c.values()), sum(c[k] for k in JAXPR_ARITH), c["sin"] + c["cos"], c["cond"])
+    return (sum(c.values()), sum(c[k] for k in JAXPR_ARITH), c["sin"] + c["cos"], c["cond"],
+            c["custom_jvp_call"])
 
 
 @pytest.mark.parametrize("name", list(JAXPR_COUNTS))
 def test_step_program_pinned(name):
     """The traced step of scheme 1, scheme 2 and the arm has no more operations than measured
-    (exactly as many sin/cos and cuts); with another JAX version 3 % of slack."""
+    (exactly as many sin/cos, cuts and sincos calls); with another JAX version 3 % of slack
+    (and still no libm sin/cos)."""
     got = step_jaxpr_counts(name, _ARM if name == "arm-ftc1" else ())
     pinned = JAXPR_COUNTS[name]
     slack = 1.0 if jax.__version__ == JAXPR_PINNED_WITH else 1.03
     assert got[0] <= pinned[0] * slack and got[1] <= pinned[1] * slack, (name, got, pinned)
+    assert got[2] == 0, (name, got)
     if slack == 1.0:
         assert got[2:] == pinned[2:], (name, got, pinned)
 
 
 def test_step_counts_pinned():
-    """A change that reintroduces duplicated trigonometry or arithmetic fails here."""
+    """A change that reintroduces duplicated trigonometry or arithmetic, or a libm call
+    (``jnp.sin``/``jnp.cos``: a scalar call per element on CPU), fails here."""
     c = step_hlo_counts("thesis-ch3-noise")
-    assert 24 <= c["trig"] <= MAX_TRIG, c  # at least cos and sin of the 12 angles
+    assert c["trig"] == 0 and c["libm"] == 0, c
+    assert 16 <= c["sincos"] <= MAX_SINCOS, c  # at least the traced step's 16
     assert c["arith"] <= MAX_ARITH, c
     assert c["kernels"] <= MAX_KERNELS, c
 
@@ -146,13 +159,14 @@ def test_rk4_stage_signal():
 
 
 def test_uncut_step_has_the_duplication():
-    """The guard measures what it claims: without the cuts the same step has 4x the sin/cos."""
+    """The guard measures what it claims: without the cuts the same step has ~3x the sincos
+    reductions (and twice the arithmetic)."""
     closedloop.CUTS = False
     try:
         c = step_hlo_counts("thesis-ch3-noise")
     finally:
         closedloop.CUTS = True
-    assert c["trig"] > 3 * MAX_TRIG, c
+    assert c["sincos"] > 2.5 * MAX_SINCOS and c["arith"] > 1.6 * MAX_ARITH, c
 
 
 _CUTS_SCRIPT = textwrap.dedent("""
@@ -403,3 +417,40 @@ def test_runtime_settings_from_the_environment():
     r = subprocess.run([sys.executable, "-c", "import jaxftc"], capture_output=True, text=True,
                        env=env, timeout=120)
     assert r.returncode != 0 and "JAXFTC_CPU_DEVICES" in r.stderr
+
+
+def test_vector_width_from_the_machine(tmp_path):
+    """512-bit vectors where the CPU has AVX-512 (its flags), XLA's default elsewhere;
+    JAXFTC_VECTOR_WIDTH overrides, a user's --xla_cpu_prefer_vector_width is kept, a bad value
+    is refused naming the variable, before JAX is imported."""
+    from jaxftc import runtime
+
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nflags\t\t: fpu sse2 avx2 fma avx512f avx512dq\n")
+    assert runtime.cpu_has_avx512(str(info))
+    info.write_text("processor\t: 0\nflags\t\t: fpu sse2 avx2 fma avx512_vnni_x\n")
+    assert not runtime.cpu_has_avx512(str(info))
+    assert not runtime.cpu_has_avx512(str(tmp_path / "missing"))
+    assert runtime.vector_width("", "", avx512=True) == (512, "avx512")
+    assert runtime.vector_width("auto", "", avx512=False) == (None, "default")
+    assert runtime.vector_width("256", "", avx512=True) == (256, "JAXFTC_VECTOR_WIDTH")
+    assert runtime.vector_width(" 512 ", "--foo", avx512=False) == (512, "JAXFTC_VECTOR_WIDTH")
+    flags = "--xla_cpu_prefer_vector_width=128 --foo"
+    assert runtime.vector_width("512", flags, avx512=True) == (128, "XLA_FLAGS")
+    for bad in ("128", "wide", "5.12e2"):
+        with pytest.raises(ValueError, match="JAXFTC_VECTOR_WIDTH must be 256, 512 or auto"):
+            runtime.vector_width(bad, "", avx512=True)
+    code = ("import os, sys, jaxftc; from jaxftc import runtime; runtime.configure(); "
+            "print(os.environ.get('XLA_FLAGS'), runtime.SETTINGS['vector_width'], "
+            "'jax' in sys.modules)")
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAXFTC_VECTOR_WIDTH")}
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       env={**env, "JAXFTC_VECTOR_WIDTH": "256", "XLA_FLAGS": "--foo"},
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["--foo", "--xla_cpu_prefer_vector_width=256", "256", "False"]
+    r = subprocess.run([sys.executable, "-c", "import jaxftc"], capture_output=True, text=True,
+                       env={**env, "JAXFTC_VECTOR_WIDTH": "1024"}, timeout=120)
+    assert r.returncode != 0 and "JAXFTC_VECTOR_WIDTH" in r.stderr
+    rep = runtime.report()
+    assert rep["vector_width"] in (None, 128, 256, 512) and "vector_width_source" in rep

@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from jaxftc import trig
 from jaxftc._pytree import host_leaf, pytree_dataclass
 from jaxftc.plants.base import ELPlant
 from jaxftc.sv import Mat, Vec, is_small
@@ -32,7 +33,7 @@ CORIOLIS_M11 = 80.026
 
 def rotation(psi: Array) -> Array:
     """Earth-from-body rotation ``R(psi)`` (3, 3) [1.8]."""
-    c, s = jnp.cos(psi), jnp.sin(psi)
+    s, c = trig.sincos(psi)
     z, o = jnp.zeros_like(psi), jnp.ones_like(psi)
     return jnp.array([[c, -s, z], [s, c, z], [z, z, o]])
 
@@ -129,8 +130,10 @@ class AUV(ELPlant):
     # on scalars (the hot path of the closed loop; equal to the matrices, tests/test_sv.py):
     # R is applied as the rotation it is, never as a 3x3 product, and the bias multiplied out
     def trig_sv(self, q) -> tuple:
-        """``(cos psi, sin psi)``, the only trigonometry of ``M`` and the bias [1.8]."""
-        return jnp.cos(q[2]), jnp.sin(q[2])
+        """``(cos psi, sin psi)``, the only trigonometry of ``M`` and the bias [1.8]
+        (:func:`jaxftc.trig.sincos`: vectorised arithmetic, no libm call)."""
+        s, c = trig.sincos(q[2])
+        return c, s
 
     def mass_sv(self, q, trig: tuple | None = None) -> Mat:
         """:meth:`mass` on scalars."""

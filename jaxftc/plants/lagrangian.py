@@ -13,7 +13,10 @@ with
     G_k(q)      = dP / dq_k                                              (m,)
 
 ``C`` is the Christoffel-symbol (first kind) form, the one for which ``M' - 2C`` is
-skew-symmetric. ``D`` is not part of the Lagrangian: it is a constant matrix (a leaf, so it
+skew-symmetric. Write the angles' trigonometry of ``K`` and ``P`` with ``jaxftc.sin``,
+``jaxftc.cos`` or ``jaxftc.sincos`` (:mod:`jaxftc.trig`): ``jnp.sin``/``jnp.cos`` become one
+scalar libm call per realisation and per derivative in the compiled batch, these vectorise
+and differentiate to themselves. ``D`` is not part of the Lagrangian: it is a constant matrix (a leaf, so it
 vmaps), or a function ``D(q, q', params)``, or zero.
 """
 

@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from jaxftc import trig
 from jaxftc.plants.lagrangian import LagrangianPlant
 
 #: standard gravity (m/s^2)
@@ -59,17 +60,19 @@ class TwoLinkParams(NamedTuple):
 def centres_of_mass(q: Array, p: TwoLinkParams) -> tuple[Array, Array]:
     """Planar positions (2,) of the centres of mass of link 1 and link 2 (m)."""
     q1, q12 = q[0], q[0] + q[1]
-    e1 = jnp.stack([jnp.cos(q1), jnp.sin(q1)])
-    e12 = jnp.stack([jnp.cos(q12), jnp.sin(q12)])
+    s1, c1 = trig.sincos(q1)
+    s12, c12 = trig.sincos(q12)
+    e1 = jnp.stack([c1, s1])
+    e12 = jnp.stack([c12, s12])
     return p.lc1 * e1, p.l1 * e1 + p.lc2 * e12
 
 
 def end_effector(q: Array, p: TwoLinkParams) -> Array:
     """Planar position (2,) of the tip of link 2 (m)."""
     q1, q12 = q[0], q[0] + q[1]
-    return p.l1 * jnp.stack([jnp.cos(q1), jnp.sin(q1)]) + p.l2 * jnp.stack(
-        [jnp.cos(q12), jnp.sin(q12)]
-    )
+    s1, c1 = trig.sincos(q1)
+    s12, c12 = trig.sincos(q12)
+    return p.l1 * jnp.stack([c1, s1]) + p.l2 * jnp.stack([c12, s12])
 
 
 def two_link_kinetic(q: Array, qd: Array, p: TwoLinkParams) -> Array:
@@ -158,13 +161,13 @@ def two_link_arm(
 
 def two_link_closed_form(q: Array, qd: Array, p: TwoLinkParams) -> tuple[Array, Array, Array]:
     """Textbook ``M`` (2, 2), ``C`` (2, 2), ``G`` (2,) of the arm (see the module docstring)."""
-    c2, s2 = jnp.cos(q[1]), jnp.sin(q[1])
+    s2, c2 = trig.sincos(q[1])
     m11 = p.m1 * p.lc1**2 + p.m2 * (p.l1**2 + p.lc2**2 + 2 * p.l1 * p.lc2 * c2) + p.I1 + p.I2
     m12 = p.m2 * (p.lc2**2 + p.l1 * p.lc2 * c2) + p.I2
     m22 = p.m2 * p.lc2**2 + p.I2
     M = jnp.array([[m11, m12], [m12, m22]])
     h = -p.m2 * p.l1 * p.lc2 * s2
     C = jnp.array([[h * qd[1], h * (qd[0] + qd[1])], [-h * qd[0], jnp.zeros_like(h)]])
-    g12 = p.m2 * p.lc2 * p.g * jnp.cos(q[0] + q[1])
-    G = jnp.array([(p.m1 * p.lc1 + p.m2 * p.l1) * p.g * jnp.cos(q[0]) + g12, g12])
+    g12 = p.m2 * p.lc2 * p.g * trig.cos(q[0] + q[1])
+    G = jnp.array([(p.m1 * p.lc1 + p.m2 * p.l1) * p.g * trig.cos(q[0]) + g12, g12])
     return M, C, G
