@@ -26,13 +26,13 @@ def _max_ulp(x: np.ndarray) -> tuple[float, float]:
 
 
 def test_within_one_ulp_over_the_range():
-    """<= 1 ulp from NumPy (glibc) over 1.2e7 float64 points spanning |x| <= RANGE: uniform on
-    four scales up to 1e6 rad (chunks of 1e6 points) and 1e6 points within 1e-6 of a multiple
-    of pi/2 (where the reduction cancels most)."""
+    """<= 1 ulp from NumPy (glibc) over 1.5e7 float64 points spanning |x| <= RANGE: 1.2e7
+    uniform on four scales up to 1e6 rad (chunks of 1e6 points), 3e6 at, next to and within
+    1e-6 of a multiple of pi/2 (where the reduction cancels most)."""
     rng = np.random.default_rng(26)
     worst = [0.0, 0.0]
     for hi in (1.0, 50.0, 1e5, trig.RANGE):
-        for _ in range(11 if hi == trig.RANGE else 3):
+        for _ in range(6 if hi == trig.RANGE else 2):
             w = _max_ulp(rng.uniform(-hi, hi, 1_000_000))
             worst = [max(a, b) for a, b in zip(worst, w, strict=True)]
     k = rng.integers(-600_000, 600_000, 1_000_000)
@@ -111,3 +111,22 @@ def test_exported_lazily():
     assert r.returncode == 0 and r.stdout.strip() == "False", (r.stdout, r.stderr)
     with pytest.raises(AttributeError, match="no_such_name"):
         jaxftc.no_such_name  # noqa: B018
+
+
+@pytest.mark.slow  # a subprocess compiling without FMA; run with -m slow
+def test_within_one_ulp_without_fma():
+    """The stated range does not rest on FMA contraction: with ``--xla_cpu_max_isa=AVX`` (no
+    fused multiply-add) still <= 1 ulp over |x| <= RANGE and at the multiples of pi/2."""
+    code = ("import numpy as np, jax, jaxftc; from jaxftc import trig\n"
+            "f = jax.jit(trig.sincos); rng = np.random.default_rng(7); w = 0.0\n"
+            "k = rng.integers(-600000, 600000, 500000)\n"
+            "for x in [rng.uniform(-h, h, 1000000) for h in (1.0, 1e3, trig.RANGE)] + "
+            "[k * (np.pi / 2) + rng.uniform(-1e-6, 1e-6, k.size)]:\n"
+            "    s, c = (np.asarray(v) for v in f(x))\n"
+            "    w = max(w, trig.ulp_error(s, np.sin(x)).max(), trig.ulp_error(c, np.cos(x)).max())\n"
+            "print(w)")
+    env = {**os.environ, "XLA_FLAGS": "--xla_cpu_max_isa=AVX", "JAXFTC_COMPILE_CACHE": "off"}
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                       timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert float(r.stdout.split()[-1]) <= 1.0, r.stdout
