@@ -83,8 +83,9 @@ class ELPlant(abc.ABC):
     # -- final: written once, on arrays or vectors ---------------------------------------------
     # ``trig`` is what :meth:`trig_sv` returns for the same ``q``: the cosines and sines the closed
     # forms need. The closed loop computes it once per configuration and RK4 stage and
-    # materialises it (``closedloop._bar``): XLA:CPU lowers each batched sin/cos to a scalar
-    # libm call and, without multi-output fusion, recomputes it in every kernel that uses it.
+    # materialises it (``closedloop._bar``): without multi-output fusion XLA:CPU recomputes it
+    # in every kernel that uses it (a plant's trig should be :mod:`jaxftc.trig`'s, ~100
+    # vectorised operations per angle; ``jnp.sin``/``cos`` are a scalar libm call per element).
     # ``trig=None`` computes it from ``q``; the results are the same either way. Arrays ignore it.
     def _mass(self, q, trig):
         """``(q, trig, M(q))`` in the form of ``q`` (array, or vectors and a Mat)."""
