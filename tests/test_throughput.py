@@ -454,3 +454,28 @@ def test_vector_width_from_the_machine(tmp_path):
     assert r.returncode != 0 and "JAXFTC_VECTOR_WIDTH" in r.stderr
     rep = runtime.report()
     assert rep["vector_width"] in (None, 128, 256, 512) and "vector_width_source" in rep
+
+
+@pytest.mark.parametrize("name", ["thesis-ch3-noise", "arm-ftc1"])
+def test_ekf_step_has_no_libm_call(name):
+    """The EKF/GLR's filter step (its autodiff Jacobians of the plant included), batched, has
+    no sine/cosine op in its optimised HLO: the plants' trigonometry is jaxftc.trig's."""
+    from jaxftc.detectors import ekf
+    from jaxftc.detectors import run as detectors
+
+    b = scenarios.build(scenarios.load(name, sets=("sim.t_final=1.0",)))
+    p, m = b.params, b.params.model.m
+    ep = detectors.make_params(p, b.spec)
+    cfg = ekf.EKFConfig(0.01, 1, p.current.mapping == "force")
+
+    def step(s, P, u, y):
+        up = ekf.update(ep, s, P, y)
+        return ekf.predict(ep, cfg, up["s"], up["P"], u)
+
+    B = 8
+    s0 = jnp.broadcast_to(jnp.concatenate([p.x0, jnp.ones(m)]), (B, 3 * m))
+    args = (s0, jnp.broadcast_to(jnp.eye(3 * m), (B, 3 * m, 3 * m)), jnp.ones((B, m)),
+            0.1 * jnp.ones((B, 2 * m)))
+    txt = jax.jit(jax.vmap(step)).lower(*args).compile().as_text()
+    assert not re.search(r"\b(?:sine|cosine|tan)\(", txt)
+    assert "round-nearest-even(" in txt  # the sincos reductions are there
