@@ -5,7 +5,7 @@ The check a refactor or an optimisation of the closed loop runs before and after
     python benchmarks/identical_results.py dump before.npz     # on the old commit
     python benchmarks/identical_results.py dump after.npz      # on the new one
     python benchmarks/identical_results.py compare before.npz after.npz
-    python benchmarks/identical_results.py compare before.npz after.npz --rtol 1e-9
+    python benchmarks/identical_results.py compare before.npz after.npz --rtol 1e-9 --atol 1e-10
 
 ``dump`` runs, for several built-in scenarios (3 s horizons): ``simulate_jit`` (one
 realisation, recorded trajectories), ``run_batch`` (4 realisations, 3 time chunks, sharded
@@ -16,9 +16,10 @@ a Monte Carlo study chunk
 thesis-ch3. ``compare`` lists every array that differs (exit 1) or says they are identical. With
 ``--rtol R`` (for changes that may move the last bits: the vectorised sine and cosine of
 ``jaxftc.trig``, FMA contraction across new kernel boundaries) it prints the largest relative
-difference ``max |a - b| / max |a|`` per array family (scenario and entry point), and
-fails when one is over ``R`` or NaN in one only, or an integer/bool array (a count, a step
-index, a flag) differs at all.
+difference ``max |a - b| / max |a|`` and the largest absolute one per array family (scenario
+and entry point), and fails when an array has ``max |a - b| > A + R max |a|`` (``--atol A``,
+default 0: for arrays at the rounding floor) or NaN in one only, or an integer/bool array (a
+count, a step index, a flag) differs at all.
 
 FMA contraction: XLA:CPU lets LLVM contract ``a * b + c`` into a fused multiply-add inside a
 kernel, so a change of kernel boundaries (a new cut, a different fusion) can change the last
@@ -94,10 +95,11 @@ def dump(path: str) -> int:
     return 0
 
 
-def compare(a_path: str, b_path: str, rtol: float | None = None) -> int:
-    """Every array bit for bit (``rtol`` None), or within ``rtol`` (see :func:`compare_rtol`)."""
+def compare(a_path: str, b_path: str, rtol: float | None = None, atol: float = 0.0) -> int:
+    """Every array bit for bit (``rtol`` None), or within ``atol + rtol max|a|``
+    (:func:`compare_rtol`)."""
     if rtol is not None:
-        return compare_rtol(a_path, b_path, rtol)
+        return compare_rtol(a_path, b_path, rtol, atol)
     a, b = np.load(a_path), np.load(b_path)
     only = sorted(set(a.files) ^ set(b.files))
     diff = [k for k in sorted(set(a.files) & set(b.files))
@@ -125,26 +127,30 @@ def family(key: str) -> str:
     return head + "/" + re.split(r"[.\[/]", rest, maxsplit=1)[0] if rest else head
 
 
-def rel_diff(x: np.ndarray, y: np.ndarray) -> float:
-    """``max |x - y| / max |x|`` over the finite elements (0 when equal; NaN where they are
-    NaN in one only; inf when ``x`` is all zero and ``y`` is not)."""
+def diffs(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
+    """``(max |x - y| / max |x|, max |x - y|, max |x|)`` over the finite elements (0 when
+    equal; NaN where they are non-finite in one only or differently; inf when ``x`` is all
+    zero and ``y`` is not)."""
     x, y = x.astype(float), y.astype(float)
+    nan = (float("nan"),) * 3
     if not np.array_equal(np.isnan(x), np.isnan(y)):
-        return float("nan")
+        return nan
     ok = np.isfinite(x) & np.isfinite(y)
-    if not np.array_equal(x[~ok], y[~ok]):
-        return float("nan")
+    if not np.array_equal(x[~ok], y[~ok], equal_nan=True):
+        return nan
     if not ok.any():
-        return 0.0
+        return 0.0, 0.0, 0.0
     d = float(np.max(np.abs(x[ok] - y[ok])))
     scale = float(np.max(np.abs(x[ok])))
-    return 0.0 if d == 0.0 else (d / scale if scale > 0 else float("inf"))
+    return (0.0 if d == 0.0 else (d / scale if scale > 0 else float("inf"))), d, scale
 
 
-def compare_rtol(a_path: str, b_path: str, rtol: float) -> int:
-    """The tolerance mode: the largest relative difference (:func:`rel_diff`) per array family,
-    largest first; exit 1 when one is over ``rtol`` or NaN, an integer/bool array differs (a
-    count, a step index, a flag) or a shape or a name differs."""
+def compare_rtol(a_path: str, b_path: str, rtol: float, atol: float = 0.0) -> int:
+    """The tolerance mode: the largest relative and absolute differences (:func:`diffs`) per
+    array family, largest relative first; exit 1 when an array has ``max|a - b| > atol + rtol
+    max|a|`` or NaN, an integer/bool array differs (a count, a step index, a flag) or a shape
+    or a name differs. (An array at the rounding floor, e.g. a fault estimate before any
+    fault of a noise-free run, |a| ~ 1e-12, has a large relative difference: ``atol``.)"""
     a, b = np.load(a_path), np.load(b_path)
     only = sorted(set(a.files) ^ set(b.files))
     fams: dict[str, list] = {}
@@ -158,30 +164,35 @@ def compare_rtol(a_path: str, b_path: str, rtol: float) -> int:
             if not np.array_equal(x, y):
                 bad.append(f"integer/bool array differs: {k} ({int(np.sum(x != y))} elements)")
             continue
-        r = rel_diff(x, y)
-        f = fams.setdefault(family(k), [0.0, k, 0, 0])
+        r, d, scale = diffs(x, y)
+        f = fams.setdefault(family(k), [0.0, k, 0, 0, 0.0, 0])
         f[2] += 1
         f[3] += int(r != 0.0)
         if not r <= f[0]:
             f[0], f[1] = r, k
+        if not d <= f[4]:
+            f[4] = d
+        f[5] += int(not d <= atol + rtol * scale)
     for k in only:
         bad.append(f"only in one file: {k}")
     width = max((len(f) for f in fams), default=10)
-    print(f"{'family':<{width}}  max rel diff  arrays (differing)  largest in")
-    for name, (r, k, n, nd) in sorted(fams.items(), key=lambda kv: -np.nan_to_num(kv[1][0],
-                                                                                  nan=np.inf)):
-        print(f"{name:<{width}}  {r:12.3g}  {n:6d} ({nd:4d})     {k if r else '-'}")
-    over = [(n, f[0]) for n, f in fams.items() if not f[0] <= rtol]
+    print(f"{'family':<{width}}  max rel diff  max abs diff  arrays (differing, over)  "
+          "largest relative in")
+    for name, (r, k, n, nd, d, no) in sorted(fams.items(), key=lambda kv: -np.nan_to_num(
+            kv[1][0], nan=np.inf)):
+        print(f"{name:<{width}}  {r:12.3g}  {d:12.3g}  {n:6d} ({nd:4d}, {no:4d})     "
+              f"{k if r else '-'}")
+    over = [n for n, f in fams.items() if f[5]]
     for line in bad:
         print(line)
     worst = max((f[0] for f in fams.values()), default=0.0)
     n = len(set(a.files) & set(b.files))
     if over or bad:
-        print(f"{len(over)} of {len(fams)} families over rtol {rtol:g} (or NaN), "
+        print(f"{len(over)} of {len(fams)} families over atol {atol:g} + rtol {rtol:g} (or NaN), "
               f"{len(bad)} other differences, of {n} arrays")
         return 1
-    print(f"within rtol {rtol:g}: {n} arrays in {len(fams)} families, largest relative "
-          f"difference {worst:.3g}")
+    print(f"within atol {atol:g} + rtol {rtol:g}: {n} arrays in {len(fams)} families, largest "
+          f"relative difference {worst:.3g}")
     return 0
 
 
@@ -196,18 +207,22 @@ def dump_or_compare(argv: list[str], dump, compare, usage: str) -> int:
 
 
 def main(argv: list[str]) -> int:
-    if "--rtol" in argv:  # compare A B --rtol R: the tolerance mode
-        i = argv.index("--rtol")
-        try:
-            rtol = float(argv[i + 1])
-        except (IndexError, ValueError):
-            print("identical_results.py: error: --rtol needs a number, e.g. --rtol 1e-9")
-            return 2
-        if not rtol >= 0:
-            print(f"identical_results.py: error: --rtol must be >= 0, got {rtol}")
-            return 2
-        rest = argv[:i] + argv[i + 2:]
-        return dump_or_compare(rest, dump, lambda x, y: compare(x, y, rtol), __doc__)
+    tol = {"--rtol": None, "--atol": 0.0}  # compare A B --rtol R [--atol A]: tolerance mode
+    for flag in tol:
+        if flag in argv:
+            i = argv.index(flag)
+            try:
+                tol[flag] = float(argv[i + 1])
+            except (IndexError, ValueError):
+                print(f"identical_results.py: error: {flag} needs a number, e.g. {flag} 1e-9")
+                return 2
+            if not tol[flag] >= 0:
+                print(f"identical_results.py: error: {flag} must be >= 0, got {tol[flag]}")
+                return 2
+            argv = argv[:i] + argv[i + 2:]
+    if tol["--rtol"] is not None or tol["--atol"]:
+        rtol, atol = tol["--rtol"] or 0.0, tol["--atol"]
+        return dump_or_compare(argv, dump, lambda x, y: compare(x, y, rtol, atol), __doc__)
     return dump_or_compare(argv, dump, compare, __doc__)
 
 
