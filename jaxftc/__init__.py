@@ -11,18 +11,22 @@ except ValueError as _e:  # a bad environment variable: named, and the defaults 
     import warnings as _warnings
 
     _warnings.warn(f"{_e}; using the defaults (the command line refuses it)", stacklevel=2)
-    _runtime.configure(cpu_devices="auto", compile_cache=False)
+    _runtime.configure(cpu_devices="auto", compile_cache=False, vector_width_env="auto")
 
 __version__ = "0.1.0"
 
 
-#: names served from :mod:`jaxftc.linearization` on first use (JAX stays unimported until then)
-_LAZY = {"linearize", "linearize_loop", "to_control"}
+#: names served on first use from their modules, so that ``import jaxftc`` (and ``jaxftc
+#: list``) does not import JAX: the linearization, and the vectorisable sine and cosine
+#: (:mod:`jaxftc.trig`) for users' plants
+_LAZY = {"linearize": "jaxftc.linearization", "linearize_loop": "jaxftc.linearization",
+         "to_control": "jaxftc.linearization", "sin": "jaxftc.trig", "cos": "jaxftc.trig",
+         "sincos": "jaxftc.trig"}
 
 
 def __getattr__(name: str):
     if name in _LAZY:
-        from jaxftc import linearization
+        import importlib
 
-        return getattr(linearization, name)
+        return getattr(importlib.import_module(_LAZY[name]), name)
     raise AttributeError(f"module 'jaxftc' has no attribute {name!r}")
