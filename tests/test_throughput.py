@@ -413,9 +413,13 @@ def test_runtime_settings_from_the_environment():
     assert r.returncode == 0, r.stderr
     assert r.stdout.split() == ["3", "None", "True"]
     env = {**os.environ, "JAXFTC_CPU_DEVICES": "zero"}
+    # a bad value: the import warns, naming it, and uses the defaults; the command refuses it
     r = subprocess.run([sys.executable, "-c", "import jaxftc"], capture_output=True, text=True,
                        env=env, timeout=120)
-    assert r.returncode != 0 and "JAXFTC_CPU_DEVICES" in r.stderr
+    assert r.returncode == 0 and "JAXFTC_CPU_DEVICES" in r.stderr and "defaults" in r.stderr
+    r = subprocess.run([sys.executable, "-m", "jaxftc", "list"], capture_output=True,
+                       text=True, env=env, timeout=120)
+    assert r.returncode == 2 and "jaxftc: error: JAXFTC_CPU_DEVICES" in r.stderr
 
 
 def test_vector_width_from_the_machine(tmp_path):
@@ -448,9 +452,16 @@ def test_vector_width_from_the_machine(tmp_path):
                        timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.split() == ["--foo", "--xla_cpu_prefer_vector_width=256", "256", "False"]
-    r = subprocess.run([sys.executable, "-c", "import jaxftc"], capture_output=True, text=True,
-                       env={**env, "JAXFTC_VECTOR_WIDTH": "1024"}, timeout=120)
-    assert r.returncode != 0 and "JAXFTC_VECTOR_WIDTH" in r.stderr
+    bad = {**env, "JAXFTC_VECTOR_WIDTH": "1024"}
+    r = subprocess.run([sys.executable, "-c", "import jaxftc; from jaxftc import runtime; "
+                        "print(runtime.SETTINGS['vector_width_source'])"], capture_output=True,
+                       text=True, env=bad, timeout=120)
+    # the import warns, naming it, and uses auto; the command refuses it with exit 2
+    assert r.returncode == 0 and "JAXFTC_VECTOR_WIDTH" in r.stderr
+    assert r.stdout.split() in (["avx512"], ["default"])
+    r = subprocess.run([sys.executable, "-m", "jaxftc", "list"], capture_output=True,
+                       text=True, env=bad, timeout=120)
+    assert r.returncode == 2 and "jaxftc: error: JAXFTC_VECTOR_WIDTH" in r.stderr
     rep = runtime.report()
     assert rep["vector_width"] in (None, 128, 256, 512) and "vector_width_source" in rep
 
