@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import functools
+import os
 
 import jax
 import numpy as np
@@ -12,6 +13,21 @@ import pytest
 import jaxftc  # noqa: F401  (enables float64)
 
 jax.config.update("jax_numpy_rank_promotion", "raise")
+
+#: ``JAXFTC_FAIL_ON_SKIP=1`` (``.ci/run`` sets it): a skipped test is a failure, so a test that
+#: needs 2 host devices or an optional package cannot pass CI by not running
+FAIL_ON_SKIP = os.environ.get("JAXFTC_FAIL_ON_SKIP", "").strip().lower() in ("1", "true", "yes")
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    outcome = yield
+    rep = outcome.get_result()
+    if FAIL_ON_SKIP and rep.skipped and not hasattr(rep, "wasxfail"):
+        reason = rep.longrepr[2] if isinstance(rep.longrepr, tuple) else str(rep.longrepr)
+        rep.outcome = "failed"
+        rep.longrepr = (f"skipped under JAXFTC_FAIL_ON_SKIP=1 (CI): {reason} (devices: "
+                        f"{jax.device_count()}; set JAXFTC_CPU_DEVICES=2)")
 
 #: a shortened thesis-ch3 fault sequence: a sensor ramp and three actuator steps in 9 s
 SHORT_FAULTS = [

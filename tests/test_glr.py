@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 
 import jax
 import jax.numpy as jnp
@@ -68,23 +69,74 @@ def test_ekf_nis_consistent(noisy):
     assert abs(nis.mean() / n_y - 1.0) < 0.05, nis.mean()
 
 
-def test_thresholds_false_alarm_on_fresh_seeds(noisy):
-    """Joint thresholds from half the runs; on the other half (fresh seeds) the false-alarm
-    rate's 99 % Clopper-Pearson interval contains the target, for every variant."""
-    su, res = noisy
-    half = N_RUNS // 2
-    cal = {k: v[:half] for k, v in res.items() if isinstance(v, np.ndarray)}
-    fresh = {k: v[half:] for k, v in res.items() if isinstance(v, np.ndarray)}
-    alpha = 0.2
-    s = S.summarize_thresholds(su, cal, alpha=alpha, confidence=0.99, **PROTO)
+#: the threshold-calibration test: runs calibrating the thresholds and as many fresh runs
+#: checking them, at a false-alarm target ALPHA_CAL (see the test's docstring for the power)
+N_CAL, ALPHA_CAL = 240, 0.3
+
+
+def predictive_interval(n_cal: int, n_fresh: int, alpha: float, confidence: float):
+    """Central ``confidence`` interval of the false alarms among ``n_fresh`` fresh runs for
+    thresholds set at ``alpha`` from ``n_cal`` runs: the threshold is the (m+1)-th largest of
+    the calibration statistics (m = floor(alpha n_cal)), so its true exceedance rate is
+    Beta(m + 1, n_cal - m) and the fresh count beta-binomial (the calibration's own sampling
+    error included, which a binomial interval around alpha leaves out)."""
+    from scipy import stats
+
+    m = math.floor(alpha * n_cal)
+    bb = stats.betabinom(n_fresh, m + 1, n_cal - m)
+    return int(bb.ppf((1 - confidence) / 2)), int(bb.ppf(1 - (1 - confidence) / 2))
+
+
+def test_predictive_interval_power():
+    """The numbers the calibration test's docstring states: at N_CAL = 240, ALPHA_CAL = 0.3,
+    99 %: acceptance 48..100 of 240; a true rate twice (0.6) or half (0.15) the target falls
+    outside it with probability 1 - 8e-9 and 0.978 (binomial, exact); the target 0.3 itself
+    with 2e-4."""
+    from scipy import stats
+
+    lo, hi = predictive_interval(N_CAL, N_CAL, ALPHA_CAL, 0.99)
+    assert (lo, hi) == (48, 100)
+    accept = lambda p: stats.binom.cdf(hi, N_CAL, p) - stats.binom.cdf(lo - 1, N_CAL, p)  # noqa: E731
+    assert accept(ALPHA_CAL) > 0.99
+    assert 1 - accept(2 * ALPHA_CAL) > 0.9999 and 1 - accept(ALPHA_CAL / 2) > 0.97
+
+
+@pytest.fixture(scope="module")
+def calibration(noisy):
+    """2 N_CAL more fault-free runs (fresh seed 13) of the module's compiled program (same
+    chunk: no compile): the first N_CAL calibrate, the other N_CAL check."""
+    su, _ = noisy
+    proto = mc.Protocol(classes=("none",), templates=su.templates, onset=PROTO["onset"],
+                        window=PROTO["window"], levels=np.full(len(su.prep.channels), np.inf))
+    res = S.run(su, proto, 2 * N_CAL, seed=13, chunk=N_RUNS // 2)
+    return su, res
+
+
+def test_thresholds_false_alarm_on_fresh_seeds(calibration):
+    """Joint thresholds for ALPHA_CAL = 0.3 false alarms from 240 runs; on 240 other runs
+    (fresh seeds) the false alarms of every variant lie in the 99 % predictive interval
+    48..100 (:func:`predictive_interval`: the calibration's and the check's sampling error).
+
+    Power (binomial, :func:`test_predictive_interval_power`): a build whose thresholds give
+    twice the target rate (0.6) fails with probability 1 - 1e-8, half of it (0.15) 0.978
+    (0.998 and 0.950 once the calibration's own error is averaged over: the thresholds of a
+    broken build are as noisy as a correct one's). The "decision" variants calibrate on 4 pooled
+    decision times per run, so their interval is conservative. (The 16-run version this
+    replaces accepted 0..8 false alarms: true rates 0.02 and 0.4 passed with probability 1.00
+    and 0.86.)"""
+    su, res = calibration
+    cal = {k: v[:N_CAL] for k, v in res.items() if isinstance(v, np.ndarray)}
+    fresh = {k: v[N_CAL:] for k, v in res.items() if isinstance(v, np.ndarray)}
+    s = S.summarize_thresholds(su, cal, alpha=ALPHA_CAL, confidence=0.99, **PROTO)
+    lo, hi = predictive_interval(N_CAL, N_CAL, ALPHA_CAL, 0.99)
     for v in S.VARIANTS:
-        assert s["far_pooled"][v]["rate"] <= alpha + 1e-12
+        assert s["far_pooled"][v]["rate"] <= ALPHA_CAL + 1e-12
+        assert s["far_pooled"][v]["rate"] > ALPHA_CAL - 0.02  # the joint tail is not loose
         assert all(np.isfinite(t) and t > 0 for t in s["thresholds"][v].values())
     chk = S.false_alarm_check(su, fresh, s["thresholds"], confidence=0.99, **PROTO)
     for v, c in chk.items():
-        assert c["n"] == N_RUNS - half
-        lo, hi = c["ci"]
-        assert lo <= alpha <= hi, (v, c)
+        assert c["n"] == N_CAL
+        assert lo <= c["exceed"] <= hi, (v, c, (lo, hi))
 
 
 def test_joint_thresholds_rate():
