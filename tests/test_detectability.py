@@ -147,16 +147,20 @@ def test_accuracy_ceiling_formulas():
 def test_thesis_noise_numbers(study):
     c = study["classes"]
     d = {k: v["d_prime"] for k, v in c.items()}
-    # measured (all six outputs, noise scale 1.1, onsets 20..40 s): fa1 25.7, fa2 64.2,
-    # fa3 3.40 (1.77 at onset 20 s), fs 111.7
-    assert d["fa1"] == pytest.approx(25.7, rel=0.05)
-    assert d["fa2"] == pytest.approx(64.2, rel=0.05)
-    assert d["fa3"] == pytest.approx(3.40, rel=0.1)
-    assert d["fs"] == pytest.approx(111.7, rel=0.01)
+    # regression pins at 1 % (measured, not thesis values; all six outputs, noise scale 1.1,
+    # onsets 20..40 s): fa1 25.72, fa2 64.20, fa3 3.396 (1.77 at onset 20 s), fs 111.68
+    assert d["fa1"] == pytest.approx(25.72, rel=0.01)
+    assert d["fa2"] == pytest.approx(64.20, rel=0.01)
+    assert d["fa3"] == pytest.approx(3.396, rel=0.01)
+    assert d["fs"] == pytest.approx(111.68, rel=0.01)
     assert d["fs"] > 1.5 * max(d["fa1"], d["fa2"], d["fa3"])
     assert min(d, key=d.get) == "fa3"
     ce = study["ceiling"]
     assert 0.9 < ce["all_alpha"] <= ce["max_alpha"] < 1
+    # regression pins at 1 % (docs/detectors.md: ideal ceiling 96.4 % faulty, best onset;
+    # 92.8 % onset-averaged)
+    assert ce["faulty_alpha"] == pytest.approx(0.9644, rel=0.01)
+    assert ce["faulty_alpha_avg"] == pytest.approx(0.9276, rel=0.01)
     assert ce["bayes_all"] <= ce["max_alpha"] + 5e-3
     assert ce["faulty_alpha"] == pytest.approx(np.mean([v["pd_alpha"] for v in c.values()]))
     nt = study["noise_for_target"]["max_alpha"]
@@ -193,9 +197,13 @@ def test_cli_velocity_sensors(capsys):
     s = json.loads(capsys.readouterr().out)
     assert s["outputs"] == [4, 5, 6] and s["noise_scale"] == 1.1
     d = {k: v["d_prime"] for k, v in s["classes"].items()}
-    # measured: fa1 4.31, fa2 10.8, fa3 0.70, fs 79.0 (fs along row 5 only)
-    assert d["fa1"] == pytest.approx(4.31, rel=0.05)
-    assert d["fs"] == pytest.approx(79.0, rel=0.01)
+    # regression pins at 1 % (measured): fa1 4.312, fa2 10.79, fa3 0.702, fs 78.97 (fs along
+    # row 5 only); the velocity-only ceiling 75.7 % on the faulty classes, below the 87.5 %
+    assert d["fa1"] == pytest.approx(4.312, rel=0.01)
+    assert d["fa2"] == pytest.approx(10.79, rel=0.01)
+    assert d["fa3"] == pytest.approx(0.702, rel=0.01)
+    assert d["fs"] == pytest.approx(78.97, rel=0.01)
+    assert s["ceiling"]["faulty_alpha"] == pytest.approx(0.7572, rel=0.01)
     assert s["ceiling"]["faulty_alpha"] < 0.875
     assert main(["detectability", "thesis-ch3-noise", "--outputs", "0"]) == 2
     assert "1..6" in capsys.readouterr().err
@@ -217,11 +225,16 @@ def test_realistic_below_ideal(study):
     ce = study["ceiling"]
     assert ce["faulty_alpha_avg"] <= ce["faulty_alpha"]
     assert ce["kalman_faulty_alpha"] <= ce["kalman_faulty_alpha_best"] <= ce["faulty_alpha"]
-    # measured: fa1 5.44, fa2 11.9, fa3 1.18, fs 85.9 (max over onsets); the realistic
-    # ceiling 77.7 % on the faulty classes (fa3 undetectable: P_D 11 %)
+    # regression pins at 1 % (measured; docs/detectors.md): d' fa1 5.44, fa2 11.9, fa3 1.18,
+    # fs 85.9 (max over onsets); the realistic ceiling 77.7 % on the faulty classes (78.1 % at
+    # the best onset), 82.0 % overall; fa3 undetectable: P_D 11.0 %
     d = {c: v["d_prime_kalman"] for c, v in study["classes"].items()}
-    assert d["fa1"] == pytest.approx(5.44, rel=0.05) and d["fa3"] == pytest.approx(1.18, rel=0.1)
-    assert 0.70 < ce["kalman_faulty_alpha"] < 0.80
+    assert d["fa1"] == pytest.approx(5.438, rel=0.01) and d["fa2"] == pytest.approx(11.91, rel=0.01)
+    assert d["fa3"] == pytest.approx(1.179, rel=0.01) and d["fs"] == pytest.approx(85.86, rel=0.01)
+    assert study["classes"]["fa3"]["pd_alpha_kalman"] == pytest.approx(0.1097, rel=0.01)
+    assert ce["kalman_faulty_alpha"] == pytest.approx(0.7770, rel=0.01)
+    assert ce["kalman_faulty_alpha_best"] == pytest.approx(0.7812, rel=0.01)
+    assert ce["kalman_all_alpha"] == pytest.approx(0.8196, rel=0.01)
     nk = study["noise_for_target"]["kalman_faulty_alpha"]
     assert 0 < nk["noise_scale"] < 1.1  # 87.5 % needs less noise than the study's
     assert nk["noise_scale"] < study["noise_for_target"]["faulty_alpha"]["noise_scale"]

@@ -1,0 +1,132 @@
+"""Study and timing figures of README.md, docs/*.md and the notebooks that come from a results
+JSON under ``benchmarks/``: each figure is the text a function of its JSON makes, and must
+appear verbatim (bold marks ignored) in the file that quotes it.
+
+    python benchmarks/docfigures.py          # check every figure; exit 1 naming the stale ones
+    python benchmarks/docfigures.py --list   # print each figure with its file and source JSON
+
+``tests/test_docfigures.py`` runs the check. To update a figure: re-run the command stored in
+its JSON, write the JSON, then paste the printed text into the file (``--list``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from scipy.special import betaincinv
+
+ROOT = Path(__file__).resolve().parents[1]
+BENCH = ROOT / "benchmarks"
+
+
+@dataclass(frozen=True)
+class Figure:
+    """``text`` (made from ``source``) expected in ``path`` (relative to the repository)."""
+
+    path: str
+    text: str
+    source: str
+
+
+def load(name: str) -> dict:
+    """A results JSON of ``benchmarks/``."""
+    return json.loads((BENCH / name).read_text())
+
+
+def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Exact binomial interval of k successes in n (scipy's betaincinv, as jaxftc.montecarlo)."""
+    a = (1 - confidence) / 2
+    lo = 0.0 if k == 0 else float(betaincinv(k, n - k + 1, a))
+    hi = 1.0 if k == n else float(betaincinv(k + 1, n - k, 1 - a))
+    return lo, hi
+
+
+def _pct(x: float) -> str:
+    """A class accuracy as the tables print it: 0 and 100 bare, else one decimal."""
+    return f"{x:.0f}" if x in (0.0, 100.0) else f"{x:.1f}"
+
+
+def glr_accuracy(d: dict, variant: str) -> dict:
+    """Per-class, faulty-class and overall accuracy (%) of one variant of the stored GLR
+    confusion study, with 95 % Clopper-Pearson intervals (%)."""
+    n, c = d["runs_per_class"], d["correct"][variant]
+    faulty = [k for k in d["classes"] if k != "none"]
+    kf, ka = sum(c[k] for k in faulty), sum(c.values())
+    nf, na = n * len(faulty), n * len(d["classes"])
+    return {"classes": {k: 100 * c[k] / n for k in d["classes"]},
+            "faulty": 100 * kf / nf, "faulty_ci": [100 * x for x in clopper_pearson(kf, nf)],
+            "overall": 100 * ka / na, "overall_ci": [100 * x for x in clopper_pearson(ka, na)]}
+
+
+#: the GLR study's rows: variant -> its label in docs/detectors.md and in notebook 03
+GLR_ROWS = {"smo": ("SMO residuals (today's `confusion`)", "SMO residuals (sections 2-3)"),
+            "glr_decision": ("GLR, unknown size, per decision",
+                             "EKF + GLR, unknown size, per decision"),
+            "glr_run": ("GLR, unknown size, whole run", None),
+            "llr_decision": ("LLR, known size, per decision",
+                             "EKF + GLR, known size (LLR), per decision"),
+            "llr_run": ("LLR, known size, whole run", None)}
+GLR_JSON = "results-glr-confusion.json"
+
+
+def glr_figures() -> list[Figure]:
+    d = load(GLR_JSON)
+    out = []
+    for v, (doc_label, nb_label) in GLR_ROWS.items():
+        a = glr_accuracy(d, v)
+        cells = " | ".join(_pct(a["classes"][k]) for k in d["classes"])
+        f, o = a["faulty"], a["overall"]
+        out.append(Figure("docs/detectors.md", (
+            f"| {doc_label} | {cells} | {f:.1f} [{a['faulty_ci'][0]:.1f}, {a['faulty_ci'][1]:.1f}]"
+            f" | {o:.1f} [{a['overall_ci'][0]:.1f}, {a['overall_ci'][1]:.1f}] |"), GLR_JSON))
+        if nb_label:
+            out.append(Figure("notebooks/03_monte_carlo.py",
+                              f"# | {nb_label} | {cells} | {f:.1f} % | {o:.1f} % |", GLR_JSON))
+    a = glr_accuracy(d, "llr_decision")
+    out.append(Figure("README.md", f"{d['runs_per_class']} runs per class, PSD 0.01, 1 % false "
+                      f"alarms per decision | {a['faulty']:.1f} % faulty classes, "
+                      f"{a['overall']:.1f} % overall", GLR_JSON))
+    return out
+
+
+#: every figure source; a new results JSON adds its function here
+SOURCES = (glr_figures,)
+
+
+def figures() -> list[Figure]:
+    return [f for src in SOURCES for f in src()]
+
+
+def stale(figs: list[Figure] | None = None) -> list[Figure]:
+    """The figures whose text is not in their file (bold marks ``**`` ignored)."""
+    texts: dict[str, str] = {}
+    out = []
+    for f in figures() if figs is None else figs:
+        if f.path not in texts:
+            texts[f.path] = (ROOT / f.path).read_text().replace("**", "")
+        if f.text not in texts[f.path]:
+            out.append(f)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--list", action="store_true", help="print every figure")
+    args = ap.parse_args(argv)
+    figs = figures()
+    if args.list:
+        for f in figs:
+            print(f"{f.path} (from benchmarks/{f.source}):\n  {f.text}")
+    bad = stale(figs)
+    for f in bad:
+        print(f"STALE {f.path} (from benchmarks/{f.source}): expected\n  {f.text}")
+    print(f"{len(figs) - len(bad)}/{len(figs)} figures up to date")
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,66 @@
+"""The figures README.md, docs/*.md and the notebooks quote from a results JSON under
+``benchmarks/`` (``benchmarks/docfigures.py``) are the ones the JSON makes, and a moved
+number is caught."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _load():
+    spec = importlib.util.spec_from_file_location("_jaxftc_docfigures",
+                                                  ROOT / "benchmarks" / "docfigures.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # a dataclass looks its module up
+    spec.loader.exec_module(mod)
+    return mod
+
+
+DF = _load()
+
+
+def test_every_figure_is_in_its_file():
+    figs = DF.figures()
+    assert len(figs) >= 9 and {f.path for f in figs} >= {"README.md", "docs/detectors.md"}
+    assert DF.stale(figs) == [], "run python benchmarks/docfigures.py --list"
+
+
+def test_the_readme_glr_headline_from_the_stored_study():
+    """README's 77.2 % faulty / 81.3 % overall are the stored study's llr_decision counts
+    (618/800, 813/1000), its 95 % intervals those docs/detectors.md prints."""
+    d = DF.load(DF.GLR_JSON)
+    a = DF.glr_accuracy(d, "llr_decision")
+    assert (sum(v for k, v in d["correct"]["llr_decision"].items() if k != "none"),
+            sum(d["correct"]["llr_decision"].values())) == (618, 813)
+    assert round(a["faulty"], 1) == 77.2 and round(a["overall"], 1) == 81.3
+    assert [round(x, 1) for x in a["faulty_ci"]] == [74.2, 80.1]
+    assert "77.2 % faulty classes, 81.3 % overall" in (ROOT / "README.md").read_text()
+    assert d["runs_per_class"] == 200 and d["thresholds_runs"] == 1000 and d["alpha"] == 0.01
+
+
+def test_clopper_pearson_as_jaxftc():
+    from jaxftc import montecarlo as mc
+
+    for k, n in ((0, 10), (3, 10), (618, 800), (800, 800)):
+        assert DF.clopper_pearson(k, n) == pytest.approx(mc.clopper_pearson(k, n, 0.95),
+                                                         abs=1e-12)
+
+
+def test_a_moved_figure_is_stale(monkeypatch):
+    """One run fewer in the stored study changes the row of docs/detectors.md, the notebook's
+    and the README's headline: all three reported stale."""
+    d = DF.load(DF.GLR_JSON)
+    d["correct"]["llr_decision"]["fa3"] -= 1
+    monkeypatch.setattr(DF, "load", lambda name: d)
+    bad = DF.stale(DF.glr_figures())
+    assert {f.path for f in bad} == {"README.md", "docs/detectors.md",
+                                     "notebooks/03_monte_carlo.py"}
+    f = dataclasses.replace(DF.figures()[0], text="no such text")
+    assert DF.stale([f]) == [f]
