@@ -115,3 +115,39 @@ def test_sweep_sigkill_resumes(tmp_path, capsys):
     with xr.open_dataset(out, engine="h5netcdf") as ds:
         assert json.loads(ds.attrs["summary_json"])["thresholds"] == \
             ref["points"][0]["thresholds"]
+
+
+def test_roc_sigkill_resumes(tmp_path, capsys):
+    """`jaxftc roc` (10 runs in 5 chunks): killed, resumed, the same per-run data and AUCs."""
+    argv = ["roc", N3, "--runs-per-class", "2", *SHORT]
+    out = tmp_path / "roc.nc"
+    done = _kill_mid([*argv, "--out", str(out)], Path(f"{out}.chunks"), 5, tmp_path)
+    assert main([*argv, "--out", str(out), "--json"]) == 0
+    got = _json(capsys)
+    assert got["chunks_loaded"] == done
+    assert main([*argv, "--out", str(tmp_path / "ref.nc"), "--json"]) == 0
+    ref = _json(capsys)
+    assert ref["chunks_loaded"] == 0
+    _same(out, tmp_path / "ref.nc")
+    auc = {c: v["auc"] for c, v in got["roc"].items()}
+    assert auc == {c: v["auc"] for c, v in ref["roc"].items()} and len(auc) >= 4
+    assert all(0.0 <= a <= 1.0 for a in auc.values())
+
+
+def test_detect_size_sigkill_resumes(tmp_path, capsys):
+    """`jaxftc detect-size` (4 classes x 2 sizes x 1 run in 4 chunks, thresholds from 2 runs):
+    killed, resumed, the same P_D table."""
+    argv = ["detect-size", N3, "--runs-per-point", "1", "--factors", "0.1,10",
+            "--thresholds-runs", "2", *SHORT]
+    out = tmp_path / "ds.nc"
+    done = _kill_mid([*argv, "--out", str(out)], Path(f"{out}.chunks"), 4, tmp_path)
+    assert main([*argv, "--out", str(out), "--json"]) == 0
+    got = _json(capsys)
+    assert got["chunks_loaded"] == done
+    assert main([*argv, "--out", str(tmp_path / "ref.nc"), "--json"]) == 0
+    ref = _json(capsys)
+    assert ref["chunks_loaded"] == 0
+    _same(out, tmp_path / "ref.nc")
+    pd = lambda s: {c: [p["pd"] for p in v["points"]] for c, v in s["classes"].items()}  # noqa: E731
+    assert pd(got) == pd(ref) and got["factors"] == [0.1, 10.0] and got["runs"] == 8
+    assert got["thresholds"] == ref["thresholds"]
