@@ -93,8 +93,25 @@ def glr_figures() -> list[Figure]:
     return out
 
 
+TIMINGS_JSON = "results-readme-timings.json"
+
+
+def readme_timing_figures() -> list[Figure]:
+    """The README's "Python in ten lines" timings (``benchmarks/readme_timings.py``)."""
+    d = load(TIMINGS_JSON)
+    b, (l0, l1) = d["best"], d["loadavg_1min"]
+    return [Figure("README.md", (
+        f"importing takes {b['import_s']:.1f} s (JAX {b['jax_import_s']:.1f} s) and building "
+        f"{b['build_s']:.1f} s; the first `simulate_jit` call takes {b['first_call_s']:.1f} s, "
+        f"of which {b['xla_compile_s']:.1f} s is XLA"), TIMINGS_JSON),
+        Figure("README.md", f"reuses the compiled program ({b['second_call_s']:.1f} s, all "
+               "run)", TIMINGS_JSON),
+        Figure("README.md", f"load average {l0:.0f}-{l1:.0f}, {d['date'][:10]}",
+               TIMINGS_JSON)]
+
+
 #: every figure source; a new results JSON adds its function here
-SOURCES = (glr_figures,)
+SOURCES = (glr_figures, readme_timing_figures)
 
 
 def figures() -> list[Figure]:

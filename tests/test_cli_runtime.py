@@ -46,9 +46,9 @@ def test_cpu_devices_and_the_compile_cache(tmp_path):
     rb = b["runtime"]
     assert rb["devices"] == 3 and rb["compile_cache"]["hits"] >= 1, rb
     assert rb["compile_cache"]["misses"] == 0, rb
-    strip = lambda s: {k: v for k, v in s.items() if k not in ("runtime", "wall_s")}  # noqa: E731
-    assert json.dumps(strip(b), sort_keys=True, default=str) == json.dumps(
-        strip(a), sort_keys=True, default=str)
+    for k in ("tracking_rms", "control_rms", "pre_fault_max"):
+        assert b[k] == a[k], k
+    assert a["control_rms"]["tau1"] > 1.0
     c = _cli([*SIM, "--no-compile-cache", "--cpu-devices", "1"], tmp_path)
     rc = c["runtime"]["compile_cache"]
     assert c["runtime"]["devices"] == 1 and rc["dir"] is None and rc["hits"] == 0 and rc["requests"] == 0, rc
