@@ -197,6 +197,15 @@ def thesis_printed_design_numpy(lambda1: float = 0.1) -> dict:
             [-0.0003, -8.7428, -8.7428],
         ]
     )
+    return design_from_S0_L0(S0, L0, Ds, C_out, lambda1)
+
+
+def design_from_S0_L0(S0, L0, Ds, C_out, lambda1: float = 0.1) -> dict:
+    """The observer's matrices from an output redefinition S0 and a gain L0 (the printed ones
+    of chapter 3, or an LMI solution): the equations of :func:`thesis_printed_design_numpy`."""
+    S0, L0, Ds, C_out = (np.asarray(a, dtype=float) for a in (S0, L0, Ds, C_out))
+    m = L0.shape[0]
+    n = S0.shape[0]
     Cs = S0 @ C_out
     CS01, CS02 = Cs[:m, :m], Cs[:m, m:]
     CS03, C4 = Cs[m:, :m], Cs[m:, m:]
@@ -247,6 +256,22 @@ def thesis_default_gains_numpy() -> dict:
         delta_c=0.01,
         tau_f=1.0,
     )
+
+
+def noise_from_psd(psd: float, Ts: float, z) -> np.ndarray:
+    """Measurement noise (N_blocks, n) from unit normals ``z``: band-limited white noise of
+    power spectral density ``psd`` held over ``Ts``, standard deviation sqrt(psd / Ts)."""
+    return math.sqrt(psd / Ts) * np.asarray(z, dtype=float)
+
+
+def current_walk(dc0, q_w, dt: float, xi) -> np.ndarray:
+    """Ocean current (N, m) at the steps k = 0..N-1 from unit normals ``xi`` (N, m): a random
+    walk of intensity ``q_w``, ``dc_0 = dc0``, ``dc_{k+1} = dc_k + sqrt(q_w dt) xi_k`` (the
+    step's increment acts after the step)."""
+    inc = np.asarray(xi, dtype=float) * np.sqrt(np.asarray(q_w, dtype=float) * dt)[None, :]
+    walk = np.cumsum(inc, axis=0)
+    return np.asarray(dc0, dtype=float)[None, :] + np.concatenate(
+        [np.zeros((1, inc.shape[1])), walk[:-1]])
 
 
 # ---------------------------------------------------------------------------------------------

@@ -51,7 +51,7 @@ def test_cpu_devices_and_the_compile_cache(tmp_path):
     assert a["control_rms"]["tau1"] > 1.0
     c = _cli([*SIM, "--no-compile-cache", "--cpu-devices", "1"], tmp_path)
     rc = c["runtime"]["compile_cache"]
-    assert c["runtime"]["devices"] == 1 and rc["dir"] is None and rc["hits"] == 0 and rc["requests"] == 0, rc
+    assert c["runtime"]["devices"] == 1 and rc["dir"] is None and rc["hits"] == rc["misses"] == 0, rc
     assert sorted(p.name for p in Path(cache).iterdir()) == written
 
 

@@ -11,7 +11,7 @@ import pytest
 from conftest import SHORT_FAULTS, nb01_run, oracle_design, oracle_gains
 
 from jaxftc import scenarios, sv
-from jaxftc.disturbances import noise_sample
+from jaxftc.disturbances import CURRENT_STREAM, NOISE_STREAM, noise_sample
 from jaxftc.observers import unit_injection
 from jaxftc.simulate import simulate_jit
 
@@ -32,11 +32,21 @@ ORACLE_FAULTS = [
                                          ("thesis-ch3-noreconf", "noreconf"),
                                          ("thesis-ch3-noise", "ftc1")])
 def test_against_numpy_oracle(name, scheme):
+    """The closed loop against the NumPy oracle on 1.5 s with all four faults (to 1e-9). The
+    oracle takes its own printed design (thesis 3.52-3.57, compared with jaxftc's first) and,
+    in the noisy case, only the unit normals of jaxftc's random streams: the noise scaling
+    sqrt(psd / Ts) and the current's random walk from dc0 and q_w are its own, from the
+    scenario's values."""
     sc = scenarios.load(name)
     sc["faults"] = [dict(f) for f in ORACLE_FAULTS]
     sc = scenarios.merge(sc, {"sim": {"t_final": N_ORACLE * 1e-3}})
     b = scenarios.build(sc, record=("x", "tau", "fa_hat", "fs_hat", "rfa", "rfs", "x_hat",
                                     "dc"), decimate=1)
+    assert sc["design"]["method"] == "printed"
+    design = oracle.thesis_printed_design_numpy(sc["design"]["lambda1"])
+    mine = oracle_design(b.params.design)
+    for k, v in mine.items():
+        np.testing.assert_allclose(v, design[k], rtol=1e-12, atol=1e-12, err_msg=k)
     key = jax.random.key(42)
     r = simulate_jit(b.params, key, b.spec)
     H = b.spec.hold_steps
@@ -44,12 +54,21 @@ def test_against_numpy_oracle(name, scheme):
     dc = None
     dc_nom = None
     if b.spec.loop.stochastic:
-        nu = np.stack([np.asarray(noise_sample(b.params.noise.sigma, key, jnp.asarray(k // H)))
-                       for k in range(N_ORACLE)])
-        dc = np.asarray(r.traj["dc"])
-        dc_nom = np.asarray(b.params.current.dc_nom)
+        z = np.stack([np.asarray(jax.random.normal(jax.random.fold_in(
+            jax.random.fold_in(key, NOISE_STREAM), j), (6,))) for j in range(N_ORACLE // H)])
+        xi = np.concatenate([np.asarray(jax.random.normal(jax.random.fold_in(
+            jax.random.fold_in(key, CURRENT_STREAM), j), (H, 3))) for j in range(N_ORACLE // H)])
+        noise = oracle.noise_from_psd(sc["noise"]["psd"], sc["noise"]["Ts"], z)
+        nu = np.repeat(noise, H, axis=0)
+        cur = sc["current"]
+        dc = oracle.current_walk(cur["dc0"], cur["q_w"], 1e-3, xi)
+        dc_nom = np.asarray(cur.get("dc_nom", cur["dc0"]), dtype=float)
         assert np.abs(nu).max() > 0.1 and np.ptp(dc[:, 0]) > 0
-    o = oracle.simulate_numpy(oracle_design(b.params.design), oracle_gains(b.params.gains),
+        np.testing.assert_allclose(np.asarray(r.traj["dc"]), dc, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(noise_sample(b.params.noise.sigma, key,
+                                                           jnp.asarray(3))), noise[3],
+                                   rtol=1e-15)
+    o = oracle.simulate_numpy(design, oracle_gains(b.params.gains),
                               scheme=scheme, faults=ORACLE_FAULTS, N=N_ORACLE, dt=1e-3,
                               nu_seq=nu, dc_seq=dc, dc_nom=dc_nom)
     for k in ("x", "tau", "fa_hat", "fs_hat", "rfa", "rfs", "x_hat"):

@@ -90,15 +90,24 @@ def test_sliding_term_uses_only_w2():
 
 
 def test_against_numpy_oracle():
-    """FTC2 closed loop vs the NumPy loop on 1.5 s with all four faults (to 1e-9). The oracle
-    integrates h2h even in ftc2 (unused); jaxftc holds it (actuator_observer = "none")."""
+    """FTC2 closed loop vs the NumPy loop on 1.5 s with all four faults (to 1e-9), the
+    oracle's design matrices derived from jaxftc's S0 and L0 alone. The oracle integrates h2h
+    even in ftc2 (unused); jaxftc holds it (actuator_observer = "none")."""
     sc = scenarios.load("thesis-ch4")
     sc["faults"] = [dict(f) for f in ORACLE_FAULTS]
     sc = scenarios.merge(sc, {"sim": {"t_final": N_ORACLE * 1e-3}})
     b = scenarios.build(sc, record=("x", "tau", "fa_hat", "fs_hat", "rfa", "rfs", "x_hat"),
                         decimate=1)
     r = simulate_jit(b.params, jax.random.key(0), b.spec)
-    o = oracle.simulate_numpy(oracle_design(b.params.design), oracle_gains(b.params.gains),
+    # the oracle takes only S0 and L0 of jaxftc's design (method printed_T3_identity) and
+    # derives every other matrix itself [2.9-2.11, 2.27-2.28]
+    d = b.params.design
+    design = oracle.design_from_S0_L0(np.asarray(d.S0), np.asarray(d.L0), np.asarray(d.Ds),
+                                      np.asarray(d.C_out), sc["design"]["lambda1"])
+    np.testing.assert_allclose(np.asarray(d.T3), np.eye(3), atol=1e-12)
+    for k, v in oracle_design(d).items():
+        np.testing.assert_allclose(v, design[k], rtol=1e-12, atol=1e-12, err_msg=k)
+    o = oracle.simulate_numpy(design, oracle_gains(b.params.gains),
                               scheme="ftc2", faults=ORACLE_FAULTS, N=N_ORACLE, dt=1e-3)
     fa = np.asarray(r.traj["fa_hat"])
     assert np.abs(fa[-1]).max() > 0.5  # the faults are estimated within the window
