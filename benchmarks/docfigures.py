@@ -110,8 +110,23 @@ def readme_timing_figures() -> list[Figure]:
                TIMINGS_JSON)]
 
 
+DETECT_JSON = "results-detectability-timing.json"
+
+
+def detectability_timing_figures() -> list[Figure]:
+    """docs/montecarlo.md's time of `jaxftc detectability` (both bounds)."""
+    r = load(DETECT_JSON)["runs"]
+    lo = min(min(v["loadavg_1min"]) for v in r.values())
+    hi = max(max(v["loadavg_1min"]) for v in r.values())
+    return [Figure("docs/montecarlo.md", (
+        f"the command took {r['warm']['wall_s']:.1f} s with the compilation cache warm and "
+        f"{r['cold']['wall_s']:.1f} s cold, at load average {lo:.0f}-{hi:.0f} on the 2 shared "
+        "cores"),
+        DETECT_JSON)]
+
+
 #: every figure source; a new results JSON adds its function here
-SOURCES = (glr_figures, readme_timing_figures)
+SOURCES = (glr_figures, readme_timing_figures, detectability_timing_figures)
 
 
 def figures() -> list[Figure]:

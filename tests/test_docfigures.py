@@ -62,5 +62,5 @@ def test_a_moved_figure_is_stale(monkeypatch):
     bad = DF.stale(DF.glr_figures())
     assert {f.path for f in bad} == {"README.md", "docs/detectors.md",
                                      "notebooks/03_monte_carlo.py"}
-    f = dataclasses.replace(DF.figures()[0], text="no such text")
+    f = dataclasses.replace(DF.glr_figures()[0], text="no such text")
     assert DF.stale([f]) == [f]
