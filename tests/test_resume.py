@@ -117,6 +117,7 @@ def test_sweep_sigkill_resumes(tmp_path, capsys):
             ref["points"][0]["thresholds"]
 
 
+@pytest.mark.slow  # a killed process compiling the study, then two in-process runs: ~40 s
 def test_roc_sigkill_resumes(tmp_path, capsys):
     """`jaxftc roc` (10 runs in 5 chunks): killed, resumed, the same per-run data and AUCs."""
     argv = ["roc", N3, "--runs-per-class", "2", *SHORT]
@@ -134,6 +135,7 @@ def test_roc_sigkill_resumes(tmp_path, capsys):
     assert all(0.0 <= a <= 1.0 for a in auc.values())
 
 
+@pytest.mark.slow  # as the roc resume: ~25 s
 def test_detect_size_sigkill_resumes(tmp_path, capsys):
     """`jaxftc detect-size` (4 classes x 2 sizes x 1 run in 4 chunks, thresholds from 2 runs):
     killed, resumed, the same P_D table."""
