@@ -308,5 +308,19 @@ display(tab.map(lambda v: f"{v:.3g}"))
 #   thesis' qualitative claim holds, and its cause is a bias that a detection threshold would
 #   have to absorb.
 
+# %% [markdown]
+# ### Checks: this notebook's headline figures (loose bounds at the small size)
+#
+# The two SMOs estimate every fault (Figs 3.3-3.4): at the end of the run each actuator
+# estimate is within 5 % (+ 1e-3) of its fault and the sensor estimate within 5 % (+ 1e-3);
+# the proposed observer's error in the baseline study is 1e-6 N or below.
+
+# %%
+fa_end = np.abs(tr["fa_hat"][-1] - tr["fa"][-1])
+fs_end = abs(tr["fs_hat"][-1, 0] - tr["fs"][-1, 0])
+print(f"|fa_hat - fa| at {t[-1]:.0f} s: {fa_end}; |fs_hat - fs|: {fs_end:.2e}")
+assert np.all(fa_end <= 0.05 * np.abs(tr["fa"][-1]) + 1e-3), fa_end
+assert fs_end <= 0.05 * abs(tr["fs"][-1, 0]) + 1e-3, fs_end
+
 # %%
 print(f"notebook wall time {time.perf_counter() - T_START:.1f} s (size {SIZE!r})")

@@ -307,5 +307,18 @@ display(tab.map(lambda v: f"{v:.3g}"))
 #    `rho2`: an FTC1 whose `rho2` is below the [3.17] bound for the large current would lose
 #    the sliding mode and track worse, which may be what the thesis saw.
 
+# %% [markdown]
+# ### Checks: this notebook's headline figures (loose bounds at the small size)
+#
+# The printed design's yaw error grows (at the full size at eig(-T3) = +0.175 /s); the
+# repaired design's stays below it.
+
+# %%
+print(f"checks: growth rate {rate:.3f} /s; yaw error printed {trp['e'][-1, 2]:.3g}, repaired "
+      f"{tr4['e'][-1, 2]:.3g} rad")
+assert abs(tr4["e"][-1, 2]) < abs(trp["e"][-1, 2])
+if not SMALL:
+    assert abs(rate - 0.175) < 0.02, rate
+
 # %%
 print(f"notebook wall time {time.perf_counter() - T_START:.1f} s (size {SIZE!r})")

@@ -339,5 +339,25 @@ plt.show()
 # EKF + GLR (known size, per decision) 1.4e-3 (`sweeps/noise-accuracy-glr.toml`, 40 runs per
 # class), the realistic ceiling 1.2e-3, the ideal one 2.1e-2 (`docs/detectors.md`).
 
+# %% [markdown]
+# ### Checks: this notebook's headline figures (loose bounds at the small size)
+#
+# The EKF + GLR bank (known size, per decision) isolates the sensor fault in every run even
+# at the small size (realistic d' 85.9; the small size's 10 s are too short for the filter's
+# current estimate to settle, so fa2 is not yet isolated there); at the full size (40 runs per
+# class, thresholds from 40 runs) fa2 too, and its faulty-class accuracy is near the 77.2 % of
+# 200 runs per class (`benchmarks/results-glr-confusion.json`), far above the SMO residuals'
+# 25 %.
+
+# %%
+ca = {c: r["accuracy"] for c, r in g["variants"]["llr_decision"]["class_accuracy"].items()}
+acc = g["variants"]["llr_decision"]["accuracy_faulty"]
+print(f"checks: GLR (LLR, per decision) per class {ca}; faulty {acc:.3f}; SMO faulty "
+      f"{conf['accuracy_faulty']:.3f}")
+assert ca["fs"] == 1.0, ca
+if not SMALL:
+    assert ca["fa2"] >= 0.95, ca
+    assert 0.65 <= acc <= 0.90 and conf["accuracy_faulty"] < 0.5, (acc, conf["accuracy_faulty"])
+
 # %%
 print(f"notebook wall time {time.perf_counter() - T_START:.1f} s (size {SIZE!r})")

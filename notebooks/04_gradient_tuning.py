@@ -111,3 +111,16 @@ print("certified:", cert["ok"])
 for k, v in list(cert["checks"].items())[:8]:
     print(f"  {k:28s} ok={v['ok']}")
 print(f"notebook wall time {time.perf_counter() - T_START:.1f} s")
+
+# %% [markdown]
+# ### Checks: this notebook's headline figures
+#
+# Tuning lowers the training loss, and the automatic derivative matches the central finite
+# difference (to 1e-3 relative).
+
+# %%
+fd0 = float(np.ravel(fd)[0])
+print(f"checks: training loss {res['loss_before']:.4g} -> {res['loss_after']:.4g}; gradient "
+      f"{g:.6g} vs finite difference {fd0:.6g}")
+assert res["loss_after"] < res["loss_before"]
+assert abs(g - fd0) <= 1e-3 * max(1e-6, abs(fd0)), (g, fd0)
