@@ -352,6 +352,43 @@ def test_cli_tune_json_and_overlay(prob, tmp_path, capsys):
         assert piece in header, (piece, header)
 
 
+def test_cli_tune_refused_exits_3(prob, tmp_path, capsys, monkeypatch):
+    """Exit status 3 when the re-certification refuses the tuned gains: ``tune`` (0 steps,
+    the compiled loss of the test above) hands back rho1 = 1e4, whose boundary layer breaks the
+    RK4 stiffness bound (rho1 / delta1 dt = 500 > 2.5); the real recertify refuses it, the
+    message says so, and no overlay is written."""
+    from jaxftc import tuning_cli
+
+    real = tuning.tune
+
+    def tune_then_break(*a, **kw):
+        out = real(*a, **kw)
+        out["all_params_after"] = {**out["all_params_after"], "rho1": 1e4}
+        return out
+
+    monkeypatch.setattr(tuning, "tune", tune_then_break)
+    faults = tmp_path / "faults.toml"
+    import tomli_w
+
+    faults.write_text(tomli_w.dumps({"faults": FAULTS}))
+    ap = argparse.ArgumentParser()
+    tuning_cli.add_parsers(ap.add_subparsers())
+    out = tmp_path / "tuned.toml"
+    args = ap.parse_args(["tune", "thesis-ch3-noise", "--overlay", str(faults), "--params",
+                          ",".join(SCHEME1), "--steps", "0", "--batch", "2",
+                          "--t-final", str(T), "--effort-weight", "1e-3",
+                          "--residual-weight", "1", "--prefault-weight", "1",
+                          "--isolation-weight", "1", "--isolation-window",
+                          *(str(x) for x in ISO_WINDOW),
+                          "--prefault-start", str(PREFAULT_START), "--json", "--out",
+                          str(out)])
+    assert args.func(args) == 3
+    cap = capsys.readouterr()
+    d = json.loads(cap.out)
+    assert d["certified"] is False and "rho1" in d["refused"], d.get("refused")
+    assert "jaxftc tune: refused:" in cap.err and not out.exists()
+
+
 def test_auto_mode_choice():
     assert tuning.choose_mode("auto", 4) == "forward"
     assert tuning.choose_mode("auto", 8) == "forward"  # the default K0, K1, rho1, rho2
