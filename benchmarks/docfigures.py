@@ -45,6 +45,11 @@ def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, fl
     return lo, hi
 
 
+def _range(lo: float, hi: float) -> str:
+    """A load-average range as the docs print it: "2" or "11-13"."""
+    return f"{lo:.0f}" if round(lo) == round(hi) else f"{lo:.0f}-{hi:.0f}"
+
+
 def _pct(x: float) -> str:
     """A class accuracy as the tables print it: 0 and 100 bare, else one decimal."""
     return f"{x:.0f}" if x in (0.0, 100.0) else f"{x:.1f}"
@@ -104,9 +109,10 @@ def readme_timing_figures() -> list[Figure]:
         f"importing takes {b['import_s']:.1f} s (JAX {b['jax_import_s']:.1f} s) and building "
         f"{b['build_s']:.1f} s; the first `simulate_jit` call takes {b['first_call_s']:.1f} s, "
         f"of which {b['xla_compile_s']:.1f} s is XLA"), TIMINGS_JSON),
-        Figure("README.md", f"reuses the compiled program ({b['second_call_s']:.1f} s, all "
-               "run)", TIMINGS_JSON),
-        Figure("README.md", f"load average {l0:.0f}-{l1:.0f}, {d['date'][:10]}",
+        Figure("README.md", "reuses the compiled program ({:.1f}-{:.1f} s over the {} processes, "
+               "all run)".format(*(f(r["second_call_s"] for r in d["runs"]) for f in (min, max)),
+                                 len(d["runs"])), TIMINGS_JSON),
+        Figure("README.md", f"load average {_range(l0, l1)}, {d['date'][:10]}",
                TIMINGS_JSON)]
 
 
@@ -120,7 +126,7 @@ def detectability_timing_figures() -> list[Figure]:
     hi = max(max(v["loadavg_1min"]) for v in r.values())
     return [Figure("docs/montecarlo.md", (
         f"the command took {r['warm']['wall_s']:.1f} s with the compilation cache warm and "
-        f"{r['cold']['wall_s']:.1f} s cold, at load average {lo:.0f}-{hi:.0f} on the 2 shared "
+        f"{r['cold']['wall_s']:.1f} s cold, at load average {_range(lo, hi)} on the 2 shared "
         "cores"),
         DETECT_JSON)]
 
