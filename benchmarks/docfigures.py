@@ -38,7 +38,7 @@ def load(name: str) -> dict:
 
 
 def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
-    """Exact binomial interval of k successes in n (scipy's betaincinv, as jaxftc.montecarlo)."""
+    """Exact binomial interval of k successes in n (scipy's betaincinv, as jaxftc.studies)."""
     a = (1 - confidence) / 2
     lo = 0.0 if k == 0 else float(betaincinv(k, n - k + 1, a))
     hi = 1.0 if k == n else float(betaincinv(k + 1, n - k, 1 - a))

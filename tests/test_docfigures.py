@@ -46,7 +46,7 @@ def test_the_readme_glr_headline_from_the_stored_study():
 
 
 def test_clopper_pearson_as_jaxftc():
-    from jaxftc import montecarlo as mc
+    from jaxftc import studies as mc
 
     for k, n in ((0, 10), (3, 10), (618, 800), (800, 800)):
         assert DF.clopper_pearson(k, n) == pytest.approx(mc.clopper_pearson(k, n, 0.95),

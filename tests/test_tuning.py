@@ -358,7 +358,7 @@ def test_cli_tune_refused_exits_3(prob, tmp_path, capsys, monkeypatch):
     the compiled loss of the test above) hands back rho1 = 1e4, whose boundary layer breaks the
     RK4 stiffness bound (rho1 / delta1 dt = 500 > 2.5); the real recertify refuses it, the
     message says so, and no overlay is written."""
-    from jaxftc import tuning_cli
+    from jaxftc.cli import tune as cli_tune
 
     real = tuning.tune
 
@@ -373,7 +373,7 @@ def test_cli_tune_refused_exits_3(prob, tmp_path, capsys, monkeypatch):
 
     faults.write_text(tomli_w.dumps({"faults": FAULTS}))
     ap = argparse.ArgumentParser()
-    tuning_cli.add_parsers(ap.add_subparsers())
+    cli_tune.add_parsers(ap.add_subparsers())
     out = tmp_path / "tuned.toml"
     args = ap.parse_args(["tune", "thesis-ch3-noise", "--overlay", str(faults), "--params",
                           ",".join(SCHEME1), "--steps", "0", "--batch", "2",
