@@ -144,13 +144,14 @@ def test_unknown_scenario_key_lists_valid_keys():
 
 def test_wrong_shapes_are_named():
     sc = scenarios.load("thesis-ch3", sets=("gains.K0=[1.0, 2.0]",))
-    with pytest.raises(ValueError, match="gains.K0 must be"):
+    aux = r"but the plant is AUV \(m = 3 coordinates, n = 6 states\)"
+    with pytest.raises(ValueError, match=r"gains.K0 has shape 2 " + aux + ": give a scalar or 3"):
         scenarios.build(sc)
     sc = scenarios.load("thesis-ch3", sets=("initial.x0=[1.0, 2.0]",))
-    with pytest.raises(ValueError, match="initial.x0 must be .* length 6"):
+    with pytest.raises(ValueError, match=r"initial.x0 has shape 2 " + aux + ": give a scalar or 6"):
         scenarios.build(sc)
     sc = scenarios.load("thesis-ch3", sets=("design.Ds=[0, -1, 0, 1]",))
-    with pytest.raises(ValueError, match="design.Ds must have n = 6 rows"):
+    with pytest.raises(ValueError, match=r"design.Ds has 4 rows " + aux + ": Ds needs n = 6 rows"):
         scenarios.build(sc)
 
 
