@@ -62,7 +62,10 @@ def test_ctrl_c_exits_130_and_keeps_the_chunks(tmp_path):
     from test_resume import N3, SHORT
 
     out = tmp_path / "thr.nc"
-    argv = ["thresholds", N3, "--runs", "8", *SHORT, "--out", str(out)]
+    # 30 chunks of 2 short runs: a chunk takes milliseconds, so the study must have many for
+    # the interrupt to land before the last one (4 chunks finished first on a quiet machine)
+    n_chunks = 30
+    argv = ["thresholds", N3, "--runs", str(2 * n_chunks), *SHORT, "--out", str(out)]
     chunks = Path(f"{out}.chunks")
     proc = subprocess.Popen([sys.executable, "-m", "jaxftc.cli", *argv], cwd=tmp_path,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -80,11 +83,11 @@ def test_ctrl_c_exits_130_and_keeps_the_chunks(tmp_path):
         proc.kill()
         proc.wait()
     done = len(list(chunks.glob("chunk_*.nc")))
-    if done == 4 and proc.returncode == 0:
+    if done == n_chunks and proc.returncode == 0:
         pytest.fail("the study finished before the interrupt reached it")
     assert proc.returncode == 130, err
     assert "jaxftc: interrupted; finished chunks" in err and "resumes" in err
-    assert 1 <= done < 4 and not out.exists()
+    assert 1 <= done < n_chunks and not out.exists()
     from jaxftc.cli import main
 
     with pytest.MonkeyPatch.context() as mp:
@@ -95,5 +98,5 @@ def test_ctrl_c_exits_130_and_keeps_the_chunks(tmp_path):
         buf = io.StringIO()
         with contextlib.redirect_stdout(buf):
             assert main(argv) == 0
-    assert f"resumed: loaded {done} of 4 chunks" in buf.getvalue()
+    assert f"resumed: loaded {done} of {n_chunks} chunks" in buf.getvalue()
     assert out.exists()
