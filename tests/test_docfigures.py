@@ -64,3 +64,13 @@ def test_a_moved_figure_is_stale(monkeypatch):
                                      "notebooks/03_monte_carlo.py"}
     f = dataclasses.replace(DF.glr_figures()[0], text="no such text")
     assert DF.stale([f]) == [f]
+
+
+def test_glr_study_rerun_reproduces_the_transcribed_table():
+    """The full GLR study re-run on 2026-12-24 (``rerun`` in the JSON: the study's own
+    ``--json``) gave every variant's per-class correct counts of the table the docs quote."""
+    d = DF.load(DF.GLR_JSON)
+    rerun = d["rerun"]["class_correct"]
+    for variant in ("glr_decision", "glr_run", "llr_decision", "llr_run"):
+        assert rerun[variant] == d["correct"][variant], variant
+    assert d["rerun"]["llr_decision_accuracy"] == pytest.approx(0.813)
