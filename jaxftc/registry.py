@@ -176,6 +176,9 @@ def load_plugin(path: str | os.PathLike, *, option: str = "--plugin") -> str:
     name. A missing file, a file that is not ``.py`` or one that fails to import raises
     :class:`PluginError` naming ``option``, the file and the error (with its line)."""
     p = Path(path).expanduser()
+    if p.is_dir():
+        raise PluginError(f"{option} {path}: is a folder, not a file (give the path of the Python "
+                          "file that registers your kinds)")
     if not p.is_file():
         raise PluginError(f"{option} {path}: no such file (give the path of a Python file that "
                           "registers your kinds)")
