@@ -52,8 +52,7 @@ def dump(path: str) -> int:
     import jax
 
     import jaxftc  # noqa: F401  (x64, devices)
-    from jaxftc import metrics, scenarios, tuning
-    from jaxftc import studies as montecarlo
+    from jaxftc import metrics, scenarios, studies, tuning
     from jaxftc.simulate import monte_carlo, realisation_keys, run_batch, simulate_jit
 
     warnings.simplefilter("ignore")
@@ -75,9 +74,9 @@ def dump(path: str) -> int:
         _put(out, f"{name}/run_batch_reduced24", run_batch(r.params, keys24, r.spec, red)[0])
         _put(out, f"{name}/monte_carlo_reduced", monte_carlo(r.params, keys[:2], r.spec, red))
     sc = scenarios.load("thesis-ch3-noise", sets=("sim.t_final=12",))
-    prep = montecarlo.prepare(sc)
-    data, _ = montecarlo.run_chunk(prep, montecarlo.threshold_protocol(prep, 5.0),
-                                   jax.random.key(0), np.arange(8))
+    prep = studies.prepare(sc)
+    data, _ = studies.run_chunk(prep, studies.threshold_protocol(prep, 5.0),
+                                jax.random.key(0), np.arange(8))
     for k, v in data.items():
         out[f"study_chunk/{k}"] = np.asarray(v)
     prob = tuning.make_problem(scenarios.load("thesis-ch3-noise"), params=("K0", "K1", "rho2"),
@@ -168,9 +167,9 @@ def compare_rtol(a_path: str, b_path: str, rtol: float, atol: float = 0.0) -> in
         f = fams.setdefault(family(k), [0.0, k, 0, 0, 0.0, 0])
         f[2] += 1
         f[3] += int(r != 0.0)
-        if not r <= f[0]:
+        if np.isnan(r) or (not np.isnan(f[0]) and r > f[0]):  # a NaN stays the largest
             f[0], f[1] = r, k
-        if not d <= f[4]:
+        if np.isnan(d) or (not np.isnan(f[4]) and d > f[4]):
             f[4] = d
         f[5] += int(not d <= atol + rtol * scale)
     for k in only:

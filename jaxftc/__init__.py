@@ -10,7 +10,8 @@ try:
 except ValueError as _e:  # a bad environment variable: named, and the defaults used
     import warnings as _warnings
 
-    _warnings.warn(f"{_e}; using the defaults (the command line refuses it)", stacklevel=2)
+    _warnings.warn(f"{_e}; using the defaults with the compile cache off (the command line "
+                   "refuses it)", stacklevel=2)
     _runtime.configure(cpu_devices="auto", compile_cache=False, vector_width_env="auto")
 
 __version__ = "0.1.0"

@@ -102,7 +102,7 @@ class LoopConfig:
             object.__setattr__(self, f, _named(reg, getattr(self, f)))
         if "observers" in law.needs and not self.observers:
             raise ValueError(f"controller {law.name!r} needs observers = true")
-        if "actuator" in law.needs and not obs.actuator:
+        if "actuator" in law.needs and not (obs if self.observers else observers.OFF).actuator:
             raise ValueError(f"controller {law.name!r} needs an actuator observer ('smo' or "
                              "'linearized', or one that estimates the actuator fault)")
 

@@ -81,14 +81,6 @@ def seed(v: Any, name: str) -> int:
     return int(v)
 
 
-def bounded_count(v: Any, name: str, *, minimum: int = 1, maximum: int = INT_MAX) -> int:
-    """:func:`count` with an upper bound (default :data:`INT_MAX`, what a JAX int32 holds)."""
-    n = count(v, name, minimum=minimum)
-    if n > maximum:
-        raise ValueError(f"{name} must be at most {maximum}, got {n}")
-    return n
-
-
 def probability(v: Any, name: str, *, allow_none: bool = True) -> Any:
     """A probability strictly between 0 and 1 (false-alarm rates, targets)."""
     return real(v, name, lo=0.0, hi=1.0, lo_open=True, hi_open=True, allow_none=allow_none)

@@ -125,6 +125,15 @@ def linearize(built, x: Any = None, tau: Any = None, *, model: bool = False,
                          inputs, outputs, x, tau)
 
 
+def _noise_free(p):
+    """``p`` (:class:`~jaxftc.closedloop.LoopParams`) with the noise and the current walk off."""
+    import jax.numpy as jnp
+
+    return dataclasses.replace(p, noise=dataclasses.replace(p.noise, sigma=jnp.zeros_like(
+        p.noise.sigma)), current=dataclasses.replace(p.current, q_w=jnp.zeros_like(
+            p.current.q_w)))
+
+
 def _loop_state_at(built, t: float):
     """The closed loop's state at ``t`` on the noise-free run (noise and current walk off)."""
     import jax
@@ -132,10 +141,7 @@ def _loop_state_at(built, t: float):
 
     from jaxftc.closedloop import initial_state
 
-    p = built.params
-    p = dataclasses.replace(p, noise=dataclasses.replace(p.noise, sigma=jnp.zeros_like(
-        p.noise.sigma)), current=dataclasses.replace(p.current, q_w=jnp.zeros_like(
-            p.current.q_w)))
+    p = _noise_free(built.params)
     cfg = built.spec.loop
     if t == 0.0:
         return p, initial_state(p, cfg, jnp.zeros(built.n))
@@ -171,8 +177,8 @@ def linearize_loop(built, t: float = 0.0, *, X=None,
     if bad:
         raise ValueError(f"unknown output signal(s) {bad}; valid: "
                          f"{[s for s in closedloop.SIGNALS if s != 't']}")
-    p, X0 = _loop_state_at(built, float(t))
-    X0 = X0 if X is None else X
+    # the given state, else the noise-free run's at t (simulated only then)
+    p, X0 = (_noise_free(built.params), X) if X is not None else _loop_state_at(built, float(t))
     cfg = built.spec.loop
     flat, unravel = ravel_pytree(X0)
     n, m = built.n, built.m

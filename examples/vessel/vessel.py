@@ -23,12 +23,13 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
+import jaxftc
 from jaxftc.plants import ELPlant, register
 
 
 def rotation(psi):
     """``R(psi)`` (3, 3): body to earth frame."""
-    c, s = jnp.cos(psi), jnp.sin(psi)
+    s, c = jaxftc.sincos(psi)  # the vectorised kernel the hot loop uses
     z, o = jnp.zeros_like(psi), jnp.ones_like(psi)
     return jnp.array([[c, -s, z], [s, c, z], [z, z, o]])
 
@@ -81,7 +82,7 @@ class Vessel(ELPlant):
 
     def damping(self, q, qd):
         R = rotation(q[2])
-        Db = jnp.diag(jnp.stack([self.d_u * (1.0 + self.k_psi * jnp.cos(q[2])), self.d_v,
+        Db = jnp.diag(jnp.stack([self.d_u * (1.0 + self.k_psi * jaxftc.cos(q[2])), self.d_v,
                                  self.d_r]))
         return R @ Db @ R.T
 

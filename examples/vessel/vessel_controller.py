@@ -20,6 +20,7 @@ cancels ``e's``; the integral action removes a constant disturbance (a current) 
 
 from __future__ import annotations
 
+from jaxftc import sv
 from jaxftc.controllers import Param, register
 from jaxftc.sv import Vec
 
@@ -51,4 +52,4 @@ def backstepping(ctx, prm, z):
 
 def _mul(a: Vec, b: Vec) -> Vec:
     """Entry-wise product of two vectors of scalars."""
-    return Vec(tuple(x * y for x, y in zip(a, b, strict=True)))
+    return Vec(sv.mul(a, b))

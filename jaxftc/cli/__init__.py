@@ -139,7 +139,7 @@ def cmd_simulate(args) -> int:
               "are excluded from the statistics", file=sys.stderr)
     if args.out:  # the data first: a failing figure never costs the result
         summary["out"] = str(args.out)
-        ds = built.replace(scenario=sc).dataset(res, summary=summary)
+        ds = built.dataset(res, summary=summary)
         io.save_dataset(ds, args.out)
     if args.plot:
         plotting.plot_run(built, res, args.plot, title=summary["scenario"])

@@ -69,8 +69,8 @@ NOISE_SCALE = arg("--noise-scale", type=float, default=None, check=NONNEG,
                   help="noise and current scale (default [montecarlo] noise_scale, 1.1)")
 #: the SMO confusion study's default threshold runs (the thesis' 40, Table 3.1)
 SMO_THRESHOLDS_RUNS = 40
-THRESHOLDS_RUNS = arg("--thresholds-runs", type=int, default=40, check=COUNT,
-                      help="fault-free runs for the thresholds (default 40)")
+THRESHOLDS_RUNS = arg("--thresholds-runs", type=int, default=SMO_THRESHOLDS_RUNS, check=COUNT,
+                      help=f"fault-free runs for the thresholds (default {SMO_THRESHOLDS_RUNS})")
 THRESHOLDS_FILE = arg("--thresholds-file", default=None, metavar="FILE",
                       help="take the thresholds from `thresholds --json` output or its .nc")
 PLOT = arg("--plot", default=None, metavar="FILE.png", check=WRITABLE)

@@ -256,8 +256,11 @@ def glr_settings(sc: Mapping, **overrides) -> dict:
     """The detector's settings: the scenario's ``[glr]`` table (``window_s`` s, ``stride``
     holds, ``sigma_floor``, ``substeps``, ``ref_age_s`` s; unset: the detector's defaults,
     :data:`jaxftc.detectors.run.DEFAULTS`) < ``overrides`` that are not None (the command
-    line's ``--glr-window``/``--glr-stride``/``--glr-floor``)."""
-    table = dict(sc.get("glr") or {})
+    line's ``--glr-window``/``--glr-stride``/``--glr-floor``). ``sc``: a scenario dict or a
+    :class:`~jaxftc.scenarios.BuiltScenario`."""
+    from jaxftc.scenarios.loader import scenario_dict
+
+    table = dict(scenario_dict(sc).get("glr") or {})
     bad = sorted(set(table) - set(GLR_KEYS))
     if bad:
         raise ValueError(f"unknown key(s) {bad} in [glr]; valid keys: {list(GLR_KEYS)}")
@@ -278,12 +281,12 @@ def _study_settings(sc: Mapping, *, onset=None, window=None, transient=None,
                          f"{st['onset']}, window {st['window']}")
     # one horizon: onset[1] + montecarlo.horizon; the scenario without one: the decision
     # window's end (the GLR study needs nothing after it)
-    own = "horizon" in (sc.get("montecarlo") or {})
+    from jaxftc.scenarios.loader import scenario_dict
+
+    own = "horizon" in (scenario_dict(sc).get("montecarlo") or {})
     tf = mc.study_horizon(st, t_final, default_after=None if own else b)
     detector = glr_settings(sc, **detector)
-    from jaxftc.detectors.run import DEFAULTS as _DET
-
-    win = float(detector.get("window_s", _DET["window_s"]))
+    win = float(detector.get("window_s", R.DEFAULTS["window_s"]))
     if win > tf + 1e-9:
         raise ValueError(f"detector window glr.window_s = {win:g} s is longer than the run "
                          f"(t_final = {tf:g} s): lower it (--glr-window, [glr] window_s) or "

@@ -189,8 +189,9 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
         cfg = LoopConfig(controller=loopsec["controller"], observers=bool(loopsec["observers"]),
                          actuator_observer=loopsec["actuator_observer"], stochastic=stochastic,
                          residual=loopsec["residual"])
-    except ValueError as e:
-        raise ScenarioError(f"[loop]: {e}") from None
+    except ValueError as e:  # an unknown kind stays an UnknownKindError (a ScenarioError)
+        raise (type(e) if isinstance(e, ScenarioError) else ScenarioError)(
+            f"[loop]: {e}") from None
     user = user_params(sc, cfg, m, n)
     dec = int(simsec["decimate"] if decimate is None else decimate)
     if simsec["draws"] not in DRAWS:

@@ -481,10 +481,10 @@ def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: 
     toml = scenarios.to_toml(prep.scenario)
     parts = fingerprint_parts(prep, proto, study=study, seed=seed, C=C, shard=shard,
                               extra=fingerprint_extra)
-    fp = _fingerprint(parts)
+    fj = json.dumps(parts, sort_keys=True, default=str)
+    fp = hashlib.sha256(fj.encode()).hexdigest()  # :func:`_fingerprint` of ``parts``
     attrs = {"study": study, "scenario_toml": toml, "jaxftc_version": __version__,
-             "fingerprint": fp, "fingerprint_json": json.dumps(parts, sort_keys=True,
-                                                                default=str),
+             "fingerprint": fp, "fingerprint_json": fj,
              "chunk": C, "dt": prep.spec.dt, "t_final": prep.spec.t_final}
     folder = None
     if out is not None:

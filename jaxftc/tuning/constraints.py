@@ -118,7 +118,7 @@ def _user_from(name: str, a, pr):
         lo, hi = (float(x) for x in pr.bounds)
         f = np.vectorize(lambda x: _logit((x - lo) / (hi - lo),
                                           f"{name} = {x:.6g} in ({lo:g}, {hi:g})"))
-        return f(a) if a.ndim else f(a)[()]
+        return f(a)[()]  # [()]: a 0-d result as a scalar, an n-d one unchanged
     return a
 
 
