@@ -1,5 +1,11 @@
 """``python -m jaxftc``: the ``jaxftc`` command."""
 
-from jaxftc.cli import console
+try:
+    from jaxftc.cli import console
+except KeyboardInterrupt:  # Ctrl-C while the command line is imported
+    import sys
+
+    print("jaxftc: interrupted", file=sys.stderr)
+    raise SystemExit(130) from None
 
 console()

@@ -100,3 +100,30 @@ def test_ctrl_c_exits_130_and_keeps_the_chunks(tmp_path):
             assert main(argv) == 0
     assert f"resumed: loaded {done} of {n_chunks} chunks" in buf.getvalue()
     assert out.exists()
+
+
+@pytest.mark.parametrize(("argv0", "orig", "expected"), [
+    ("/usr/bin/jaxftc", ["/usr/bin/python", "/usr/bin/jaxftc", "list"], True),
+    ("-m", ["python", "-m", "jaxftc", "list"], True),
+    ("-m", ["python", "-X", "dev", "-m", "jaxftc.cli", "list"], True),
+    ("-m", ["python", "-m", "pytest", "-q"], False),
+    ("script.py", ["python", "script.py", "-m", "jaxftc.cli.x"], False),
+])
+def test_the_command_is_recognised_however_it_is_started(argv0, orig, expected):
+    """The start-up Ctrl-C handler goes in for every way of starting the command (``python -m
+    jaxftc`` too) and for nothing else."""
+    from jaxftc.cli._startup import is_command
+
+    assert is_command(argv0, orig) is expected
+
+
+def test_ctrl_c_while_python_m_jaxftc_starts_exits_130(tmp_path):
+    """SIGINT while ``python -m jaxftc`` is still importing: status 130, one line, no
+    traceback (the handler is in before JAX is imported)."""
+    code = ("import os, signal, sys; sys.argv = ['-m']; sys.orig_argv = ['python', '-m', "
+            "'jaxftc']; import jaxftc.cli._startup as s; assert s.COMMAND; "
+            "os.kill(os.getpid(), signal.SIGINT); import time; time.sleep(5)")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=60)
+    assert p.returncode == 130, p.stderr
+    assert p.stderr == "jaxftc: interrupted\n"

@@ -1,6 +1,6 @@
 """The first thing the command does: Ctrl-C while it starts (its imports) exits with status
-130 and no traceback. Only for the command itself (the ``jaxftc`` console script or ``python
--m jaxftc.cli``), not for a program that imports :mod:`jaxftc.cli`; :func:`jaxftc.cli.main`
+130 and no traceback. Only for the command itself (the ``jaxftc`` console script, ``python -m
+jaxftc`` or ``python -m jaxftc.cli``), not for a program that imports :mod:`jaxftc.cli`; :func:`jaxftc.cli.main`
 restores Python's ``KeyboardInterrupt`` before it runs the command."""
 
 from __future__ import annotations
@@ -15,7 +15,15 @@ def _interrupted_at_start(signum, frame) -> None:  # noqa: ARG001
     os._exit(130)
 
 
-COMMAND = (os.path.basename(sys.argv[0]) == "jaxftc"
-           or "jaxftc.cli" in getattr(sys, "orig_argv", [])[:3])
+def is_command(argv0: str, orig_argv: list[str]) -> bool:
+    """Whether this process is the ``jaxftc`` command: the console script, or the interpreter
+    run as ``python [options] -m jaxftc`` / ``-m jaxftc.cli``."""
+    if os.path.basename(argv0) == "jaxftc":
+        return True
+    return any(a == "-m" and b in ("jaxftc", "jaxftc.cli")
+               for a, b in zip(orig_argv, orig_argv[1:]))
+
+
+COMMAND = is_command(sys.argv[0], list(getattr(sys, "orig_argv", [])))
 if COMMAND and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
     signal.signal(signal.SIGINT, _interrupted_at_start)
