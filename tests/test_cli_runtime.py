@@ -108,6 +108,8 @@ def test_ctrl_c_exits_130_and_keeps_the_chunks(tmp_path):
     ("-m", ["python", "-X", "dev", "-m", "jaxftc.cli", "list"], True),
     ("-m", ["python", "-m", "pytest", "-q"], False),
     ("script.py", ["python", "script.py", "-m", "jaxftc.cli.x"], False),
+    ("script.py", ["python", "script.py", "-m", "jaxftc"], False),
+    ("-c", ["python", "-c", "pass", "-m", "jaxftc"], False),
 ])
 def test_the_command_is_recognised_however_it_is_started(argv0, orig, expected):
     """The start-up Ctrl-C handler goes in for every way of starting the command (``python -m

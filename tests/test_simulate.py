@@ -178,3 +178,29 @@ def test_stiff_boundary_layer_warns():
     sc = scenarios.load("thesis-ch3", sets=("gains.delta2=1e-4",))
     with pytest.warns(UserWarning, match="RK4 is inaccurate"):
         scenarios.build(sc)
+
+
+def test_rho_c_below_the_reaching_condition_warns_with_numbers():
+    """(4.6): FTC2's rho_c at or below |M^-1 fa| + the current mismatch over [bounds] warns at
+    build time, with the bound computed on the scenario's model (recomputed here)."""
+    from jaxftc.scenarios.loader import rho_c_bound
+
+    sc = scenarios.load("thesis-ch4-noise", sets=("gains.rho_c=0.05",))
+    with pytest.warns(UserWarning, match=r"gains.rho_c = 0.05 is not above the reaching "
+                                         r"condition of \(4.6\), 0.0709") as rec:
+        b = scenarios.build(sc)
+    p = b.params
+    need = rho_c_bound(sc, p.model, p.traj, p.design, float(b.spec.t_final))
+    assert 0.05 < need < 0.2 and f"{need:.4g}" in str(rec[0].message)
+
+
+def test_no_smo_bound_warnings_where_the_smos_do_not_run():
+    """The [3.12]/[3.17] and stiffness checks are the sliding-mode observers' own: a loop
+    without them (observers off) builds without those warnings whatever rho1/delta2 say."""
+    import warnings
+
+    sc = scenarios.load("thesis-ch3", sets=("gains.rho1=3.0", "gains.delta2=1e-4",
+                                            "loop.observers=false", "loop.controller='pd'"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        scenarios.build(sc)

@@ -277,8 +277,8 @@ def test_consumers_take_the_built_object_and_keep_its_plant(vessel_mod, vessel_s
 def test_reaching_condition_bound_on_the_built_model(vessel_mod, vessel_sc):
     """(4.6): make_problem's rho_c bound of an FTC2 scenario is the built model's (a heavier
     vessel passed in Python), not the scenario table's vessel's nor the AUV's."""
+    from jaxftc.scenarios.loader import rho_c_bound
     from jaxftc.tuning import make_problem
-    from jaxftc.tuning.problem import rho_c_bound
 
     sc = scenarios.merge(vessel_sc, {"loop": {"controller": "ftc2",
                                               "actuator_observer": "none"}})

@@ -20,8 +20,15 @@ def is_command(argv0: str, orig_argv: list[str]) -> bool:
     run as ``python [options] -m jaxftc`` / ``-m jaxftc.cli``."""
     if os.path.basename(argv0) == "jaxftc":
         return True
-    return any(a == "-m" and b in ("jaxftc", "jaxftc.cli")
-               for a, b in zip(orig_argv, orig_argv[1:]))
+    args = iter(orig_argv[1:])
+    for a in args:  # the interpreter's own options, up to its -m, -c or script
+        if a == "-m":
+            return next(args, None) in ("jaxftc", "jaxftc.cli")
+        if a in ("-X", "-W", "--check-hash-based-pycs"):
+            next(args, None)  # an option's value
+        elif a == "-c" or not a.startswith("-"):
+            return False
+    return False
 
 
 COMMAND = is_command(sys.argv[0], list(getattr(sys, "orig_argv", [])))

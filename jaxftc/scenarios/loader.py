@@ -38,7 +38,7 @@ from jaxftc.scenarios.schema import (
 if TYPE_CHECKING:  # pragma: no cover
     from jaxftc.closedloop import Gains, LoopConfig
 
-__all__ = ["build", "build_design", "rebuild", "rho_bounds", "scenario_dict",
+__all__ = ["build", "build_design", "rebuild", "rho_bounds", "rho_c_bound", "scenario_dict",
            "scheme2_for_scenario", "user_params"]
 
 
@@ -344,15 +344,23 @@ def scenario_dict(sc) -> dict:
     return sc.scenario if isinstance(sc, BuiltScenario) else sc
 
 
+def _smos_running(cfg: LoopConfig) -> tuple[bool, bool]:
+    """``(sensor SMO, actuator SMO)``: whether the thesis' sliding-mode observers run in the
+    loop (the built-in observers of the SMO slots; a user's observer has bounds of its own)."""
+    obs = cfg.observer
+    smo = cfg.observers and obs.slots == "smo"
+    return smo, smo and obs.actuator
+
+
 def _check_stiffness(g: Gains, d, dt: float, cfg: LoopConfig) -> None:
     """Warn when a boundary-layer gain times dt exceeds the RK4 accuracy bound (reference §3,
     :func:`jaxftc.design.bounds.stiffness`)."""
     from jaxftc.design.bounds import STIFF_MAX, STIFFNESS_LABELS, stiffness
 
-    if not cfg.observers:
-        return
-    act = cfg.actuator_observer != "none"
+    smo, act = _smos_running(cfg)
     ftc2 = cfg.controller == "ftc2"
+    if not smo:
+        return
     gains = stiffness(rho1=g.rho1, delta1=g.delta1, P02=d.P02, rho2=g.rho2 if act else None,
                       delta2=g.delta2 if act else None, rho_c=g.rho_c if ftc2 else None,
                       delta_c=g.delta_c if ftc2 else None)
@@ -380,13 +388,34 @@ def rho_bounds(sc: Mapping, model, traj, d, t_final: float) -> dict[str, float]:
     return bounds.rho_bounds(b["fs_max"], fa, dc, model, traj, d.Ds1, t_final)
 
 
+def rho_c_bound(sc: Mapping, model, traj, d, t_final: float) -> float | None:
+    """Lower bound for the FTC2 sliding gain ``rho_c``: the reaching condition of (4.6) over
+    the scenario's ``[bounds] fa_max`` and ``[current]`` (:func:`jaxftc.design.bounds.rho_c_bound`;
+    ``None`` when neither a fault bound nor a current is declared)."""
+    from jaxftc.design import bounds
+
+    return bounds.rho_c_bound(section(sc, "bounds")["fa_max"], section(sc, "current"), model,
+                              traj, d.Ds1, t_final)
+
+
 def _check_rho(sc, model, traj, d, g: Gains, cfg: LoopConfig, t_final: float) -> None:
-    """Warn (with the numbers) when rho1/rho2 are below the sufficient bounds of [bounds]."""
-    if not cfg.observers:
+    """Warn (with the numbers) when rho1/rho2 are below the sufficient bounds of [bounds], or
+    FTC2's ``rho_c`` below the reaching condition of (4.6)
+    (:func:`jaxftc.design.bounds.rho_c_bound`)."""
+    smo, act = _smos_running(cfg)
+    if cfg.controller == "ftc2":
+        need = rho_c_bound(sc, model, traj, d, t_final)
+        have = float(g.rho_c)
+        if need is not None and have <= need:
+            warnings.warn(f"gains.rho_c = {have:.4g} is not above the reaching condition of "
+                          f"(4.6), {need:.4g} (|M^-1 fa| over [bounds] fa_max plus the current "
+                          "mismatch); the FTC2 sliding term may not reach its surface: raise "
+                          "rho_c", stacklevel=3)
+    if not smo:
         return
     bounds = rho_bounds(sc, model, traj, d, t_final)
     for k, need in bounds.items():
-        if k == "rho2" and cfg.actuator_observer == "none":
+        if k == "rho2" and not act:
             continue
         have = float(getattr(g, k))
         if have <= need:

@@ -40,7 +40,7 @@ penalty):
   ``As2 = -lambda1 I`` is Hurwitz and ``P02 = I / (2 lambda1)`` with ``Q02 = I`` [3.10]);
 - ``rho1 > |Ds1| fs_max`` [3.12] and ``rho2 >`` the bound of [3.17]
   (:func:`jaxftc.scenarios.loader.rho_bounds`): ``rho = bound + softplus(u)``;
-- ``rho_c >`` :func:`rho_c_bound` (the reaching condition of (4.6)) and, for ``ftc2``, each
+- ``rho_c >`` :func:`jaxftc.scenarios.loader.rho_c_bound` (the reaching condition of (4.6)) and, for ``ftc2``, each
   ``K1_ii > lambda_max(sym T3)`` (the KYP condition ``K1 > T3``; the LMI is re-solved by
   :func:`recertify`);
 - the RK4 stiffness bound of reference §3, ``k dt < 2.5`` for the boundary-layer gains
@@ -114,7 +114,6 @@ from jaxftc.tuning.problem import (
     make_problem,
     parse_params,
     physical_gradient,
-    rho_c_bound,
 )
 from jaxftc.tuning.recertify import (
     overlay_dict,
@@ -159,7 +158,6 @@ __all__ = [
     "physical_gradient",
     "recertify",
     "rev_jit",
-    "rho_c_bound",
     "to_physical",
     "tune",
     "write_overlay",

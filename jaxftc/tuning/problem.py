@@ -274,17 +274,6 @@ def parse_params(text: str) -> tuple[str, ...]:
     return _check_names(text.split(","))
 
 
-def rho_c_bound(sc: Mapping, model, traj, d, t_final: float) -> float | None:
-    """Lower bound for the FTC2 sliding gain ``rho_c``: the reaching condition of (4.6) over
-    the scenario's ``[bounds] fa_max`` and ``[current]`` (:func:`jaxftc.design.bounds.rho_c_bound`;
-    ``None`` when neither a fault bound nor a current is declared)."""
-    from jaxftc.design import bounds
-    from jaxftc.scenarios.schema import section
-
-    return bounds.rho_c_bound(section(sc, "bounds")["fa_max"], section(sc, "current"), model,
-                              traj, d.Ds1, t_final)
-
-
 def compress_faults(fault_specs: Sequence[Mapping], factor: float) -> list[dict]:
     """Fault specs with their times (``onset``, ``duration``, ``period``) scaled by
     ``factor``; sizes unchanged (for tuning on a shorter horizon with every fault in it)."""
@@ -348,7 +337,7 @@ def make_problem(sc: Mapping | Any, *, params: Sequence[str] = DEFAULT_PARAMS,
     with an explicit ``L1``, ``K0`` not diagonal, an initial value outside its admissible set).
     """
     from jaxftc.scenarios.built import BuiltScenario
-    from jaxftc.scenarios.loader import rebuild, rho_bounds
+    from jaxftc.scenarios.loader import rebuild, rho_bounds, rho_c_bound
     from jaxftc.scenarios.schema import section
 
     names = _check_names(params)

@@ -12,7 +12,7 @@ import numpy as np
 
 from jaxftc._tuning_names import is_user
 from jaxftc.design.bounds import STIFF_MAX, stiffness
-from jaxftc.tuning.problem import TuningRefused, rho_c_bound
+from jaxftc.tuning.problem import TuningRefused
 
 
 def overlay_dict(values: Mapping[str, Any], names: Sequence[str]) -> dict:
@@ -83,7 +83,7 @@ def recertify(sc: Mapping | Any, values: Mapping[str, Any], names: Sequence[str]
     from jaxftc import design as dz
     from jaxftc import scenarios
     from jaxftc.scenarios.built import BuiltScenario
-    from jaxftc.scenarios.loader import build_design, rho_bounds
+    from jaxftc.scenarios.loader import build_design, rho_bounds, rho_c_bound
     from jaxftc.scenarios.plants import plants_of
     from jaxftc.scenarios.schema import merge, section
 
