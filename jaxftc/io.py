@@ -195,28 +195,13 @@ def save_dataset(ds, path: str | Path) -> Path:
     symlink to one at ``path`` is refused (:func:`jaxftc.inputs.output_target`), a symlink to
     a file has its target replaced."""
     from jaxftc import inputs
+    from jaxftc.runtime import write_via_temp
 
     path = Path(path)
     target = inputs.output_target(path, "output")
     target.parent.mkdir(parents=True, exist_ok=True)
     write_via_temp(target, lambda tmp: ds.to_netcdf(tmp, engine="h5netcdf"))
     return path
-
-
-def write_via_temp(target: Path, write) -> None:
-    """``write(tmp)`` to a unique temporary file beside ``target`` (``tempfile.mkstemp`` in
-    its folder), then rename it over ``target``; the temporary is removed on failure."""
-    import os
-    import tempfile
-
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, target)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def _scenario_name(toml_text: str | None) -> str | None:

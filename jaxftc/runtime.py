@@ -283,22 +283,34 @@ def dist_version(dist: str) -> str:
         return "none"
 
 
-def write_atomic(path: Path, data: bytes) -> bool:
-    """Write ``data`` to ``path`` through a temporary file in its folder (made if missing)
-    and a rename, so a reader never sees a partial file; False (nothing left behind) when
-    it cannot be written."""
+def write_via_temp(target: Path, write) -> None:
+    """``write(tmp)`` to a unique temporary file beside ``target`` (``tempfile.mkstemp`` in
+    its folder), then rename it over ``target``, so a reader never sees a partial file; the
+    temporary is removed on failure (the one home of this rule: NetCDF results, the compile
+    cache's and the design store's entries)."""
     import tempfile
+
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, target)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def write_atomic(path: Path, data: bytes) -> bool:
+    """Write ``data`` to ``path`` (:func:`write_via_temp`; its folder made if missing); False
+    (nothing left behind) when it cannot be written."""
+
+    def write(tmp: str) -> None:
+        with open(tmp, "wb") as f:
+            f.write(data)
 
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".part")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(data)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+        write_via_temp(path, write)
         return True
     except OSError:
         return False
