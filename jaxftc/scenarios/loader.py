@@ -290,16 +290,13 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
                          Residuals.of_design(m, np.asarray(dsg.Ds)))
 
 
-#: the scenario tables of the loop's parts' declared parameters (``LoopParams.user`` keys)
-USER_TABLES = ("controller", "observer", "residual")
-
-
 def user_params(sc: Mapping, cfg: LoopConfig, m: int, n: int) -> dict:
     """``LoopParams.user``: the declared parameters of the loop's controller, observer and
     residual generator from the scenario's ``[controller]``, ``[observer]`` and
     ``[residual]`` tables (defaults filled, shapes and bounds checked; only the parts that
     declare parameters). Raises :class:`ScenarioError` naming the key."""
     from jaxftc._pytree import host_leaf
+    from jaxftc._tuning_names import USER_TABLES
     from jaxftc.observers import param_values
 
     parts = {"controller": cfg.law, "observer": cfg.observer, "residual": cfg.residual_gen}
