@@ -13,8 +13,10 @@ import re
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
+import errors_doc
 import jax
 import numpy as np
 import pytest
@@ -184,34 +186,34 @@ CLI_CASES = [
 
 # (id, call, exception type, text the message must contain)
 API_CASES = [
-    ("study-given-a-name", lambda sc, tmp: mc.thresholds(N3, 4), TypeError, "scenarios.load"),
-    ("thresholds-runs-0", lambda sc, tmp: mc.thresholds(sc, 0), ValueError, "runs"),
-    ("thresholds-runs-float", lambda sc, tmp: mc.thresholds(sc, 2.5), TypeError, "runs"),
-    ("thresholds-alpha-2", lambda sc, tmp: mc.thresholds(sc, 2, alpha=2.0), ValueError,
+    ("study-given-a-name", '`mc.thresholds("thesis-ch3-noise", 4)`', lambda sc, tmp: mc.thresholds(N3, 4), TypeError, "scenarios.load"),
+    ("thresholds-runs-0", '`mc.thresholds(sc, 0)`', lambda sc, tmp: mc.thresholds(sc, 0), ValueError, "runs"),
+    ("thresholds-runs-float", '`mc.thresholds(sc, 2.5)`', lambda sc, tmp: mc.thresholds(sc, 2.5), TypeError, "runs"),
+    ("thresholds-alpha-2", '`mc.thresholds(sc, 2, alpha=2.0)`', lambda sc, tmp: mc.thresholds(sc, 2, alpha=2.0), ValueError,
      "alpha"),
-    ("thresholds-out-unwritable", lambda sc, tmp: mc.thresholds(sc, 2, out="/proc/x.nc"),
+    ("thresholds-out-unwritable", '`mc.thresholds(sc, 2, out="/proc/x.nc")`', lambda sc, tmp: mc.thresholds(sc, 2, out="/proc/x.nc"),
      ValueError, "out"),
-    ("confusion-runs-0", lambda sc, tmp: mc.confusion(sc, 0), ValueError, "runs_per_class"),
-    ("confusion-thr-list", lambda sc, tmp: mc.confusion(sc, 1, thr=[1.0, 2.0]), TypeError,
+    ("confusion-runs-0", '`mc.confusion(sc, 0)`', lambda sc, tmp: mc.confusion(sc, 0), ValueError, "runs_per_class"),
+    ("confusion-thr-list", '`mc.confusion(sc, 1, thr=[1.0, 2.0])`', lambda sc, tmp: mc.confusion(sc, 1, thr=[1.0, 2.0]), TypeError,
      "thr"),
-    ("confusion-window-reversed", lambda sc, tmp: mc.confusion(sc, 1, window=(5.0, 1.0)),
+    ("confusion-window-reversed", '`mc.confusion(sc, 1, window=(5.0, 1.0))`', lambda sc, tmp: mc.confusion(sc, 1, window=(5.0, 1.0)),
      ValueError, "montecarlo.window"),
-    ("roc-runs-0", lambda sc, tmp: mc.roc(sc, 0), ValueError, "runs_per_class"),
-    ("detect-size-runs-0", lambda sc, tmp: mc.detection_vs_size(sc, 0), ValueError,
+    ("roc-runs-0", '`mc.roc(sc, 0)`', lambda sc, tmp: mc.roc(sc, 0), ValueError, "runs_per_class"),
+    ("detect-size-runs-0", '`mc.detection_vs_size(sc, 0)`', lambda sc, tmp: mc.detection_vs_size(sc, 0), ValueError,
      "runs_per_point"),
-    ("precision-runs-0", lambda sc, tmp: mc.precision(sc, 0), ValueError, "runs"),
-    ("load-sets-as-string", lambda sc, tmp: scenarios.load("thesis-ch3", sets="gains.rho2=1"),
+    ("precision-runs-0", '`mc.precision(sc, 0)`', lambda sc, tmp: mc.precision(sc, 0), ValueError, "runs"),
+    ("load-sets-as-string", '`scenarios.load("thesis-ch3", sets="gains.rho2=1")`', lambda sc, tmp: scenarios.load("thesis-ch3", sets="gains.rho2=1"),
      TypeError, "sets"),
-    ("load-overlays-as-string",
+    ("load-overlays-as-string", '`scenarios.load("thesis-ch3", overlays="tuned.toml")`',
      lambda sc, tmp: scenarios.load("thesis-ch3", overlays="tuned.toml"), TypeError,
      "overlays"),
-    ("load-word-for-number",
+    ("load-word-for-number", '`scenarios.load("thesis-ch3", sets=("gains.rho2=abc",))`',
      lambda sc, tmp: scenarios.load("thesis-ch3", sets=("gains.rho2=abc",)), ScenarioError,
      "gains.rho2"),
-    ("build-dt-longer-than-horizon",
+    ("build-dt-longer-than-horizon", '`scenarios.build(scenarios.merge(sc, {"sim": {"dt": 200.0}}))`',
      lambda sc, tmp: scenarios.build(scenarios.merge(sc, {"sim": {"dt": 200.0}})),
      ScenarioError, "n_steps"),
-    ("build-t-final-shorter-than-dt",
+    ("build-t-final-shorter-than-dt", '`scenarios.build(sc, t_final=1e-5)`',
      lambda sc, tmp: scenarios.build(sc, t_final=1e-5), ScenarioError, "n_steps"),
 ]
 
@@ -223,29 +225,83 @@ def tmp(tmp_path_factory):
     return d
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _imported():
+    """The modules a refusal may import (matplotlib for --plot's formats, xarray for a
+    --dataset, the studies, the GLR detector, the detectability bound) imported once, so the
+    2 s per case is the checking, not a first import."""
+    import matplotlib.pyplot  # noqa: F401
+    import xarray  # noqa: F401
+
+    import jaxftc.detectability  # noqa: F401
+    import jaxftc.detectors.study  # noqa: F401
+    import jaxftc.tuning  # noqa: F401
+
+
+#: what a refusal must never reach: the batch runners of the SMO studies, of the GLR detector
+#: and of ``simulate``, the detectability scans, and the compilation of any program ahead of
+#: time (``jax.jit(f).lower(...).compile()``, how jaxftc compiles its programs; JAX's eager
+#: per-operation kernels of a scenario's build are not programs)
+TRIPWIRES = (("jaxftc.simulate", "run_batch"), ("jaxftc.simulate.batch", "run_batch"),
+             ("jaxftc.simulate", "simulate_jit"), ("jaxftc.simulate", "monte_carlo"),
+             ("jaxftc.studies", "run_chunk"), ("jaxftc.studies.engine", "run_chunk"),
+             ("jaxftc.detectors.run", "run_batch"),
+             ("jaxftc.detectability.report", "_signature_batch"),
+             ("jaxftc.detectability.report", "kalman_deflection"),
+             ("jax.stages", "Lowered.compile"))
+
+
 @pytest.fixture
 def tripwire(monkeypatch):
-    """Fail the test if anything is simulated: the batch runners raise."""
-    from jaxftc import simulate
+    """Fail the test if anything is simulated or compiled: each of :data:`TRIPWIRES` raises
+    (and records its call, should the code under test swallow the error)."""
+    import importlib
 
-    def boom(*a, **k):
-        raise AssertionError("simulated before refusing the input")
+    calls = []
 
-    from jaxftc.simulate import batch
-    from jaxftc.studies import engine
+    def wire(name):
+        def boom(*a, **k):
+            calls.append(name)
+            raise AssertionError(f"{name} called before refusing the input")
+        return boom
 
-    monkeypatch.setattr(simulate, "run_batch", boom)
-    monkeypatch.setattr(batch, "run_batch", boom)
-    monkeypatch.setattr(mc, "run_chunk", boom)
-    monkeypatch.setattr(engine, "run_chunk", boom)
+    for mod, attr in TRIPWIRES:
+        obj = importlib.import_module(mod)
+        *outer, last = attr.split(".")
+        for o in outer:
+            obj = getattr(obj, o)
+        monkeypatch.setattr(obj, last, wire(f"{mod}.{attr}"))
+    yield calls
+    assert calls == [], f"simulated or compiled before refusing: {calls}"
 
 
-def _run_cli(argv, capsys):
+#: a refusal answers within this many seconds (wall, per case, in this process)
+REFUSAL_S = 2.0
+DOC_ROWS = errors_doc.rows()
+
+
+def _documented(key: str, rc: int, err: str, folder: Path) -> None:
+    """The case's row of docs/errors.md: the last line of stderr is its whole message, the
+    exit status its exit."""
+    assert key in DOC_ROWS, f"no row in docs/errors.md for {key}"
+    msg, code = DOC_ROWS[key]
+    last = err.strip().splitlines()[-1] if err.strip() else ""
+    assert errors_doc.same_message(msg, last, str(folder)), (
+        f"docs/errors.md's message of {key}:\n  {msg}\nstderr:\n  {last}")
+    assert code is None or rc == code, (key, rc, code)
+
+
+def _run_cli(argv, capsys, *, refusal: bool = False):
+    """``main(argv)``: exit status, stdout, stderr; a ``refusal`` must answer within
+    :data:`REFUSAL_S`."""
+    t0 = time.perf_counter()
     try:
         rc = main(argv)
     except SystemExit as e:  # argparse usage errors
         rc = e.code
+    wall = time.perf_counter() - t0
     cap = capsys.readouterr()
+    assert not refusal or wall < REFUSAL_S, f"refused after {wall:.2f} s, not within {REFUSAL_S} s: {argv}"
     return rc, cap.out, cap.err
 
 
@@ -256,20 +312,34 @@ def test_table_has_enough_cases():
 
 @pytest.mark.parametrize("name, argv, text, code", CLI_CASES, ids=[c[0] for c in CLI_CASES])
 def test_cli_refuses(name, argv, text, code, tmp, tripwire, capsys):
-    argv = [a.replace("{tmp}", str(tmp)) for a in argv]
-    rc, out, err = _run_cli(argv, capsys)  # the tripwire: refused before anything is simulated
+    """Exit ``code`` within 2 s, nothing simulated or compiled (the tripwire), no traceback,
+    the argument named, and the whole message of the case's row of docs/errors.md."""
+    rc, out, err = _run_cli([a.replace("{tmp}", str(tmp)) for a in argv], capsys,
+                            refusal=True)
     assert rc == code, (rc, out, err)
     assert "Traceback" not in out + err
     assert text in err, err
-    assert "error" in err
+    _documented(_cli_key(argv), rc, err, tmp)
 
 
-@pytest.mark.parametrize("name, call, exc, text", API_CASES, ids=[c[0] for c in API_CASES])
-def test_api_refuses(name, call, exc, text, tmp, tripwire):
+@pytest.mark.parametrize("name, doc, call, exc, text", API_CASES, ids=[c[0] for c in API_CASES])
+def test_api_refuses(name, doc, call, exc, text, tmp, tripwire):
+    _api_refuses(doc, call, exc, text, tmp)
+
+
+def _api_refuses(doc, call, exc, text, tmp):
+    """Raises ``exc`` within 2 s, nothing simulated or compiled, the argument named, and
+    ``Type: message`` the whole row of docs/errors.md."""
     sc = scenarios.load(N3)
+    t0 = time.perf_counter()
     with pytest.raises(exc) as info:  # the tripwire: refused before anything is simulated
         call(sc, tmp)
+    wall = time.perf_counter() - t0
+    assert wall < REFUSAL_S, f"refused after {wall:.2f} s: {doc}"
     assert text in str(info.value)
+    assert doc in DOC_ROWS, f"no row in docs/errors.md for {doc}"
+    got = f"{type(info.value).__name__}: {info.value}"
+    assert errors_doc.same_message(DOC_ROWS[doc][0], got, str(tmp)), (DOC_ROWS[doc][0], got)
 
 
 def test_resume_refusal_names_the_argument(tmp_path, tripwire, capsys):
@@ -563,44 +633,44 @@ ENV_CASES = [
 
 # (id, call, exception type, text)
 API_CASES_27 = [
-    ("build-given-a-name", lambda sc, tmp: scenarios.build("thesis-ch3"), TypeError,
+    ("build-given-a-name", '`scenarios.build("thesis-ch3")`', lambda sc, tmp: scenarios.build("thesis-ch3"), TypeError,
      "scenarios.load('thesis-ch3')"),
-    ("build-record-as-string", lambda sc, tmp: scenarios.build(sc, record="fa_hat"),
+    ("build-record-as-string", '`scenarios.build(sc, record="fa_hat")`', lambda sc, tmp: scenarios.build(sc, record="fa_hat"),
      TypeError, "record=('fa_hat',)"),
-    ("build-reduce-as-string", lambda sc, tmp: scenarios.build(sc, reduce="rfa"), TypeError,
+    ("build-reduce-as-string", '`scenarios.build(sc, reduce="rfa")`', lambda sc, tmp: scenarios.build(sc, reduce="rfa"), TypeError,
      "reduce"),
-    ("build-decimate-float", lambda sc, tmp: scenarios.build(sc, decimate=2.5), TypeError,
+    ("build-decimate-float", '`scenarios.build(sc, decimate=2.5)`', lambda sc, tmp: scenarios.build(sc, decimate=2.5), TypeError,
      "decimate"),
-    ("build-decimate-negative", lambda sc, tmp: scenarios.build(sc, decimate=-1), ValueError,
+    ("build-decimate-negative", '`scenarios.build(sc, decimate=-1)`', lambda sc, tmp: scenarios.build(sc, decimate=-1), ValueError,
      "decimate"),
-    ("build-t-final-inf", lambda sc, tmp: scenarios.build(sc, t_final=math.inf), ValueError,
+    ("build-t-final-inf", '`scenarios.build(sc, t_final=math.inf)`', lambda sc, tmp: scenarios.build(sc, t_final=math.inf), ValueError,
      "t_final"),
-    ("build-t-final-huge", lambda sc, tmp: scenarios.build(sc, t_final=1e300), ScenarioError,
+    ("build-t-final-huge", '`scenarios.build(sc, t_final=1e300)`', lambda sc, tmp: scenarios.build(sc, t_final=1e300), ScenarioError,
      "t_final (--t-final)"),
-    ("thresholds-seed-negative", lambda sc, tmp: mc.thresholds(sc, 2, seed=-1), ValueError,
+    ("thresholds-seed-negative", '`mc.thresholds(sc, 2, seed=-1)`', lambda sc, tmp: mc.thresholds(sc, 2, seed=-1), ValueError,
      "seed"),
-    ("thresholds-seed-2-64", lambda sc, tmp: mc.thresholds(sc, 2, seed=2**64), ValueError,
+    ("thresholds-seed-2-64", '`mc.thresholds(sc, 2, seed=2**64)`', lambda sc, tmp: mc.thresholds(sc, 2, seed=2**64), ValueError,
      "2**63 - 1"),
-    ("thresholds-seed-float", lambda sc, tmp: mc.thresholds(sc, 2, seed=1.5), TypeError,
+    ("thresholds-seed-float", '`mc.thresholds(sc, 2, seed=1.5)`', lambda sc, tmp: mc.thresholds(sc, 2, seed=1.5), TypeError,
      "seed"),
-    ("thresholds-runs-over-int32", lambda sc, tmp: mc.thresholds(sc, 2**31), ValueError,
+    ("thresholds-runs-over-int32", '`mc.thresholds(sc, 2**31)`', lambda sc, tmp: mc.thresholds(sc, 2**31), ValueError,
      "runs must be at most"),
-    ("thresholds-out-fifo", lambda sc, tmp: mc.thresholds(sc, 2, out=tmp / "fifo"),
+    ("thresholds-out-fifo", '`mc.thresholds(sc, 2, out=DIR / "fifo")`', lambda sc, tmp: mc.thresholds(sc, 2, out=tmp / "fifo"),
      ValueError, "FIFO"),
-    ("run-scenario-runs-0", lambda sc, tmp: run_scenario(sc, runs=0), ValueError, "runs"),
-    ("run-scenario-seed-negative", lambda sc, tmp: run_scenario(sc, seed=-1), ValueError,
+    ("run-scenario-runs-0", '`run_scenario(sc, runs=0)` (`jaxftc.run`)', lambda sc, tmp: run_scenario(sc, runs=0), ValueError, "runs"),
+    ("run-scenario-seed-negative", '`run_scenario(sc, seed=-1)`', lambda sc, tmp: run_scenario(sc, seed=-1), ValueError,
      "seed"),
-    ("run-scenario-given-a-name", lambda sc, tmp: run_scenario(N3), TypeError,
+    ("run-scenario-given-a-name", '`run_scenario("thesis-ch3-noise")`', lambda sc, tmp: run_scenario(N3), TypeError,
      "scenarios.load"),
-    ("save-dataset-device", lambda sc, tmp: io.save_dataset(None, "/dev/null"), ValueError,
+    ("save-dataset-device", '`io.save_dataset(ds, "/dev/null")`', lambda sc, tmp: io.save_dataset(None, "/dev/null"), ValueError,
      "is a device"),
-    ("figure-path-format", lambda sc, tmp: inputs.figure_path(tmp / "f.xyz", "plot"),
+    ("figure-path-format", '`inputs.figure_path(DIR / "f.xyz", "plot")`', lambda sc, tmp: inputs.figure_path(tmp / "f.xyz", "plot"),
      ValueError, "not a figure format"),
-    ("check-environment", lambda sc, tmp: _env_check({"JAXFTC_CPU_DEVICES": "x"}),
+    ("check-environment", '`runtime.check_environment()` with `JAXFTC_CPU_DEVICES=x`', lambda sc, tmp: _env_check({"JAXFTC_CPU_DEVICES": "x"}),
      EnvironmentSettingError, "JAXFTC_CPU_DEVICES"),
-    ("tune-seed-negative", lambda sc, tmp: _tune(seed=-1), ValueError, "seed"),
-    ("tune-batch-float", lambda sc, tmp: _tune(batch=2.5), TypeError, "batch"),
-    ("tune-lr-zero", lambda sc, tmp: _tune(lr=0.0), ValueError, "lr"),
+    ("tune-seed-negative", '`tuning.tune(problem, seed=-1)`', lambda sc, tmp: _tune(seed=-1), ValueError, "seed"),
+    ("tune-batch-float", '`tuning.tune(problem, batch=2.5)`', lambda sc, tmp: _tune(batch=2.5), TypeError, "batch"),
+    ("tune-lr-zero", '`tuning.tune(problem, lr=0.0)`', lambda sc, tmp: _tune(lr=0.0), ValueError, "lr"),
 ]
 
 
@@ -638,12 +708,13 @@ def test_issue27_table_has_enough_cases():
 @pytest.mark.parametrize("name, argv, text, code", CLI_CASES_27,
                          ids=[c[0] for c in CLI_CASES_27])
 def test_cli_refuses_27(name, argv, text, code, tmp27, tripwire, capsys):
-    argv = [a.replace("{tmp}", str(tmp27)) for a in argv]
-    rc, out, err = _run_cli(argv, capsys)  # the tripwire: refused before anything is simulated
+    rc, out, err = _run_cli([a.replace("{tmp}", str(tmp27)) for a in argv], capsys,
+                            refusal=True)
     assert rc == code, (rc, out, err)
     assert "Traceback" not in out + err
     assert text.replace("{tmp}", str(tmp27)) in err, err
     assert err.startswith("jaxftc: error:") or "\njaxftc: error:" in err, err
+    _documented(_cli_key(argv), rc, err, tmp27)
     assert (tmp27 / "fifo").is_fifo() and os.path.islink(tmp27 / "null.nc")  # untouched
 
 
@@ -654,19 +725,17 @@ def test_environment_refused(name, env, argv, text, tmp27, tripwire, monkeypatch
     for k, v in env.items():
         monkeypatch.setenv(k, v.replace("{tmp}", str(tmp27)))
     settings = dict(runtime.SETTINGS)
-    rc, out, err = _run_cli(argv, capsys)
+    rc, out, err = _run_cli(argv, capsys, refusal=True)
     assert rc == 2 and "Traceback" not in out + err
     assert err.startswith("jaxftc: error:") and text in err, err
+    _documented(errors_doc.cli_input(argv, _doc_env(env)), rc, err, tmp27)
     assert runtime.SETTINGS == settings  # nothing configured from the bad value
 
 
-@pytest.mark.parametrize("name, call, exc, text", API_CASES_27,
+@pytest.mark.parametrize("name, doc, call, exc, text", API_CASES_27,
                          ids=[c[0] for c in API_CASES_27])
-def test_api_refuses_27(name, call, exc, text, tmp27, tripwire):
-    sc = scenarios.load(N3)
-    with pytest.raises(exc) as info:  # the tripwire: refused before anything is simulated
-        call(sc, tmp27)
-    assert text in str(info.value)
+def test_api_refuses_27(name, doc, call, exc, text, tmp27, tripwire):
+    _api_refuses(doc, call, exc, text, tmp27)
 
 
 def test_import_with_a_bad_environment_warns_and_runs():
@@ -703,3 +772,133 @@ def test_empty_window_is_nan_not_zero(capsys):
     assert all(math.isnan(v) for v in out["control_rms"].values())
     assert all(math.isnan(v) for v in out["pre_fault_max"].values())
     assert json.loads(io.dumps(out["control_rms"])) == {f"tau{i}": None for i in (1, 2, 3)}
+
+
+# -- issue 29: the documented refusals without a case, the GLR and detectability paths ------
+
+G = ["--detector", "glr"]
+# (id, argv, text the message must contain, exit status): the GLR rows go through the same
+# argument checks (and messages) as the SMO path
+CLI_CASES_29 = [
+    ("confusion-horizon-before-window", ["confusion", N3, "--runs-per-class", "2",
+                                         "--t-final", "20"], "--t-final 55 or more", 2),
+    ("glr-window-longer-than-run", ["confusion", N3, "--runs-per-class", "2", *G, "--t-final",
+                                    "18", "--onset", "1:2", "--window", "0.5:1"],
+     "glr.window_s", 2),
+    ("glr-option-without-glr", ["confusion", N3, "--runs-per-class", "2", "--glr-window", "5"],
+     "--detector glr", 2),
+    ("onset-reversed", ["confusion", N3, "--runs-per-class", "2", "--onset", "9:3"],
+     "--onset", 2),
+    ("glr-unknown-key", ["confusion", N3, "--runs-per-class", "2", "--set", "glr.windw=3"],
+     "windw", 2),
+    ("confusion-seed-negative", ["confusion", N3, "--runs-per-class", "2", "--seed", "-1"],
+     "--seed", 2),
+    ("glr-thresholds-seed-negative", ["thresholds", N3, *G, "--runs", "2", "--seed", "-1"],
+     "--seed", 2),
+    ("glr-thresholds-seed-huge", ["thresholds", N3, *G, "--runs", "2", "--seed",
+                                  "9223372036854775808"], "--seed", 2),
+    ("glr-thresholds-runs-0", ["thresholds", N3, *G, "--runs", "0"], "--runs", 2),
+    ("glr-thresholds-runs-over-int32", ["thresholds", N3, *G, "--runs", "3000000000"],
+     "--runs", 2),
+    ("glr-thresholds-alpha-2", ["thresholds", N3, *G, "--runs", "2", "--alpha", "2"],
+     "--alpha", 2),
+    ("glr-thresholds-transient-negative", ["thresholds", N3, *G, "--runs", "2",
+                                           "--transient", "-1"], "--transient", 2),
+    ("glr-thresholds-chunk-0", ["thresholds", N3, *G, "--runs", "2", "--chunk", "0"],
+     "--chunk", 2),
+    ("glr-thresholds-plot-format", ["thresholds", N3, *G, "--runs", "2", "--plot",
+                                    "{tmp}/h.xyz"], "--plot", 2),
+    ("glr-thresholds-out-device", ["thresholds", N3, *G, "--runs", "2", "--out", "/dev/null"],
+     "--out", 2),
+    ("glr-num-processes-without-distributed", ["thresholds", N3, *G, "--runs", "2",
+                                               "--num-processes", "2"], "--distributed", 2),
+    ("glr-window-negative", ["thresholds", N3, *G, "--runs", "2", "--glr-window", "-1"],
+     "--glr-window", 2),
+    ("glr-stride-0", ["thresholds", N3, *G, "--runs", "2", "--glr-stride", "0"],
+     "--glr-stride", 2),
+    ("glr-confusion-seed-negative", ["confusion", N3, *G, "--runs-per-class", "2", "--seed",
+                                     "-1"], "--seed", 2),
+    ("glr-confusion-noise-scale-negative", ["confusion", N3, *G, "--runs-per-class", "2",
+                                            "--noise-scale", "-1"], "--noise-scale", 2),
+    ("glr-confusion-runs-per-class-0", ["confusion", N3, *G, "--runs-per-class", "0"],
+     "--runs-per-class", 2),
+    ("glr-confusion-thresholds-runs-0", ["confusion", N3, *G, "--runs-per-class", "2",
+                                         "--thresholds-runs", "0"], "--thresholds-runs", 2),
+    ("glr-confusion-thresholds-missing", ["confusion", N3, *G, "--runs-per-class", "2",
+                                          "--thresholds-file", "{tmp}/nothere.json"],
+     "--thresholds-file", 2),
+    ("glr-roc-needs-runs", ["roc", N3, *G], "--runs-per-class", 2),
+    ("glr-roc-runs-per-class-0", ["roc", N3, *G, "--runs-per-class", "0"],
+     "--runs-per-class", 2),
+    ("glr-roc-noise-scale-negative", ["roc", N3, *G, "--runs-per-class", "2",
+                                      "--noise-scale", "-1"], "--noise-scale", 2),
+    ("glr-roc-seed-negative", ["roc", N3, *G, "--runs-per-class", "2", "--seed", "-1"],
+     "--seed", 2),
+    ("glr-roc-dataset", ["roc", N3, *G, "--dataset", "{tmp}/chunk.nc"], "--dataset", 2),
+    ("detect-size-has-no-glr", ["detect-size", N3, "--runs-per-point", "2", *G],
+     "--detector", 2),
+    ("detectability-noise-scale-negative", ["detectability", N3, "--noise-scale", "-1"],
+     "--noise-scale", 2),
+    ("detectability-t-dec-0", ["detectability", N3, "--t-dec", "0"], "--t-dec", 2),
+    ("detectability-onsets-word", ["detectability", N3, "--onsets", "abc"], "--onsets", 2),
+    ("detectability-outputs-out-of-range", ["detectability", N3, "--outputs", "9"],
+     "outputs", 2),
+]
+
+
+@pytest.mark.parametrize("name, argv, text, code", CLI_CASES_29,
+                         ids=[c[0] for c in CLI_CASES_29])
+def test_cli_refuses_29(name, argv, text, code, tmp27, tripwire, capsys):
+    """As :func:`test_cli_refuses`: the GLR study commands, the detectability bound and the
+    rows of docs/errors.md that had no case."""
+    rc, out, err = _run_cli([a.replace("{tmp}", str(tmp27)) for a in argv], capsys,
+                            refusal=True)
+    assert rc == code, (rc, out, err)
+    assert "Traceback" not in out + err
+    assert text in err, err
+    _documented(_cli_key(argv), rc, err, tmp27)
+
+
+# -- docs/errors.md and the case tables, both ways (issue 29) ---------------------------------
+
+def _cli_key(argv: list[str]) -> str:
+    """The case's input cell in docs/errors.md (its folder written DIR)."""
+    return errors_doc.cli_input([a.replace("{tmp}", "DIR") for a in argv], deep=DEEP)
+
+
+def _doc_env(env: dict[str, str]) -> dict[str, str]:
+    return {k: v.replace("{tmp}", "DIR") for k, v in env.items()}
+
+
+def _case_inputs() -> list[str]:
+    """Every case's input cell: the command-line, environment and Python tables."""
+    return ([_cli_key(c[1]) for c in (*CLI_CASES, *CLI_CASES_27, *CLI_CASES_29)]
+            + [errors_doc.cli_input(c[2], _doc_env(c[1])) for c in ENV_CASES]
+            + [c[1] for c in (*API_CASES, *API_CASES_27)])
+
+
+def test_docs_errors_table_is_the_case_table():
+    """Every row of docs/errors.md's refusal tables (command line, issue 27, Python API) is a
+    case here and every case has its row: a row deleted, a case added without its row or a
+    row with no case fails; the messages are compared by each case's test."""
+    cases = _case_inputs()
+    assert len(cases) == len(set(cases)), [c for c in cases if cases.count(c) > 1]
+    rows = set(DOC_ROWS)
+    assert sorted(set(cases) - rows) == [], "cases without a row in docs/errors.md"
+    assert sorted(rows - set(cases)) == [], "rows of docs/errors.md that no case runs"
+
+
+def test_docs_errors_parser_sees_a_change(tmp_path):
+    """The table reader finds a deleted row and a changed message (the guard can fail)."""
+    text = errors_doc.DOC.read_text()
+    line = next(ln for ln in text.splitlines() if "--n-thresholds 1`" in ln)
+    assert _cli_key(["roc", N3, "--runs-per-class", "2", "--n-thresholds", "1"]) not in \
+        errors_doc.rows(text.replace(line + "\n", ""))
+    msg = errors_doc.rows(text)["`jaxftc roc thesis-ch3-noise --runs-per-class 2 "
+                                "--n-thresholds 1`"][0]
+    assert errors_doc.same_message(msg, "jaxftc: error: --n-thresholds must be >= 2, got 1",
+                                   "/x")
+    assert not errors_doc.same_message(msg, "jaxftc: error: --n-thresholds must be >= 3, got 1",
+                                       "/x")
+    assert not errors_doc.same_message(msg, "jaxftc: error: --n-thresholds must be >= 2",
+                                       "/x")  # the whole message, not a prefix

@@ -282,7 +282,13 @@ def add_command(sub, cmd: Command) -> argparse.ArgumentParser:
 
     run.__doc__ = cmd.run.__doc__
     if cmd.glr is not None:
-        attach_detector(p, run, cmd.glr)
+        def checks(ns):
+            # the same argument checks (and messages) as the SMO path, before any work
+            check_args(ns, cmd.args)
+            if cmd.check is not None:
+                cmd.check(ns)
+
+        attach_detector(p, run, cmd.glr, checks)
     else:
         p.set_defaults(func=run)
     return p
@@ -294,9 +300,11 @@ DETECTORS = ("smo", "glr")
 _UNSUPPORTED = ("threshold_kind", "dataset")
 
 
-def attach_detector(p: argparse.ArgumentParser, smo_cmd, glr_cmd) -> None:
-    """Add ``--detector`` to a study's parser; ``glr`` runs ``glr_cmd(args, scenario)``
-    instead of ``smo_cmd(args)``."""
+def attach_detector(p: argparse.ArgumentParser, smo_cmd, glr_cmd,
+                    checks: Callable[[Any], None] | None = None) -> None:
+    """Add ``--detector`` to a study's parser; ``glr`` runs ``checks(args)`` (the command's
+    own argument checks, those ``smo_cmd`` runs), the GLR checks, then
+    ``glr_cmd(args, scenario)`` instead of ``smo_cmd(args)``."""
     add_detector_option(p)
 
     def run(args):
@@ -308,6 +316,8 @@ def attach_detector(p: argparse.ArgumentParser, smo_cmd, glr_cmd) -> None:
                 raise ValueError(f"{'/'.join(given)} set the GLR detector: add --detector glr "
                                  "(or drop them)")
             return smo_cmd(args)
+        if checks is not None:
+            checks(args)
         _check_glr(args)
         distributed_init(args)
         return glr_cmd(args, load_scenario(args))
@@ -341,15 +351,11 @@ def _check_glr(args) -> None:
             raise ValueError(f"--{name.replace('_', '-')} is not supported with --detector glr "
                              "(its thresholds are per variant); drop it (or use --detector "
                              "smo)")
-    if getattr(args, "chunk", None) is not None:
-        inputs.count(args.chunk, "--chunk")
+    # --seed, --runs, --chunk, --noise-scale, --out, --plot ...: the command's Arg checks
     inputs.positive(getattr(args, "glr_window", None), "--glr-window")
     if getattr(args, "glr_stride", None) is not None:
         inputs.count(args.glr_stride, "--glr-stride")
     inputs.positive(getattr(args, "glr_floor", None), "--glr-floor")
-    inputs.positive(getattr(args, "t_final", None), "--t-final")
-    inputs.writable(getattr(args, "out", None), "--out")
-    inputs.figure_path(getattr(args, "plot", None), "--plot")
     if getattr(args, "thresholds_file", None):
         inputs.existing_file(args.thresholds_file, "--thresholds-file")
 

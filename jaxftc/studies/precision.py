@@ -48,10 +48,9 @@ def precision(sc: Mapping, runs: int, *, seed: int = 0, chunk: int | None = None
     ``deterministic``) every float32 rounding floor <= ``rtol`` times the threshold.
     ``out``: the studies go to ``<out stem>.float64.nc`` and ``.float32.nc``.
     """
-    from scipy.stats import ks_2samp
-
     t0 = time.perf_counter()
-    _check_study(sc, out, t_final, runs=runs)
+    _check_study(sc, out, t_final, runs=runs)  # before the scipy import: a refusal is quick
+    from scipy.stats import ks_2samp
     settings(sc, chunk=chunk, transient=transient, alpha=alpha)
     prep64 = prep or prepare(sc, t_final=t_final)
     if float_dtype(prep64) != np.float64:
