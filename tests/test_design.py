@@ -14,7 +14,6 @@ import pytest
 
 import jaxftc  # noqa: F401  (enables float64)
 from jaxftc.design import (
-    PRINTED_TOL,
     THESIS_DS,
     THESIS_L0,
     THESIS_S0,
@@ -132,7 +131,8 @@ def test_printed_design_matches_thesis(printed):
     np.testing.assert_allclose(M["T"], THESIS_T, rtol=0, atol=5e-5)
     # (3.57): L0 is given, Tu built from it
     np.testing.assert_allclose(M["Tu"], THESIS_TU, atol=0)
-    assert printed.info["tol"] == PRINTED_TOL
+    # S0 is printed with 2 decimals: half a unit of its last digit, the structural tolerance
+    assert printed.info["tol"] == 0.5 * 10.0 ** -2
     assert_valid(printed, tol=1e-12)  # the printed numbers are mutually consistent to rounding
 
 

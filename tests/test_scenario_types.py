@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -114,9 +115,18 @@ def test_channel_faults_read_through_the_one_reader():
 def test_one_signal_table():
     """The closed loop's signal list, the simulation's signal lengths and the datasets'
     labels are read from the one table."""
+    from onehome import definitions
+
     from jaxftc.closedloop import SIGNALS
 
-    assert signals.descriptions() == SIGNALS
+    # the closed loop's list is computed from the table (not a literal of its own) ...
+    assert definitions("SIGNALS") == ["closedloop.py"] and definitions("TABLE") == [
+        "signals.py"]
+    src = (Path(signals.__file__).parent / "closedloop.py").read_text()
+    assert "SIGNALS = signals.descriptions()" in src
+    # ... and holds the signals the simulation records, each described
+    assert {"x", "x_hat", "tau", "fa_hat", "fs_hat", "rfa", "e"} <= set(SIGNALS)
+    assert all(isinstance(v, str) and v for v in SIGNALS.values())
     sz = signals.sizes(3, 6, 1)
     assert sz["x"] == sz["x_hat"] == 6 and sz["fs_hat"] == 1 and sz["tau"] == 3
     assert set(signals.dims()) <= set(io.TRAJECTORY_ATTRS)
@@ -148,12 +158,20 @@ def test_design_report_json_writes_null_for_inf():
 
 
 def test_one_decision_window():
+    """The thesis' protocol: decide over [onset + 5, onset + 15) s and set thresholds after a
+    10 s transient (the thesis' Monte Carlo protocol, Table 3.1); each number has one
+    definition in the package (jaxftc/protocol.py), the studies' defaults and the tuning
+    window refer to it (a second literal copy anywhere fails, as does a moved value)."""
+    from onehome import definitions
+
     from jaxftc import studies as mc
     from jaxftc import tuning
-    from jaxftc.protocol import DECISION_WINDOW, TRANSIENT
 
-    assert tuple(mc.DEFAULTS["window"]) == tuning.ISOLATION_WINDOW == DECISION_WINDOW
-    assert mc.DEFAULTS["transient"] == TRANSIENT
+    assert tuple(mc.DEFAULTS["window"]) == (5.0, 15.0) == tuning.ISOLATION_WINDOW
+    assert mc.DEFAULTS["transient"] == 10.0
+    assert definitions("DECISION_WINDOW") == ["protocol.py"]
+    assert definitions("TRANSIENT", literal=True) == ["protocol.py"]  # cli's is the Arg
+    assert definitions("ISOLATION_WINDOW") == []  # an alias of DECISION_WINDOW
 
 
 @pytest.mark.parametrize("v,ok", [(0, True), (7, True), (-1, False), (1.5, False),

@@ -104,7 +104,15 @@ def test_no_libm_call_in_the_compiled_program():
 
 def test_exported_lazily():
     """``jaxftc.sin/cos/sincos`` are these; ``import jaxftc`` alone does not import JAX."""
-    assert jaxftc.sincos is trig.sincos and jaxftc.sin is trig.sin and jaxftc.cos is trig.cos
+    from onehome import definitions
+
+    v = np.linspace(-40.0, 40.0, 1001)
+    s, c = jaxftc.sincos(jnp.asarray(v))
+    np.testing.assert_allclose(np.asarray(s), np.sin(v), rtol=0, atol=4e-16 * 40)
+    np.testing.assert_allclose(np.asarray(c), np.cos(v), rtol=0, atol=4e-16 * 40)
+    np.testing.assert_allclose(np.asarray(jaxftc.sin(jnp.asarray(v))), np.sin(v), atol=2e-14)
+    np.testing.assert_allclose(np.asarray(jaxftc.cos(jnp.asarray(v))), np.cos(v), atol=2e-14)
+    assert [definitions(n) for n in ("sincos", "sin", "cos")] == [["trig.py"]] * 3
     code = "import sys, jaxftc; print('jax' in sys.modules)"
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        env=os.environ, timeout=120)
