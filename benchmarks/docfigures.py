@@ -131,8 +131,68 @@ def detectability_timing_figures() -> list[Figure]:
         DETECT_JSON)]
 
 
+def _e(x: float) -> str:
+    """A rate as the tables print it: 2.33e6."""
+    m, e = f"{x:.2e}".split("e")
+    return f"{m}e{int(e)}"
+
+
+STUDY_JSONS = ("results-thesis-study.json", "results-sweep10k.json")
+#: the machine and date of the study JSONs (they record the load, not these): the 2-core
+#: shared machine of every figure here, the run stored by commit 958b477 on 2026-12-24
+STUDY_MEASURED = "2 CPU cores (2 host devices), 2026-12-24"
+
+
+def study_figures() -> list[Figure]:
+    """docs/performance.md's latest study table and docs/results.md's 10 000-run time
+    (``benchmarks/thesis_study.py --studies thesis,sweep10k``)."""
+    out = []
+    for name in STUDY_JSONS:
+        for r in load(name):
+            out.append(Figure("docs/performance.md", (
+                f"| {r['cache']} | {r['wall_s']:.1f} s | {r['compile_s']:.1f} s | "
+                f"{_e(r['steps_per_s_run'])} |"), name))
+    cold = next(r for r in load("results-sweep10k.json") if r["cache"] == "cold")
+    out.append(Figure("docs/results.md", (
+        f"the 10 000-run threshold study took {cold['wall_s']:.1f} s end to end on the 2-core\n"
+        f"machine at load {cold['loadavg_1min_start']:.1f}-{cold['loadavg_1min_end']:.1f} on "
+        f"{STUDY_MEASURED[-10:]}, `benchmarks/results-sweep10k.json`"), "results-sweep10k.json"))
+    return out
+
+
+NUMBA_JSON = "results-numba.json"
+
+
+def numba_figures() -> list[Figure]:
+    """The jaxftc / numba ratios (``benchmarks/numba_compare.py``): docs/performance.md's
+    table and benchmarks/README.md's summary (ratios and jaxftc's rate on 2 devices)."""
+    d = load(NUMBA_JSON)
+    by = {r["batch"]: r for r in d["ratios"]}
+    b1, b2 = sorted(by)
+    out = [Figure("docs/performance.md", (
+        f"| jaxftc {label} / numba 2 threads | {by[b1][k]:.2f} | {by[b2][k]:.2f} |"), NUMBA_JSON)
+        for label, k in (("2 devices", "jaxftc:2/numba:2"), ("1 device", "jaxftc:1/numba:2"))]
+    r2 = sorted(by[b]["jaxftc:2/numba:2"] for b in (b1, b2))
+    rates = sorted(r["realisation_steps"] / r["run_s"] for r in d["results"]
+                   if r["impl"] == "jaxftc:2")
+    out.append(Figure("benchmarks/README.md", (
+        f"({d['environment']['date'][:10]}: jaxftc on 2\nhost devices {rates[0] / 1e6:.1f}-"
+        f"{rates[-1] / 1e6:.1f}e6 realisation-steps/s, {r2[0]:.2f}-{r2[1]:.2f}x numba on 2 "
+        "threads"), NUMBA_JSON))
+    return out
+
+
+def glr_rerun_figures() -> list[Figure]:
+    """docs/detectors.md's time of the full GLR study re-run (``rerun`` in its JSON)."""
+    r = load(GLR_JSON)["rerun"]
+    return [Figure("docs/detectors.md", (
+        f"{r['wall_s']:.1f} s end to end ({r['threshold_study_wall_s']:.1f} s for the threshold "
+        f"study, compile\n{r['compile_s']:.1f} s, {r['run_s']:.1f} s running)"), GLR_JSON)]
+
+
 #: every figure source; a new results JSON adds its function here
-SOURCES = (glr_figures, readme_timing_figures, detectability_timing_figures)
+SOURCES = (glr_figures, readme_timing_figures, detectability_timing_figures, study_figures,
+           numba_figures, glr_rerun_figures)
 
 
 def figures() -> list[Figure]:

@@ -28,7 +28,9 @@ DF = _load()
 
 def test_every_figure_is_in_its_file():
     figs = DF.figures()
-    assert len(figs) >= 9 and {f.path for f in figs} >= {"README.md", "docs/detectors.md"}
+    assert len(figs) >= 22 and {f.path for f in figs} >= {
+        "README.md", "docs/detectors.md", "docs/performance.md", "docs/results.md",
+        "docs/montecarlo.md", "benchmarks/README.md"}
     assert DF.stale(figs) == [], "run python benchmarks/docfigures.py --list"
 
 
@@ -74,3 +76,26 @@ def test_glr_study_rerun_reproduces_the_transcribed_table():
     for variant in ("glr_decision", "glr_run", "llr_decision", "llr_run"):
         assert rerun[variant] == d["correct"][variant], variant
     assert d["rerun"]["llr_decision_accuracy"] == pytest.approx(0.813)
+
+
+@pytest.mark.parametrize("name, edit, paths", [
+    ("results-sweep10k.json", lambda d: d[0].update(wall_s=d[0]["wall_s"] / 2),
+     {"docs/performance.md", "docs/results.md"}),
+    ("results-thesis-study.json", lambda d: d[1].update(compile_s=2 * d[1]["compile_s"]),
+     {"docs/performance.md"}),
+    ("results-numba.json", lambda d: d["ratios"][0].update(
+        {"jaxftc:2/numba:2": d["ratios"][0]["jaxftc:2/numba:2"] / 2}),
+     {"docs/performance.md", "benchmarks/README.md"}),
+    ("results-glr-confusion.json", lambda d: d["rerun"].update(wall_s=2 * d["rerun"]["wall_s"]),
+     {"docs/detectors.md"}),
+])
+def test_a_moved_timing_is_stale(monkeypatch, name, edit, paths):
+    """A timing halved or doubled in its results JSON makes the figures quoting it stale, in
+    each file that quotes it (and no other)."""
+    import copy
+
+    real = DF.load
+    d = copy.deepcopy(real(name))
+    edit(d)
+    monkeypatch.setattr(DF, "load", lambda n: d if n == name else real(n))
+    assert {f.path for f in DF.stale()} == paths
