@@ -121,14 +121,16 @@ DETECT_JSON = "results-detectability-timing.json"
 
 def detectability_timing_figures() -> list[Figure]:
     """docs/montecarlo.md's time of `jaxftc detectability` (both bounds)."""
-    r = load(DETECT_JSON)["runs"]
+    r, e = load(DETECT_JSON)["runs"], load(DETECT_JSON)["earlier"]
     lo = min(min(v["loadavg_1min"]) for v in r.values())
     hi = max(max(v["loadavg_1min"]) for v in r.values())
     return [Figure("docs/montecarlo.md", (
         f"the command took {r['warm']['wall_s']:.1f} s with the compilation cache warm and "
         f"{r['cold']['wall_s']:.1f} s cold, at load average {_range(lo, hi)} on the 2 shared "
         "cores"),
-        DETECT_JSON)]
+        DETECT_JSON), Figure("docs/montecarlo.md", (
+            "{:.1f} s and {:.1f} s at load {}".format(
+                e["warm_wall_s"], e["cold_wall_s"], _range(*e["loadavg_1min"]))), DETECT_JSON)]
 
 
 def _e(x: float) -> str:
