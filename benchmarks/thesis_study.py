@@ -27,6 +27,7 @@ whole command and of its run part, the child's peak RSS (``VmHWM``) and the load
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
 import os
 import subprocess
@@ -83,7 +84,21 @@ def run_study(name: str, out_dir: str, cache_dir: str, cache: str = "cold") -> d
         "loadavg_1min_start": load0,
         "loadavg_1min_end": os.getloadavg()[0],
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="minutes"),
+        "machine": machine(),
     }
+
+
+def machine() -> str:
+    """``"N-core CPU model"`` (from /proc/cpuinfo where there is one)."""
+    model = "CPU"
+    try:
+        with open("/proc/cpuinfo") as f:
+            model = next((ln.split(":", 1)[1].strip() for ln in f
+                          if ln.startswith("model name")), model)
+    except OSError:
+        pass
+    return f"{os.cpu_count()}-core {model}"
 
 
 def table(rows: list[dict]) -> str:
