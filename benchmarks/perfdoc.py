@@ -52,6 +52,7 @@ def e1(x: float) -> str:
 
 
 def _load_range(lo: float, hi: float) -> str:
+    lo, hi = min(lo, hi), max(lo, hi)
     return f"{lo:.1f}" if f"{lo:.1f}" == f"{hi:.1f}" else f"{lo:.1f}-{hi:.1f}"
 
 
@@ -155,11 +156,21 @@ def profile_section(d: dict) -> str:
                 f"{a['devices']}; the step's {c['ops_per_realisation_step']:.0f} ops at this "
                 f"run's {e3(t['variants']['default']['realisation_steps_per_s'])} "
                 f"realisation-steps/s reach **{100 * lim['fraction_reached_here']:.0f} %** of it")
+        nf = lim.get("all_devices_no_fma")
+        if nf:
+            line += (f" ({e3(nf['ops_per_s'])} ops/s and "
+                     f"{100 * lim['fraction_reached_here_no_fma']:.0f} % for `(x + b) * a` "
+                     "chains, no FMA)")
         s = lim.get("stored_quiet_rate")
         if s:
-            line += (f"; at the quiet-machine {e3(s['realisation_steps_per_s'])} of "
-                     f"`{s['source']}` ({s['date'][:10]}) "
-                     f"**{100 * lim['fraction_reached_stored_rate']:.0f} %**")
+            line += (f"; at the {e3(s['realisation_steps_per_s'])} realisation-steps/s of "
+                     f"`{s['source']}` ({s['date'][:10]}, quiet) "
+                     f"{100 * lim['fraction_reached_stored_rate']:.0f} %")
+            if nf:
+                line += f" ({100 * lim['fraction_reached_stored_rate_no_fma']:.0f} % no FMA)"
+            if max(lo, hi) > 2 * m["cores"]:
+                line += (" — the sustained rate measured under this load, the quiet rate not: "
+                         "only the same-load fraction means something")
         out += ["", line + "."]
     return "\n".join(out)
 

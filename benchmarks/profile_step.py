@@ -12,7 +12,8 @@ Usage::
    (compiled for one device, ``--count-batch`` realisations), read from its optimised HLO
    (``compiled.as_text()``). Every instruction is weighted by how often it runs per block
    (the inner scan's known trip count of 100 steps, threefry's rolled 5-iteration loops; of a
-   conditional only its largest branch, the one the step takes) and by its elements (an op on
+   conditional only the branch traced as a ``lax.cond``'s true branch, the one the step's
+   own-executor ``cond`` takes, else its largest) and by its elements (an op on
    a (B,) operand is B ops; a reduce counts its operand's elements), then divided by B and by
    the block's steps: *ops per realisation-step*. Ops are grouped by kind (arithmetic,
    transcendental, compare/select, integer/bit, conversion) and by origin, from the op's
@@ -190,12 +191,23 @@ def count_ops(txt: str, batch: int, steps_per_block: int) -> dict:
                     total += own_ops(c)
         return total
 
+    def true_ops(comp):  # instructions traced in a lax.cond's true branch (branch_1_fun)
+        total = 0
+        for i in comps[comp]:
+            br = re.findall(r"branch_(\d+)_fun", i["op_name"])
+            total += bool(br) and br[-1] == "1"
+            for c in i["calls"]:
+                if i["op"] in ("fusion", "call"):
+                    total += true_ops(c)
+        return total
+
     def _weight(i):
         if i["op"] == "reduce":
             return _elements(shapes.get(i["operands"][0], i["type"]))
         return _elements(i["type"])
 
     by_kind: Counter = Counter()
+    by_opcode: Counter = Counter()
     by_origin: Counter = Counter()
     by_origin_kind: dict = defaultdict(Counter)
     once: Counter = Counter()  # cost_analysis convention: every computation once, both branches
@@ -214,6 +226,7 @@ def count_ops(txt: str, batch: int, steps_per_block: int) -> dict:
                 if kind == "arithmetic" and not _FLOAT.match(i["type"]):
                     kind = "integer/bit"
                 by_kind[kind] += w
+                by_opcode[f"{i['op']} ({i['type'][:3].rstrip('[')})"] += w
                 org = _origin(i["op_name"], frames.get(i["frame"], ()))
                 by_origin[org] += w
                 by_origin_kind[org][kind] += w
@@ -224,7 +237,7 @@ def count_ops(txt: str, batch: int, steps_per_block: int) -> dict:
                      "step" if trip == steps_per_block else level)
                 walk(cond, mult * trip, level)
             elif i["op"] == "conditional":
-                taken = max(i["branches"], key=own_ops)
+                taken = max(i["branches"], key=lambda b: (true_ops(b), own_ops(b)))
                 walk(taken, mult, level)
             elif i["op"] in ("fusion", "call"):
                 for c in i["calls"]:
@@ -242,6 +255,7 @@ def count_ops(txt: str, batch: int, steps_per_block: int) -> dict:
         "by_origin": {k: {"ops": v / per, "fraction": v / total,
                           "by_kind": {kk: vv / per for kk, vv in by_origin_kind[k].most_common()}}
                       for k, v in by_origin.most_common()},
+        "by_opcode": {k: v / per for k, v in by_opcode.most_common()},
         "kernels_per_step": kernels["step"] / steps_per_block,
         "kernels_per_block_outside_steps": kernels["block"],
         "kernels_per_call_outside_blocks": kernels["program"],
@@ -344,11 +358,13 @@ def time_variants(batch: int, t_final: float, rounds: int) -> dict:
 
 
 def sustained_ops(batch: int, iters: int = 2000, chains: int = 8, depth: int = 16,
-                  shard: bool = True, repeats: int = 5) -> dict:
+                  shard: bool = True, repeats: int = 30, fma: bool = True) -> dict:
     """Sustained float64 ops/s of fused multiply/add chains on (B,) vectors: ``chains``
-    independent vectors, each ``depth`` times ``x = x * a + b`` (2 ops: LLVM makes it one FMA)
-    and once ``x = x * c - x`` per iteration of a ``fori_loop`` of ``iters`` (so XLA keeps one
-    fused, vectorised kernel per iteration). ``batch`` per device; best of ``repeats``."""
+    independent vectors, each ``depth`` times ``x = x * a + b`` (2 ops: LLVM makes it one FMA;
+    ``fma=False``: ``x = (x + b) * a``, 2 ops, 2 instructions) and once ``x * c - x * a``
+    per iteration of a ``fori_loop`` of ``iters`` (so XLA keeps one fused, vectorised kernel
+    per chain and iteration). ``batch`` per device; best of ``repeats`` (short runs: the best
+    one catches the CPU free on a loaded machine)."""
     from jaxftc.sharding import batch_sharding
 
     sh = batch_sharding(shard)
@@ -359,7 +375,7 @@ def sustained_ops(batch: int, iters: int = 2000, chains: int = 8, depth: int = 1
         out = []
         for x in xs:
             for _ in range(depth):
-                x = x * a + b
+                x = x * a + b if fma else (x + b) * a
             out.append(x * c - x * a)
         return tuple(out)
 
@@ -374,9 +390,10 @@ def sustained_ops(batch: int, iters: int = 2000, chains: int = 8, depth: int = 1
         jax.block_until_ready(f(xs))
         best = min(best, time.perf_counter() - t0)
     ops = iters * chains * n * (2 * depth + 3)
+    form = "x*a+b" if fma else "(x+b)*a"
     return {"ops_per_s": ops / best, "devices": 1 if sh is None else sh.mesh.size,
-            "batch_per_device": batch, "ops": ops, "best_s": best,
-            "chain": f"{chains} chains x ({depth} x (x*a+b) + x*c - x*a) per iteration"}
+            "batch_per_device": batch, "ops": ops, "best_s": best, "fma": fma,
+            "chain": f"{chains} chains x ({depth} x ({form}) + x*c - x*a) per iteration"}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -419,14 +436,20 @@ def main(argv: list[str] | None = None) -> int:
         for k, v in tv["split"].items():
             print(f"  {k}: {v:.3f}")
         lim = {"one_device": sustained_ops(args.batch, shard=False),
-               "all_devices": sustained_ops(args.batch, shard=True)}
+               "all_devices": sustained_ops(args.batch, shard=True),
+               "one_device_no_fma": sustained_ops(args.batch, shard=False, fma=False),
+               "all_devices_no_fma": sustained_ops(args.batch, shard=True, fma=False)}
         rate = tv["variants"]["default"]["realisation_steps_per_s"]
         lim["fraction_reached_here"] = rate * opr / lim["all_devices"]["ops_per_s"]
+        lim["fraction_reached_here_no_fma"] = (rate * opr
+                                               / lim["all_devices_no_fma"]["ops_per_s"])
         stored = _stored_threshold_rate()
         if stored:
             lim["stored_quiet_rate"] = stored
             lim["fraction_reached_stored_rate"] = (stored["realisation_steps_per_s"] * opr
                                                    / lim["all_devices"]["ops_per_s"])
+            lim["fraction_reached_stored_rate_no_fma"] = (
+                stored["realisation_steps_per_s"] * opr / lim["all_devices_no_fma"]["ops_per_s"])
         out["arithmetic_limit"] = lim
         print(f"sustained {lim['all_devices']['ops_per_s']:.3g} ops/s all devices "
               f"({lim['one_device']['ops_per_s']:.3g} one); fraction reached "
