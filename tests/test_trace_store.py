@@ -118,3 +118,26 @@ def test_recorded_trajectories_go_through_the_store(store, monkeypatch):
     assert set(r1.traj) == set(r2.traj) == {*built.spec.record, "t"}
     for a, b in zip(jax.tree_util.tree_leaves(r1), jax.tree_util.tree_leaves(r2), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_float32_draws_are_another_stored_program(store, monkeypatch):
+    """``sim.draws`` is out of the spec's repr (the chunk fingerprints) but not out of the
+    stored program's key: a float32-draws run after a float64 one on the same closed loop
+    traces its own program and draws another stream (it loaded the float64 program before)."""
+    import dataclasses
+
+    sc = short_scenario("thesis-ch3-noise", t_final=0.3,
+                        loop={"controller": "pd", "observers": False,
+                              "actuator_observer": "none"})
+    sc["faults"] = []
+    built = scenarios.build(sc, decimate=0)
+    assert built.spec.loop.stochastic
+    spec32 = dataclasses.replace(built.spec, draws="float32")
+    assert repr(spec32) == repr(built.spec) and batch.program_text(spec32) != \
+        batch.program_text(built.spec)
+    keys = realisation_keys(jax.random.key(5), np.arange(2))
+    monkeypatch.setattr(batch, "COMPILED", CompileCache(4))
+    r64, _ = batch.run_batch(built.params, keys, built.spec)
+    r32, _ = batch.run_batch(built.params, keys, spec32)
+    assert stored.STATS["traced"] == 2 and stored.STATS["loaded"] == 0
+    assert not np.array_equal(np.asarray(r64.final.x), np.asarray(r32.final.x))

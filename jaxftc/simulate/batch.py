@@ -135,6 +135,14 @@ def _jits(sh) -> tuple:
     return (jax.jit(_vinit, static_argnums=(2, 4, 5), **kw), jax.jit(_vfin, **kw))
 
 
+def program_text(spec: SimSpec) -> str:
+    """The text of ``spec`` in a stored program's key (:func:`jaxftc.simulate.stored.lower`):
+    its repr and every field the repr leaves out (``draws``: out of the repr for the chunk
+    fingerprints, but float32 draws are another program)."""
+    hidden = [f for f in dataclasses.fields(spec) if not f.repr]
+    return repr(spec) + "".join(f"|{f.name}={getattr(spec, f.name)!r}" for f in hidden)
+
+
 def program_spec(spec: SimSpec) -> SimSpec:
     """The :class:`SimSpec` the programs of :func:`run_batch` are compiled for: without
     recorded trajectories the horizon is not part of the program (the blocks are counted at
@@ -156,7 +164,7 @@ def _lower_adv(dyn, keys, red, carry_shape, b0, spec, n_blocks, rem, baked, ra, 
     out_tree = jax.tree_util.tree_structure((carry_shape, dict.fromkeys(names, 0)))
     return stored.lower(
         "_vadv", lambda *a: _vadv(*a, spec, n_blocks, rem, baked, ra),
-        (dyn, keys, red, carry_shape, b0), f"{spec!r}|{n_blocks}|{rem}|{consts}", out_tree,
+        (dyn, keys, red, carry_shape, b0), f"{program_text(spec)}|{n_blocks}|{rem}|{consts}", out_tree,
         out_shardings=sh, donate=(3,))
 
 #: compiled (init, advance, remainder) programs of recent run_batch configurations
@@ -227,7 +235,7 @@ def run_batch(params: Any, keys: jax.Array, spec: SimSpec, red: Reductions | Non
         if counted:  # the big programs: their traces are kept on disk (simulate.stored)
             adv = stored.lower(
                 "_vblocks", lambda *a: _vblocks(*a, pspec, baked, ra),
-                (dyn, keys, red, carry_shape, b0, b0), f"{pspec!r}|{consts}",
+                (dyn, keys, red, carry_shape, b0, b0), f"{program_text(pspec)}|{consts}",
                 jax.tree_util.tree_structure(carry_shape), out_shardings=sh, donate=(3,))
         else:
             adv = _lower_adv(dyn, keys, red, carry_shape, b0, spec, C, 0, baked, ra,
