@@ -142,12 +142,15 @@ def profile_section(d: dict) -> str:
         out += ["", f"Time split, {t['realisations']} realisations over {t['devices']} "
                 f"devices, {t['t_final']:g} s, interleaved pairs, best of {t['rounds']} "
                 f"(load {_load_range(lo, hi)}):", "",
-                "| variant | best run (s) | realisation-steps/s | run time / default |",
-                "|---|---|---|---|"]
+                "| variant | ops per realisation-step | best run (s) | realisation-steps/s | "
+                "run time / default |", "|---|---|---|---|---|"]
         base = t["variants"]["default"]["best_run_s"]
+        vc = {"default": c, **c.get("variants", {})}
         for k, v in t["variants"].items():
-            out.append(f"| {k} | {v['best_run_s']:.3f} | {e3(v['realisation_steps_per_s'])} | "
-                       f"{v['best_run_s'] / base:.3f} |")
+            ops = f"{vc[k]['ops_per_realisation_step']:.0f}" if k in vc else "?"
+            name = f"{k} ({v['note']})" if v.get("note") else k
+            out.append(f"| {name} | {ops} | {v['best_run_s']:.3f} | "
+                       f"{e3(v['realisation_steps_per_s'])} | {v['best_run_s'] / base:.3f} |")
     lim = d.get("arithmetic_limit")
     if lim:
         a, o = lim["all_devices"], lim["one_device"]

@@ -314,6 +314,23 @@ def block_program(batch: int, spec_name: str = "default") -> tuple[str, dict]:
                            if k in ("flops", "transcendentals", "bytes accessed")}
 
 
+#: the A/B variants of :func:`time_variants`, besides the default
+VARIANTS = ("no-draws", "no-reductions", "no-exceed", "draws-float32")
+
+
+def variant_counts(batch: int, steps_per_block: int) -> dict:
+    """Ops per realisation-step and kernels of each variant's block program (what an A/B
+    against the default removes)."""
+    out = {}
+    for name in VARIANTS:
+        c = count_ops(block_program(batch, name)[0], batch, steps_per_block)
+        out[name] = {k: c[k] for k in ("ops_per_realisation_step", "kernels_per_step",
+                                       "kernels_per_block_outside_steps")}
+        print(f"  {name:14s} {c['ops_per_realisation_step']:8.0f} ops per realisation-step, "
+              f"{c['kernels_per_step']:.0f} kernels per step", flush=True)
+    return out
+
+
 def uptime() -> str:
     try:
         return subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
@@ -334,8 +351,7 @@ def time_variants(batch: int, t_final: float, rounds: int) -> dict:
         return t
 
     out = {}
-    for a, b in (("default", "no-draws"), ("default", "no-reductions"),
-                 ("default", "no-exceed"), ("default", "draws-float32")):
+    for a, b in (("default", v) for v in VARIANTS):
         for v in (a, b):
             if v not in out:
                 out[v] = {"compile_s": run(v)["compile_s"], "run_s": []}
@@ -421,6 +437,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {k:16s} {v['ops']:8.1f}  {100 * v['fraction']:5.1f} %")
     for k, v in counts["by_origin"].items():
         print(f"  {k:46s} {v['ops']:8.1f}  {100 * v['fraction']:5.1f} %")
+    counts["variants"] = variant_counts(args.count_batch, steps_per_block)
     out = {"scenario": SCENARIO, "date": datetime.datetime.now(datetime.UTC).isoformat(
         timespec="seconds"), "machine": {"cpu": _cpu_name(), "cores": os.cpu_count(),
                                         "python": platform.python_version(),
