@@ -146,42 +146,31 @@ STUDY_MEASURED = "2 CPU cores (2 host devices), 2026-12-24"
 
 
 def study_figures() -> list[Figure]:
-    """docs/performance.md's latest study table and docs/results.md's 10 000-run time
-    (``benchmarks/thesis_study.py --studies thesis,sweep10k``)."""
-    out = []
-    for name in STUDY_JSONS:
-        for r in load(name):
-            out.append(Figure("docs/performance.md", (
-                f"| {r['cache']} | {r['wall_s']:.1f} s | {r['compile_s']:.1f} s | "
-                f"{_e(r['steps_per_s_run'])} |"), name))
+    """docs/results.md's 10 000-run time (``benchmarks/thesis_study.py --studies
+    thesis,sweep10k``; docs/performance.md's tables are generated, ``benchmarks/perfdoc.py``)."""
     cold = next(r for r in load("results-sweep10k.json") if r["cache"] == "cold")
-    out.append(Figure("docs/results.md", (
+    return [Figure("docs/results.md", (
         f"the 10 000-run threshold study took {cold['wall_s']:.1f} s end to end on the 2-core\n"
         f"machine at load {cold['loadavg_1min_start']:.1f}-{cold['loadavg_1min_end']:.1f} on "
-        f"{STUDY_MEASURED[-10:]}, `benchmarks/results-sweep10k.json`"), "results-sweep10k.json"))
-    return out
+        f"{STUDY_MEASURED[-10:]}, `benchmarks/results-sweep10k.json`"), "results-sweep10k.json")]
 
 
 NUMBA_JSON = "results-numba.json"
 
 
 def numba_figures() -> list[Figure]:
-    """The jaxftc / numba ratios (``benchmarks/numba_compare.py``): docs/performance.md's
-    table and benchmarks/README.md's summary (ratios and jaxftc's rate on 2 devices)."""
+    """The jaxftc / numba ratios (``benchmarks/numba_compare.py``) in benchmarks/README.md's
+    summary (ratios and jaxftc's rate on 2 devices; docs/performance.md's table is generated,
+    ``benchmarks/perfdoc.py``)."""
     d = load(NUMBA_JSON)
     by = {r["batch"]: r for r in d["ratios"]}
-    b1, b2 = sorted(by)
-    out = [Figure("docs/performance.md", (
-        f"| jaxftc {label} / numba 2 threads | {by[b1][k]:.2f} | {by[b2][k]:.2f} |"), NUMBA_JSON)
-        for label, k in (("2 devices", "jaxftc:2/numba:2"), ("1 device", "jaxftc:1/numba:2"))]
-    r2 = sorted(by[b]["jaxftc:2/numba:2"] for b in (b1, b2))
+    r2 = sorted(r["jaxftc:2/numba:2"] for r in by.values())
     rates = sorted(r["realisation_steps"] / r["run_s"] for r in d["results"]
                    if r["impl"] == "jaxftc:2")
-    out.append(Figure("benchmarks/README.md", (
+    return [Figure("benchmarks/README.md", (
         f"({d['environment']['date'][:10]}: jaxftc on 2\nhost devices {rates[0] / 1e6:.1f}-"
-        f"{rates[-1] / 1e6:.1f}e6 realisation-steps/s, {r2[0]:.2f}-{r2[1]:.2f}x numba on 2 "
-        "threads"), NUMBA_JSON))
-    return out
+        f"{rates[-1] / 1e6:.1f}e6 realisation-steps/s, {r2[0]:.2f}-{r2[-1]:.2f}x numba on 2 "
+        "threads"), NUMBA_JSON)]
 
 
 def glr_rerun_figures() -> list[Figure]:

@@ -27,9 +27,11 @@ DF = _load()
 
 
 def test_every_figure_is_in_its_file():
+    """Every typed figure checked against its JSON (docs/performance.md's figures are a
+    generated section instead, checked by tests/test_perfdoc.py)."""
     figs = DF.figures()
-    assert len(figs) >= 22 and {f.path for f in figs} >= {
-        "README.md", "docs/detectors.md", "docs/performance.md", "docs/results.md",
+    assert len(figs) >= 16 and {f.path for f in figs} >= {
+        "README.md", "docs/detectors.md", "docs/results.md",
         "docs/montecarlo.md", "benchmarks/README.md"}
     assert DF.stale(figs) == [], "run python benchmarks/docfigures.py --list"
 
@@ -80,12 +82,10 @@ def test_glr_study_rerun_reproduces_the_transcribed_table():
 
 @pytest.mark.parametrize("name, edit, paths", [
     ("results-sweep10k.json", lambda d: d[0].update(wall_s=d[0]["wall_s"] / 2),
-     {"docs/performance.md", "docs/results.md"}),
-    ("results-thesis-study.json", lambda d: d[1].update(compile_s=2 * d[1]["compile_s"]),
-     {"docs/performance.md"}),
+     {"docs/results.md"}),
     ("results-numba.json", lambda d: d["ratios"][0].update(
         {"jaxftc:2/numba:2": d["ratios"][0]["jaxftc:2/numba:2"] / 2}),
-     {"docs/performance.md", "benchmarks/README.md"}),
+     {"benchmarks/README.md"}),
     ("results-glr-confusion.json", lambda d: d["rerun"].update(wall_s=2 * d["rerun"]["wall_s"]),
      {"docs/detectors.md"}),
 ])
