@@ -263,9 +263,10 @@ def make_parser() -> argparse.ArgumentParser:
     for cmd in COMMANDS:
         add_command(sub, cmd)
 
-    from jaxftc.cli import studies, tune
+    from jaxftc.cli import laws, studies, tune
 
     studies.add_parsers(sub)
+    laws.add_parsers(sub)
     tune.add_parsers(sub)
     for p in sub.choices.values():
         _runtime_args(p)

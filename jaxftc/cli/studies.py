@@ -194,7 +194,7 @@ def cmd_sweep(args) -> int:
     the library side: :mod:`jaxftc.studies.sweep`)."""
     from jaxftc import inputs, io
     from jaxftc import studies as mc
-    from jaxftc.cli import detector
+    from jaxftc.cli import detector, laws
     from jaxftc.studies import sweep
 
     cfg = sweep.read_sweep(args.file)
@@ -226,6 +226,7 @@ def cmd_sweep(args) -> int:
         results.append(row)
         if not args.json:
             text = (detector.sweep_text(s, study) if cfg.get("detector") == "glr" else
+                    laws.sweep_text(s) if study == "laws" else
                     mc.thresholds_table(s) if study == "thresholds" else mc.confusion_table(s))
             resumed = [r for r in (resumed_line({**(s.get("threshold_study") or {}),
                                              "out": f"{out}.thresholds.nc" if out else None},
@@ -235,7 +236,10 @@ def cmd_sweep(args) -> int:
     summary = {"study": study, "scenario": cfg["scenario"], "overlays": list(overlays),
                "points": results}
     key = sweep.numeric_confusion_key(cfg, results)
-    if key is not None:
+    if study == "laws":  # the crossover of the reference law and the figure (cli.laws)
+        summary.update(laws.sweep_end(results, next(iter(grid), None), args.plot or (
+            f"{out_base}.png" if out_base else None), args.json))
+    elif key is not None:
         target = sweep.accuracy_target(cfg)
         cross = mc.accuracy_crossing([r["value"] for r in results],
                                      [r["accuracy_faulty"] for r in results], target)
@@ -272,7 +276,8 @@ def cmd_sweep(args) -> int:
             if plot:
                 print(f"figure: {plot}")
     elif args.plot or compare is not None:
-        print("warning: --plot/--compare draw confusion sweeps over a numeric grid only",
+        print("warning: --plot/--compare draw confusion and laws sweeps over a numeric grid "
+              "only (--compare: confusion sweeps)",
               file=sys.stderr)
     if args.json:
         from jaxftc import runtime

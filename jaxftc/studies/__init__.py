@@ -36,7 +36,8 @@ statistics), :mod:`~jaxftc.studies.setup` (settings, :class:`Prepared`, :class:`
 realisation inputs), :mod:`~jaxftc.studies.engine` (chunks, the durable NetCDF store), one
 module per study (:mod:`~jaxftc.studies.thresholds`, :mod:`~jaxftc.studies.confusion`,
 :mod:`~jaxftc.studies.roc`, :mod:`~jaxftc.studies.detection`,
-:mod:`~jaxftc.studies.precision`, :mod:`~jaxftc.studies.sweep`; their shared head and tail in
+:mod:`~jaxftc.studies.precision`, :mod:`~jaxftc.studies.sweep`, the comparison of
+control laws :mod:`~jaxftc.studies.laws` with :mod:`~jaxftc.studies.laws_report`; their shared head and tail in
 :mod:`~jaxftc.studies.common` and :func:`~jaxftc.studies.engine.finish`) and
 :mod:`~jaxftc.studies.report` (tables and figures, one :func:`save_figure`).
 """
@@ -57,6 +58,8 @@ from jaxftc.studies.engine import (
     run_chunk,
     run_study,
 )
+from jaxftc.studies.laws import DEFAULT_LAWS, LAWS, Law, compare_laws, resolve_laws
+from jaxftc.studies.laws_report import laws_crossover, laws_table, summarize_laws
 from jaxftc.studies.precision import precision
 from jaxftc.studies.report import (
     SWEEP_KEY_UNITS,
@@ -115,6 +118,14 @@ from jaxftc.studies.thresholds import (
 )
 
 __all__ = [
+    "DEFAULT_LAWS",
+    "LAWS",
+    "Law",
+    "compare_laws",
+    "laws_crossover",
+    "laws_table",
+    "resolve_laws",
+    "summarize_laws",
     "thesis_plant",
     "STUDY_ATTRS",
     "SWEEP_KEYS",

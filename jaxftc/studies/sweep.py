@@ -1,4 +1,4 @@
-"""Sweeps: one study (thresholds or confusion) per value of a scenario key, from a sweep file
+"""Sweeps: one study (thresholds, confusion or laws) per value of a scenario key, from a sweep file
 (``jaxftc sweep FILE.toml``; format in ``docs/montecarlo.md``).
 
 :func:`read_sweep` reads and checks the file, :func:`sweep_points` lists the points (one per
@@ -22,8 +22,10 @@ SWEEP_KEYS: dict[str, tuple[type, ...]] = {
     "runs_per_class": (int,), "thresholds_runs": (int,), "chunk": (int,), "seed": (int,),
     "overlays": (list,), "sets": (list,), "grid": (dict,), "out": (str,),
     "noise_scale": (int, float), "target_accuracy": (float, int),
-    "detector": (str,), "variant": (str,),
+    "detector": (str,), "variant": (str,), "laws": (list,), "reference": (str,),
 }
+#: the studies a sweep runs (``study``)
+SWEEP_STUDIES = ("thresholds", "confusion", "laws")
 
 
 def read_sweep(path: str) -> dict:
@@ -61,9 +63,22 @@ def read_sweep(path: str) -> dict:
         if not all(isinstance(x, str) for x in cfg.get(k, [])):
             raise ValueError(f"sweep file {path}: {k} must be a list of strings")
     study = cfg.get("study", "thresholds")
-    if study not in ("thresholds", "confusion"):
-        raise ValueError(f"sweep file {path}: study must be 'thresholds' or 'confusion', got "
+    if study not in SWEEP_STUDIES:
+        raise ValueError(f"sweep file {path}: study must be one of {list(SWEEP_STUDIES)}, got "
                          f"{study!r}")
+    if ("laws" in cfg or "reference" in cfg) and study != "laws":
+        raise ValueError(f"sweep file {path}: laws/reference take effect only with study = "
+                         "\"laws\"; set it (or drop them)")
+    if "laws" in cfg:
+        from jaxftc.studies.laws import LAWS
+
+        bad = [x for x in cfg["laws"] if not isinstance(x, str) or x not in LAWS]
+        if bad or not cfg["laws"]:
+            raise ValueError(f"sweep file {path}: laws must be a non-empty list of the "
+                             f"built-in laws {sorted(LAWS)}, got {cfg['laws']!r}")
+        if "reference" in cfg and cfg["reference"] not in cfg["laws"]:
+            raise ValueError(f"sweep file {path}: reference {cfg['reference']!r} is not in "
+                             f"laws {cfg['laws']}")
     if cfg.get("detector", "smo") not in ("smo", "glr"):
         raise ValueError(f"sweep file {path}: detector must be 'smo' or 'glr', got "
                          f"{cfg['detector']!r}")
@@ -130,6 +145,14 @@ def run_point(cfg: Mapping, overlays: tuple[str, ...], key: Any, val: Any,
             raise ValueError("a detector = \"glr\" sweep needs its point runner: run it with "
                              "`jaxftc sweep` or pass glr_point=jaxftc.cli.detector.sweep_point")
         s, row = glr_point(cfg, sc, label, kw)
+    elif cfg.get("study") == "laws":
+        from jaxftc.studies.laws import compare_laws
+        from jaxftc.studies.laws_report import sweep_row
+
+        s = compare_laws(sc, int(cfg.get("runs_per_class", 200)), laws=cfg.get("laws"),
+                 skip_unavailable=True, reference=cfg.get("reference"),
+                 noise_scale=float(cfg.get("noise_scale", 1.0)), **kw)
+        row = {"point": label, **sweep_row(s)}
     elif cfg.get("study", "thresholds") == "thresholds":
         s = mc.thresholds(sc, int(cfg.get("runs", 40)), **kw)
         row = {"point": label, "thresholds": s["thresholds"],
