@@ -46,6 +46,9 @@ def _files(tmp: Path) -> None:
     (tmp / "runs0.toml").write_text(f'scenario = "{N3}"\nruns = 0\n')
     (tmp / "badset.toml").write_text(f'scenario = "{N3}"\nsets = ["gains.rho2=abc"]\n')
     (tmp / "badtoml.toml").write_text('scenario = "x\n')
+    (tmp / "lawsbad.toml").write_text(f'study = "laws"\nscenario = "{N3}"\nlaws = ["bogus"]\n')
+    (tmp / "lawsconf.toml").write_text(f'study = "confusion"\nscenario = "{N3}"\n'
+                                       'laws = ["pd"]\n')
     (tmp / "thr_list.json").write_text("[1, 2]")
     (tmp / "thr_str.json").write_text(json.dumps({"thresholds": {"fa1": "big"}}))
     (tmp / "ext.toml").write_text('extends = "thesis-ch4"\n[gains]\nrho2 = 1.0\n')
@@ -104,6 +107,17 @@ CLI_CASES = [
     ("sweep-runs-0", ["sweep", "{tmp}/runs0.toml"], "runs", 2),
     ("sweep-bad-set", ["sweep", "{tmp}/badset.toml"], "gains.rho2", 2),
     ("sweep-not-toml", ["sweep", "{tmp}/badtoml.toml"], "TOML", 2),
+    ("sweep-laws-unknown", ["sweep", "{tmp}/lawsbad.toml"], "laws must be a non-empty list", 2),
+    ("sweep-laws-not-laws-study", ["sweep", "{tmp}/lawsconf.toml"],
+     "take effect only with study", 2),
+    ("laws-unknown-law", ["laws", N3, "--laws", "pd,bogus"], "unknown law 'bogus'", 2),
+    ("laws-law-twice", ["laws", N3, "--laws", "pd,pd"], "names a law twice", 2),
+    ("laws-reference-not-run", ["laws", N3, "--laws", "pd,noreconf", "--reference", "ftc1"],
+     "--reference ftc1", 2),
+    ("laws-runs-per-class-0", ["laws", N3, "--runs-per-class", "0"], "--runs-per-class", 2),
+    ("laws-out-unwritable", ["laws", N3, "--out", "/proc/x.nc"], "--out /proc/x.nc", 2),
+    ("laws-plot-unwritable", ["laws", N3, "--plot", "/proc/x.png"], "--plot /proc/x.png", 2),
+    ("laws-t-final-short", ["laws", N3, "--t-final", "45"], "RMS window", 2),
     ("sweep-compare-missing", ["sweep", "{tmp}/noscen.toml", "--compare", "{tmp}/no.json"],
      "scenario", 2),
     ("printed-design-other-Ds", ["simulate", "thesis-ch3", "--set", "design.Ds=[0,0,0,0,1,0]"],

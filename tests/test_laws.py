@@ -199,3 +199,23 @@ def test_laws_sweep_runs(tmp_path, capsys, study):
     assert 0 < low < high  # more noise, worse tracking
     assert s["crossover"]["groups"]["none"]["pd"]["crossings"] == []  # ratio 1 everywhere
     assert png.stat().st_size > 1000
+
+
+def test_cli_laws(tmp_path, capsys, study):
+    """``jaxftc laws ... --json --out --plot``: the JSON summary, the NetCDF and the figure;
+    the table without --json (the compiled programs of the module's study)."""
+    from jaxftc.cli import main
+
+    out, png = tmp_path / "l.nc", tmp_path / "l.png"
+    argv = ["laws", "thesis-ch3-noise", *[a for s in SETS for a in ("--set", s)],
+            "--runs-per-class", "3", "--laws", "pd,noreconf", "--classes", "fa1,none",
+            "--chunk", "2", "--seed", "3"]
+    assert main([*argv, "--json", "--out", str(out), "--plot", str(png)]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["law_names"] == ["pd", "noreconf"] and s["runs_per_class"] == 3
+    assert s["table"]["fa1"]["pd"]["combined"][0] == pytest.approx(
+        study["table"]["fa1"]["pd"]["combined"][0], rel=1e-12)
+    assert out.is_file() and png.stat().st_size > 1000
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert "| fa1 | pd |" in text and "/ noreconf" in text
