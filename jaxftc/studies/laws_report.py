@@ -229,12 +229,17 @@ def plot_laws_sweep(points: Sequence[Mapping], key: str, path: str | Path) -> Pa
     x = np.array([float(p["value"]) for p in pts])
     groups = list(pts[0]["table"])
     names = pts[0]["law_names"]
-    fig, axes = plt.subplots(1, len(groups), figsize=(3.0 * len(groups), 3.0), sharey=True,
+    ncol = min(3, len(groups))
+    nrow = -(-len(groups) // ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(3.2 * ncol, 2.8 * nrow), sharey=True,
                              squeeze=False)
-    for ax, g in zip(axes[0], groups, strict=True):
+    for ax in axes.ravel()[len(groups):]:
+        ax.set_visible(False)
+    for ax, g in zip(axes.ravel(), groups, strict=False):
         for j, law in enumerate(names):
             v = np.array([p["table"][g][law]["combined"] for p in pts], float)
-            ax.plot(x, v[:, 0], marker="o", ms=3, color=f"C{j}", label=law)
+            ax.plot(x, v[:, 0], marker="o", ms=3, color=f"C{j}", label=law,
+                    ls=("-", "--", "-.", ":")[j % 4])
             lo = np.where(v[:, 1] > 0, v[:, 1], v[:, 0])
             ax.fill_between(x, lo, v[:, 2], color=f"C{j}", alpha=0.2, lw=0)
         ax.set_xscale("log")
@@ -242,8 +247,9 @@ def plot_laws_sweep(points: Sequence[Mapping], key: str, path: str | Path) -> Pa
         ax.set_title(g, fontsize=9)
         unit = SWEEP_KEY_UNITS.get(key, SWEEP_KEY_UNITS.get(key.split(".")[0] + ".*"))
         ax.set_xlabel(f"{key} ({unit})" if unit else key, fontsize=8)
-    axes[0][0].set_ylabel("tracking RMS, combined (last 20 %)", fontsize=8)
-    axes[0][-1].legend(fontsize=7)
+    for row in axes:
+        row[0].set_ylabel("tracking RMS, combined (last 20 %)", fontsize=8)
+    axes[0][0].legend(fontsize=7)
     return save_figure(fig, path, dpi=120)
 
 
