@@ -30,8 +30,8 @@ def _check(args) -> None:
     """The law list, before anything is loaded or compiled (unknown or unavailable laws)."""
     from jaxftc.studies.laws import resolve_laws
 
-    args.law_variants, args.law_skipped = resolve_laws(args.laws)
-    names = [v.name for v in args.law_variants]
+    variants, args.law_skipped = resolve_laws(args.laws)  # resolved again by the study
+    names = [v.name for v in variants]
     if args.reference is not None and args.reference not in names:
         raise ValueError(f"--reference {args.reference}: not among the laws run {names}")
 
@@ -45,13 +45,12 @@ def cmd_laws(args) -> int:
     sc = load_scenario(args)
     for why in args.law_skipped.values():
         print(f"note: skipped {why}", file=sys.stderr)
-    s = L.compare_laws(sc, args.runs_per_class, laws=args.law_variants, seed=args.seed,
+    s = L.compare_laws(sc, args.runs_per_class, laws=args.laws, seed=args.seed,
                chunk=args.chunk, out=args.out, t_final=args.t_final, onset=args.onset,
                classes=args.classes,
                noise_scale=1.0 if args.noise_scale is None else args.noise_scale,
                reference=args.reference, progress=not args.json and sys.stderr.isatty(),
                shard=not args.no_shard)
-    s["skipped"] = args.law_skipped
     if args.plot:
         R.plot_laws(s, args.plot)
         s["plot"] = args.plot

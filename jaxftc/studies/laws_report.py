@@ -157,7 +157,8 @@ def laws_table(s: Mapping) -> str:
 def sweep_row(s: Mapping) -> dict:
     """The numbers of one law study a noise sweep keeps per point (no dataset)."""
     return {k: s[k] for k in ("reference", "law_names", "classes", "table", "ratios",
-                              "best_other", "nan_runs", "runs", "excluded", "confidence")}
+                              "best_other", "nan_runs", "runs", "excluded", "confidence",
+                              "skipped", "run_s_per_realisation_law")}
 
 
 def _crossing(x: np.ndarray, y: np.ndarray) -> list[float]:
