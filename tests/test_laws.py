@@ -157,6 +157,10 @@ def test_law_variants_are_data(sc):
     pd = L.LAWS["pd"].scenario(sc)
     assert pd["loop"]["controller"] == "pd" and pd["loop"]["observers"] is False
     assert pd["noise"] == sc["noise"] and pd["faults"] == sc["faults"]
+    # the loop of another scenario (as the active law takes thesis-ch3-noise-active's)
+    other = L.Law("other", tables_from="thesis-ch3-noreconf", tables=("loop",)).scenario(sc)
+    assert other["loop"]["controller"] == "noreconf" and other["noise"] == sc["noise"]
+    assert other["sim"] == sc["sim"]
     with pytest.raises(ValueError, match="RMS window"):
         L.compare_laws(scenarios.load("thesis-ch3-noise"), 2, t_final=45.0)
     with pytest.raises(ValueError, match="classes must be"):

@@ -61,9 +61,9 @@ class Law:
         name: the variant's name (a column of the tables, ``law`` coordinate of the dataset).
         overrides: nested scenario tables merged on top of the study's scenario (after
             ``tables_from``), e.g. ``{"loop": {"controller": "pd", "observers": False}}``.
-        tables_from: a scenario (built-in name or .toml path) whose ``tables`` are copied over
-            the study's scenario (None: none).
-        tables: the tables copied from ``tables_from``.
+        tables_from: a scenario (built-in name or .toml path) whose ``tables`` are merged
+            over the study's scenario, key by key (None: none).
+        tables: the tables taken from ``tables_from``.
         observer: the observer kind the variant needs registered
             (:data:`jaxftc.registry.OBSERVERS`; None: none beyond the built-ins).
         description: one line for the docs and the tables.
@@ -98,11 +98,9 @@ class Law:
         from jaxftc import scenarios
 
         out = dict(sc)
-        if self.tables_from is not None:
+        if self.tables_from is not None:  # merged key by key: the study's other keys stay
             src = scenarios.load(self.tables_from)
-            for t in self.tables:
-                if t in src:
-                    out[t] = src[t]
+            out = scenarios.merge(out, {t: src[t] for t in self.tables if t in src})
         out = scenarios.merge(out, self.overrides)
         scenarios.schema.validate(out)
         return out
