@@ -178,12 +178,39 @@ def _crossing(x: np.ndarray, y: np.ndarray) -> list[float]:
     return sorted(out)
 
 
+def _undecided(x: np.ndarray, lo: np.ndarray, hi: np.ndarray, xc: float) -> list:
+    """``[left, right]``: the range around ``xc`` over which the interval ``[lo, hi]`` of the
+    ratio contains 1 (log-log interpolated between grid points; its ends are crossings of
+    ``lo`` or ``hi``; ``None`` where it reaches the end of the grid)."""
+    lx = np.log(x)
+    fine = np.linspace(lx[0], lx[-1], 4001)
+    safe = np.finfo(float).tiny
+    llo = np.interp(fine, lx, np.log(np.maximum(np.nan_to_num(lo, nan=safe), safe)))
+    lhi = np.interp(fine, lx, np.log(np.maximum(np.nan_to_num(hi, nan=np.inf), safe)))
+    und = (llo <= 0) & (lhi >= 0)
+    k = int(np.argmin(np.abs(fine - math.log(xc))))
+    if not und[k]:
+        return [xc, xc]
+    a, b = k, k
+    while a > 0 and und[a - 1]:
+        a -= 1
+    while b < fine.size - 1 and und[b + 1]:
+        b += 1
+    ends = _crossing(x, lo) + _crossing(x, hi)
+
+    def exact(v: float) -> float:  # the crossing the fine grid found, to rounding
+        return min(ends, key=lambda e: abs(math.log(e) - v)) if ends else math.exp(v)
+
+    return [None if a == 0 else exact(fine[a]), None if b == fine.size - 1 else exact(fine[b])]
+
+
 def laws_crossover(points: Sequence[Mapping], key: str = "noise.psd") -> dict:
     """Where the reference law stops beating each other law over a numeric sweep: per group
     and other law, the swept values at which the paired ratio (other / reference) crosses 1
-    (log-log interpolation between grid points), and the interval from where its bootstrap
-    bounds cross 1 (``None`` ends: that bound does not cross on the grid). ``points``: rows
-    with ``value`` and the :func:`sweep_row` numbers, sorted by value here."""
+    (log-log interpolation between grid points) and, per crossing, its interval: the range
+    around it over which the ratio's bootstrap interval contains 1 (``None`` ends: it reaches
+    the end of the grid); ``interval`` is the first crossing's. ``points``: rows with
+    ``value`` and the :func:`sweep_row` numbers, sorted by value here."""
     pts = sorted(points, key=lambda p: float(p["value"]))
     x = np.array([float(p["value"]) for p in pts])
     out: dict = {"key": key, "reference": pts[0]["reference"] if pts else None, "groups": {}}
@@ -195,11 +222,11 @@ def laws_crossover(points: Sequence[Mapping], key: str = "noise.psd") -> dict:
             r = np.array([p["ratios"][g][law]["ratio"] for p in pts], float)
             lo = np.array([p["ratios"][g][law]["ci"][0] for p in pts], float)
             hi = np.array([p["ratios"][g][law]["ci"][1] for p in pts], float)
-            cross, cl, ch = _crossing(x, r), _crossing(x, lo), _crossing(x, hi)
-            ends = sorted(cl + ch)
+            cross = _crossing(x, r)
+            intervals = [_undecided(x, lo, hi, xc) for xc in cross]
             out["groups"][g][law] = {
-                "ratio": r.tolist(), "crossings": cross,
-                "interval": [ends[0], ends[-1]] if ends else [None, None],
+                "ratio": r.tolist(), "crossings": cross, "intervals": intervals,
+                "interval": intervals[0] if intervals else [None, None],
                 "reference_better_at": [float(v) for v, q in zip(x, r, strict=True) if q > 1]}
     return out
 
@@ -210,11 +237,13 @@ def crossover_text(c: Mapping) -> str:
              f"{c['reference']} crosses 1) against {c['key']}:"]
     for g, laws in c["groups"].items():
         for law, v in laws.items():
-            iv = v["interval"]
-            where = (", ".join(f"{x:.3g}" for x in v["crossings"]) if v["crossings"]
-                     else "no crossing on the grid")
-            band = (f" (interval {iv[0]:.3g} .. {iv[1]:.3g})" if iv[0] is not None else "")
-            lines.append(f"  {g:<7} {law:<9} {where}{band}; {c['reference']} better at "
+            def end(e):
+                return "grid end" if e is None else f"{e:.3g}"
+
+            where = ", ".join(f"{x:.3g} (interval {end(iv[0])} .. {end(iv[1])})"
+                              for x, iv in zip(v["crossings"], v["intervals"], strict=True))
+            lines.append(f"  {g:<7} {law:<9} {where or 'no crossing on the grid'}; "
+                         f"{c['reference']} better at "
                          + (", ".join(f"{x:g}" for x in v["reference_better_at"]) or "none"))
     return "\n".join(lines)
 
