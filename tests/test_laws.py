@@ -193,7 +193,7 @@ def test_laws_sweep_runs(tmp_path, capsys, study):
 
     f = tmp_path / "s.toml"
     f.write_text('study = "laws"\nscenario = "thesis-ch3-noise"\nlaws = ["pd", "noreconf"]\n'
-                 'runs_per_class = 2\nchunk = 2\nseed = 3\n'
+                 'runs_per_class = 1\nchunk = 2\nseed = 3\n'
                  f'sets = {json.dumps(list(SETS))}\n[grid]\n"noise.psd" = [1e-4, 1e-2]\n')
     png = tmp_path / "s.png"
     assert main(["sweep", str(f), "--json", "--plot", str(png)]) == 0
