@@ -43,8 +43,9 @@ def cmd_laws(args) -> int:
     from jaxftc.studies import laws_report as R
 
     sc = load_scenario(args)
-    for why in args.law_skipped.values():
-        print(f"note: skipped {why}", file=sys.stderr)
+    if args.json:  # (the table says it otherwise)
+        for why in args.law_skipped.values():
+            print(f"note: skipped {why}", file=sys.stderr)
     s = L.compare_laws(sc, args.runs_per_class, laws=args.laws, seed=args.seed,
                chunk=args.chunk, out=args.out, t_final=args.t_final, onset=args.onset,
                classes=args.classes,
