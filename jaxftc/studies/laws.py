@@ -294,15 +294,16 @@ def law_dataset(prep: Prepared, proto: Protocol, lruns: Sequence[LawRun], data: 
     return io.describe(ds, LAW_ATTRS, _units(prep))
 
 
-def compare_laws(sc: Mapping, runs_per_class: int, *, laws: Sequence[str | Law] | str | None = None,
-         seed: int = 0, chunk: int | None = None, out: str | Path | None = None,
-         t_final: float | None = None, fault_specs: Mapping[str, Mapping] | None = None,
-         onset: Sequence[float] | None = None, noise_scale: float = 1.0,
-         classes: Sequence[str] | str | None = None, skip_unavailable: bool = False,
-         reference: str | None = None,
-         confidence: float | None = None,
-         max_chunks: int | None = None, progress: bool = False, shard: bool = True,
-         prep: Prepared | None = None) -> dict:
+def compare_laws(sc: Mapping, runs_per_class: int, *,
+                 laws: Sequence[str | Law] | str | None = None, seed: int = 0,
+                 chunk: int | None = None, out: str | Path | None = None,
+                 t_final: float | None = None,
+                 fault_specs: Mapping[str, Mapping] | None = None,
+                 onset: Sequence[float] | None = None, noise_scale: float = 1.0,
+                 classes: Sequence[str] | str | None = None, skip_unavailable: bool = False,
+                 reference: str | None = None, confidence: float | None = None,
+                 max_chunks: int | None = None, progress: bool = False, shard: bool = True,
+                 prep: Prepared | None = None) -> dict:
     """The law comparison: ``runs_per_class`` realisations of each fault class of ``sc``
     (those of ``jaxftc confusion``) under every law of ``laws`` (:func:`resolve_laws`;
     default :data:`DEFAULT_LAWS`), the same draws for every law.
@@ -312,12 +313,12 @@ def compare_laws(sc: Mapping, runs_per_class: int, *, laws: Sequence[str | Law] 
     ``[(1 - TAIL) t_final, t_final)`` must start after the latest onset (``onset``, default
     ``montecarlo.onset``). ``skip_unavailable``: leave out (and list in ``skipped``) named
     laws that cannot run here instead of refusing them. ``noise_scale``: noise and current
-    scale (default 1: the stated noise). ``reference``: the law the paired ratios divide by (default ``active`` when it
-    runs, else the last law). Returns the summary
+    scale (default 1: the stated noise). ``reference``: the law the paired ratios divide by
+    (default ``active`` when it runs, else the last law). Returns the summary
     (:func:`~jaxftc.studies.laws_report.summarize_laws`) with ``dataset``; interrupted
     (``max_chunks``): ``{"interrupted": True, ...}``.
     """
-    from jaxftc import inputs
+    from jaxftc import inputs, scenarios
     from jaxftc.studies.engine import run_study
     from jaxftc.studies.laws_report import summarize_laws
 
@@ -356,8 +357,6 @@ def compare_laws(sc: Mapping, runs_per_class: int, *, laws: Sequence[str | Law] 
                              f"{list(prep.classes)}, got {list(classes)}")
         proto = dataclasses.replace(proto, classes=tuple(classes))
     lruns = prepare_laws(prep, variants, float(noise_scale))
-    from jaxftc import scenarios
-
     extra = {"laws": [v.meta() for v in variants], "tail": TAIL,
              "law_scenarios": [scenarios.to_toml(lr.built.scenario) for lr in lruns]}
 
@@ -376,11 +375,10 @@ def compare_laws(sc: Mapping, runs_per_class: int, *, laws: Sequence[str | Law] 
     ref = reference or ("active" if "active" in names else names[-1])
     s = summarize_laws(ds, reference=ref, confidence=float(st["confidence"]))
     meta = protocol_meta(prep, proto, seed, ("runs_per_class", runs_per_class))
-    for k in ("window",):  # the decision window means nothing here
-        meta.pop(k, None)
-    s.update({**meta, "rms_window": [(1.0 - TAIL) * tf, tf], "laws": [v.meta() for v in variants],
-              "skipped": skipped, "faults": faults_meta(prep, proto, prep.classes),
-              **timing})
+    meta.pop("window")  # no decision window here
+    s.update({**meta, "rms_window": [(1.0 - TAIL) * tf, tf],
+              "laws": [v.meta() for v in variants], "skipped": skipped,
+              "faults": faults_meta(prep, proto, proto.classes), **timing})
     n_pairs = len(ds["realisation"]) * len(names)
     s["run_s_per_realisation_law"] = timing["run_s"] / max(n_pairs, 1)
     return finish(s, ds, out, t0)
