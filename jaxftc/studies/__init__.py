@@ -36,9 +36,9 @@ statistics), :mod:`~jaxftc.studies.setup` (settings, :class:`Prepared`, :class:`
 realisation inputs), :mod:`~jaxftc.studies.engine` (chunks, the durable NetCDF store), one
 module per study (:mod:`~jaxftc.studies.thresholds`, :mod:`~jaxftc.studies.confusion`,
 :mod:`~jaxftc.studies.roc`, :mod:`~jaxftc.studies.detection`,
-:mod:`~jaxftc.studies.precision`, :mod:`~jaxftc.studies.sweep`, the comparison of
-control laws :mod:`~jaxftc.studies.laws` with :mod:`~jaxftc.studies.laws_report`; their shared head and tail in
-:mod:`~jaxftc.studies.common` and :func:`~jaxftc.studies.engine.finish`) and
+:mod:`~jaxftc.studies.precision`, :mod:`~jaxftc.studies.sweep`, the comparison of control
+laws :mod:`~jaxftc.studies.laws` with :mod:`~jaxftc.studies.laws_report`; their shared head
+and tail in :mod:`~jaxftc.studies.common` and :func:`~jaxftc.studies.engine.finish`) and
 :mod:`~jaxftc.studies.report` (tables and figures, one :func:`save_figure`).
 """
 
