@@ -199,7 +199,10 @@ class LoopState:
     state (:class:`~jaxftc.observers.Residual`), empty for ``"smo"``; obs, ctrl: a user
     observer's (``slots = "obs"``) and the controller's state, ``()`` when they have none.
     The built-in observers' state is ``(z, q1h, q2h, h2h)``. Each field is an array, or inside
-    the scan a tuple of scalars (:func:`as_tuples`, :mod:`jaxftc.sv`).
+    the scan a tuple of scalars (:func:`as_tuples`, :mod:`jaxftc.sv`). ``held``: a sampled
+    observer's discrete state (:attr:`jaxftc.observers.Observer.sample`, any pytree of
+    arrays, ``()`` without one), changed only at the holds' samples and never integrated
+    (:func:`rk4_step` and :func:`evaluate` leave it out).
     """
 
     x: Array
@@ -212,9 +215,12 @@ class LoopState:
     eso: Array
     obs: Any = ()
     ctrl: Any = ()
+    held: Any = ()
 
 #: the state fields that stay ``()`` (no leaf) when empty
 _EMPTY_AS_TUPLE = ("obs", "ctrl")
+#: the integrated fields (every field but ``held``)
+_INTEGRATED = tuple(f.name for f in dataclasses.fields(LoopState) if f.name != "held")
 
 
 #: materialise the per-configuration trigonometry and the RK4 stage derivatives between
@@ -250,17 +256,18 @@ def _trig(plant: ELPlant, q, t) -> tuple:
 
 
 def as_tuples(X: LoopState) -> LoopState:
-    """The state with every field as a tuple of scalars (the closed loop's fast form)."""
-    return LoopState(*(sv.vec(getattr(X, f.name)) for f in dataclasses.fields(LoopState)))
+    """The state with every integrated field as a tuple of scalars (the closed loop's fast
+    form; ``held`` as it is)."""
+    return LoopState(*(sv.vec(getattr(X, f)) for f in _INTEGRATED), held=X.held)
 
 
 def as_arrays(X: LoopState) -> LoopState:
     """The state with every field as a JAX array (inverse of :func:`as_tuples`)."""
     dtype = jnp.result_type(*jax.tree_util.tree_leaves(X)) if jax.tree_util.tree_leaves(X) \
         else float
-    return LoopState(*(sv.arr(getattr(X, f.name)) if len(sv.vec(getattr(X, f.name)))
-                       else () if f.name in _EMPTY_AS_TUPLE
-                       else jnp.zeros((0,), dtype) for f in dataclasses.fields(LoopState)))
+    return LoopState(*(sv.arr(getattr(X, f)) if len(sv.vec(getattr(X, f)))
+                       else () if f in _EMPTY_AS_TUPLE
+                       else jnp.zeros((0,), dtype) for f in _INTEGRATED), held=X.held)
 
 
 def measure(p: LoopParams, x, t: Array, nu) -> Vec:
@@ -278,7 +285,7 @@ def evaluate(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, nu,
     them).
     """
     d, g, model = p.design, p.gains, p.model
-    X = as_tuples(X)
+    X = as_tuples(X)  # ``held`` is not read here (the sampled part's, sample_observer)
     nu, dc = Vec(nu), Vec(dc)
     m = model.m
     nm = d.Ds1.shape[0]
@@ -353,6 +360,38 @@ def evaluate(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, nu,
     return dX, {k: sv.tup(v) for k, v in sig.items()}
 
 
+def array_context(p: LoopParams, t: Array, y: Array) -> Context:
+    """The :class:`~jaxftc.observers.Context` with arrays at time ``t`` for the measurement
+    ``y`` (n,): what ``init``, ``held_init`` and ``sample`` see (no estimates yet:
+    ``x_hat = x_meas``, zero faults)."""
+    d = p.design
+    nm = d.Ds1.shape[0]
+    dt = p.x0.dtype
+    w = d.S @ y
+    x_meas = p.C_out_inv @ y
+    return Context(t, p.model, d, p.gains, p, tuple(p.traj(t)), y, w[:nm], w[nm:], x_meas,
+                   x_meas, jnp.zeros(p.model.m, dt), jnp.zeros(d.Ds.shape[1], dt),
+                   d.C4_inv @ w[nm:], jnp.zeros((), dt), p.model.trig_sv, lambda tree: tree,
+                   p.current.mapping, p.current.dc_nom)
+
+
+def sample_observer(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, nu,
+                    b: Array) -> tuple[LoopState, dict]:
+    """The observer's sampled part at the start of hold ``b`` (time ``t = b Ts``, noise
+    ``nu`` of the hold): ``y_b = measure(x(t), t, nu)`` [1.26], the same sample the loop
+    reads there, then :attr:`~jaxftc.observers.Observer.sample`. Returns the state (tuples,
+    the observer's continuous state and ``held`` replaced) and the hold's outputs; the state
+    unchanged and ``{}`` for an observer without a sampled part."""
+    obs = cfg.observer
+    if obs.sample is None:
+        return X, {}
+    y = sv.arr(measure(p, X.x, t, nu))
+    ctx = array_context(p, t, y)
+    state, held, out = obs.sample(ctx, p.user.get("observer", {}), sv.arr(X.obs), X.held,
+                                  y, b)
+    return dataclasses.replace(X, obs=sv.vec(state), held=held), out
+
+
 def initial_state(p: LoopParams, cfg: LoopConfig, nu0: Array) -> LoopState:
     """Initial closed-loop state (reference §5), as arrays: observers start at the measured state,
     ``z(0) = 0``, ``q1h(0) = x1_meas``, ``q2h(0) = 0``, ``h2h(0) = C4^-1 w2(0)``, filters 0;
@@ -376,10 +415,7 @@ def initial_state(p: LoopParams, cfg: LoopConfig, nu0: Array) -> LoopState:
             return ()
         if part.init is None or size == 0:
             return jnp.zeros((size,), dtype=p.x0.dtype)
-        ctx = Context(t0, p.model, d, p.gains, p, tuple(p.traj(t0)), y0, w0[:nm], w0[nm:],
-                      x_meas, x_meas, jnp.zeros(m, p.x0.dtype), jnp.zeros(n_fs, p.x0.dtype),
-                      h2m0, t0, p.model.trig_sv, lambda tree: tree, p.current.mapping,
-                      p.current.dc_nom)
+        ctx = array_context(p, t0, y0)
         v = jnp.asarray(part.init(ctx, p.user.get(where_user[where], {})), dtype=p.x0.dtype)
         if v.shape != (size,):
             raise ValueError(f"{type(part).__name__.lower()} {part.name!r}: init returned "
@@ -388,6 +424,9 @@ def initial_state(p: LoopParams, cfg: LoopConfig, nu0: Array) -> LoopState:
 
     where_user = {"eso": "residual", "obs": "observer", "ctrl": "controller"}
     obs = cfg.observer
+    held = ()
+    if obs.sample is not None:
+        held = obs.held_init(array_context(p, t0, y0), p.user.get("observer", {}))
     return LoopState(
         x=p.x0,
         z=zn,
@@ -399,6 +438,7 @@ def initial_state(p: LoopParams, cfg: LoopConfig, nu0: Array) -> LoopState:
         eso=start(cfg.residual_gen, "eso"),
         obs=start(obs, "obs") if obs.slots == "obs" else (),
         ctrl=start(cfg.law, "ctrl"),
+        held=held,
     )
 
 
@@ -419,6 +459,8 @@ def rk4_step(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, dt: float, 
     chatters within a step; its value at the start is biased). Returns ``(X_next, signals)``,
     or ``(X_next, signals, mean)`` with ``stage``."""
     X = as_tuples(X)
+    held = X.held  # the discrete state: not integrated
+    X = dataclasses.replace(X, held=())
     # the stage derivatives are cut (materialised): each is used by the next stage and the
     # final combination, which XLA:CPU would otherwise each recompute
     k1, s1 = evaluate(p, cfg, X, t, nu, dc)
@@ -431,6 +473,7 @@ def rk4_step(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, dt: float, 
     Xn = jax.tree_util.tree_map(
         lambda x, a, b, c, e: x + dt / 6.0 * (a + 2.0 * b + 2.0 * c + e), X, k1, k2, k3, k4
     )
+    Xn = dataclasses.replace(Xn, held=held)
     if stage is None:
         return Xn, s1
     if stage not in SIGNALS:

@@ -355,7 +355,19 @@ class Observer:
     ``t = 0`` with arrays; default zeros). ``actuator``: it estimates the actuator fault
     (``fa_hat``). ``slots="smo"``: the state lives in the sensor/actuator SMO slots of
     :class:`~jaxftc.closedloop.LoopState` (``(z, q1h, q2h, h2h)``, the built-in SMOs);
-    ``"obs"`` (a user observer): in ``LoopState.obs``."""
+    ``"obs"`` (a user observer): in ``LoopState.obs``.
+
+    **Sampled part** (optional, a discrete-time observer such as the EKF + GLR bank,
+    :func:`jaxftc.detectors.active.glr_observer`): ``sample(ctx, params, state, held, y, b)
+    -> (state, held, outputs)`` is called by the driver once per noise hold, at its start
+    ``t_b = b Ts`` (``ctx`` with arrays at ``t_b``; ``y`` (n,) the sample
+    ``measure(x(t_b), t_b, nu_b)`` the loop reads there; ``b`` () int the hold's index;
+    ``state`` (size,) the continuous state as an array). It returns the continuous state to
+    go on from (size,), the new discrete state ``held`` (any pytree of arrays, kept in
+    ``LoopState.held``, never integrated) and a dict of per-hold outputs (arrays, the same
+    shapes every hold; :attr:`jaxftc.simulate.SimSpec.samples` records them).
+    ``held_init(ctx, params) -> held`` gives the discrete state at ``t = 0`` (required with
+    ``sample``)."""
 
     name: str
     estimate: Callable
@@ -365,11 +377,19 @@ class Observer:
     init: Callable | None = None
     actuator: bool = True
     slots: str = "obs"
+    sample: Callable | None = None
+    held_init: Callable | None = None
 
     __jaxftc_protocol__ = "observer"
 
     def __post_init__(self):
         object.__setattr__(self, "params", declare(self.params))
+        if (self.sample is None) != (self.held_init is None):
+            raise ValueError(f"observer {self.name!r}: give both sample and held_init (the "
+                             "discrete part's step and its state at t = 0) or neither")
+        if self.sample is not None and self.slots != "obs":
+            raise ValueError(f"observer {self.name!r}: a sampled observer keeps its state in "
+                             "LoopState.obs (slots = 'obs')")
 
     def state_size(self, m: int, n: int, p: int) -> int:
         return _size(self.size, m, n, p)

@@ -270,7 +270,8 @@ CONTROLLERS = Registry("controllers", what="controller", builtins=("jaxftc.contr
                                        "@jaxftc.controllers.register(name, params=...)"),
                        how="@jaxftc.controllers.register")
 #: observers (the observer protocol of :mod:`jaxftc.observers`)
-OBSERVERS = Registry("observers", what="observer", builtins=("jaxftc.observers",),
+OBSERVERS = Registry("observers", what="observer",
+                     builtins=("jaxftc.observers", "jaxftc.detectors.active"),
                      check=_protocol("observer", "jaxftc.observers.Observer",
                                      "jaxftc.observers.register_observer(name, estimate, rhs)"),
                      how="jaxftc.observers.register_observer")

@@ -39,7 +39,7 @@ from jaxftc.closedloop import (  # noqa: E402
     measure,
     rk4_step,
 )
-from jaxftc.detectors import ekf, glr  # noqa: E402
+from jaxftc.detectors import accommodation, ekf, glr  # noqa: E402
 from jaxftc.simulate import Baked, CompileCache, SimSpec  # noqa: E402
 from jaxftc.simulate.driver import _draws  # noqa: E402
 
@@ -118,15 +118,25 @@ def make_spec(params: LoopParams, spec: SimSpec, hypotheses: tuple, *,
     for h in hypotheses:
         if not isinstance(h, glr.Hypothesis):
             raise ValueError(f"unknown hypothesis {h!r}: expected a glr.Hypothesis")
-    Ds = np.asarray(params.design.Ds, dtype=float)
-    gcfg = glr.GLRConfig(tuple(hypotheses), W, Ts, int(params.model.m),
-                         tuple(tuple(float(v) for v in r) for r in Ds),
-                         min(int(round(ref_age_s / Ts / stride)), W - 1), int(stride))
+    gcfg = bank_config(Ts, int(params.model.m), params.design.Ds, hypotheses, window_s,
+                       stride, ref_age_s)
     ecfg = ekf.EKFConfig(Ts, int(substeps), params.current.mapping == "force")
     sim = dataclasses.replace(spec, n_steps=nb * spec.hold_steps, reduce=(), exceed=(),
                               record=(), decimate=0)
     return DetectorSpec(sim, ecfg, gcfg, nb, enabled, record_state,
                         input_weighting=input_weighting)
+
+
+def bank_config(Ts: float, m: int, Ds, hypotheses: tuple, window_s: float, stride: int,
+                ref_age_s: float) -> glr.GLRConfig:
+    """The bank's :class:`~jaxftc.detectors.glr.GLRConfig`: ``round(window_s / Ts / stride)``
+    candidate onsets (at least one), ``Ds`` (n, p) the sensor-fault directions, ``C_ref``
+    reported for an onset ``ref_age_s`` ago."""
+    W = max(int(round(window_s / Ts / stride)), 1)
+    D = np.asarray(Ds, dtype=float)
+    return glr.GLRConfig(tuple(hypotheses), W, Ts, int(m),
+                         tuple(tuple(float(v) for v in r) for r in D),
+                         min(int(round(ref_age_s / Ts / stride)), W - 1), int(stride))
 
 
 def make_params(params: LoopParams, spec: SimSpec, **kw) -> ekf.EKFParams:
@@ -167,25 +177,6 @@ def rk4_step_tau(p: LoopParams, cfg: LoopConfig, X, t: Array, dt: float, nu, dc)
     2 tau_3 + tau_4) / 6`` (m,) of the four stages (the input chatters within a step; its
     value at the start of the step is biased)."""
     return rk4_step(p, cfg, X, t, dt, nu, dc, stage="tau")
-
-
-def _level(h: glr.Hypothesis, age_s: Array) -> Array:
-    """Profile of hypothesis ``h`` at ``age_s`` s after its onset (JAX, 0 before)."""
-    if h.profile == "step" or h.duration == 0:
-        return (age_s >= 0).astype(age_s.dtype)
-    return jnp.clip(age_s / h.duration, 0.0, 1.0)
-
-
-def _compensation(ds: DetectorSpec, acc_nu: Array, acc_on: Array, t: Array, what: str,
-                  n: int) -> Array:
-    """Accommodated faults' effect at time ``t``: the input (m,) (``what = "act"``) or the
-    output (n,) (``"sens"``) to add / remove."""
-    A = ds.glr.arrays()
-    out = jnp.zeros(n, t.dtype)
-    for i, h in enumerate(ds.glr.hypotheses):
-        if (h.target == "actuator") == (what == "act"):
-            out = out + acc_nu[i] * jnp.asarray(A[what][i]) * _level(h, t - acc_on[i])
-    return out
 
 
 def simulate_one(params: LoopParams, ep: ekf.EKFParams, key: Array, ds: DetectorSpec,
@@ -271,30 +262,15 @@ def simulate_one(params: LoopParams, ep: ekf.EKFParams, key: Array, ds: Detector
 
 def _accommodate(ds: DetectorSpec, thr: Array, stats: dict, s: Array, P: Array,
                  bank: glr.BankState, acc: tuple, tb: Array, K: Array, H: Array):
-    """The confirmation and incorporation step of :func:`simulate_one` (all ``where``);
-    ``K`` (ns, n), ``H`` (n, ns): the measurement's gain and output matrix (the signature
-    corrected is the bank's posterior, :func:`jaxftc.detectors.glr.posterior`)."""
-    acc_nu, acc_on, streak, cand = acc
-    ex = stats[ds.accommodate_stat] - thr
-    h = jnp.argmax(ex)
-    pos = ex[h] > 0
-    streak = jnp.where(pos, jnp.where(h == cand, streak + 1, 1), 0)
-    fire = streak >= ds.confirm
-    age, slot = stats["age"][h], stats["slot"][h]
-    nu = stats["nu_hat"][h]
-    delta = glr.posterior(ds.glr, bank, K, H, h, slot)
-    C = bank.C[h, slot]
-    s = jnp.where(fire, s + nu * delta, s)
-    P = jnp.where(fire, P + jnp.outer(delta, delta) / jnp.where(C > 0, C, 1.0), P)
-    onset = tb - age.astype(tb.dtype) * ds.ekf.Ts
-    new_on = jnp.where(acc_nu[h] == 0, onset, acc_on[h])
-    acc_on = jnp.where(fire, acc_on.at[h].set(new_on), acc_on)
-    acc_nu = jnp.where(fire, acc_nu.at[h].add(nu), acc_nu)
-    fresh = glr.init_state(ds.glr, s.shape[0], s.dtype)
-    bank = jax.tree_util.tree_map(lambda a, f: jnp.where(fire, f, a), bank, fresh)
-    streak = jnp.where(fire, 0, streak)
-    return (s, P, bank, (acc_nu, acc_on, streak, h.astype(jnp.int32)),
-            jnp.where(fire, h, -1), jnp.where(fire, nu, 0.0))
+    """:func:`jaxftc.detectors.accommodation.accommodate` with the spec's settings."""
+    return accommodation.accommodate(ds.glr, ds.ekf.Ts, ds.accommodate_stat, ds.confirm, thr,
+                                     stats, s, P, bank, acc, tb, K, H)
+
+
+def _compensation(ds: DetectorSpec, acc_nu: Array, acc_on: Array, t: Array, what: str,
+                  n: int) -> Array:
+    """:func:`jaxftc.detectors.accommodation.compensation` of the spec's bank."""
+    return accommodation.compensation(ds.glr, acc_nu, acc_on, t, what, n)
 
 
 def _batch(dyn, ep, keys, thr, ds: DetectorSpec, baked: Baked):

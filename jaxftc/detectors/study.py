@@ -250,6 +250,9 @@ def default_thresholds_runs(alpha: float = 0.01) -> int:
 
 #: keys of the scenario's [glr] table and the detector keyword each sets
 GLR_KEYS = ("window_s", "stride", "sigma_floor", "substeps", "ref_age_s")
+#: keys of the [glr] table that configure the active loop's accommodation only
+#: (:data:`jaxftc.detectors.active.ACTIVE_KEYS`; the studies' detector watches)
+_ACTIVE_KEYS = ("thresholds", "stat", "confirm")
 
 
 def glr_settings(sc: Mapping, **overrides) -> dict:
@@ -260,10 +263,12 @@ def glr_settings(sc: Mapping, **overrides) -> dict:
     :class:`~jaxftc.scenarios.BuiltScenario`."""
     from jaxftc.scenarios.loader import scenario_dict
 
-    table = dict(scenario_dict(sc).get("glr") or {})
+    table = {k: v for k, v in dict(scenario_dict(sc).get("glr") or {}).items()
+             if k not in _ACTIVE_KEYS}
     bad = sorted(set(table) - set(GLR_KEYS))
     if bad:
-        raise ValueError(f"unknown key(s) {bad} in [glr]; valid keys: {list(GLR_KEYS)}")
+        raise ValueError(f"unknown key(s) {bad} in [glr]; valid keys: "
+                         f"{list(GLR_KEYS + _ACTIVE_KEYS)}")
     out = {k: v for k, v in table.items() if v is not None}
     out.update({k: v for k, v in overrides.items() if v is not None})
     return out

@@ -139,6 +139,7 @@ def program_spec(spec: SimSpec) -> SimSpec:
     """The :class:`SimSpec` the programs of :func:`run_batch` are compiled for: without
     recorded trajectories the horizon is not part of the program (the blocks are counted at
     run time), so ``n_steps`` is set to one block and every horizon shares one program."""
+    spec = dataclasses.replace(spec, samples=False)  # reductions and trajectories only
     if spec.decimate and spec.record:
         return spec
     return dataclasses.replace(spec, n_steps=spec.hold_steps)

@@ -35,6 +35,7 @@ from jaxftc.closedloop import (
     as_tuples,
     initial_state,
     rk4_step,
+    sample_observer,
 )
 from jaxftc.disturbances import current_increments, noise_sample
 
@@ -60,6 +61,10 @@ class SimSpec:
         draws: precision of the normal draws (noise, current increments): ``"float64"``
             (default) or ``"float32"`` (a different, faster random stream; the state stays in
             the loop's precision; accuracy in ``docs/montecarlo.md``).
+        samples: return a sampled observer's per-hold outputs
+            (:attr:`jaxftc.observers.Observer.sample`) as :attr:`SimResult.samples`
+            (False: the programs do not carry them; the reduction-only batch programs,
+            :func:`advance_blocks`, never do).
     """
 
     loop: LoopConfig
@@ -73,6 +78,7 @@ class SimSpec:
     # out of the repr: the repr is part of the Monte Carlo chunk fingerprint, which must not
     # change for the default (a non-default value shows in the scenario's sim.draws)
     draws: str = dataclasses.field(default="float64", repr=False)
+    samples: bool = dataclasses.field(default=False, repr=False)
 
     def __post_init__(self):
         if self.draws not in DRAWS:
@@ -168,6 +174,8 @@ class SimResult:
         first_exceed, last_exceed: (E,) first/last time |s| > level after ``start``
             (inf / -inf if never).
         ok: () bool, False if the realisation produced NaN/inf or diverged.
+        samples: {name: (nb, ...)} a sampled observer's outputs per hold (``SimSpec.samples``;
+            empty otherwise).
     """
 
     final: LoopState
@@ -180,6 +188,7 @@ class SimResult:
     first_exceed: Array
     last_exceed: Array
     ok: Array
+    samples: dict = dataclasses.field(default_factory=dict)
 
 
 def _concat(sig: dict, names: tuple[str, ...], dtype) -> Array:
@@ -314,6 +323,13 @@ def _run_block(params, key, spec, red, carry, b, steps, own_executor=False):
     def time(i):
         return (b * spec.hold_steps + i).astype(dtype) * spec.dt
 
+    # a sampled observer's discrete part at the hold's start, then its held state leaves the
+    # carry of the steps (the steps and own_executor's branch never see it)
+    X, dc, acc = carry
+    X, samp = sample_observer(params, spec.loop, X, time(jnp.zeros((), jnp.int32)), nu, b)
+    held = X.held
+    carry = (dataclasses.replace(X, held=()), dc, acc)
+
     def step(p, X, dc, i):
         return rk4_step(p, spec.loop, X, time(i), spec.dt, nu, dc)
 
@@ -341,26 +357,34 @@ def _run_block(params, key, spec, red, carry, b, steps, own_executor=False):
     carry, out = jax.lax.scan(inner, carry, (jnp.arange(steps), incs))
     if out and spec.hold_steps % spec.decimate == 0:
         out = {k: v[:: spec.decimate] for k, v in out.items()}
-    return carry, out
+    X, dc, acc = carry
+    carry = (dataclasses.replace(X, held=held), dc, acc)
+    return carry, out, (samp if spec.samples else {})
 
 
 def advance(params: LoopParams, key: Array, spec: SimSpec, red: Reductions, carry: tuple,
             b0: Array, n_blocks: int, rem_steps: int = 0) -> tuple[tuple, dict]:
     """Advance the carry over full blocks ``b0 .. b0 + n_blocks - 1`` then ``rem_steps`` steps
-    of block ``b0 + n_blocks``. Returns ``(carry, outputs)`` (outputs per recorded step)."""
-    outs = []
+    of block ``b0 + n_blocks``. Returns ``(carry, outputs)`` (outputs per recorded step; with
+    ``spec.samples``, a sampled observer's per-hold outputs under :data:`SAMPLES`)."""
+    outs, samps = [], []
     if n_blocks:
         def outer(c, b):
-            return _run_block(params, key, spec, red, c, b, spec.hold_steps)
+            c, out, samp = _run_block(params, key, spec, red, c, b, spec.hold_steps)
+            return c, (out, samp)
 
-        carry, out = jax.lax.scan(outer, carry, b0 + jnp.arange(n_blocks))
+        carry, (out, samp) = jax.lax.scan(outer, carry, b0 + jnp.arange(n_blocks))
         outs.append({k: v.reshape((-1,) + v.shape[2:]) for k, v in out.items()})
+        samps.append(samp)
     if rem_steps:
-        carry, out = _run_block(params, key, spec, red, carry, b0 + n_blocks, rem_steps)
+        carry, out, samp = _run_block(params, key, spec, red, carry, b0 + n_blocks, rem_steps)
         outs.append(out)
+        samps.append(jax.tree_util.tree_map(lambda v: v[None], samp))
     traj = {}
     if outs and outs[0]:
         traj = {k: jnp.concatenate([o[k] for o in outs]) for k in outs[0]}
+    if spec.samples and samps and samps[0]:
+        traj[SAMPLES] = {k: jnp.concatenate([o[k] for o in samps]) for k in samps[0]}
     return carry, traj
 
 
@@ -388,15 +412,25 @@ def advance_blocks(params: LoopParams, key: Array, spec: SimSpec, red: Reduction
     return jax.lax.fori_loop(jnp.zeros((), n_blocks.dtype), n_blocks, body, carry)
 
 
+#: the key of :func:`advance`'s outputs that holds the per-hold samples (``SimSpec.samples``)
+SAMPLES = "__samples__"
+
+
 def finalize(carry: tuple, traj: dict) -> SimResult:
-    """:class:`SimResult` from the final carry (``ok`` flags NaN/inf/divergence)."""
+    """:class:`SimResult` from the final carry (``ok`` flags NaN/inf/divergence; a sampled
+    observer's discrete state ``held`` must be finite, its size is not bounded: the GLR
+    sums grow with the run)."""
     X, _, (mx, sm, sa, sq, cnt, first, last) = carry
     X = as_arrays(X)
-    leaves = jax.tree_util.tree_leaves(X)
+    traj = dict(traj)
+    samples = traj.pop(SAMPLES, {})
+    leaves = jax.tree_util.tree_leaves(dataclasses.replace(X, held=()))
     finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(v)) for v in leaves]))
     bounded = jnp.all(jnp.array([jnp.all(jnp.abs(v) < DIVERGENCE_BOUND) for v in leaves]))
+    for v in jax.tree_util.tree_leaves(X.held):
+        finite = finite & jnp.all(jnp.isfinite(v))
     ok = finite & bounded & jnp.all(jnp.isfinite(mx)) & jnp.all(jnp.isfinite(sq))
-    return SimResult(X, Trajectories(traj), mx, sm, sa, sq, cnt, first, last, ok)
+    return SimResult(X, Trajectories(traj), mx, sm, sa, sq, cnt, first, last, ok, samples)
 
 
 def _advance_checkpointed(params, key, spec, red, carry, nb, rem):
@@ -436,8 +470,8 @@ def simulate(params: LoopParams, key: Array, spec: SimSpec,
     if checkpoint:
         return finalize(_advance_checkpointed(params, key, spec, red, carry, nb, rem), {})
     carry, traj = advance(params, key, spec, red, carry, jnp.asarray(0), nb, rem)
-    if traj and spec.hold_steps % spec.decimate != 0:
-        traj = {k: v[:: spec.decimate] for k, v in traj.items()}
+    if traj and spec.decimate and spec.hold_steps % spec.decimate != 0:
+        traj = {k: v if k == SAMPLES else v[:: spec.decimate] for k, v in traj.items()}
     return finalize(carry, traj)
 
 _simulate_jit = jax.jit(simulate, static_argnames=("spec", "checkpoint"))

@@ -225,13 +225,21 @@ def class_faults(prep: Prepared, fault_specs: Mapping[str, Mapping] | None = Non
     """Templates (one fault per class, ``K = len(classes)``, onset 0) for the classes of
     ``prep``; ``fault_specs`` overrides entries of :data:`DEFAULTS` per class (e.g.
     ``{"fa1": {"magnitude": 50}}``). The ``none`` class is a zero step."""
+    return class_templates(prep.classes, prep.built.m, prep.built.params.design.Ds,
+                           fault_specs)
+
+
+def class_templates(classes, m: int, Ds, fault_specs: Mapping[str, Mapping] | None = None
+                    ) -> Faults:
+    """:func:`class_faults` of the classes ``classes`` of a loop with ``m`` actuator channels
+    and the sensor-fault matrix ``Ds`` (n, p), without a built scenario."""
     fault_specs = fault_specs or {}
-    unknown = set(fault_specs) - set(prep.classes)
+    unknown = set(fault_specs) - set(classes)
     if unknown:
         raise ValueError(f"unknown fault class(es) {sorted(unknown)}; classes: "
-                         f"{list(prep.classes)}")
+                         f"{list(classes)}")
     specs = []
-    for c in prep.classes:
+    for c in classes:
         if c == "none":
             base = {"kind": "step", "target": "actuator", "channel": 0, "magnitude": 0.0}
         elif c in DEFAULT_FAULTS:
@@ -245,7 +253,7 @@ def class_faults(prep: Prepared, fault_specs: Mapping[str, Mapping] | None = Non
         base.update(dict(fault_specs.get(c, {})))
         base["onset"] = 0.0
         specs.append(base)
-    return build_faults(specs, m=prep.built.m, Ds=np.asarray(prep.built.params.design.Ds))
+    return build_faults(specs, m=m, Ds=np.asarray(Ds))
 
 
 def scaled_params(params, noise_scale: float):

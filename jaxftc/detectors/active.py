@@ -1,0 +1,312 @@
+"""The EKF + GLR bank as an observer of the one scan driver (the sampled part of the
+observer protocol, :class:`jaxftc.observers.Observer`), for the active FTC loop: the
+inverse-dynamics law FTC1 [3.27] on the filter's state estimate and on the faults the bank
+has confirmed, isolated and sized (``loop.actuator_observer = "glr"``, scenario
+``thesis-ch3-noise-active``; ``docs/active.md``).
+
+The observer's continuous state (``LoopState.obs``, integrated by RK4 with the loop) is::
+
+    [s (3m), U (m), nu_acc (H), theta_acc (H)]
+
+``s = [q; q'; dc]`` the filter's estimate predicted between the samples by the model under the
+commanded input and the accommodated actuator faults, ``s' = f_ekf(s, tau + fa_acc(t))``;
+``U`` the integral of the commanded input ``tau`` over the hold (``U' = tau``: RK4 integrates
+it with the stage weighting of :func:`jaxftc.detectors.run.rk4_step_tau`); ``nu_acc``,
+``theta_acc`` the accommodated faults' sizes and onsets (s), zero derivative. Its discrete
+state (``LoopState.held``) is ``(s+, P, bank, K, streak, candidate)``: the posterior and its
+covariance, the GLR bank, the last gain, the confirmation streak.
+
+At each sample ``t_b = b Ts`` (:attr:`~jaxftc.observers.Observer.sample`), exactly the steps
+of the watching loop :func:`jaxftc.detectors.run.simulate_one`:
+
+1. (``b >= 1``) predict from the previous posterior over the hold with its mean input
+   ``u = U / Ts + fa_acc(t_b - Ts/2)`` (:func:`jaxftc.detectors.ekf.predict`) and the bank's
+   time step (:func:`jaxftc.detectors.glr.time_step`);
+2. (``b >= 1``) update with ``y_b - Ds fs_acc(t_b)`` (:func:`jaxftc.detectors.ekf.update`);
+   the bank's measurement step; the confirmation and incorporation
+   (:func:`jaxftc.detectors.accommodation.accommodate`);
+3. the continuous prediction restarts from the posterior, ``U = 0``.
+
+Estimates: ``x_hat = s[:2m]``, ``fa_hat = fa_acc(t) = sum nu b l_a(t - theta)`` over the
+confirmed actuator hypotheses, ``fs_hat`` the confirmed sensor faults per ``Ds`` column.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxftc import sv
+from jaxftc.detectors import accommodation, ekf, glr
+from jaxftc.detectors.run import DEFAULTS, NO_CURRENT
+from jaxftc.disturbances import plant_acceleration
+from jaxftc.errors import ScenarioError
+from jaxftc.observers import Estimates, Observer, register_observer
+from jaxftc.sv import Vec, cat
+
+#: the statistics a confirmation may compare (unknown size ``glr``, known size ``llr``)
+STATS = ("glr", "llr")
+#: per-hold outputs of the observer's sample (``SimResult.samples``)
+OUTPUTS = ("glr", "llr", "age", "nu_hat", "C_llr", "C_ref", "nis", "fired", "fired_nu",
+           "acc_nu")
+
+
+@dataclasses.dataclass(frozen=True)
+class GLRObserverConfig:
+    """Static configuration of the observer (hashable: part of the loop's structure).
+
+    Attributes:
+        bank: the GLR bank (hypotheses, window, ``Ts``, ``Ds``). filt: the EKF's structure.
+        thresholds: (H,) per hypothesis (inf: never confirmed; all inf: the detector only
+            watches). stat: the statistic compared, ``"glr"`` (unknown size: also sees a
+            fault's disappearance, a step of the opposite sign) or ``"llr"``. confirm:
+            consecutive samples of the largest positive exceedance before a confirmation.
+        sigma_floor, q_v, dc_rel0, dc_abs0: the filter's settings
+            (:data:`jaxftc.detectors.run.DEFAULTS`).
+    """
+
+    bank: glr.GLRConfig
+    filt: ekf.EKFConfig
+    thresholds: tuple[float, ...]
+    stat: str = "glr"
+    confirm: int = 10
+    sigma_floor: float = DEFAULTS["sigma_floor"]
+    q_v: float = DEFAULTS["q_v"]
+    dc_rel0: float = DEFAULTS["dc_rel0"]
+    dc_abs0: float = DEFAULTS["dc_abs0"]
+
+    def __post_init__(self):
+        H = len(self.bank.hypotheses)
+        if len(self.thresholds) != H:
+            raise ValueError(f"need one threshold per hypothesis {list(self.bank.names)}, got "
+                             f"{len(self.thresholds)}")
+        if any(np.isnan(t) for t in self.thresholds):
+            raise ValueError(f"thresholds must not be NaN, got {self.thresholds}")
+        if self.stat not in STATS:
+            raise ValueError(f"stat must be one of {list(STATS)}, got {self.stat!r}")
+        if int(self.confirm) < 1:
+            raise ValueError(f"confirm must be >= 1 sample, got {self.confirm}")
+        if abs(self.bank.Ts - self.filt.Ts) > 1e-12 * self.filt.Ts:
+            raise ValueError("the bank's and the filter's sample times differ")
+
+    @property
+    def m(self) -> int:
+        return self.bank.m
+
+    @property
+    def H(self) -> int:
+        return len(self.bank.hypotheses)
+
+    @property
+    def size(self) -> int:
+        """Length of the continuous state, ``4m + 2H``."""
+        return 4 * self.m + 2 * self.H
+
+
+@dataclasses.dataclass(frozen=True)
+class _Bound:
+    """``fn(cfg, *args)``: a protocol function bound to the static configuration, equal and
+    hashed by value (so equal configurations give equal loops, one compiled program) and
+    with a repr free of addresses (it enters the Monte Carlo chunk fingerprint)."""
+
+    fn: Callable
+    cfg: GLRObserverConfig
+
+    def __call__(self, *args):
+        return self.fn(self.cfg, *args)
+
+    def __repr__(self) -> str:
+        return f"{self.fn.__name__}[{self.cfg!r}]"
+
+
+def ekf_params(cfg: GLRObserverConfig, loop) -> ekf.EKFParams:
+    """The filter's numbers from the loop's (traced, batched) :class:`LoopParams`, as
+    :func:`jaxftc.detectors.run.make_params` makes them with its defaults: the model plant,
+    ``C_out``, the noise ``sigma`` (``sigma_floor`` on every output of a noise-free loop),
+    the current's ``q_w`` and ``dc_nom`` (a plant without a current: :data:`NO_CURRENT`)."""
+    m = loop.model.m
+    dt = loop.x0.dtype
+    sigma = jnp.broadcast_to(jnp.asarray(loop.noise.sigma, dt), (2 * m,))
+    sigma = jnp.where(jnp.any(sigma != 0), sigma, jnp.asarray(cfg.sigma_floor, dt))
+    q_w = jnp.broadcast_to(jnp.asarray(loop.current.q_w, dt), (m,))
+    dc_nom = jnp.asarray(loop.current.dc_nom, dt)
+    none = ~jnp.any(q_w != 0) & ~jnp.any(dc_nom != 0)
+    q_w = jnp.where(none, jnp.asarray(NO_CURRENT["q_w"], dt), q_w)
+    dc_abs0 = jnp.where(none, NO_CURRENT["dc_abs0"], cfg.dc_abs0).astype(dt)
+    return ekf.EKFParams(loop.model, jnp.asarray(loop.design.C_out, dt), sigma, q_w,
+                         jnp.full((m,), cfg.q_v, dt), dc_nom,
+                         cfg.dc_rel0 * jnp.abs(dc_nom) + dc_abs0)
+
+
+def _split(cfg: GLRObserverConfig, state):
+    m, H = cfg.m, cfg.H
+    ns = 3 * m
+    return (state[:ns], state[ns:ns + m], state[ns + m:ns + m + H],
+            state[ns + m + H:ns + m + 2 * H])
+
+
+def _init(cfg: GLRObserverConfig, ctx, prm):
+    """The continuous state at ``t = 0``: the filter's initial estimate from ``y_0``."""
+    s0, _ = ekf.initial(ekf_params(cfg, ctx.loop), ctx.y)
+    return jnp.concatenate([s0, jnp.zeros(cfg.m + 2 * cfg.H, s0.dtype)])
+
+
+def _held_init(cfg: GLRObserverConfig, ctx, prm):
+    """``(s+, P, bank, K, streak, candidate)`` at ``t = 0``."""
+    ep = ekf_params(cfg, ctx.loop)
+    s0, P0 = ekf.initial(ep, ctx.y)
+    n = ctx.y.shape[0]
+    z = jnp.zeros((), jnp.int32)
+    return (s0, P0, glr.init_state(cfg.bank, s0.shape[0], s0.dtype),
+            jnp.zeros((s0.shape[0], n), s0.dtype), z, z)
+
+
+def _sample(cfg: GLRObserverConfig, ctx, prm, state, held, y, b):
+    """Predict over the previous hold, update with ``y_b``, the bank, the accommodation."""
+    ep = ekf_params(cfg, ctx.loop)
+    m, Ts, tb = cfg.m, cfg.filt.Ts, ctx.t
+    _, U, acc_nu, acc_on = _split(cfg, state)
+    s, P, bank, K, streak, cand = held
+    H = ekf.output_matrix(ep)
+    first = b == 0
+    # 1. the previous hold: its mean commanded input plus the accommodated actuator faults
+    u = U / Ts + accommodation.compensation(cfg.bank, acc_nu, acc_on, tb - 0.5 * Ts, "act", m)
+    pr = ekf.predict(ep, cfg.filt, s, P, u)
+    bank_p = glr.time_step(cfg.bank, bank, pr["F"], pr["Gu"], K, H, b - 1)
+    s = jnp.where(first, s, pr["s"])
+    P = jnp.where(first, P, pr["P"])
+    bank = jax.tree_util.tree_map(lambda a, c: jnp.where(first, a, c), bank, bank_p)
+    # 2. the sample, less the accommodated sensor faults
+    yc = y - accommodation.compensation(cfg.bank, acc_nu, acc_on, tb, "sens", y.shape[0])
+    upd = ekf.update(ep, s, P, yc)
+    s = jnp.where(first, s, upd["s"])
+    P = jnp.where(first, P, upd["P"])
+    K = jnp.where(first, 0.0, upd["K"])
+    bank, stats = glr.measurement_step(cfg.bank, bank, upd["innov"], upd["Sinv"], K, H,
+                                       ~first, b)
+    out = {k: stats[k] for k in ("glr", "llr", "age", "nu_hat", "C_llr", "C_ref")}
+    out["nis"] = jnp.where(first, jnp.nan, upd["nis"])
+    thr = jnp.asarray(cfg.thresholds, s.dtype)
+    s, P, bank, (acc_nu, acc_on, streak, cand), fired, fnu = accommodation.accommodate(
+        cfg.bank, Ts, cfg.stat, cfg.confirm, thr, stats, s, P, bank,
+        (acc_nu, acc_on, streak, cand), tb, K, H)
+    K = jnp.where(fired >= 0, 0.0, K)  # a restarted bank has nothing to correct
+    out.update(fired=fired, fired_nu=fnu, acc_nu=acc_nu)
+    # 3. the prediction within the next hold starts from the posterior
+    state = jnp.concatenate([s, jnp.zeros(m, s.dtype), acc_nu, acc_on])
+    return state, (s, P, bank, K, streak, cand), out
+
+
+def _levels(cfg: GLRObserverConfig, t, acc_nu, acc_on, zero) -> tuple[list, list]:
+    """The accommodated faults at ``t``: actuator (m,) and sensor (p,) lists of scalars."""
+    p = len(cfg.bank.D[0]) if cfg.bank.D else 0
+    fa, fs = [zero] * cfg.m, [zero] * p
+    for i, h in enumerate(cfg.bank.hypotheses):
+        age = t - acc_on[i]
+        if h.profile == "step" or h.duration == 0:
+            lv = jnp.where(age >= 0, 1.0, 0.0).astype(zero.dtype)
+        else:
+            lv = jnp.clip(age / h.duration, 0.0, 1.0)
+        v = acc_nu[i] * lv
+        if h.target == "actuator":
+            fa[h.channel] = fa[h.channel] + v
+        else:
+            fs[h.channel] = fs[h.channel] + v
+    return fa, fs
+
+
+def _estimate(cfg: GLRObserverConfig, ctx, prm, state) -> Estimates:
+    s, _, acc_nu, acc_on = _split(cfg, Vec(state))
+    fa, fs = _levels(cfg, ctx.t, acc_nu, acc_on, ctx.zero)
+    return Estimates(Vec(s[:2 * cfg.m]), Vec(tuple(fa)), Vec(tuple(fs)))
+
+
+def _rhs(cfg: GLRObserverConfig, ctx, prm, state, est: Estimates, tau) -> tuple:
+    """``s' = f_ekf(s, tau + fa_acc)``, ``U' = tau``, zero for the accommodated faults."""
+    m = cfg.m
+    s, _, _, _ = _split(cfg, Vec(state))
+    q, qd, dc = s[:m], s[m:2 * m], s[2 * m:3 * m]
+    model = ctx.model
+    trig = ctx.trig(q)
+    u = Vec(tau) + est.fa_hat
+    qdd = plant_acceleration(ctx.mapping, lambda f: model.qddot(q, qd, f, trig), u, dc)
+    zm = Vec((ctx.zero,) * m)
+    return sv.tup(cat(qd, qdd, zm, Vec(tau), Vec((ctx.zero,) * (2 * cfg.H))))
+
+
+def glr_observer(cfg: GLRObserverConfig) -> Observer:
+    """The EKF + GLR observer of ``cfg`` (equal configurations give equal observers)."""
+    return Observer("glr", _Bound(_estimate, cfg), _Bound(_rhs, cfg), size=cfg.size,
+                    init=_Bound(_init, cfg), actuator=True, slots="obs",
+                    sample=_Bound(_sample, cfg), held_init=_Bound(_held_init, cfg))
+
+
+def _unconfigured(*_):
+    raise ValueError("the 'glr' observer needs its configuration (the hypotheses and "
+                     "thresholds): build the loop from a scenario with loop.actuator_observer "
+                     "= \"glr\" and a [glr] thresholds table (scenarios.build), or pass "
+                     "LoopConfig(actuator_observer=jaxftc.detectors.active.glr_observer(cfg))")
+
+
+#: the registered name (``jaxftc list``); a scenario's build configures it
+register_observer("glr", _unconfigured, _unconfigured, actuator=True)
+
+
+#: keys of the scenario's [glr] table that configure the active loop's accommodation
+ACTIVE_KEYS = ("thresholds", "stat", "confirm")
+
+
+def scenario_config(sc: Mapping, m: int, Ds: Any, Ts: float, mapping: str) -> GLRObserverConfig:
+    """The observer's configuration for the scenario ``sc`` (``loop.actuator_observer =
+    "glr"``): the hypotheses from its fault classes exactly as
+    :func:`jaxftc.detectors.study.setup` makes them (the design's classes, the
+    ``montecarlo.faults`` sizes), the [glr] table's window, stride, substeps, ref_age_s,
+    sigma_floor, and its ``thresholds = {hypothesis: T}`` (every hypothesis, inf allowed),
+    ``stat``, ``confirm``. Raises :class:`ScenarioError` naming the key and the fix."""
+    from jaxftc.detectors import run as R
+    from jaxftc.scenarios.built import Residuals
+    from jaxftc.studies.setup import class_templates, settings
+
+    tab = dict(sc.get("glr") or {})
+    Ds = np.asarray(Ds, dtype=float)
+    classes = Residuals.of_design(m, Ds).classes
+    fspecs = dict(settings(sc).get("faults") or {})
+    hyps = R.hypotheses_from_faults(classes, class_templates(classes, m, Ds, fspecs))
+    names = [h.name for h in hyps]
+    thr = tab.get("thresholds")
+    fix = ("give [glr] thresholds = {" + ", ".join(f"{n} = T" for n in names) + "} (the "
+           "glr_run thresholds of `jaxftc thresholds NAME --detector glr --json`; inf: never "
+           "accommodate that hypothesis)")
+    if thr is None:
+        raise ScenarioError(f"loop.actuator_observer = \"glr\" needs glr.thresholds: {fix}")
+    if not isinstance(thr, Mapping):
+        raise ScenarioError(f"glr.thresholds must be a table {{hypothesis: T}}: {fix}")
+    bad = sorted(set(thr) - set(names))
+    if bad:
+        raise ScenarioError(f"glr.thresholds: unknown hypothesis {bad}; this scenario's "
+                            f"hypotheses are {names}")
+    missing = [n for n in names if n not in thr]
+    if missing:
+        raise ScenarioError(f"glr.thresholds has no threshold for {missing}: {fix}")
+    T = []
+    for n in names:
+        v = thr[n]
+        if isinstance(v, bool) or not isinstance(v, int | float) or np.isnan(v) or v <= 0:
+            raise ScenarioError(f"glr.thresholds.{n} must be a number > 0 (inf allowed), "
+                                f"got {v!r}")
+        T.append(float(v))
+    stat = tab.get("stat") or "glr"
+    if stat not in STATS:
+        raise ScenarioError(f"glr.stat must be one of {list(STATS)}, got {stat!r}")
+    confirm = int(tab.get("confirm") or 10)
+    get = lambda k: DEFAULTS[k] if tab.get(k) is None else tab[k]  # noqa: E731
+    bank = R.bank_config(Ts, m, Ds, hyps, float(get("window_s")), int(get("stride")),
+                         15.0 if tab.get("ref_age_s") is None else float(tab["ref_age_s"]))
+    filt = ekf.EKFConfig(Ts, int(get("substeps")), mapping == "force")
+    return GLRObserverConfig(bank, filt, tuple(T), stat, confirm,
+                             sigma_floor=float(get("sigma_floor")))

@@ -1,0 +1,189 @@
+"""The active FTC loop: the EKF + GLR bank as a sampled observer of the one scan driver
+(jaxftc.detectors.active) and FTC1 on its estimates. Short horizons; the compiled programs are
+shared by module fixtures."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxftc import scenarios
+from jaxftc.detectors import active
+from jaxftc.detectors import run as R
+from jaxftc.errors import ScenarioError
+from jaxftc.simulate import simulate_jit
+
+jax.config.update("jax_enable_x64", True)
+
+ACTIVE = "thesis-ch3-noise-active"
+INF = {"fa1": math.inf, "fa2": math.inf, "fa3": math.inf, "fs": math.inf}
+
+
+def _scenario(faults, t_final, **tables):
+    """thesis-ch3-noise-active with ``faults``, a short window and the tables' overrides."""
+    sc = copy.deepcopy(dict(scenarios.load(ACTIVE)))
+    sc["faults"] = faults
+    sc["sim"] = {**sc.get("sim", {}), "t_final": t_final}
+    for name, tab in tables.items():
+        sc[name] = {**sc.get(name, {}), **tab}
+    return sc
+
+
+def _run(sc, key=0, record=("e",)):
+    b = scenarios.build(sc, record=record, decimate=100)
+    spec = dataclasses.replace(b.spec, samples=True)
+    return b, simulate_jit(b.params, jax.random.key(key), spec)
+
+
+# -- (a) the sampled observer watching reproduces the watching loop --------------------------
+T_A = 6.0
+FAULT_A = [{"kind": "step", "target": "actuator", "channel": 0, "onset": 2.0,
+            "magnitude": 3.0}]
+
+
+@pytest.fixture(scope="module")
+def watching():
+    """The same realisation: the sampled observer (thresholds inf, PD on the raw measurement
+    so that the plant does not depend on the observer) and detectors.run.simulate_one."""
+    sc = _scenario(FAULT_A, T_A, glr={"window_s": 3.0, "thresholds": INF},
+                   loop={"controller": "noreconf"})
+    b, res = _run(sc, key=3)
+    cfg = b.spec.loop.observer.sample.cfg
+    scw = copy.deepcopy(sc)
+    scw["loop"] = {"controller": "noreconf", "observers": False, "actuator_observer": "smo"}
+    bw = scenarios.build(scw, decimate=0)
+    ds = R.make_spec(bw.params, bw.spec, cfg.bank.hypotheses, window_s=3.0)
+    ep = R.make_params(bw.params, bw.spec)
+    out = jax.jit(R.simulate_one, static_argnames="ds")(bw.params, ep, jax.random.key(3), ds)
+    return res, out, ds
+
+
+def test_sampled_observer_reproduces_watching_loop(watching):
+    res, out, ds = watching
+    assert bool(res.ok) and bool(out["ok"])
+    for k in ("glr", "llr", "nis", "nu_hat", "C_ref"):
+        a, w = np.asarray(res.samples[k]), np.asarray(out[k])
+        assert a.shape == w.shape == ((ds.n_blocks, len(ds.glr.hypotheses)) if k != "nis"
+                                      else (ds.n_blocks,))
+        fin = np.isfinite(w)
+        np.testing.assert_array_equal(np.isfinite(a), fin)
+        scale = np.max(np.abs(w[fin]))
+        diff = np.max(np.abs(a[fin] - w[fin])) / scale
+        print(f"{k}: largest difference / largest value {diff:.3g}")
+        assert diff <= 1e-9, k
+    np.testing.assert_array_equal(np.asarray(res.samples["age"]), np.asarray(out["age"]))
+    # the fault (3 N on x from 2 s) is seen: fa1's statistic the largest at the end, above
+    # its whole-run threshold
+    g = np.asarray(out["glr"])[-1]
+    assert np.argmax(g) == 0 and g[0] > 15.0, g
+    assert np.all(np.asarray(res.samples["fired"]) == -1)  # thresholds inf: never accommodated
+
+
+def test_loader_refuses_nonsense():
+    sc = _scenario([], 4.0)
+    del sc["glr"]["thresholds"]["fa2"]
+    with pytest.raises(ScenarioError, match=r"glr.thresholds has no threshold for \['fa2'\]"):
+        scenarios.build(sc, decimate=0)
+    sc = _scenario([], 4.0, glr={"thresholds": {**INF, "fa9": 1.0}})
+    with pytest.raises(ScenarioError, match=r"unknown hypothesis \['fa9'\]"):
+        scenarios.build(sc, decimate=0)
+    sc = _scenario([], 4.0, glr={"stat": "max"})
+    with pytest.raises(ScenarioError, match="glr.stat must be one of"):
+        scenarios.build(sc, decimate=0)
+    sc = _scenario([], 4.0, loop={"observers": False, "controller": "pd"})
+    with pytest.raises(ScenarioError, match="loop.observers"):
+        scenarios.build(sc, decimate=0)
+    sc = _scenario([], 4.0)
+    del sc["glr"]["thresholds"]
+    with pytest.raises(ScenarioError, match="needs glr.thresholds"):
+        scenarios.build(sc, decimate=0)
+
+
+def test_equal_configurations_equal_loops():
+    """Two builds give equal (hashable) loop structures: one compiled program."""
+    sc = _scenario([], 4.0)
+    a, b = (scenarios.build(sc, decimate=0).spec for _ in range(2))
+    assert a == b and hash(a) == hash(b) and repr(a) == repr(b)
+    assert "0x" not in repr(a.loop)
+
+
+# -- (b) a noise-free fault is confirmed, sized and cancelled --------------------------------
+T_B = 24.0
+ONSET = 6.0
+
+
+def _quiet(faults, thr=None):
+    extra = {} if thr is None else {"thresholds": thr}
+    return _scenario(faults, T_B, noise={"enabled": False}, current={"enabled": False},
+                     glr={"window_s": 8.0, **extra})
+
+
+def _tail_rms(res, t0):
+    e = np.asarray(res.traj["e"])
+    t = np.asarray(res.traj["t"])[:, 0]
+    return np.sqrt(np.mean(e[t >= t0] ** 2, axis=0))
+
+
+@pytest.fixture(scope="module")
+def quiet_runs():
+    act = [{"kind": "step", "target": "actuator", "channel": 1, "onset": ONSET,
+            "magnitude": 2.0}]
+    sens = [{"kind": "step", "target": "sensor", "channel": 0, "onset": ONSET,
+             "magnitude": 1.0}]
+    return {name: (_run(_quiet(f))[1], _run(_quiet(f, INF))[1])
+            for name, f in (("fa2", act), ("fs", sens))}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name,size,h", [("fa2", 2.0, 1), ("fs", 1.0, 3)])
+def test_fault_confirmed_sized_cancelled(quiet_runs, name, size, h):
+    acc, off = quiet_runs[name]
+    assert bool(acc.ok) and bool(off.ok)
+    fired = np.asarray(acc.samples["fired"])
+    k = np.flatnonzero(fired >= 0)
+    assert k.size >= 1 and fired[k[0]] == h, fired[k]
+    t_conf = k[0] * 0.1
+    assert ONSET < t_conf < ONSET + 4.0, t_conf
+    nu = np.asarray(acc.samples["acc_nu"])[-1, h]
+    assert abs(nu - size) < 0.1 * size, nu
+    r_acc, r_off = _tail_rms(acc, ONSET + 8.0), _tail_rms(off, ONSET + 8.0)
+    assert np.max(r_acc) < 0.2 * np.max(r_off), (r_acc, r_off)
+
+
+# -- (d) differentiable through the scan ----------------------------------------------------
+@pytest.mark.slow
+def test_gradient_matches_finite_difference():
+    sc = _scenario(FAULT_A, 2.0, glr={"window_s": 1.0})
+    b = scenarios.build(sc, decimate=0, reduce=("e",))
+    from jaxftc.simulate import Reductions
+
+    red = Reductions(jnp.array([[0.0, 2.0]]), jnp.zeros((0,)), jnp.zeros((0,)))
+    key = jax.random.key(1)
+    from jaxftc.simulate.driver import simulate
+
+    def loss(k0):
+        p = dataclasses.replace(b.params, gains=dataclasses.replace(b.params.gains,
+                                                                      K0=k0 * b.params.gains.K0))
+        return jnp.sum(simulate(p, key, b.spec, red).sumsq)
+
+    f = jax.jit(loss)
+    g = jax.jit(jax.grad(loss))(1.0)
+    h = 1e-5
+    fd = (f(1.0 + h) - f(1.0 - h)) / (2 * h)
+    assert np.isfinite(g) and abs(g - fd) <= 1e-4 * abs(fd) + 1e-10, (g, fd)
+
+
+def test_observer_config_refuses_bad_settings():
+    sc = _scenario([], 4.0)
+    cfg = scenarios.build(sc, decimate=0).spec.loop.observer.sample.cfg
+    with pytest.raises(ValueError, match="one threshold per hypothesis"):
+        dataclasses.replace(cfg, thresholds=(1.0,))
+    with pytest.raises(ValueError, match="confirm must be >= 1"):
+        dataclasses.replace(cfg, confirm=0)
+    assert active.glr_observer(cfg) == scenarios.build(sc, decimate=0).spec.loop.observer
