@@ -134,10 +134,15 @@ def _tail_rms(res, t0):
 def quiet_runs():
     act = [{"kind": "step", "target": "actuator", "channel": 1, "onset": ONSET,
             "magnitude": 2.0}]
-    sens = [{"kind": "step", "target": "sensor", "channel": 0, "onset": ONSET,
-             "magnitude": 1.0}]
-    return {name: (_run(_quiet(f))[1], _run(_quiet(f, INF))[1])
-            for name, f in (("fa2", act), ("fs", sens))}
+    sens = [{"kind": "ramp_hold", "target": "sensor", "channel": 0, "onset": ONSET,
+             "magnitude": 1.0, "duration": 4.0}]
+    # on at ONSET, off at ONSET + 6 s (one period longer than the run)
+    inter = [{"kind": "intermittent", "target": "actuator", "channel": 1, "onset": ONSET,
+              "magnitude": 2.0, "period": 100.0, "duty": 0.06}]
+    out = {name: (_run(_quiet(f))[1], _run(_quiet(f, INF))[1])
+           for name, f in (("fa2", act), ("fs", sens))}
+    out["intermittent"] = _run(_quiet(inter))[1]
+    return out
 
 
 @pytest.mark.slow
@@ -153,13 +158,33 @@ def test_fault_confirmed_sized_cancelled(quiet_runs, name, size, h):
     nu = np.asarray(acc.samples["acc_nu"])[-1, h]
     assert abs(nu - size) < 0.1 * size, nu
     r_acc, r_off = _tail_rms(acc, ONSET + 8.0), _tail_rms(off, ONSET + 8.0)
+    print(f"{name}: confirmed at {t_conf:.1f} s, size {nu:.4f}; tracking RMS from "
+          f"{ONSET + 8:g} s accommodated {r_acc}, not {r_off}")
     assert np.max(r_acc) < 0.2 * np.max(r_off), (r_acc, r_off)
+
+
+@pytest.mark.slow
+def test_intermittent_fault_released(quiet_runs):
+    """fa2 on from ONSET to ONSET + 6 s: accommodated, then released (the opposite step)."""
+    res = quiet_runs["intermittent"]
+    assert bool(res.ok)
+    fired = np.asarray(res.samples["fired"])
+    k = np.flatnonzero(fired >= 0)
+    t = k * 0.1
+    acc = np.asarray(res.samples["acc_nu"])[:, 1]
+    print(f"intermittent: confirmations at {t} s ({fired[k]}), sizes "
+          f"{np.asarray(res.samples['fired_nu'])[k]}, accommodated at the end {acc[-1]:.4f}")
+    assert np.all(fired[k] == 1)
+    on = (t > ONSET) & (t < ONSET + 6.0)
+    assert on.any() and abs(acc[int(round(ONSET * 10)) + 55] - 2.0) < 0.2
+    assert np.any(t > ONSET + 6.0) and abs(acc[-1]) < 0.2
 
 
 # -- (d) differentiable through the scan ----------------------------------------------------
 @pytest.mark.slow
 def test_gradient_matches_finite_difference():
-    sc = _scenario(FAULT_A, 2.0, glr={"window_s": 1.0})
+    fault = [{**FAULT_A[0], "onset": 1.0}]
+    sc = _scenario(fault, 2.0, glr={"window_s": 1.0})
     b = scenarios.build(sc, decimate=0, reduce=("e",))
     from jaxftc.simulate import Reductions
 

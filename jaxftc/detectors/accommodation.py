@@ -6,10 +6,18 @@ with thresholds) and by the sampled observer of the active loop
 
 Confirmation: hypothesis ``h`` is confirmed when it has had the largest positive exceedance
 ``stat_h - T_h`` of its threshold for ``confirm`` consecutive samples. Incorporation: its
-estimate ``(nu_hat, theta_hat)`` joins the accommodated faults (input ``+ nu b l_a(t -
-theta)``, or output ``- nu D l_s(t - theta)``), the state estimate is corrected by ``nu
-delta+`` and the covariance by ``delta+ delta+^T / C`` (``delta+`` the slot's posterior
-error-state signature, ``C`` its signature energy), and the bank restarts.
+estimate ``(nu_hat, theta_hat)`` joins the accommodated faults (input ``+ f_h(t) b``, or output
+``- f_h(t) D``), the state estimate is corrected by ``nu delta+`` and the covariance by
+``delta+ delta+^T / C`` (``delta+`` the slot's posterior error-state signature, ``C`` its
+signature energy), and the bank restarts.
+
+Each hypothesis' accommodated fault is ``f_h(t) = base_h + nu_h l(t - theta_h)``: a later
+confirmation of the same hypothesis (the remainder of a misestimated fault, or its
+disappearance: a step of the opposite sign) freezes the earlier part at its present level,
+``base_h += nu_h l(t_b - theta_h)``, and starts the new one with its own onset and profile
+(``nu_h, theta_h = nu_hat, theta_hat``); adding a ramp's size under the earlier onset would
+apply a just-begun ramp at its full size at once (an over-correction that grows from one
+confirmation to the next).
 """
 
 from __future__ import annotations
@@ -28,16 +36,30 @@ def level(h: glr.Hypothesis, age_s: Array) -> Array:
     return jnp.clip(age_s / h.duration, 0.0, 1.0)
 
 
-def compensation(cfg: glr.GLRConfig, acc_nu: Array, acc_on: Array, t: Array, what: str,
-                 n: int) -> Array:
+def level_at(cfg: glr.GLRConfig, h: Array, age_s: Array) -> Array:
+    """:func:`level` of the hypothesis with the traced index ``h``."""
+    lv = jnp.stack([level(hyp, age_s) for hyp in cfg.hypotheses])
+    return lv[h]
+
+
+def sizes(cfg: glr.GLRConfig, acc_base, acc_nu, acc_on, t) -> list:
+    """The accommodated faults' sizes ``f_h(t) = base_h + nu_h l(t - theta_h)`` at ``t``, one
+    scalar per hypothesis (``acc_*`` (H,) arrays or sequences of scalars)."""
+    return [acc_base[i] + acc_nu[i] * level(h, t - acc_on[i])
+            for i, h in enumerate(cfg.hypotheses)]
+
+
+def compensation(cfg: glr.GLRConfig, acc_base: Array, acc_nu: Array, acc_on: Array,
+                 t: Array, what: str, n: int) -> Array:
     """The accommodated faults' effect at time ``t`` (s): the input (m,) to add (``what =
-    "act"``: ``sum nu_h b_h l_a(t - theta_h)``) or the output (n,) to remove (``"sens"``:
-    ``sum nu_h D_h l_s(t - theta_h)``). ``acc_nu``, ``acc_on`` (H,): sizes and onsets (s)."""
+    "act"``: ``sum f_h(t) b_h``) or the output (n,) to remove (``"sens"``: ``sum f_h(t)
+    D_h``). ``acc_base``, ``acc_nu``, ``acc_on`` (H,): frozen parts, sizes, onsets (s)."""
     A = cfg.arrays()
     out = jnp.zeros(n, t.dtype)
+    f = sizes(cfg, acc_base, acc_nu, acc_on, t)
     for i, h in enumerate(cfg.hypotheses):
         if (h.target == "actuator") == (what == "act"):
-            out = out + acc_nu[i] * jnp.asarray(A[what][i]) * level(h, t - acc_on[i])
+            out = out + f[i] * jnp.asarray(A[what][i])
     return out
 
 
@@ -49,15 +71,15 @@ def accommodate(cfg: glr.GLRConfig, Ts: float, stat: str, confirm: int, thr: Arr
     Args:
         stat: the statistic compared (``"glr"`` or ``"llr"``, a key of ``stats``). confirm:
             samples. thr: (H,) thresholds (inf: never). stats: the bank's measurement step's.
-        s (ns,), P (ns, ns): the posterior. acc: ``(acc_nu (H,), acc_on (H,), streak ()
-            int, candidate () int)``. K (ns, n), H (n, ns): the measurement's gain and output
+        s (ns,), P (ns, ns): the posterior. acc: ``(acc_base (H,), acc_nu (H,), acc_on
+            (H,), streak () int, candidate () int)``. K (ns, n), H (n, ns): the measurement's gain and output
             matrix (the signature corrected is the bank's posterior,
             :func:`jaxftc.detectors.glr.posterior`).
     Returns:
         ``(s, P, bank, acc, fired, fired_nu)``: ``fired`` () the confirmed hypothesis' index
         or -1, ``fired_nu`` its size estimate (0 when none).
     """
-    acc_nu, acc_on, streak, cand = acc
+    acc_base, acc_nu, acc_on, streak, cand = acc
     ex = stats[stat] - thr
     h = jnp.argmax(ex)
     pos = ex[h] > 0
@@ -70,11 +92,12 @@ def accommodate(cfg: glr.GLRConfig, Ts: float, stat: str, confirm: int, thr: Arr
     s = jnp.where(fire, s + nu * delta, s)
     P = jnp.where(fire, P + jnp.outer(delta, delta) / jnp.where(C > 0, C, 1.0), P)
     onset = tb - age.astype(tb.dtype) * Ts
-    new_on = jnp.where(acc_nu[h] == 0, onset, acc_on[h])
-    acc_on = jnp.where(fire, acc_on.at[h].set(new_on), acc_on)
-    acc_nu = jnp.where(fire, acc_nu.at[h].add(nu), acc_nu)
+    now = acc_base[h] + acc_nu[h] * level_at(cfg, h, tb - acc_on[h])  # the earlier part, frozen
+    acc_base = jnp.where(fire, acc_base.at[h].set(now), acc_base)
+    acc_on = jnp.where(fire, acc_on.at[h].set(onset), acc_on)
+    acc_nu = jnp.where(fire, acc_nu.at[h].set(nu), acc_nu)
     fresh = glr.init_state(cfg, s.shape[0], s.dtype)
     bank = jax.tree_util.tree_map(lambda a, f: jnp.where(fire, f, a), bank, fresh)
     streak = jnp.where(fire, 0, streak)
-    return (s, P, bank, (acc_nu, acc_on, streak, h.astype(jnp.int32)),
+    return (s, P, bank, (acc_base, acc_nu, acc_on, streak, h.astype(jnp.int32)),
             jnp.where(fire, h, -1), jnp.where(fire, nu, 0.0))

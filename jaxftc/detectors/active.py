@@ -6,13 +6,14 @@ has confirmed, isolated and sized (``loop.actuator_observer = "glr"``, scenario
 
 The observer's continuous state (``LoopState.obs``, integrated by RK4 with the loop) is::
 
-    [s (3m), U (m), nu_acc (H), theta_acc (H)]
+    [s (3m), U (m), base (H), nu (H), theta (H)]
 
 ``s = [q; q'; dc]`` the filter's estimate predicted between the samples by the model under the
 commanded input and the accommodated actuator faults, ``s' = f_ekf(s, tau + fa_acc(t))``;
 ``U`` the integral of the commanded input ``tau`` over the hold (``U' = tau``: RK4 integrates
-it with the stage weighting of :func:`jaxftc.detectors.run.rk4_step_tau`); ``nu_acc``,
-``theta_acc`` the accommodated faults' sizes and onsets (s), zero derivative. Its discrete
+it with the stage weighting of :func:`jaxftc.detectors.run.rk4_step_tau`); ``base``, ``nu``,
+``theta`` the accommodated faults ``f_h(t) = base_h + nu_h l(t - theta_h)``
+(:mod:`jaxftc.detectors.accommodation`), zero derivative. Its discrete
 state (``LoopState.held``) is ``(s+, P, bank, K, streak, candidate)``: the posterior and its
 covariance, the GLR bank, the last gain, the confirmation streak.
 
@@ -27,8 +28,8 @@ of the watching loop :func:`jaxftc.detectors.run.simulate_one`:
    (:func:`jaxftc.detectors.accommodation.accommodate`);
 3. the continuous prediction restarts from the posterior, ``U = 0``.
 
-Estimates: ``x_hat = s[:2m]``, ``fa_hat = fa_acc(t) = sum nu b l_a(t - theta)`` over the
-confirmed actuator hypotheses, ``fs_hat`` the confirmed sensor faults per ``Ds`` column.
+Estimates: ``x_hat = s[:2m]``, ``fa_hat = fa_acc(t) = sum f_h(t) b_h`` over the confirmed
+actuator hypotheses, ``fs_hat`` the confirmed sensor faults per ``Ds`` column.
 """
 
 from __future__ import annotations
@@ -104,8 +105,8 @@ class GLRObserverConfig:
 
     @property
     def size(self) -> int:
-        """Length of the continuous state, ``4m + 2H``."""
-        return 4 * self.m + 2 * self.H
+        """Length of the continuous state, ``4m + 3H``."""
+        return 4 * self.m + 3 * self.H
 
 
 @dataclasses.dataclass(frozen=True)
@@ -146,14 +147,15 @@ def ekf_params(cfg: GLRObserverConfig, loop) -> ekf.EKFParams:
 def _split(cfg: GLRObserverConfig, state):
     m, H = cfg.m, cfg.H
     ns = 3 * m
-    return (state[:ns], state[ns:ns + m], state[ns + m:ns + m + H],
-            state[ns + m + H:ns + m + 2 * H])
+    a = ns + m
+    return state[:ns], state[ns:a], state[a:a + H], state[a + H:a + 2 * H], \
+        state[a + 2 * H:a + 3 * H]
 
 
 def _init(cfg: GLRObserverConfig, ctx, prm):
     """The continuous state at ``t = 0``: the filter's initial estimate from ``y_0``."""
     s0, _ = ekf.initial(ekf_params(cfg, ctx.loop), ctx.y)
-    return jnp.concatenate([s0, jnp.zeros(cfg.m + 2 * cfg.H, s0.dtype)])
+    return jnp.concatenate([s0, jnp.zeros(cfg.m + 3 * cfg.H, s0.dtype)])
 
 
 def _held_init(cfg: GLRObserverConfig, ctx, prm):
@@ -170,19 +172,21 @@ def _sample(cfg: GLRObserverConfig, ctx, prm, state, held, y, b):
     """Predict over the previous hold, update with ``y_b``, the bank, the accommodation."""
     ep = ekf_params(cfg, ctx.loop)
     m, Ts, tb = cfg.m, cfg.filt.Ts, ctx.t
-    _, U, acc_nu, acc_on = _split(cfg, state)
+    _, U, acc_base, acc_nu, acc_on = _split(cfg, state)
     s, P, bank, K, streak, cand = held
     H = ekf.output_matrix(ep)
     first = b == 0
     # 1. the previous hold: its mean commanded input plus the accommodated actuator faults
-    u = U / Ts + accommodation.compensation(cfg.bank, acc_nu, acc_on, tb - 0.5 * Ts, "act", m)
+    u = U / Ts + accommodation.compensation(cfg.bank, acc_base, acc_nu, acc_on,
+                                            tb - 0.5 * Ts, "act", m)
     pr = ekf.predict(ep, cfg.filt, s, P, u)
     bank_p = glr.time_step(cfg.bank, bank, pr["F"], pr["Gu"], K, H, b - 1)
     s = jnp.where(first, s, pr["s"])
     P = jnp.where(first, P, pr["P"])
     bank = jax.tree_util.tree_map(lambda a, c: jnp.where(first, a, c), bank, bank_p)
     # 2. the sample, less the accommodated sensor faults
-    yc = y - accommodation.compensation(cfg.bank, acc_nu, acc_on, tb, "sens", y.shape[0])
+    yc = y - accommodation.compensation(cfg.bank, acc_base, acc_nu, acc_on, tb, "sens",
+                                        y.shape[0])
     upd = ekf.update(ep, s, P, yc)
     s = jnp.where(first, s, upd["s"])
     P = jnp.where(first, P, upd["P"])
@@ -192,27 +196,24 @@ def _sample(cfg: GLRObserverConfig, ctx, prm, state, held, y, b):
     out = {k: stats[k] for k in ("glr", "llr", "age", "nu_hat", "C_llr", "C_ref")}
     out["nis"] = jnp.where(first, jnp.nan, upd["nis"])
     thr = jnp.asarray(cfg.thresholds, s.dtype)
-    s, P, bank, (acc_nu, acc_on, streak, cand), fired, fnu = accommodation.accommodate(
-        cfg.bank, Ts, cfg.stat, cfg.confirm, thr, stats, s, P, bank,
-        (acc_nu, acc_on, streak, cand), tb, K, H)
+    s, P, bank, (acc_base, acc_nu, acc_on, streak, cand), fired, fnu = \
+        accommodation.accommodate(cfg.bank, Ts, cfg.stat, cfg.confirm, thr, stats, s, P, bank,
+                                  (acc_base, acc_nu, acc_on, streak, cand), tb, K, H)
     K = jnp.where(fired >= 0, 0.0, K)  # a restarted bank has nothing to correct
-    out.update(fired=fired, fired_nu=fnu, acc_nu=acc_nu)
+    # the accommodated sizes once every profile has run out (the faults' final sizes)
+    out.update(fired=fired, fired_nu=fnu, acc_nu=acc_base + acc_nu)
     # 3. the prediction within the next hold starts from the posterior
-    state = jnp.concatenate([s, jnp.zeros(m, s.dtype), acc_nu, acc_on])
+    state = jnp.concatenate([s, jnp.zeros(m, s.dtype), acc_base, acc_nu, acc_on])
     return state, (s, P, bank, K, streak, cand), out
 
 
-def _levels(cfg: GLRObserverConfig, t, acc_nu, acc_on, zero) -> tuple[list, list]:
+def _levels(cfg: GLRObserverConfig, t, acc_base, acc_nu, acc_on, zero) -> tuple[list, list]:
     """The accommodated faults at ``t``: actuator (m,) and sensor (p,) lists of scalars."""
     p = len(cfg.bank.D[0]) if cfg.bank.D else 0
     fa, fs = [zero] * cfg.m, [zero] * p
+    f = accommodation.sizes(cfg.bank, acc_base, acc_nu, acc_on, t)
     for i, h in enumerate(cfg.bank.hypotheses):
-        age = t - acc_on[i]
-        if h.profile == "step" or h.duration == 0:
-            lv = jnp.where(age >= 0, 1.0, 0.0).astype(zero.dtype)
-        else:
-            lv = jnp.clip(age / h.duration, 0.0, 1.0)
-        v = acc_nu[i] * lv
+        v = f[i]
         if h.target == "actuator":
             fa[h.channel] = fa[h.channel] + v
         else:
@@ -221,22 +222,22 @@ def _levels(cfg: GLRObserverConfig, t, acc_nu, acc_on, zero) -> tuple[list, list
 
 
 def _estimate(cfg: GLRObserverConfig, ctx, prm, state) -> Estimates:
-    s, _, acc_nu, acc_on = _split(cfg, Vec(state))
-    fa, fs = _levels(cfg, ctx.t, acc_nu, acc_on, ctx.zero)
+    s, _, acc_base, acc_nu, acc_on = _split(cfg, Vec(state))
+    fa, fs = _levels(cfg, ctx.t, acc_base, acc_nu, acc_on, ctx.zero)
     return Estimates(Vec(s[:2 * cfg.m]), Vec(tuple(fa)), Vec(tuple(fs)))
 
 
 def _rhs(cfg: GLRObserverConfig, ctx, prm, state, est: Estimates, tau) -> tuple:
     """``s' = f_ekf(s, tau + fa_acc)``, ``U' = tau``, zero for the accommodated faults."""
     m = cfg.m
-    s, _, _, _ = _split(cfg, Vec(state))
+    s = _split(cfg, Vec(state))[0]
     q, qd, dc = s[:m], s[m:2 * m], s[2 * m:3 * m]
     model = ctx.model
     trig = ctx.trig(q)
     u = Vec(tau) + est.fa_hat
     qdd = plant_acceleration(ctx.mapping, lambda f: model.qddot(q, qd, f, trig), u, dc)
     zm = Vec((ctx.zero,) * m)
-    return sv.tup(cat(qd, qdd, zm, Vec(tau), Vec((ctx.zero,) * (2 * cfg.H))))
+    return sv.tup(cat(qd, qdd, zm, Vec(tau), Vec((ctx.zero,) * (3 * cfg.H))))
 
 
 def glr_observer(cfg: GLRObserverConfig) -> Observer:

@@ -202,7 +202,7 @@ def simulate_one(params: LoopParams, ep: ekf.EKFParams, key: Array, ds: Detector
     s0, P0 = ekf.initial(ep, y0)
     bank0 = glr.init_state(ds.glr, s0.shape[0], dtype)
     z = jnp.zeros(Hn, dtype)
-    acc0 = (z, z, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+    acc0 = (z, z, z, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
     accommodate = thr is not None and ds.enabled
 
     def block(c, b):
@@ -214,7 +214,7 @@ def simulate_one(params: LoopParams, ep: ekf.EKFParams, key: Array, ds: Detector
         if ds.enabled:
             y = sv.arr(measure(params, X.x, tb, nu))
             if accommodate:
-                y = y - _compensation(ds, acc[0], acc[1], tb, "sens", y.shape[0])
+                y = y - _compensation(ds, acc, tb, "sens", y.shape[0])
             upd = ekf.update(ep, s, P, y)
             first = b == 0
             s = jnp.where(first, s, upd["s"])
@@ -248,7 +248,7 @@ def simulate_one(params: LoopParams, ep: ekf.EKFParams, key: Array, ds: Detector
         if ds.enabled:
             u = usum / hold
             if accommodate:
-                u = u + _compensation(ds, acc[0], acc[1], tb + 0.5 * ds.ekf.Ts, "act", m)
+                u = u + _compensation(ds, acc, tb + 0.5 * ds.ekf.Ts, "act", m)
             pr = ekf.predict(ep, ds.ekf, s, P, u)
             s, P = pr["s"], pr["P"]
             bank = glr.time_step(ds.glr, bank, pr["F"], pr["Gu"], K, H, b)
@@ -267,10 +267,10 @@ def _accommodate(ds: DetectorSpec, thr: Array, stats: dict, s: Array, P: Array,
                                      stats, s, P, bank, acc, tb, K, H)
 
 
-def _compensation(ds: DetectorSpec, acc_nu: Array, acc_on: Array, t: Array, what: str,
-                  n: int) -> Array:
-    """:func:`jaxftc.detectors.accommodation.compensation` of the spec's bank."""
-    return accommodation.compensation(ds.glr, acc_nu, acc_on, t, what, n)
+def _compensation(ds: DetectorSpec, acc: tuple, t: Array, what: str, n: int) -> Array:
+    """:func:`jaxftc.detectors.accommodation.compensation` of the spec's bank and the
+    accommodation's carry ``acc``."""
+    return accommodation.compensation(ds.glr, acc[0], acc[1], acc[2], t, what, n)
 
 
 def _batch(dyn, ep, keys, thr, ds: DetectorSpec, baked: Baked):
