@@ -135,7 +135,7 @@ def quiet_runs():
     act = [{"kind": "step", "target": "actuator", "channel": 1, "onset": ONSET,
             "magnitude": 2.0}]
     sens = [{"kind": "ramp_hold", "target": "sensor", "channel": 0, "onset": ONSET,
-             "magnitude": 1.0, "duration": 4.0}]
+             "magnitude": 1.0, "duration": 10.0}]  # the hypothesis' profile (ramp of 10 s)
     # on at ONSET, off at ONSET + 6 s (one period longer than the run)
     inter = [{"kind": "intermittent", "target": "actuator", "channel": 1, "onset": ONSET,
               "magnitude": 2.0, "period": 100.0, "duty": 0.06}]
@@ -157,9 +157,9 @@ def test_fault_confirmed_sized_cancelled(quiet_runs, name, size, h):
     assert ONSET < t_conf < ONSET + 4.0, t_conf
     nu = np.asarray(acc.samples["acc_nu"])[-1, h]
     assert abs(nu - size) < 0.1 * size, nu
-    r_acc, r_off = _tail_rms(acc, ONSET + 8.0), _tail_rms(off, ONSET + 8.0)
+    r_acc, r_off = _tail_rms(acc, ONSET + 12.0), _tail_rms(off, ONSET + 12.0)
     print(f"{name}: confirmed at {t_conf:.1f} s, size {nu:.4f}; tracking RMS from "
-          f"{ONSET + 8:g} s accommodated {r_acc}, not {r_off}")
+          f"{ONSET + 12:g} s accommodated {r_acc}, not {r_off}")
     assert np.max(r_acc) < 0.2 * np.max(r_off), (r_acc, r_off)
 
 
