@@ -69,6 +69,10 @@ class GLRObserverConfig:
             consecutive samples of the largest positive exceedance before a confirmation.
         sigma_floor, q_v, dc_rel0, dc_abs0: the filter's settings
             (:data:`jaxftc.detectors.run.DEFAULTS`).
+        cancel_current: also cancel the filter's current estimate's deviation from the
+            nominal, ``fa_hat += dc_hat - dc_nom`` (the law then rejects the current's random
+            walk and whatever part of a fault the current state has absorbed; off: the
+            thesis' FTC1, which cancels estimated faults only).
     """
 
     bank: glr.GLRConfig
@@ -80,6 +84,7 @@ class GLRObserverConfig:
     q_v: float = DEFAULTS["q_v"]
     dc_rel0: float = DEFAULTS["dc_rel0"]
     dc_abs0: float = DEFAULTS["dc_abs0"]
+    cancel_current: bool = False
 
     def __post_init__(self):
         H = len(self.bank.hypotheses)
@@ -224,7 +229,11 @@ def _levels(cfg: GLRObserverConfig, t, acc_base, acc_nu, acc_on, zero) -> tuple[
 def _estimate(cfg: GLRObserverConfig, ctx, prm, state) -> Estimates:
     s, _, acc_base, acc_nu, acc_on = _split(cfg, Vec(state))
     fa, fs = _levels(cfg, ctx.t, acc_base, acc_nu, acc_on, ctx.zero)
-    return Estimates(Vec(s[:2 * cfg.m]), Vec(tuple(fa)), Vec(tuple(fs)))
+    fa = Vec(tuple(fa))
+    if cfg.cancel_current:
+        m = cfg.m
+        fa = fa + (s[2 * m:3 * m] - Vec(ctx.dc_nom))
+    return Estimates(Vec(s[:2 * cfg.m]), fa, Vec(tuple(fs)))
 
 
 def _rhs(cfg: GLRObserverConfig, ctx, prm, state, est: Estimates, tau) -> tuple:
@@ -234,7 +243,9 @@ def _rhs(cfg: GLRObserverConfig, ctx, prm, state, est: Estimates, tau) -> tuple:
     q, qd, dc = s[:m], s[m:2 * m], s[2 * m:3 * m]
     model = ctx.model
     trig = ctx.trig(q)
-    u = Vec(tau) + est.fa_hat
+    fa_acc = est.fa_hat - (s[2 * m:3 * m] - Vec(ctx.dc_nom)) if cfg.cancel_current \
+        else est.fa_hat
+    u = Vec(tau) + fa_acc  # the accommodated faults only (the current is in s)
     qdd = plant_acceleration(ctx.mapping, lambda f: model.qddot(q, qd, f, trig), u, dc)
     zm = Vec((ctx.zero,) * m)
     return sv.tup(cat(qd, qdd, zm, Vec(tau), Vec((ctx.zero,) * (3 * cfg.H))))
@@ -259,7 +270,7 @@ register_observer("glr", _unconfigured, _unconfigured, actuator=True)
 
 
 #: keys of the scenario's [glr] table that configure the active loop's accommodation
-ACTIVE_KEYS = ("thresholds", "stat", "confirm")
+ACTIVE_KEYS = ("thresholds", "stat", "confirm", "cancel_current")
 
 
 def scenario_config(sc: Mapping, m: int, Ds: Any, Ts: float, mapping: str) -> GLRObserverConfig:
@@ -309,5 +320,12 @@ def scenario_config(sc: Mapping, m: int, Ds: Any, Ts: float, mapping: str) -> GL
     bank = R.bank_config(Ts, m, Ds, hyps, float(get("window_s")), int(get("stride")),
                          15.0 if tab.get("ref_age_s") is None else float(tab["ref_age_s"]))
     filt = ekf.EKFConfig(Ts, int(get("substeps")), mapping == "force")
+    cancel = tab.get("cancel_current")
+    if cancel is not None and not isinstance(cancel, bool):
+        raise ScenarioError(f"glr.cancel_current must be true or false, got {cancel!r}")
+    if cancel and mapping != "force":
+        raise ScenarioError("glr.cancel_current = true cancels the current as a force: it "
+                            f"needs current.mapping = \"force\", got {mapping!r}")
     return GLRObserverConfig(bank, filt, tuple(T), stat, confirm,
-                             sigma_floor=float(get("sigma_floor")))
+                             sigma_floor=float(get("sigma_floor")),
+                             cancel_current=bool(cancel))

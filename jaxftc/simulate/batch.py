@@ -139,7 +139,8 @@ def program_spec(spec: SimSpec) -> SimSpec:
     """The :class:`SimSpec` the programs of :func:`run_batch` are compiled for: without
     recorded trajectories the horizon is not part of the program (the blocks are counted at
     run time), so ``n_steps`` is set to one block and every horizon shares one program."""
-    spec = dataclasses.replace(spec, samples=False)  # reductions and trajectories only
+    if spec.samples:  # reductions and trajectories only
+        spec = dataclasses.replace(spec, samples=False)
     if spec.decimate and spec.record:
         return spec
     return dataclasses.replace(spec, n_steps=spec.hold_steps)
@@ -208,7 +209,8 @@ def run_batch(params: Any, keys: jax.Array, spec: SimSpec, red: Reductions | Non
     nb, rem = divmod(spec.n_steps, spec.hold_steps)
     C = _pick_chunk(nb, chunks)
     pspec = program_spec(spec)
-    counted = pspec is not spec  # blocks counted at run time: one program for any horizon
+    # blocks counted at run time (no trajectories): one program for any horizon
+    counted = not (spec.decimate and spec.record)
     leaves, tdef = jax.tree_util.tree_flatten((dyn, keys, red))
     ck = (pspec, baked, ra, None if counted else C, rem, tdef,
           tuple((np.shape(x), str(x.dtype)) for x in leaves), sh)
