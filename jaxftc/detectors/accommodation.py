@@ -1,0 +1,103 @@
+"""Accommodation of confirmed faults in the EKF + GLR detector (Willsky-Jones direct
+incorporation): the one home of the confirmation rule and of the accommodated faults' effect,
+used by the watching loop's sequential accommodation (:func:`jaxftc.detectors.run.simulate_one`
+with thresholds) and by the sampled observer of the active loop
+(:func:`jaxftc.detectors.active.glr_observer`).
+
+Confirmation: hypothesis ``h`` is confirmed when it has had the largest positive exceedance
+``stat_h - T_h`` of its threshold for ``confirm`` consecutive samples. Incorporation: its
+estimate ``(nu_hat, theta_hat)`` joins the accommodated faults (input ``+ f_h(t) b``, or output
+``- f_h(t) D``), the state estimate is corrected by ``nu delta+`` and the covariance by
+``delta+ delta+^T / C`` (``delta+`` the slot's posterior error-state signature, ``C`` its
+signature energy), and the bank restarts.
+
+Each hypothesis' accommodated fault is ``f_h(t) = base_h + nu_h l(t - theta_h)``: a later
+confirmation of the same hypothesis (the remainder of a misestimated fault, or its
+disappearance: a step of the opposite sign) freezes the earlier part at its present level,
+``base_h += nu_h l(t_b - theta_h)``, and starts the new one with its own onset and profile
+(``nu_h, theta_h = nu_hat, theta_hat``); adding a ramp's size under the earlier onset would
+apply a just-begun ramp at its full size at once (an over-correction that grows from one
+confirmation to the next).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from jaxftc.detectors import glr
+
+
+def level(h: glr.Hypothesis, age_s: Array) -> Array:
+    """Profile of hypothesis ``h`` at ``age_s`` s after its onset (JAX, 0 before)."""
+    if h.profile == "step" or h.duration == 0:
+        return (age_s >= 0).astype(age_s.dtype)
+    return jnp.clip(age_s / h.duration, 0.0, 1.0)
+
+
+def level_at(cfg: glr.GLRConfig, h: Array, age_s: Array) -> Array:
+    """:func:`level` of the hypothesis with the traced index ``h``."""
+    lv = jnp.stack([level(hyp, age_s) for hyp in cfg.hypotheses])
+    return lv[h]
+
+
+def sizes(cfg: glr.GLRConfig, acc_base, acc_nu, acc_on, t) -> list:
+    """The accommodated faults' sizes ``f_h(t) = base_h + nu_h l(t - theta_h)`` at ``t``, one
+    scalar per hypothesis (``acc_*`` (H,) arrays or sequences of scalars)."""
+    return [acc_base[i] + acc_nu[i] * level(h, t - acc_on[i])
+            for i, h in enumerate(cfg.hypotheses)]
+
+
+def compensation(cfg: glr.GLRConfig, acc_base: Array, acc_nu: Array, acc_on: Array,
+                 t: Array, what: str, n: int) -> Array:
+    """The accommodated faults' effect at time ``t`` (s): the input (m,) to add (``what =
+    "act"``: ``sum f_h(t) b_h``) or the output (n,) to remove (``"sens"``: ``sum f_h(t)
+    D_h``). ``acc_base``, ``acc_nu``, ``acc_on`` (H,): frozen parts, sizes, onsets (s)."""
+    A = cfg.arrays()
+    out = jnp.zeros(n, t.dtype)
+    f = sizes(cfg, acc_base, acc_nu, acc_on, t)
+    for i, h in enumerate(cfg.hypotheses):
+        if (h.target == "actuator") == (what == "act"):
+            out = out + f[i] * jnp.asarray(A[what][i])
+    return out
+
+
+def accommodate(cfg: glr.GLRConfig, Ts: float, stat: str, confirm: int, thr: Array,
+                stats: dict, s: Array, P: Array, bank: glr.BankState, acc: tuple, tb: Array,
+                K: Array, H: Array) -> tuple:
+    """The confirmation and incorporation step at sample time ``tb`` (all ``where``).
+
+    Args:
+        stat: the statistic compared (``"glr"`` or ``"llr"``, a key of ``stats``). confirm:
+            samples. thr: (H,) thresholds (inf: never). stats: the bank's measurement step's.
+        s (ns,), P (ns, ns): the posterior. acc: ``(acc_base (H,), acc_nu (H,), acc_on
+            (H,), streak () int, candidate () int)``. K (ns, n), H (n, ns): the measurement's gain and output
+            matrix (the signature corrected is the bank's posterior,
+            :func:`jaxftc.detectors.glr.posterior`).
+    Returns:
+        ``(s, P, bank, acc, fired, fired_nu)``: ``fired`` () the confirmed hypothesis' index
+        or -1, ``fired_nu`` its size estimate (0 when none).
+    """
+    acc_base, acc_nu, acc_on, streak, cand = acc
+    ex = stats[stat] - thr
+    h = jnp.argmax(ex)
+    pos = ex[h] > 0
+    streak = jnp.where(pos, jnp.where(h == cand, streak + 1, 1), 0)
+    fire = streak >= confirm
+    age, slot = stats["age"][h], stats["slot"][h]
+    nu = stats["nu_hat"][h]
+    delta = glr.posterior(cfg, bank, K, H, h, slot)
+    C = bank.C[h, slot]
+    s = jnp.where(fire, s + nu * delta, s)
+    P = jnp.where(fire, P + jnp.outer(delta, delta) / jnp.where(C > 0, C, 1.0), P)
+    onset = tb - age.astype(tb.dtype) * Ts
+    now = acc_base[h] + acc_nu[h] * level_at(cfg, h, tb - acc_on[h])  # the earlier part, frozen
+    acc_base = jnp.where(fire, acc_base.at[h].set(now), acc_base)
+    acc_on = jnp.where(fire, acc_on.at[h].set(onset), acc_on)
+    acc_nu = jnp.where(fire, acc_nu.at[h].set(nu), acc_nu)
+    fresh = glr.init_state(cfg, s.shape[0], s.dtype)
+    bank = jax.tree_util.tree_map(lambda a, f: jnp.where(fire, f, a), bank, fresh)
+    streak = jnp.where(fire, 0, streak)
+    return (s, P, bank, (acc_base, acc_nu, acc_on, streak, h.astype(jnp.int32)),
+            jnp.where(fire, h, -1), jnp.where(fire, nu, 0.0))
