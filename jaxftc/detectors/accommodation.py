@@ -11,13 +11,17 @@ estimate ``(nu_hat, theta_hat)`` joins the accommodated faults (input ``+ f_h(t)
 ``delta+ delta+^T / C`` (``delta+`` the slot's posterior error-state signature, ``C`` its
 signature energy), and the bank restarts.
 
-Each hypothesis' accommodated fault is ``f_h(t) = base_h + nu_h l(t - theta_h)``: a later
-confirmation of the same hypothesis (the remainder of a misestimated fault, or its
-disappearance: a step of the opposite sign) freezes the earlier part at its present level,
-``base_h += nu_h l(t_b - theta_h)``, and starts the new one with its own onset and profile
-(``nu_h, theta_h = nu_hat, theta_hat``); adding a ramp's size under the earlier onset would
-apply a just-begun ramp at its full size at once (an over-correction that grows from one
-confirmation to the next).
+Each hypothesis' accommodated fault is ``f_h(t) = base_h + nu_h l(t - theta_h)``. Its first
+confirmation sets ``nu_h, theta_h = nu_hat, theta_hat`` (the hypothesis' profile: a ramp goes
+on ramping to its estimated size). A later confirmation of the same hypothesis (the
+remainder of a misestimated fault, or its disappearance: a step of the opposite sign) freezes
+the earlier part at its present level and adds the remainder's present level, held:
+``base_h = base_h + nu_h l(t_b - theta_h) + nu_hat l(age)``, ``nu_h = 0``. A remainder's own
+ramp extrapolates ``nu_hat = level / l(age)`` from a young onset, where ``l(age)`` is small
+and the size estimate noisy: accommodated so, a sensor ramp's corrections grew from one
+confirmation to the next until the loop diverged (4 of 8 runs at the thesis' noise, a 3 m
+ramp over 10 s); adding the remainder's size under the earlier onset applied a just-begun
+ramp at its full size at once, the same runaway.
 """
 
 from __future__ import annotations
@@ -91,11 +95,17 @@ def accommodate(cfg: glr.GLRConfig, Ts: float, stat: str, confirm: int, thr: Arr
     C = bank.C[h, slot]
     s = jnp.where(fire, s + nu * delta, s)
     P = jnp.where(fire, P + jnp.outer(delta, delta) / jnp.where(C > 0, C, 1.0), P)
-    onset = tb - age.astype(tb.dtype) * Ts
+    age_s = age.astype(tb.dtype) * Ts
+    onset = tb - age_s
     now = acc_base[h] + acc_nu[h] * level_at(cfg, h, tb - acc_on[h])  # the earlier part, frozen
-    acc_base = jnp.where(fire, acc_base.at[h].set(now), acc_base)
+    # the first part of a hypothesis takes its profile; a later one (a remainder) is the level
+    # the bank sees now, held: a remainder's ramp size nu = level / l(age) extrapolates from a
+    # young onset (l(age) small) and its errors grew from one confirmation to the next
+    first = (acc_nu[h] == 0) & (acc_base[h] == 0)
+    held = now + nu * level_at(cfg, h, age_s)
+    acc_base = jnp.where(fire, acc_base.at[h].set(jnp.where(first, now, held)), acc_base)
     acc_on = jnp.where(fire, acc_on.at[h].set(onset), acc_on)
-    acc_nu = jnp.where(fire, acc_nu.at[h].set(nu), acc_nu)
+    acc_nu = jnp.where(fire, acc_nu.at[h].set(jnp.where(first, nu, 0.0)), acc_nu)
     fresh = glr.init_state(cfg, s.shape[0], s.dtype)
     bank = jax.tree_util.tree_map(lambda a, f: jnp.where(fire, f, a), bank, fresh)
     streak = jnp.where(fire, 0, streak)
