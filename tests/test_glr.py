@@ -339,11 +339,11 @@ def test_accommodation_step(noisy):
              "nu_hat": jnp.asarray([0.0, 1.7, 0.0, 2.0])}
     s, P = jnp.zeros(ns), jnp.eye(ns)
     z = jnp.zeros(Hn)
-    acc = (z, z, jnp.asarray(0), jnp.asarray(0))
+    acc = (z, z, z, jnp.asarray(0), jnp.asarray(0))  # base, nu, onset, streak, candidate
     tb = jnp.asarray(20.0)
     K, Hm = rng.normal(size=(ns, 6)), rng.normal(size=(6, ns))
     s1, P1, b1, acc1, fired, _ = R._accommodate(ds, thr, stats, s, P, bank, acc, tb, K, Hm)
-    assert int(fired) == -1 and int(acc1[2]) == 1 and np.array_equal(s1, s)
+    assert int(fired) == -1 and int(acc1[3]) == 1 and np.array_equal(s1, s)
     s2, P2, b2, acc2, fired, fnu = R._accommodate(ds, thr, stats, s1, P1, bank, acc1, tb, K,
                                                   Hm)
     assert int(fired) == 1 and float(fnu) == 1.7
@@ -361,14 +361,26 @@ def test_accommodation_step(noisy):
     np.testing.assert_allclose(glr.posterior(ds.glr, bank, K, Hm, 3, 30),
                                d3 - K @ (Hm @ d3 + sens * l0), rtol=1e-12)
     assert l0 > 0
-    assert float(acc2[0][1]) == 1.7 and abs(float(acc2[1][1]) - (20.0 - 5 * su.Ts)) < 1e-12
+    assert float(acc2[0][1]) == 0.0 and float(acc2[1][1]) == 1.7
+    assert abs(float(acc2[2][1]) - (20.0 - 5 * su.Ts)) < 1e-12
     assert float(jnp.abs(b2.delta).max()) == 0.0 and int(b2.k) == 0
+    # a later confirmation of the same hypothesis freezes the earlier part at its level now
+    # and starts the new one at its own onset (fs, a 10 s ramp: half-way at 5 s)
+    acc3 = (z, z.at[3].set(3.0), z.at[3].set(10.0), jnp.asarray(1), jnp.asarray(3))
+    stats3 = {**stats, "glr": jnp.asarray([1.0, 2.0, 2.0, 30.0])}
+    _, _, _, acc4, fired, _ = R._accommodate(ds, thr, stats3, s, P, bank, acc3,
+                                              jnp.asarray(15.0), K, Hm)
+    assert int(fired) == 3
+    assert float(acc4[0][3]) == 1.5 and float(acc4[1][3]) == 2.0
+    assert abs(float(acc4[2][3]) - (15.0 - 3 * su.Ts)) < 1e-12
     # the sensor ramp (fs: 10 s to 3) half-way, along Ds
     nu = jnp.zeros(Hn).at[3].set(3.0)
     on = jnp.zeros(Hn).at[3].set(10.0)
-    comp = R._compensation(ds, nu, on, jnp.asarray(15.0), "sens", 6)
-    np.testing.assert_allclose(comp, 1.5 * np.asarray(su.prep.built.params.design.Ds)[:, 0])
-    assert float(jnp.abs(R._compensation(ds, nu, on, jnp.asarray(15.0), "act", 3)).max()) == 0
+    base = jnp.zeros(Hn).at[3].set(0.25)  # a frozen earlier part adds to it
+    comp = R._compensation(ds, (base, nu, on), jnp.asarray(15.0), "sens", 6)
+    np.testing.assert_allclose(comp, 1.75 * np.asarray(su.prep.built.params.design.Ds)[:, 0])
+    assert float(jnp.abs(R._compensation(ds, (base, nu, on), jnp.asarray(15.0), "act",
+                                         3)).max()) == 0
 
 
 def test_rk4_step_tau_same_state_as_rk4_step(noisy):
