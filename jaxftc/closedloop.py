@@ -121,6 +121,12 @@ class LoopConfig:
                         "actuator_observer", observers.Observer)
 
     @property
+    def observer_kind(self) -> observers.Observer:
+        """The observer ``actuator_observer`` names (whether or not observers run)."""
+        return _resolve(registry.OBSERVERS, self.actuator_observer, "actuator_observer",
+                        "actuator_observer", observers.Observer)
+
+    @property
     def residual_gen(self) -> observers.Residual:
         """The residual generator (:class:`~jaxftc.observers.Residual`)."""
         return _resolve(registry.RESIDUALS, self.residual, "residual", "residual",

@@ -367,7 +367,13 @@ class Observer:
     ``LoopState.held``, never integrated) and a dict of per-hold outputs (arrays, the same
     shapes every hold; :attr:`jaxftc.simulate.SimSpec.samples` records them).
     ``held_init(ctx, params) -> held`` gives the discrete state at ``t = 0`` (required with
-    ``sample``)."""
+    ``sample``).
+
+    ``configure(sc, m, Ds, Ts, mapping) -> Observer`` (optional): an observer whose static
+    structure comes from the scenario (the GLR bank's hypotheses and thresholds): the
+    scenario's build calls it with the scenario dict, ``m``, the design's ``Ds`` (n, p), the
+    sample time ``Ts`` (s) and the current's mapping, and runs the observer it returns
+    (raising :class:`~jaxftc.errors.ScenarioError` naming the key for a bad table)."""
 
     name: str
     estimate: Callable
@@ -379,6 +385,7 @@ class Observer:
     slots: str = "obs"
     sample: Callable | None = None
     held_init: Callable | None = None
+    configure: Callable | None = None
 
     __jaxftc_protocol__ = "observer"
 

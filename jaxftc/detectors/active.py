@@ -265,8 +265,12 @@ def _unconfigured(*_):
                      "LoopConfig(actuator_observer=jaxftc.detectors.active.glr_observer(cfg))")
 
 
+def _configure(sc: Mapping, m: int, Ds: Any, Ts: float, mapping: str) -> Observer:
+    return glr_observer(scenario_config(sc, m, Ds, Ts, mapping))
+
+
 #: the registered name (``jaxftc list``); a scenario's build configures it
-register_observer("glr", _unconfigured, _unconfigured, actuator=True)
+register_observer("glr", _unconfigured, _unconfigured, actuator=True, configure=_configure)
 
 
 #: keys of the scenario's [glr] table that configure the active loop's accommodation

@@ -209,8 +209,10 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
                         f"design.decouple or design.from_matrices), got {type(design).__name__}")
     dsg = dres.design
     check_design_Ds(sc, dsg)
-    if loopsec["actuator_observer"] == "glr":  # the EKF + GLR observer, configured here
-        cfg, spec = _glr_loop(sc, cfg, spec, m, dsg, hold * dt, cur["mapping"])
+    named = cfg.actuator_observer if isinstance(cfg.actuator_observer, str) else None
+    if named is not None and cfg.observer_kind.configure is not None:
+        # an observer whose structure comes from the scenario (the EKF + GLR bank: [glr])
+        cfg, spec = _configured_loop(sc, cfg, spec, m, dsg, hold * dt, cur["mapping"])
     p = dsg.Ds.shape[1]
     if dsg.C_out.shape != (n, n):
         raise ScenarioError(f"design is for n = {dsg.C_out.shape[0]} outputs but the plant has "
@@ -292,20 +294,20 @@ def build(sc: Mapping, *, record: tuple[str, ...] = ("e", "tau", "fa", "fa_hat",
                          Residuals.of_design(m, np.asarray(dsg.Ds)))
 
 
-def _glr_loop(sc: Mapping, cfg, spec, m: int, dsg, Ts: float, mapping: str) -> tuple:
-    """The loop with the EKF + GLR observer configured for the scenario
-    (:func:`jaxftc.detectors.active.scenario_config`: hypotheses from its fault classes,
-    ``[glr]`` thresholds)."""
-    from jaxftc.detectors import active
-
+def _configured_loop(sc: Mapping, cfg, spec, m: int, dsg, Ts: float, mapping: str) -> tuple:
+    """The loop with its observer configured for the scenario (the observer's ``configure``,
+    e.g. the EKF + GLR bank's hypotheses from the fault classes and its ``[glr]``
+    thresholds, :func:`jaxftc.detectors.active.scenario_config`)."""
+    name = cfg.actuator_observer
     if not cfg.observers:
-        raise ScenarioError("loop.actuator_observer = \"glr\" runs only with loop.observers "
-                            "= true (false: no observer at all); set loop.observers = true")
+        raise ScenarioError(f"loop.actuator_observer = \"{name}\" runs only with "
+                            "loop.observers = true (false: no observer at all); set "
+                            "loop.observers = true")
     try:
-        obs = active.glr_observer(active.scenario_config(sc, m, dsg.Ds, Ts, mapping))
+        obs = cfg.observer_kind.configure(sc, m, dsg.Ds, Ts, mapping)
     except ValueError as e:
         raise (type(e) if isinstance(e, ScenarioError) else ScenarioError)(
-            f"[glr]: {e}") from None
+            f"observer {name!r}: {e}") from None
     cfg = dataclasses.replace(cfg, actuator_observer=obs)
     return cfg, dataclasses.replace(spec, loop=cfg)
 
