@@ -67,16 +67,26 @@ def state_units(units: Sequence[str]) -> list[str]:
     return [*units, *(f"{u}/s" for u in units)]
 
 
+def sensor_rows(Ds: Any, units: Sequence[str]) -> list[list[tuple[int, str]]]:
+    """Per sensor-fault channel (a column of ``Ds`` (n, p)), the outputs it enters: a list
+    of ``(row, unit)`` over the nonzero rows of that column, the unit from
+    :func:`state_units` (rows past ``2 len(units)`` are left out). The one home of the
+    sensor-channel unit rule (:func:`sensor_units`, the studies' residual units, the plots'
+    axis labels)."""
+    out_u = state_units(units)
+    Ds = np.asarray(Ds, dtype=float)
+    Ds = Ds[:, None] if Ds.ndim == 1 else Ds
+    return [[(int(r), out_u[r]) for r in np.flatnonzero(Ds[:, j]) if r < len(out_u)]
+            for j in range(Ds.shape[1])]
+
+
 def sensor_units(Ds: Any, units: Sequence[str]) -> list[str]:
     """Unit of each sensor-fault channel (a column of ``Ds`` (n, p)): the unit of the outputs
     it enters when they share one, else ``"1"`` (e.g. the thesis' ``Ds = [0 -1 0 0 1 0]'``
     enters a position and a velocity)."""
-    out_u = state_units(units)
-    Ds = np.asarray(Ds, dtype=float)
-    Ds = Ds[:, None] if Ds.ndim == 1 else Ds
     res = []
-    for j in range(Ds.shape[1]):
-        us = {out_u[r] for r in np.flatnonzero(Ds[:, j]) if r < len(out_u)}
+    for rows in sensor_rows(Ds, units):
+        us = {u for _, u in rows}
         res.append(us.pop() if len(us) == 1 else "1")
     return res
 

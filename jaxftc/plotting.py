@@ -8,6 +8,8 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
+from jaxftc import io
+
 # No global backend switch: without a display matplotlib picks Agg itself, and a notebook keeps
 # its inline backend. Figures are saved and closed, never shown, by these functions.
 
@@ -22,11 +24,8 @@ def _save(fig, path: str | Path) -> Path:
 def sensor_fault_units(Ds, units: Sequence[str]) -> list[str]:
     """Axis unit of each sensor-fault channel (a column of ``Ds``): the unit of every output
     it enters, e.g. ``"m on y2, m/s on y5"`` for the thesis' ``Ds = [0 -1 0 0 1 0]'``."""
-    out_u = [*units, *(f"{u}/s" for u in units)]
-    Ds = np.asarray(Ds, dtype=float)
-    Ds = Ds[:, None] if Ds.ndim == 1 else Ds
-    return [", ".join(f"{out_u[r]} on y{r + 1}" for r in np.flatnonzero(Ds[:, j])
-                      if r < len(out_u)) or "output units" for j in range(Ds.shape[1])]
+    return [", ".join(f"{u} on y{r + 1}" for r, u in rows) or "output units"
+            for rows in io.sensor_rows(Ds, units)]
 
 
 #: the recorded signals :func:`plot_run` draws
@@ -42,8 +41,6 @@ def plot_run(built, result, path: str | Path, *, realisation: int | None = None,
     and coordinate names and units (the actuator channels get the conjugate force, the
     sensor channels the units of the outputs their ``Ds`` column enters); ``title``
     defaults to the scenario's name."""
-    from jaxftc import io
-
     traj = {k: np.asarray(v) for k, v in result.traj.items()}
     missing = [k for k in ("t", *PLOT_RUN_SIGNALS) if k not in traj]
     if missing:

@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from jaxftc import io
 from jaxftc.studies.common import class_protocol, faults_meta, faulty_setup, protocol_meta
 from jaxftc.studies.engine import finish
 from jaxftc.studies.setup import (
@@ -263,8 +264,8 @@ LAW_ATTRS: dict[str, tuple[str, str]] = {
 
 
 def _units(prep: Prepared) -> dict:
-    cu = [u or "1" for u in prep.built.units]
-    return {"coord": cu, "force": ["N m" if u == "rad" else "N" for u in cu]}
+    return {"coord": [u or "1" for u in prep.built.units],
+            "force": io.force_units(prep.built.units)}
 
 
 def law_dataset(prep: Prepared, proto: Protocol, lruns: Sequence[LawRun], data: dict,
@@ -272,8 +273,6 @@ def law_dataset(prep: Prepared, proto: Protocol, lruns: Sequence[LawRun], data: 
     """The chunk's :class:`xarray.Dataset`: dims ``realisation``, ``law``, ``coord``,
     ``input``; coordinates ``class``, ``onset``, ``magnitude``, ``seed``."""
     import xarray as xr
-
-    from jaxftc import io
 
     coords = list(prep.built.coords)
     m = len(coords)

@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxftc import io
 from jaxftc._pytree import host_leaf
 from jaxftc.faults import Faults, build_faults
 from jaxftc.protocol import DECISION_WINDOW, TRANSIENT
@@ -416,17 +417,16 @@ def channel_units(prep: Prepared) -> list[str]:
     """Units of each residual channel: generalised force of the coordinate (N or N m) for
     ``fa``, the output's unit for ``fs`` (a position or a velocity sensor)."""
     b = prep.built
-    cu = list(b.units)
-    force = ["N m" if u == "rad" else "N" for u in cu]
-    out_u = cu + [f"{u}/s" for u in cu]
+    force = io.force_units(b.units)
     Ds = np.asarray(b.params.design.Ds)
-    rows = [r for r in range(Ds.shape[0]) if Ds[r, 0] != 0] if Ds.shape[1] == 1 else []
+    # one fs channel per output a single sensor-fault column enters (its row's unit)
+    rows = io.sensor_rows(Ds, b.units)[0] if Ds.ndim == 1 or Ds.shape[1] == 1 else []
     units = []
     for j in range(len(prep.channels)):
         if j < b.m:
             units.append(force[j] if j < len(force) else "")
-        elif rows and j - b.m < len(rows) and rows[j - b.m] < len(out_u):
-            units.append(out_u[rows[j - b.m]])
+        elif j - b.m < len(rows):
+            units.append(rows[j - b.m][1])
         else:
             units.append("")
     return units
