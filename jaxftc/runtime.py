@@ -327,25 +327,29 @@ DAMAGED: dict = {"xla": 0, "trace": 0, "design": 0}
 _WARNED: set = set()
 
 
-def seal(key: str, data: bytes) -> bytes:
-    """``data`` with its seal appended: :data:`SEAL_TAG` and SHA-256 of ``key`` and
-    ``data`` (what :func:`unseal` checks)."""
+def digest(key: str, data: bytes) -> bytes:
+    """SHA-256 (32 bytes) of ``key`` (UTF-8), a NUL byte and ``data``: the one checksum rule
+    of every on-disk store (:func:`seal` appends it to binary blobs, the design store
+    :mod:`jaxftc.design.stored` records its hex in a JSON field)."""
     import hashlib
 
-    return data + SEAL_TAG + hashlib.sha256(key.encode() + b"\0" + data).digest()
+    return hashlib.sha256(key.encode() + b"\0" + data).digest()
+
+
+def seal(key: str, data: bytes) -> bytes:
+    """``data`` with its seal appended: :data:`SEAL_TAG` and :func:`digest` of ``key`` and
+    ``data`` (what :func:`unseal` checks)."""
+    return data + SEAL_TAG + digest(key, data)
 
 
 def unseal(key: str, blob: bytes) -> bytes | None:
     """The content of a sealed ``blob`` when its seal matches ``key`` and the content, else
     None (truncated, altered, written under another key, or not sealed)."""
-    import hashlib
-
     n = len(SEAL_TAG) + 32
     if len(blob) < n or blob[-n:-32] != SEAL_TAG:
         return None
     data = blob[:-n]
-    ok = hashlib.sha256(key.encode() + b"\0" + data).digest() == blob[-32:]
-    return data if ok else None
+    return data if digest(key, data) == blob[-32:] else None
 
 
 def damaged(store: str, path) -> None:

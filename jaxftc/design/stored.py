@@ -97,9 +97,9 @@ def _key(fn: Callable, args: tuple, kwargs: dict) -> str:
 
 
 def _digest(key: str, result: Any) -> str:
-    """SHA-256 of a stored answer's key and its encoded content."""
-    text = json.dumps(result, sort_keys=True)
-    return hashlib.sha256(f"{key}\0{text}".encode()).hexdigest()
+    """Hex of :func:`jaxftc.runtime.digest` of a stored answer's key and its encoded content
+    (sorted-key JSON text, UTF-8)."""
+    return runtime.digest(key, json.dumps(result, sort_keys=True).encode()).hex()
 
 
 def _read(path: Path, key: str) -> Any | None:
