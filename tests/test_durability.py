@@ -149,6 +149,41 @@ def test_second_process_on_one_out_is_refused_and_a_killed_one_does_not_block(
     _same(s["dataset"], s_ref["dataset"])
 
 
+TAKER = textwrap.dedent("""
+    import sys
+    from jaxftc.studies import durable
+    durable.lock(sys.argv[1])
+    print("locked", flush=True)
+""")
+
+
+def test_an_exception_between_the_chunks_and_the_result_releases_the_lock(
+        sc, reference, tmp_path, monkeypatch):
+    """The lock spans run_study .. finish as one ``with`` block: a study that fails after its
+    chunks (here in its summary) leaves no hold, so another process starts on that --out."""
+    s_ref, ref_out = reference
+    out = _copy(ref_out, tmp_path)
+    import importlib
+
+    thr_mod = importlib.import_module("jaxftc.studies.thresholds")  # the module, not the fn
+
+    def boom(*a, **k):
+        raise RuntimeError("simulated failure between run_study and finish")
+
+    with monkeypatch.context() as m:
+        m.setattr(thr_mod, "summarize_thresholds", boom)
+        with pytest.raises(RuntimeError, match="simulated failure"):
+            mc.thresholds(sc, 8, out=out, **KW)
+    assert str(durable.lock_path(out).resolve()) not in durable._HELD
+    taker = subprocess.run([sys.executable, "-c", TAKER, str(out)], capture_output=True,
+                           text=True, env={**os.environ, "PYTHONPATH": os.getcwd()},
+                           timeout=120)
+    assert taker.returncode == 0 and taker.stdout.strip() == "locked", taker.stderr
+    s = mc.thresholds(sc, 8, out=out, **KW)  # and this process runs it again
+    assert s["chunks_loaded"] == 4 and s["chunks_done"] == 0
+    _same(s["dataset"], s_ref["dataset"])
+
+
 # -- the compile caches -----------------------------------------------------------------------
 
 

@@ -31,6 +31,7 @@ import numpy as np
 
 from jaxftc import studies as mc
 from jaxftc.detectors import run as R
+from jaxftc.studies import durable
 
 STATS = ("glr", "llr")
 MODES = ("decision", "run")
@@ -197,16 +198,17 @@ def thresholds(sc: Mapping, runs: int, *, seed: int = 0, alpha: float = 0.01,
                         window=tuple(st["window"]), levels=np.full(len(su.prep.channels),
                                                                    np.inf),
                         noise_scale=float(threshold_noise_scale))
-    res, ds, timing = store.run(su, proto, runs, seed=seed, chunk=chunk, out=out,
-                                max_chunks=max_chunks, shard=shard, study="glr-thresholds")
-    if res is None:
-        return None
-    s = {**summarize_thresholds(su, res, alpha=alpha, confidence=confidence, **st["proto"]),
-         "detector": "glr", "scenario": su.prep.scenario.get("name", ""), "runs": runs, "nan_runs": int((~res["ok"].astype(bool)).sum()),
-         "compile_s": res["compile_s"], "run_s": res["run_s"], "settings": st, "seed": seed,
-         "noise_scale": float(threshold_noise_scale), "chunks_done": timing["chunks_done"],
-         "chunks_loaded": timing["chunks_loaded"]}
-    return finish(s, ds, out, t0)
+    with durable.locked(out):  # released however the study ends
+        res, ds, timing = store.run(su, proto, runs, seed=seed, chunk=chunk, out=out,
+                                    max_chunks=max_chunks, shard=shard, study="glr-thresholds")
+        if res is None:
+            return None
+        s = {**summarize_thresholds(su, res, alpha=alpha, confidence=confidence, **st["proto"]),
+             "detector": "glr", "scenario": su.prep.scenario.get("name", ""), "runs": runs, "nan_runs": int((~res["ok"].astype(bool)).sum()),
+             "compile_s": res["compile_s"], "run_s": res["run_s"], "settings": st, "seed": seed,
+             "noise_scale": float(threshold_noise_scale), "chunks_done": timing["chunks_done"],
+             "chunks_loaded": timing["chunks_loaded"]}
+        return finish(s, ds, out, t0)
 
 
 def summarize_thresholds(su: Setup, res: dict, *, alpha: float, confidence: float,
@@ -380,18 +382,19 @@ def confusion(sc: Mapping, runs_per_class: int, *, seed: int = 0, thr: Mapping |
         thr = ts["thresholds"]
         max_chunks = None if max_chunks is None else max_chunks - ts["chunks_done"]
     thr = check_thresholds(thr, su.names)
-    res, ds, timing = _run_classes(su, st, runs_per_class, seed=seed, chunk=chunk, out=out,
-                                   max_chunks=max_chunks, shard=shard)
-    if res is None:
-        return None
-    s = summarize_confusion(su, res, thr, confidence=confidence, **st["proto"])
-    s.update(detector="glr", scenario=su.prep.scenario.get("name", ""),
-             threshold_study={k: v for k, v in ts.items() if k not in ("settings", "dataset")},
-             runs_per_class=runs_per_class, seed=seed, settings=st,
-             compile_s=res["compile_s"] + ts.get("compile_s", 0.0),
-             run_s=res["run_s"] + ts.get("run_s", 0.0), chunks_done=timing["chunks_done"],
-             chunks_loaded=timing["chunks_loaded"])
-    return finish(s, ds, out, t0)
+    with durable.locked(out):  # released however the study ends
+        res, ds, timing = _run_classes(su, st, runs_per_class, seed=seed, chunk=chunk, out=out,
+                                       max_chunks=max_chunks, shard=shard)
+        if res is None:
+            return None
+        s = summarize_confusion(su, res, thr, confidence=confidence, **st["proto"])
+        s.update(detector="glr", scenario=su.prep.scenario.get("name", ""),
+                 threshold_study={k: v for k, v in ts.items() if k not in ("settings", "dataset")},
+                 runs_per_class=runs_per_class, seed=seed, settings=st,
+                 compile_s=res["compile_s"] + ts.get("compile_s", 0.0),
+                 run_s=res["run_s"] + ts.get("run_s", 0.0), chunks_done=timing["chunks_done"],
+                 chunks_loaded=timing["chunks_loaded"])
+        return finish(s, ds, out, t0)
 
 
 def summarize_confusion(su: Setup, res: dict, thr: Mapping, *, confidence: float = 0.95,
@@ -487,17 +490,18 @@ def roc(sc: Mapping, runs_per_class: int, *, seed: int = 0, chunk: int = 100,
     t0 = time.perf_counter()
     st = _study_settings(sc, **kw)
     su = setup(sc, st["t_final"], fault_specs=fault_specs, **st["detector"])
-    res, ds, timing = _run_classes(su, st, runs_per_class, seed=seed, chunk=chunk, out=out,
-                                   max_chunks=max_chunks, shard=shard)
-    if res is None:
-        return None
-    ok = res["ok"].astype(bool)
-    s = {"detector": "glr", "scenario": su.prep.scenario.get("name", ""),
-         "classes": list(su.prep.classes), "hypotheses": list(su.names),
-         "roc": roc_summary(su, res, window=st["window"]), "runs_per_class": runs_per_class,
-         "runs": int(ok.size), "nan_runs": int((~ok).sum()), "seed": seed, "settings": st,
-         "compile_s": res["compile_s"], "run_s": res["run_s"], **timing}
-    return finish(s, ds, out, t0)
+    with durable.locked(out):  # released however the study ends
+        res, ds, timing = _run_classes(su, st, runs_per_class, seed=seed, chunk=chunk, out=out,
+                                       max_chunks=max_chunks, shard=shard)
+        if res is None:
+            return None
+        ok = res["ok"].astype(bool)
+        s = {"detector": "glr", "scenario": su.prep.scenario.get("name", ""),
+             "classes": list(su.prep.classes), "hypotheses": list(su.names),
+             "roc": roc_summary(su, res, window=st["window"]), "runs_per_class": runs_per_class,
+             "runs": int(ok.size), "nan_runs": int((~ok).sum()), "seed": seed, "settings": st,
+             "compile_s": res["compile_s"], "run_s": res["run_s"], **timing}
+        return finish(s, ds, out, t0)
 
 
 def roc_table(s: Mapping) -> str:

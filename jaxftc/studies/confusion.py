@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from jaxftc.studies import durable
 from jaxftc.studies.common import (
     class_protocol,
     faults_meta,
@@ -142,18 +143,19 @@ def confusion(sc: Mapping, runs_per_class: int, *, seed: int = 0, chunk: int | N
     fspecs, lo, hi, prep = faulty_setup(sc, st, t_final, fault_specs, prep, thr)
     levels = np.array([float(thr[c]) for c in prep.channels])
     proto = class_protocol(prep, st, fspecs, lo, hi, levels)
-    ds, timing = run_per_class(prep, proto, runs_per_class, st, "confusion", seed=seed,
-                               out=out, max_chunks=max_chunks, progress=progress, shard=shard)
-    if ds is None:
-        return {"interrupted": True, **timing}
-    s = summarize_confusion(ds, prep, {c: float(thr[c]) for c in prep.channels},
-                            float(st["confidence"]))
-    ds["decided"] = ("realisation", s.pop("decided"))
-    ds["threshold"] = ("channel", levels)
-    describe_study(ds, prep)
-    s.update({**protocol_meta(prep, proto, seed, ("runs_per_class", runs_per_class)),
-              "threshold_kind": st["threshold_kind"], "threshold_study": thr_info,
-              "faults": faults_meta(prep, proto, prep.classes), "thesis": THESIS_CONFUSION if thesis_plant(prep) else None,
-              **timing})
-    s["compile_s"] = timing["compile_s"] + thr_info.get("compile_s", 0.0)
-    return finish(s, ds, out, t0)
+    with durable.locked(out):  # released however the study ends
+        ds, timing = run_per_class(prep, proto, runs_per_class, st, "confusion", seed=seed,
+                                   out=out, max_chunks=max_chunks, progress=progress, shard=shard)
+        if ds is None:
+            return {"interrupted": True, **timing}
+        s = summarize_confusion(ds, prep, {c: float(thr[c]) for c in prep.channels},
+                                float(st["confidence"]))
+        ds["decided"] = ("realisation", s.pop("decided"))
+        ds["threshold"] = ("channel", levels)
+        describe_study(ds, prep)
+        s.update({**protocol_meta(prep, proto, seed, ("runs_per_class", runs_per_class)),
+                  "threshold_kind": st["threshold_kind"], "threshold_study": thr_info,
+                  "faults": faults_meta(prep, proto, prep.classes), "thesis": THESIS_CONFUSION if thesis_plant(prep) else None,
+                  **timing})
+        s["compile_s"] = timing["compile_s"] + thr_info.get("compile_s", 0.0)
+        return finish(s, ds, out, t0)

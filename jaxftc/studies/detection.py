@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from jaxftc.studies import durable
 from jaxftc.studies.common import class_protocol, faults_meta, faulty_setup, protocol_meta
 from jaxftc.studies.engine import finish, precompile, run_study
 from jaxftc.studies.setup import (
@@ -161,16 +162,17 @@ def detection_vs_size(sc: Mapping, runs_per_point: int, *,
                            noise_scale=noise_scale, factors=factors)
     faulty = proto.classes
     n = runs_per_point * len(faulty) * len(factors)
-    ds, timing = run_study(prep, proto, n, seed=seed, chunk=st["chunk"], out=out,
-                           max_chunks=max_chunks, progress=progress, shard=shard,
-                           study="detection_vs_size")
-    if ds is None:
-        return {"interrupted": True, **timing}
-    s = summarize_detection(ds, prep, proto, {c: float(thr[c]) for c in prep.channels},
-                            pd_target=pd_target, detect=detect,
-                            confidence=float(st["confidence"]))
-    s.update({**protocol_meta(prep, proto, seed, ("runs_per_point", runs_per_point)),
-              "alpha": float(st["alpha"]), "threshold_study": thr_info,
-              "faults": faults_meta(prep, proto, faulty), **timing})
-    s["compile_s"] = timing["compile_s"] + thr_info.get("compile_s", 0.0)
-    return finish(s, ds, out, t0)
+    with durable.locked(out):  # released however the study ends
+        ds, timing = run_study(prep, proto, n, seed=seed, chunk=st["chunk"], out=out,
+                               max_chunks=max_chunks, progress=progress, shard=shard,
+                               study="detection_vs_size")
+        if ds is None:
+            return {"interrupted": True, **timing}
+        s = summarize_detection(ds, prep, proto, {c: float(thr[c]) for c in prep.channels},
+                                pd_target=pd_target, detect=detect,
+                                confidence=float(st["confidence"]))
+        s.update({**protocol_meta(prep, proto, seed, ("runs_per_point", runs_per_point)),
+                  "alpha": float(st["alpha"]), "threshold_study": thr_info,
+                  "faults": faults_meta(prep, proto, faulty), **timing})
+        s["compile_s"] = timing["compile_s"] + thr_info.get("compile_s", 0.0)
+        return finish(s, ds, out, t0)

@@ -1,9 +1,9 @@
 """What keeps a study's store on disk from being mixed or trusted blindly.
 
-- :func:`lock`: an advisory lock (``fcntl.flock``) on ``<out>.lock`` beside ``--out``, held by
-  the study from its first chunk until its result is written (:func:`unlock`, or the end of
-  the process: the kernel drops a dead process' lock, so a killed study never blocks the next
-  one). A second process on the same ``--out`` is refused at once with
+- :func:`locked`: an advisory lock (``fcntl.flock``) on ``<out>.lock`` beside ``--out``, held
+  by a study as a ``with`` block from its first chunk until its result is written, and
+  released on leaving it however it is left (an exception too; a killed process' lock is
+  dropped by the kernel, so a killed study never blocks the next one). A second process on the same ``--out`` is refused at once with
   :class:`~jaxftc.errors.StudyLockedError`, naming the path and the holder's pid. The lock
   file stays (removing it would let two processes lock two different files).
 - :func:`seal` / :func:`check`: every chunk carries its index, its realisation range and a
@@ -16,8 +16,10 @@ NumPy only (no JAX, no xarray import).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -75,6 +77,17 @@ def unlock(out: str | Path | None) -> None:
     if held[1] <= 0:
         del _HELD[key]
         os.close(held[0])  # closing the descriptor drops the flock
+
+
+@contextlib.contextmanager
+def locked(out: str | Path | None) -> Iterator[None]:
+    """``with locked(out): ...``: hold the study lock of ``out`` (:func:`lock`) for the
+    block and release it (:func:`unlock`) on leaving it, also by an exception."""
+    lock(out)
+    try:
+        yield
+    finally:
+        unlock(out)
 
 
 def digest(ds: Any) -> str:

@@ -492,7 +492,8 @@ def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: 
         if folder.exists() and not folder.is_dir():
             raise ValueError(f"--out {out}: {folder} (its chunks folder) is not a folder; "
                              "move it away or choose another --out")
-        lock(out)  # held until finish() writes the result (or this process ends)
+        lock(out)  # this call's hold; the study's own ``with durable.locked(out)`` spans
+        # run_study .. finish (the result written), so nothing between them leaves it held
         folder.mkdir(parents=True, exist_ok=True)
     try:
         parts, compile_s, t0 = [], 0.0, time.perf_counter()
@@ -514,7 +515,6 @@ def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: 
                 if max_chunks is not None and done >= max_chunks:
                     if bar is not None:
                         bar.close()
-                    unlock(out)
                     return None, {"compile_s": compile_s, "run_s": time.perf_counter() - t0,
                                   "chunks_done": done, "chunks_loaded": loaded}
                 data, cs = (runner or run_chunk)(prep, proto, base_key, idx, shard=shard,
@@ -532,9 +532,8 @@ def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: 
                 bar.set_postfix(realisations=min((k + 1) * C, n))
         if bar is not None:
             bar.close()
-    except BaseException:  # the lock is not kept by a failed study
+    finally:  # this call's hold of the lock (the study's with block keeps its own)
         unlock(out)
-        raise
     import xarray as xr
 
     # class names as objects while concatenating: a chunk read back from disk and a new one
@@ -556,16 +555,14 @@ def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: 
 def finish(s: dict, ds, out: str | Path | None, t0: float, *, store: bool = True) -> dict:
     """The tail every study shares: ``wall_s`` since ``t0``; with ``store``, the summary into
     ``ds.attrs["summary_json"]`` and ``ds`` written to ``out`` (atomically) when given; the
-    dataset into the summary as ``s["dataset"]``."""
+    dataset into the summary as ``s["dataset"]``. Called inside the study's
+    ``with durable.locked(out)`` block (that releases the lock)."""
     s["wall_s"] = time.perf_counter() - t0
-    try:
-        if store:
-            ds.attrs["summary_json"] = json.dumps(_jsonable(s))
-            if out is not None:
-                _write_atomic(ds, Path(out))
-                s["out"] = str(out)
-    finally:
-        unlock(out)
+    if store:
+        ds.attrs["summary_json"] = json.dumps(_jsonable(s))
+        if out is not None:
+            _write_atomic(ds, Path(out))
+            s["out"] = str(out)
     s["dataset"] = ds
     return s
 

@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from jaxftc import io
+from jaxftc.studies import durable
 from jaxftc.studies.common import class_protocol, faults_meta, faulty_setup, protocol_meta
 from jaxftc.studies.engine import finish
 from jaxftc.studies.setup import (
@@ -365,19 +366,20 @@ def compare_laws(sc: Mapping, runs_per_class: int, *,
     def to_ds(p, pr, data, idx, sd, attrs):
         return law_dataset(p, pr, lruns, data, idx, sd, attrs)
 
-    ds, timing = run_study(prep, proto, runs_per_class * len(proto.classes), seed=seed,
-                           chunk=st["chunk"], out=out, max_chunks=max_chunks,
-                           progress=progress, shard=shard, study="laws", runner=runner,
-                           to_dataset=to_ds, fingerprint_extra=extra)
-    if ds is None:
-        return {"interrupted": True, "skipped": skipped, **timing}
-    ref = reference or ("active" if "active" in names else names[-1])
-    s = summarize_laws(ds, reference=ref, confidence=float(st["confidence"]))
-    meta = protocol_meta(prep, proto, seed, ("runs_per_class", runs_per_class))
-    meta.pop("window")  # no decision window here
-    s.update({**meta, "rms_window": [(1.0 - TAIL) * tf, tf],
-              "laws": [v.meta() for v in variants], "skipped": skipped,
-              "faults": faults_meta(prep, proto, proto.classes), **timing})
-    n_pairs = len(ds["realisation"]) * len(names)
-    s["run_s_per_realisation_law"] = timing["run_s"] / max(n_pairs, 1)
-    return finish(s, ds, out, t0)
+    with durable.locked(out):  # released however the study ends
+        ds, timing = run_study(prep, proto, runs_per_class * len(proto.classes), seed=seed,
+                               chunk=st["chunk"], out=out, max_chunks=max_chunks,
+                               progress=progress, shard=shard, study="laws", runner=runner,
+                               to_dataset=to_ds, fingerprint_extra=extra)
+        if ds is None:
+            return {"interrupted": True, "skipped": skipped, **timing}
+        ref = reference or ("active" if "active" in names else names[-1])
+        s = summarize_laws(ds, reference=ref, confidence=float(st["confidence"]))
+        meta = protocol_meta(prep, proto, seed, ("runs_per_class", runs_per_class))
+        meta.pop("window")  # no decision window here
+        s.update({**meta, "rms_window": [(1.0 - TAIL) * tf, tf],
+                  "laws": [v.meta() for v in variants], "skipped": skipped,
+                  "faults": faults_meta(prep, proto, proto.classes), **timing})
+        n_pairs = len(ds["realisation"]) * len(names)
+        s["run_s_per_realisation_law"] = timing["run_s"] / max(n_pairs, 1)
+        return finish(s, ds, out, t0)

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxftc.studies import durable
 from jaxftc.studies.common import (
     class_protocol,
     faults_meta,
@@ -82,24 +83,25 @@ def roc(sc: Mapping, runs_per_class: int, *, seed: int = 0, chunk: int | None = 
                   window=None if window is None else list(window), noise_scale=noise_scale)
     fspecs, lo, hi, prep = faulty_setup(sc, st, t_final, fault_specs, prep)
     proto = class_protocol(prep, st, fspecs, lo, hi, np.full(len(prep.channels), np.inf))
-    if dataset is not None:
-        ds, timing = dataset, {"compile_s": 0.0, "run_s": 0.0, "chunks_done": 0,
-                               "chunks_loaded": 0}
-        if list(ds["channel"].values) != list(prep.channels):
-            raise ValueError(f"dataset channels {list(ds['channel'].values)} differ from the "
-                             f"scenario's {list(prep.channels)}")
-    else:
-        ds, timing = run_per_class(prep, proto, runs_per_class, st, "roc", seed=seed, out=out,
-                                   max_chunks=max_chunks, progress=progress, shard=shard)
-        if ds is None:
-            return {"interrupted": True, **timing}
-    s = summarize_roc(ds, prep, n_thresholds)
-    meta = {**protocol_meta(prep, proto, seed, ("runs_per_class", runs_per_class),
-                            t_final=float(ds.attrs.get("t_final", prep.spec.t_final))),
-            "faults": faults_meta(prep, proto, prep.classes)}
-    if dataset is not None:  # the protocol the dataset was made with, where it says
-        made = json.loads(ds.attrs.get("summary_json", "{}"))
-        meta.update({k: made[k] for k in meta if k in made})
-        meta["source"] = ds.attrs.get("study", "")
-    s.update({**meta, "statistic": "mean |r_j| over the window", **timing})
-    return finish(s, ds, out, t0, store=dataset is None)
+    with durable.locked(out):  # released however the study ends
+        if dataset is not None:
+            ds, timing = dataset, {"compile_s": 0.0, "run_s": 0.0, "chunks_done": 0,
+                                   "chunks_loaded": 0}
+            if list(ds["channel"].values) != list(prep.channels):
+                raise ValueError(f"dataset channels {list(ds['channel'].values)} differ from the "
+                                 f"scenario's {list(prep.channels)}")
+        else:
+            ds, timing = run_per_class(prep, proto, runs_per_class, st, "roc", seed=seed, out=out,
+                                       max_chunks=max_chunks, progress=progress, shard=shard)
+            if ds is None:
+                return {"interrupted": True, **timing}
+        s = summarize_roc(ds, prep, n_thresholds)
+        meta = {**protocol_meta(prep, proto, seed, ("runs_per_class", runs_per_class),
+                                t_final=float(ds.attrs.get("t_final", prep.spec.t_final))),
+                "faults": faults_meta(prep, proto, prep.classes)}
+        if dataset is not None:  # the protocol the dataset was made with, where it says
+            made = json.loads(ds.attrs.get("summary_json", "{}"))
+            meta.update({k: made[k] for k in meta if k in made})
+            meta["source"] = ds.attrs.get("study", "")
+        s.update({**meta, "statistic": "mean |r_j| over the window", **timing})
+        return finish(s, ds, out, t0, store=dataset is None)

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxftc.scenarios.built import BuiltScenario
+from jaxftc.studies import durable
 from jaxftc.studies.engine import describe_study, finish, run_study
 from jaxftc.studies.setup import (
     THESIS_THRESHOLDS,
@@ -78,24 +79,25 @@ def thresholds(sc: Mapping | BuiltScenario, runs: int, *, seed: int = 0, chunk: 
                              "s): lower --transient (montecarlo.transient) or raise the horizon")
     prep = prep or prepare(sc, t_final=t_final)
     proto = threshold_protocol(prep, float(st["transient"]))
-    ds, timing = run_study(prep, proto, runs, seed=seed, chunk=st["chunk"], out=out,
-                           max_chunks=max_chunks, progress=progress, shard=shard,
-                           study="thresholds")
-    if ds is None:
-        return {"interrupted": True, **timing}
-    s = summarize_thresholds(ds, prep.channels, float(st["alpha"]), float(st["confidence"]))
-    s.update({"scenario": prep.scenario.get("name", ""), "seed": seed, "dt": prep.spec.dt,
-              "t_final": prep.spec.t_final, "transient": float(st["transient"]),
-              "controller": prep.controller, "channels": list(prep.channels),
-              "units": dict(zip(prep.channels, channel_units(prep), strict=True)),
-              "thesis": THESIS_THRESHOLDS.get(prep.controller) if thesis_plant(prep) else None,
-              **timing})
-    # the thresholds as variables too (not only inside summary_json)
-    ds["threshold"] = ("channel", np.array([s["thresholds"][c] for c in prep.channels], float))
-    ds["far_threshold"] = ("channel", np.array([s["far_thresholds"][c] for c in prep.channels],
-                                               float))
-    describe_study(ds, prep)
-    return finish(s, ds, out, t0)
+    with durable.locked(out):  # released however the study ends
+        ds, timing = run_study(prep, proto, runs, seed=seed, chunk=st["chunk"], out=out,
+                               max_chunks=max_chunks, progress=progress, shard=shard,
+                               study="thresholds")
+        if ds is None:
+            return {"interrupted": True, **timing}
+        s = summarize_thresholds(ds, prep.channels, float(st["alpha"]), float(st["confidence"]))
+        s.update({"scenario": prep.scenario.get("name", ""), "seed": seed, "dt": prep.spec.dt,
+                  "t_final": prep.spec.t_final, "transient": float(st["transient"]),
+                  "controller": prep.controller, "channels": list(prep.channels),
+                  "units": dict(zip(prep.channels, channel_units(prep), strict=True)),
+                  "thesis": THESIS_THRESHOLDS.get(prep.controller) if thesis_plant(prep) else None,
+                  **timing})
+        # the thresholds as variables too (not only inside summary_json)
+        ds["threshold"] = ("channel", np.array([s["thresholds"][c] for c in prep.channels], float))
+        ds["far_threshold"] = ("channel", np.array([s["far_thresholds"][c] for c in prep.channels],
+                                                   float))
+        describe_study(ds, prep)
+        return finish(s, ds, out, t0)
 
 
 # -- the thresholds of a faulty-run study (confusion, detection_vs_size) ---------------------
