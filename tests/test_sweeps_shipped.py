@@ -57,3 +57,35 @@ def test_quick_sweep_runs_as_shipped(capsys):
     for p in pts:
         assert round(p["accuracy"] * 20) == pytest.approx(p["accuracy"] * 20, abs=1e-9), p
     assert pts[-1]["accuracy"] <= pts[0]["accuracy"]
+
+
+class _Stop(Exception):
+    pass
+
+
+@pytest.mark.parametrize("given, want", [(None, "default"), (100, 100)])
+def test_glr_sweep_threshold_runs_default_is_the_confusion_default(monkeypatch, given, want):
+    """A ``detector = "glr"`` confusion sweep without ``thresholds_runs`` runs as many
+    fault-free threshold runs as ``jaxftc confusion --detector glr``:
+    ``default_thresholds_runs(alpha)`` (1000 at 1 %), not the SMO sweep's 40."""
+    from jaxftc import scenarios
+    from jaxftc.cli import detector as D
+    from jaxftc.detectors import study as S
+
+    seen = {}
+
+    def thresholds(sc, runs, **kw):
+        seen["runs"], seen["alpha"] = runs, kw["alpha"]
+        raise _Stop
+
+    monkeypatch.setattr(S, "setup", lambda *a, **k: None)  # nothing designed or compiled
+    monkeypatch.setattr(S, "thresholds", thresholds)
+    cfg = {"study": "confusion", "detector": "glr", "runs_per_class": 2}
+    if given is not None:
+        cfg["thresholds_runs"] = given
+    with pytest.raises(_Stop):
+        D.sweep_point(cfg, scenarios.load("thesis-ch3-noise"), "base",
+                      {"seed": 0, "chunk": None, "out": None, "progress": False})
+    assert seen["alpha"] == 0.01
+    assert seen["runs"] == (S.default_thresholds_runs(0.01) if want == "default" else want)
+    assert S.default_thresholds_runs(0.01) == 1000

@@ -39,7 +39,10 @@ def _emit(s: dict, args, text: str, plot_fn=None) -> None:
 
 def sweep_point(cfg, sc, label: str, kw: dict) -> tuple[dict, dict]:
     """One point of a ``detector = "glr"`` sweep (:mod:`jaxftc.detectors.study`); the row's
-    accuracies are those of ``variant`` (default the known-size LLR per decision)."""
+    accuracies are those of ``variant`` (default the known-size LLR per decision). Without
+    ``thresholds_runs`` a confusion sweep's thresholds take :func:`glr.confusion
+    <jaxftc.detectors.study.confusion>`'s default, as ``jaxftc confusion --detector glr``:
+    :func:`~jaxftc.detectors.study.default_thresholds_runs` (1000 at alpha 1 %)."""
     from jaxftc.detectors import study as glr
 
     variant = cfg.get("variant", "llr_decision")
@@ -50,8 +53,9 @@ def sweep_point(cfg, sc, label: str, kw: dict) -> tuple[dict, dict]:
     if cfg.get("study", "thresholds") == "thresholds":
         s = glr.thresholds(sc, int(cfg.get("runs", 40)), **kw)
         return s, {"point": label, "thresholds": s["thresholds"], "nan_runs": s["nan_runs"]}
+    tr = cfg.get("thresholds_runs")  # None: glr.confusion's own default (10 / alpha runs)
     s = glr.confusion(sc, int(cfg.get("runs_per_class", 40)),
-                      thresholds_runs=int(cfg.get("thresholds_runs", 40)),
+                      thresholds_runs=None if tr is None else int(tr),
                       noise_scale=cfg.get("noise_scale"), **kw)
     v = s["variants"][variant]
     none = v["class_accuracy"].get("none", {})
@@ -135,10 +139,8 @@ def cmd_confusion(args, sc) -> int:
     from jaxftc.detectors import report, study
 
     thr = read_thresholds(args.thresholds_file) if args.thresholds_file else None
-    runs = (study.default_thresholds_runs() if args.thresholds_runs is None
-            else args.thresholds_runs)
     s = study.confusion(sc, args.runs_per_class, seed=args.seed, thr=thr,
-                        thresholds_runs=runs, chunk=args.chunk or 100,
+                        thresholds_runs=args.thresholds_runs, chunk=args.chunk or 100,
                         noise_scale=args.noise_scale, t_final=args.t_final, out=args.out,
                         shard=_shard(args))
     _emit(s, args, study.table(s), report.plot_confusion)
