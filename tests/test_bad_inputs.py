@@ -38,6 +38,13 @@ FAULT_NEG_ONSET = FAULT_NAN.replace("magnitude=nan", "magnitude=1.0").replace("1
                                                                               1)
 
 
+def _glr_study():
+    """:mod:`jaxftc.detectors.study` (the GLR studies), imported when a case needs it."""
+    from jaxftc.detectors import study
+
+    return study
+
+
 def _files(tmp: Path) -> None:
     """The input files some cases read."""
     (tmp / "run4.toml").write_text(f'study = "thresholds"\nscenario = "{N3}"\nrun = 4\n')
@@ -200,6 +207,12 @@ CLI_CASES = [
 
 # (id, call, exception type, text the message must contain)
 API_CASES = [
+    ("glr-negative-threshold",
+     '`glr_study.check_thresholds({**{v: {"fa1": 0.0} for v in glr_study.VARIANTS}, '
+     '"llr_run": {"fa1": -1.0}}, ["fa1"])`',
+     lambda sc, tmp: _glr_study().check_thresholds(
+         {**{v: {"fa1": 0.0} for v in _glr_study().VARIANTS}, "llr_run": {"fa1": -1.0}},
+         ["fa1"]), ValueError, "negative thresholds {'fa1': -1.0}"),
     ("study-given-a-name", '`mc.thresholds("thesis-ch3-noise", 4)`',
      lambda sc, tmp: mc.thresholds(N3, 4), TypeError, "scenarios.load"),
     ("thresholds-runs-0", '`mc.thresholds(sc, 0)`',

@@ -311,8 +311,9 @@ def decide(stats: np.ndarray, T: np.ndarray, names: Sequence[str]) -> np.ndarray
 
 def check_thresholds(thr: Mapping, names: Sequence[str], where: str = "thresholds") -> dict:
     """Saved GLR thresholds ``{variant: {hypothesis: T}}`` checked against this study's
-    hypotheses (every variant, every hypothesis, finite numbers); refuses anything else (an
-    SMO thresholds file, another scenario's hypotheses) with the reason."""
+    hypotheses (every variant, every hypothesis, finite numbers >= 0: every variant's
+    statistic is >= 0); refuses anything else (an SMO thresholds file, another scenario's
+    hypotheses, a negative threshold) with the reason."""
     if not isinstance(thr, Mapping) or not all(isinstance(thr.get(v), Mapping)
                                                for v in VARIANTS):
         raise ValueError(f"{where}: not GLR thresholds (expected {{variant: {{hypothesis: T}}}} "
@@ -328,6 +329,13 @@ def check_thresholds(thr: Mapping, names: Sequence[str], where: str = "threshold
         vals = {h: float(thr[v][h]) for h in names}
         if not all(math.isfinite(x) for x in vals.values()):
             raise ValueError(f"{where}: variant {v} has non-finite thresholds {vals}")
+        neg = {h: x for h, x in vals.items() if x < 0}
+        if neg:  # both statistics are >= 0 (glr.measurement_step: d^2 / C, LLR clipped at 0)
+            raise ValueError(f"{where}: variant {v} has negative thresholds {neg}; its "
+                             "statistic is >= 0 (the GLR d^2/C, the LLR clipped at 0), so a "
+                             "negative threshold decides a fault on every run: use "
+                             "thresholds >= 0 (those of `jaxftc thresholds NAME --detector "
+                             "glr`)")
         out[v] = vals
     return out
 
