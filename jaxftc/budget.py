@@ -4,7 +4,10 @@ cannot fit, announced when it will take long.
 The memory is ``runs x recorded samples x recorded values x 8 bytes`` (float64), counted
 twice for what a batch returns (the device's buffers and the host's copy); the machine's
 available memory is ``MemAvailable`` of ``/proc/meminfo`` (else the free physical pages).
-The time is ``runs x steps / RATE``. No JAX, no NumPy.
+The time is ``runs x steps / RATE``. A chunked study (:func:`study_estimate`) counts what
+it keeps per realisation three times (the chunks' parts, their concatenation, the copy an
+``--out`` write or a dataset operation makes) and what one running chunk holds twice.
+No JAX, no NumPy.
 """
 
 from __future__ import annotations
@@ -52,6 +55,23 @@ def estimate(runs: int, steps: int, samples: int, values: int, *, per_run: int =
     keep ``samples`` recorded samples of ``values`` numbers each and ``per_run`` numbers
     more (reductions)."""
     nbytes = 2 * 8 * runs * (samples * values + per_run)
+    return {"bytes": nbytes, "seconds": runs * steps / RATE, "run_steps": runs * steps}
+
+
+#: how many copies of a chunked study's kept numbers exist at its peak: the chunks' parts,
+#: their concatenation, and the copy an ``--out`` write or a dataset operation makes (a GLR
+#: confusion-style study of 64 x 300 x 4 measured 4.5 MB of host peak for 2.0 MB kept: the
+#: parts and the concatenation, plus one chunk)
+STUDY_COPIES = 3
+
+
+def study_estimate(runs: int, steps: int, kept: int, chunk: int, transient: int) -> dict:
+    """``{"bytes", "seconds", "run_steps"}`` of a chunked study (an upper bound of its peak
+    memory): ``runs`` realisations of ``steps`` steps, each keeping ``kept`` float64 numbers
+    to the end (:data:`STUDY_COPIES` copies), run ``chunk`` at a time, each running
+    realisation holding ``transient`` numbers (what its batch returns: device buffers and
+    host copy, twice): ``8 (STUDY_COPIES runs kept + 2 chunk transient)`` bytes."""
+    nbytes = 8 * (STUDY_COPIES * runs * kept + 2 * min(chunk, runs) * transient)
     return {"bytes": nbytes, "seconds": runs * steps / RATE, "run_steps": runs * steps}
 
 

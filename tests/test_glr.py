@@ -428,6 +428,37 @@ def test_study_resumes_to_the_identical_result(noisy, tmp_path):
         S.thresholds(sc, N_RUNS, out=str(out), **{**kw, "seed": 12})
 
 
+def test_store_memory_estimate_bounds_the_measured_peak(noisy):
+    """The GLR store's memory estimate (refusing too-large work before compiling) counts the
+    stored arrays (their analytic size: 3 hypothesis-wise fields nb x H and the NIS nb per
+    run, float64) and is an upper bound, within 2x, of the host peak of a study in chunks
+    (tracemalloc sees NumPy's buffers)."""
+    import tracemalloc
+
+    from jaxftc import budget
+    from jaxftc.detectors import store
+
+    su, _ = noisy
+    fields = ("glr", "llr", "C_ref", "nis")
+    nb, H = su.ds.n_blocks, len(su.names)
+    kept, returned = store.per_run_numbers(su, fields)
+    assert kept == 3 * nb * H + nb + 5 and returned == 5 * nb * H + nb + 5
+    proto = mc.Protocol(classes=("none",), templates=su.templates, onset=PROTO["onset"],
+                        window=PROTO["window"], levels=np.full(len(su.prep.channels), np.inf))
+    C = N_RUNS // 4
+    store.run(su, proto, C, seed=11, chunk=C)  # compiled outside the measurement
+    tracemalloc.start()
+    try:
+        res, ds, _ = store.run(su, proto, N_RUNS, seed=11, chunk=C)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert sum(ds[f].nbytes for f in fields) == 8 * N_RUNS * (3 * nb * H + nb)
+    est = budget.study_estimate(N_RUNS, su.prep.spec.n_steps, kept, C, returned)["bytes"]
+    assert est == 8 * (budget.STUDY_COPIES * N_RUNS * kept + 2 * C * returned)
+    assert peak <= est <= 2 * peak, (peak, est)
+
+
 def test_confusion_and_roc_summaries_on_known_statistics(noisy):
     """Synthetic statistics where hypothesis h is large exactly in the decision window of
     the runs of its class: every variant isolates all of them, every AUC is 1, and a

@@ -107,6 +107,22 @@ def _to_dataset(su, fields: Sequence[str]):
     return to_dataset
 
 
+#: the per-sample outputs of :func:`jaxftc.detectors.run.run_batch` per hypothesis (``glr``,
+#: ``llr``, ``age``, ``nu_hat``, ``C_llr``) and without (``nis``), what a chunk returns
+BATCH_FIELDS_H, BATCH_FIELDS_1 = 5, 1
+
+
+def per_run_numbers(su, fields: Sequence[str]) -> tuple[int, int]:
+    """``(kept, returned)`` numbers per realisation: the stored ``fields`` (``nb x H`` for a
+    hypothesis-wise field, ``nb`` else; ``nb`` noise-hold samples, ``H`` hypotheses) plus
+    ``ok``, onset, class code, magnitude and seed; and what its chunk's batch returns
+    (:data:`BATCH_FIELDS_H` ``nb x H`` + :data:`BATCH_FIELDS_1` ``nb``, plus the same
+    five), for :func:`jaxftc.budget.study_estimate`."""
+    nb, H = int(su.ds.n_blocks), len(su.names)
+    kept = sum(nb * H if FIELDS[f][0] else nb for f in fields) + 5
+    return kept, max(kept, BATCH_FIELDS_H * nb * H + BATCH_FIELDS_1 * nb + 5)
+
+
 def run(su, proto: mc.Protocol, n: int, *, seed: int = 0, chunk: int = 100,
         out: str | Path | None = None, max_chunks: int | None = None, shard: bool = True,
         study: str = "glr", fields: Sequence[str] = ("glr", "llr", "C_ref", "nis")):
@@ -124,10 +140,12 @@ def run(su, proto: mc.Protocol, n: int, *, seed: int = 0, chunk: int = 100,
     bad = [f for f in fields if f not in FIELDS]
     if bad:
         raise ValueError(f"unknown GLR field(s) {bad}; valid: {list(FIELDS)}")
+    kept, returned = per_run_numbers(su, fields)
     ds, timing = run_study(su.prep, proto, n, seed=seed, chunk=chunk, out=out,
                            max_chunks=max_chunks, shard=shard, study=study,
                            runner=_runner(su, fields), to_dataset=_to_dataset(su, fields),
-                           fingerprint_extra=_fingerprint_extra(su))
+                           fingerprint_extra=_fingerprint_extra(su), kept_per_run=kept,
+                           chunk_per_run=returned)
     if ds is None:
         return None, None, timing
     describe(ds, su.prep)

@@ -444,7 +444,8 @@ def _existing_chunk(out: str | Path | None) -> int | None:
 def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: int | None = None,
               out: str | Path | None = None, max_chunks: int | None = None,
               progress: bool = False, shard: bool = True, study: str = "study",
-              runner=None, to_dataset=None, fingerprint_extra: Mapping | None = None):
+              runner=None, to_dataset=None, fingerprint_extra: Mapping | None = None,
+              kept_per_run: int | None = None, chunk_per_run: int | None = None):
     """Run realisations ``0 .. n-1`` in chunks and return ``(xarray.Dataset, timing)``.
 
     Chunk ``k`` holds realisations ``[k C, (k + 1) C)`` with ``C = min(chunk, n)`` (the last
@@ -461,7 +462,9 @@ def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: 
     ``runner(prep, proto, base_key, indices, shard=, progress=) -> (data, compile_s)``
     (default :func:`run_chunk`), ``to_dataset(prep, proto, data, indices, seed, attrs) ->
     Dataset`` (default the residual studies' layout) and ``fingerprint_extra`` (JSON-able,
-    what else determines a chunk).
+    what else determines a chunk), ``kept_per_run`` / ``chunk_per_run`` (the numbers such a
+    study keeps per realisation and those its runner returns per realisation, for the memory
+    estimate :func:`jaxftc.budget.study_estimate`; default the residual studies').
     """
     from jaxftc import budget, inputs, scenarios
 
@@ -473,9 +476,12 @@ def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: 
     n_chunks = -(-n // C)
 
     # what the study keeps per realisation (its reductions), before anything is compiled
-    per_run = len(prep.channels) * (3 + 2 * len(WINDOWS)) + 2 * len(WINDOWS) + 8
+    if kept_per_run is None:
+        kept_per_run = len(prep.channels) * (3 + 2 * len(WINDOWS)) + 2 * len(WINDOWS) + 8
     budget.check(f"{study}: {n} realisations of {prep.spec.n_steps} steps",
-                 budget.estimate(n, prep.spec.n_steps, 0, 0, per_run=per_run),
+                 budget.study_estimate(n, prep.spec.n_steps, kept_per_run, C,
+                                       kept_per_run if chunk_per_run is None
+                                       else chunk_per_run),
                  "lower --runs (or split the study over several --seed values)")
     base_key = jax.random.key(seed)
     toml = scenarios.to_toml(prep.scenario)
