@@ -175,3 +175,20 @@ def test_dataset_refuses_a_result_without_trajectories(ch3):
     built, _ = ch3
     with pytest.raises(ValueError, match="decimate"):
         built.dataset(types.SimpleNamespace(traj={}, ok=np.ones(1, bool)))
+
+
+def test_study_and_law_units_follow_the_io_unit_rule():
+    """One unit rule (io.force_units / io.sensor_rows): the residual channels' units of the
+    studies and the laws study's force units follow it for any coordinate unit, not only m
+    and rad (a coordinate in deg: its conjugate force N m/(deg))."""
+    import dataclasses
+
+    from jaxftc.studies.laws import _units
+    from jaxftc.studies.setup import channel_units
+
+    built, _, _ = run_cached("thesis-ch3")
+    built = dataclasses.replace(built, units=("m", "deg", "rad"))
+    prep = types.SimpleNamespace(built=built, channels=("fa1", "fa2", "fa3", "fs1", "fs2"))
+    assert channel_units(prep) == ["N", "N m/(deg)", "N m", "deg", "deg/s"]  # Ds: y2, y5
+    assert channel_units(prep)[:3] == io.force_units(built.units)
+    assert _units(prep) == {"coord": ["m", "deg", "rad"], "force": ["N", "N m/(deg)", "N m"]}
