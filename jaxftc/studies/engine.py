@@ -444,7 +444,8 @@ def _existing_chunk(out: str | Path | None) -> int | None:
 def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: int | None = None,
               out: str | Path | None = None, max_chunks: int | None = None,
               progress: bool = False, shard: bool = True, study: str = "study",
-              runner=None, to_dataset=None, fingerprint_extra: Mapping | None = None):
+              runner=None, to_dataset=None, fingerprint_extra: Mapping | None = None,
+              kept_per_run: int | None = None, chunk_per_run: int | None = None):
     """Run realisations ``0 .. n-1`` in chunks and return ``(xarray.Dataset, timing)``.
 
     Chunk ``k`` holds realisations ``[k C, (k + 1) C)`` with ``C = min(chunk, n)`` (the last
@@ -461,7 +462,9 @@ def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: 
     ``runner(prep, proto, base_key, indices, shard=, progress=) -> (data, compile_s)``
     (default :func:`run_chunk`), ``to_dataset(prep, proto, data, indices, seed, attrs) ->
     Dataset`` (default the residual studies' layout) and ``fingerprint_extra`` (JSON-able,
-    what else determines a chunk).
+    what else determines a chunk), ``kept_per_run`` / ``chunk_per_run`` (the numbers such a
+    study keeps per realisation and those its runner returns per realisation, for the memory
+    estimate :func:`jaxftc.budget.study_estimate`; default the residual studies').
     """
     from jaxftc import budget, inputs, scenarios
 
@@ -473,9 +476,12 @@ def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: 
     n_chunks = -(-n // C)
 
     # what the study keeps per realisation (its reductions), before anything is compiled
-    per_run = len(prep.channels) * (3 + 2 * len(WINDOWS)) + 2 * len(WINDOWS) + 8
+    if kept_per_run is None:
+        kept_per_run = len(prep.channels) * (3 + 2 * len(WINDOWS)) + 2 * len(WINDOWS) + 8
     budget.check(f"{study}: {n} realisations of {prep.spec.n_steps} steps",
-                 budget.estimate(n, prep.spec.n_steps, 0, 0, per_run=per_run),
+                 budget.study_estimate(n, prep.spec.n_steps, kept_per_run, C,
+                                       kept_per_run if chunk_per_run is None
+                                       else chunk_per_run),
                  "lower --runs (or split the study over several --seed values)")
     base_key = jax.random.key(seed)
     toml = scenarios.to_toml(prep.scenario)
@@ -492,7 +498,8 @@ def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: 
         if folder.exists() and not folder.is_dir():
             raise ValueError(f"--out {out}: {folder} (its chunks folder) is not a folder; "
                              "move it away or choose another --out")
-        lock(out)  # held until finish() writes the result (or this process ends)
+        lock(out)  # this call's hold; the study's own ``with durable.locked(out)`` spans
+        # run_study .. finish (the result written), so nothing between them leaves it held
         folder.mkdir(parents=True, exist_ok=True)
     try:
         parts, compile_s, t0 = [], 0.0, time.perf_counter()
@@ -514,7 +521,6 @@ def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: 
                 if max_chunks is not None and done >= max_chunks:
                     if bar is not None:
                         bar.close()
-                    unlock(out)
                     return None, {"compile_s": compile_s, "run_s": time.perf_counter() - t0,
                                   "chunks_done": done, "chunks_loaded": loaded}
                 data, cs = (runner or run_chunk)(prep, proto, base_key, idx, shard=shard,
@@ -532,9 +538,8 @@ def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: 
                 bar.set_postfix(realisations=min((k + 1) * C, n))
         if bar is not None:
             bar.close()
-    except BaseException:  # the lock is not kept by a failed study
+    finally:  # this call's hold of the lock (the study's with block keeps its own)
         unlock(out)
-        raise
     import xarray as xr
 
     # class names as objects while concatenating: a chunk read back from disk and a new one
@@ -556,16 +561,14 @@ def run_study(prep: Prepared, proto: Protocol, n: int, *, seed: int = 0, chunk: 
 def finish(s: dict, ds, out: str | Path | None, t0: float, *, store: bool = True) -> dict:
     """The tail every study shares: ``wall_s`` since ``t0``; with ``store``, the summary into
     ``ds.attrs["summary_json"]`` and ``ds`` written to ``out`` (atomically) when given; the
-    dataset into the summary as ``s["dataset"]``."""
+    dataset into the summary as ``s["dataset"]``. Called inside the study's
+    ``with durable.locked(out)`` block (that releases the lock)."""
     s["wall_s"] = time.perf_counter() - t0
-    try:
-        if store:
-            ds.attrs["summary_json"] = json.dumps(_jsonable(s))
-            if out is not None:
-                _write_atomic(ds, Path(out))
-                s["out"] = str(out)
-    finally:
-        unlock(out)
+    if store:
+        ds.attrs["summary_json"] = json.dumps(_jsonable(s))
+        if out is not None:
+            _write_atomic(ds, Path(out))
+            s["out"] = str(out)
     s["dataset"] = ds
     return s
 
