@@ -141,7 +141,7 @@ def quiet_runs():
               "magnitude": 2.0, "period": 100.0, "duty": 0.06}]
     out = {name: (_run(_quiet(f))[1], _run(_quiet(f, INF))[1])
            for name, f in (("fa2", act), ("fs", sens))}
-    out["intermittent"] = _run(_quiet(inter))[1]
+    out["intermittent"] = _run(_quiet(inter))
     return out
 
 
@@ -166,7 +166,7 @@ def test_fault_confirmed_sized_cancelled(quiet_runs, name, size, h):
 @pytest.mark.slow
 def test_intermittent_fault_released(quiet_runs):
     """fa2 on from ONSET to ONSET + 6 s: accommodated, then released (the opposite step)."""
-    res = quiet_runs["intermittent"]
+    b, res = quiet_runs["intermittent"]
     assert bool(res.ok)
     fired = np.asarray(res.samples["fired"])
     k = np.flatnonzero(fired >= 0)
@@ -178,6 +178,15 @@ def test_intermittent_fault_released(quiet_runs):
     on = (t > ONSET) & (t < ONSET + 6.0)
     assert on.any() and abs(acc[int(round(ONSET * 10)) + 55] - 2.0) < 0.2
     assert np.any(t > ONSET + 6.0) and abs(acc[-1]) < 0.2
+    # confirmed at least once, read from the final state (the laws study's count): fa2 only,
+    # the release included; the watching loop (thresholds inf) confirms nothing
+    obs = b.spec.loop.observer
+    assert active.confirmed(obs, res.final.obs).tolist() == [False, True, False, False]
+    assert active.confirmed(obs, np.zeros((2, obs.size))).tolist() == [[False] * 4] * 2
+    assert active.confirmed(scenarios.build(scenarios.load("thesis-ch3-noise")).spec.loop
+                            .observer, res.final.obs) is None
+    with pytest.raises(ValueError, match="4m \\+ 3H"):
+        active.confirmed(obs, np.zeros(3))
 
 
 # -- (d) differentiable through the scan ----------------------------------------------------

@@ -103,6 +103,27 @@ def test_excluded_runs_are_counted_not_averaged(study):
     assert s["ratios"]["fa1"]["pd"]["n"] == 2 and s["nan_runs"] == 1
 
 
+def test_accommodations_counted_per_run(study):
+    """Laws without the glr observer accommodate nothing (NaN count, no row); a law's count
+    gives the runs with an accommodation and the tracking RMS with and without one."""
+    ds = study["dataset"]
+    assert np.all(np.isnan(ds["accommodated"].values))
+    assert all(r["accommodated"] is None for rows in study["table"].values()
+               for r in rows.values())
+    ds = ds.copy(deep=True)
+    acc = np.asarray(ds["accommodated"].values).copy()
+    acc[:, 1] = [0, 2, 0, 0, 1, 0]  # noreconf: realisations 1 (none) and 4 (fa1)
+    ds["accommodated"] = (("realisation", "law"), acc)
+    s = R.summarize_laws(ds, reference="noreconf")
+    comb = R.combined(np.asarray(ds["tracking_rms"].sel(law="noreconf").values))
+    none = s["table"]["none"]["noreconf"]["accommodated"]
+    assert none["runs"] == 1 and none["of"] == 3
+    assert none["combined_with"][0] == pytest.approx(comb[1], rel=1e-12)
+    assert none["combined_without"][0] == pytest.approx(comb[[3, 5]].mean(), rel=1e-12)
+    assert s["table"]["fa1"]["noreconf"]["accommodated"]["runs"] == 1
+    assert s["table"]["fa1"]["pd"]["accommodated"] is None
+
+
 def test_resume_and_netcdf(sc, study, tmp_path):
     """Interrupted after one chunk, the same call resumes from it and ends with the numbers
     of the uninterrupted study; the NetCDF holds the per-realisation numbers with units."""
@@ -115,6 +136,7 @@ def test_resume_and_netcdf(sc, study, tmp_path):
     assert s["chunks_loaded"] == 1 and s["chunks_done"] == 2
     for v in ("tracking_rms", "control_rms", "ok"):
         assert np.array_equal(s["dataset"][v].values, study["dataset"][v].values)
+    assert np.all(np.isnan(s["dataset"]["accommodated"].values))
     with xr.open_dataset(out, engine="h5netcdf") as f:
         ds = f.load()
     assert ds.attrs["study"] == "laws"

@@ -258,6 +258,25 @@ def glr_observer(cfg: GLRObserverConfig) -> Observer:
                     sample=_Bound(_sample, cfg), held_init=_Bound(_held_init, cfg))
 
 
+def confirmed(observer: Observer, obs: Any) -> np.ndarray | None:
+    """Which hypotheses a run of the ``glr`` observer ``observer`` has confirmed (and
+    accommodated) at least once, from its continuous state at the end of the run ``obs``
+    (..., 4m + 3H) (``SimResult.final.obs``): (..., H) bool, ``nu_h != 0`` or ``base_h != 0``
+    (both start at 0 and a confirmation sets ``nu_h`` to the nonzero size estimate). A
+    release (a later confirmation of the opposite sign) counts as confirmed too. ``None`` for
+    any other observer (nothing accommodated)."""
+    cfg = getattr(observer.sample, "cfg", None)
+    if not isinstance(observer.sample, _Bound) or not isinstance(cfg, GLRObserverConfig):
+        return None
+    obs = np.asarray(obs)
+    if obs.shape[-1:] != (cfg.size,):
+        raise ValueError(f"the glr observer's state has {cfg.size} entries (4m + 3H), got "
+                         f"shape {obs.shape}")
+    a = 4 * cfg.m
+    base, nu = obs[..., a:a + cfg.H], obs[..., a + cfg.H:a + 2 * cfg.H]
+    return (base != 0) | (nu != 0)
+
+
 def _unconfigured(*_):
     raise ValueError("the 'glr' observer needs its configuration (the hypotheses and "
                      "thresholds): build the loop from a scenario with loop.actuator_observer "

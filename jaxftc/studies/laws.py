@@ -215,16 +215,20 @@ def run_laws_chunk(prep: Prepared, proto: Protocol, lruns: Sequence[LawRun], bas
                    progress: bool = False) -> tuple[dict, float]:
     """Realisations ``indices`` under every law (the same keys, faults and onsets: common
     random numbers). Returns ``({"tracking_rms": (B, L, m), "control_rms": (B, L, m), "ok":
-    (B, L), "onset": (B,), "code": (B,)}, compile_s)``."""
+    (B, L), "accommodated": (B, L), "onset": (B,), "code": (B,)}, compile_s)``;
+    ``accommodated``: the hypotheses a law's ``glr`` observer confirmed (and accommodated) at
+    least once in the run (:func:`jaxftc.detectors.active.confirmed`), NaN for a law without
+    it."""
     import jax
 
+    from jaxftc.detectors.active import confirmed
     from jaxftc.simulate.batch import run_batch
 
     timing: dict = {}
     keys, f, _, onset, code = realisation_inputs(prep, proto, base_key, indices, timing)
     B = len(indices)
     red = tail_reductions(prep.spec.t_final, B, float_dtype(prep))
-    trk, ctl, ok = [], [], []
+    trk, ctl, ok, acc = [], [], [], []
     compile_s = timing.get("compile_s", 0.0)
     for lr in lruns:
         params = dataclasses.replace(lr.params, faults=f)
@@ -240,8 +244,11 @@ def run_laws_chunk(prep: Prepared, proto: Protocol, lruns: Sequence[LawRun], bas
         trk.append(rms[:, lr.e])
         ctl.append(rms[:, lr.tau])
         ok.append(good)
+        c = confirmed(lr.built.spec.loop.observer, res.final.obs)
+        acc.append(np.full(B, np.nan) if c is None else c.sum(axis=-1).astype(float))
     data = {"tracking_rms": np.stack(trk, axis=1), "control_rms": np.stack(ctl, axis=1),
-            "ok": np.stack(ok, axis=1), "onset": np.asarray(onset), "code": code}
+            "ok": np.stack(ok, axis=1), "accommodated": np.stack(acc, axis=1),
+            "onset": np.asarray(onset), "code": code}
     return data, compile_s
 
 
@@ -252,6 +259,8 @@ LAW_ATTRS: dict[str, tuple[str, str]] = {
     "control_rms": ("RMS of the control input tau over the last 20 % of the horizon",
                     "{force}"),
     "ok": ("the law's run finished without NaN or divergence (1) or not (0)", "1"),
+    "accommodated": ("fault hypotheses the law's glr observer confirmed and accommodated at "
+                     "least once in the run (NaN: the law does not accommodate)", "1"),
     "realisation": ("realisation index i (key fold_in(key(seed), i), the same for every law)",
                     "1"),
     "law": ("control law variant", "1"),
@@ -282,7 +291,8 @@ def law_dataset(prep: Prepared, proto: Protocol, lruns: Sequence[LawRun], data: 
     ds = xr.Dataset(
         {"tracking_rms": (("realisation", "law", "coord"), data["tracking_rms"]),
          "control_rms": (("realisation", "law", "input"), data["control_rms"]),
-         "ok": (("realisation", "law"), data["ok"].astype(np.int8))},
+         "ok": (("realisation", "law"), data["ok"].astype(np.int8)),
+         "accommodated": (("realisation", "law"), data["accommodated"])},
         coords={"realisation": np.asarray(indices, dtype=np.int64),
                 "law": [lr.law.name for lr in lruns], "coord": coords,
                 "input": [f"tau{i + 1}" for i in range(m)],

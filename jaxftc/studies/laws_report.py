@@ -9,6 +9,10 @@ is ``ok`` (the others excluded and counted, never averaged):
 - a Student-t interval for each mean (``mean +- t_{(1+c)/2, n-1} s / sqrt(n)``, ``c`` the
   confidence, 0.95): :func:`t_interval`;
 - the mean control RMS per input and combined;
+- for a law that accommodates (the ``glr`` observer; datasets with ``accommodated``), the
+  runs in which it accommodated at least one hypothesis, and the mean combined tracking RMS
+  of the runs with and without an accommodation (in ``none``: false accommodations and
+  their cost);
 - the paired ratio of each other law's mean combined tracking RMS to the reference law's
   (the active law when it runs), over the realisations ``ok`` under both, with a percentile
   bootstrap interval (:data:`N_BOOT` resamplings of the realisations, fixed seed):
@@ -78,6 +82,8 @@ def summarize_laws(ds, *, reference: str, confidence: float = 0.95) -> dict:
     ok = np.asarray(ds["ok"].values).astype(bool)            # (R, L)
     trk = np.asarray(ds["tracking_rms"].values, float)       # (R, L, m)
     ctl = np.asarray(ds["control_rms"].values, float)
+    acc = (np.asarray(ds["accommodated"].values, float) if "accommodated" in ds
+           else np.full(ok.shape, np.nan))                  # (R, L), NaN: no accommodation
     classes = list(dict.fromkeys(cls.tolist()))
     groups = {c: cls == c for c in classes}
     faulty = cls != "none"
@@ -96,6 +102,7 @@ def summarize_laws(ds, *, reference: str, confidence: float = 0.95) -> dict:
             row["control"] = list(t_interval(combined(ctl[k, j]), confidence))
             row["control_per_input"] = [float(np.mean(ctl[k, j, i])) if k.any() else math.nan
                                         for i in range(ctl.shape[2])]
+            row["accommodated"] = _accommodated(acc[k, j], combined(trk[k, j]), confidence)
             table[g][law] = row
             if j != ri:
                 both = sel & ok[:, j] & ok[:, ri]
@@ -112,6 +119,18 @@ def summarize_laws(ds, *, reference: str, confidence: float = 0.95) -> dict:
             "best_other": best, "runs": int(ok.size),
             "nan_runs": int((~ok).sum()),
             "excluded": {law: int((~ok[:, j]).sum()) for j, law in enumerate(names)}}
+
+
+def _accommodated(acc: np.ndarray, comb: np.ndarray, confidence: float) -> dict | None:
+    """The runs (n,) of one group and law in which the law accommodated at least one
+    hypothesis (``acc`` their count; NaN: the law does not accommodate: None), with the mean
+    combined tracking RMS ``comb`` (n,) of the runs with and without one."""
+    if acc.size == 0 or np.all(np.isnan(acc)):
+        return None
+    yes = acc > 0
+    return {"runs": int(yes.sum()), "of": int(acc.size),
+            "combined_with": list(t_interval(comb[yes], confidence)),
+            "combined_without": list(t_interval(comb[~yes], confidence))}
 
 
 def _ci(v: Sequence[float], fmt: str = ".3g") -> str:
