@@ -261,10 +261,11 @@ def glr_observer(cfg: GLRObserverConfig) -> Observer:
 def confirmed(observer: Observer, obs: Any) -> np.ndarray | None:
     """Which hypotheses a run of the ``glr`` observer ``observer`` has confirmed (and
     accommodated) at least once, from its continuous state at the end of the run ``obs``
-    (..., 4m + 3H) (``SimResult.final.obs``): (..., H) bool, ``nu_h != 0`` or ``base_h != 0``
-    (both start at 0 and a confirmation sets ``nu_h`` to the nonzero size estimate). A
-    release (a later confirmation of the opposite sign) counts as confirmed too. ``None`` for
-    any other observer (nothing accommodated)."""
+    (..., 4m + 3H) (``SimResult.final.obs``): (..., H) bool, ``base_h``, ``nu_h`` or
+    ``theta_h`` nonzero (all start at 0; a first confirmation sets ``nu_h`` to the size
+    estimate and ``theta_h`` to the onset estimate, a later one ``base_h`` to the level held
+    and ``theta_h`` to its onset). A release (a later confirmation of the opposite sign) counts
+    as confirmed too. ``None`` for any other observer (nothing accommodated)."""
     cfg = getattr(observer.sample, "cfg", None)
     if not isinstance(observer.sample, _Bound) or not isinstance(cfg, GLRObserverConfig):
         return None
@@ -273,8 +274,8 @@ def confirmed(observer: Observer, obs: Any) -> np.ndarray | None:
         raise ValueError(f"the glr observer's state has {cfg.size} entries (4m + 3H), got "
                          f"shape {obs.shape}")
     a = 4 * cfg.m
-    base, nu = obs[..., a:a + cfg.H], obs[..., a + cfg.H:a + 2 * cfg.H]
-    return (base != 0) | (nu != 0)
+    H = cfg.H
+    return np.any(obs[..., a:a + 3 * H].reshape(*obs.shape[:-1], 3, H) != 0, axis=-2)
 
 
 def _unconfigured(*_):

@@ -1,0 +1,91 @@
+"""The active loop's release of an intermittent actuator fault at the thesis' noise
+(docs/active.md; the noise-free case is ``tests/test_active.py``).
+
+Usage::
+
+    python benchmarks/intermittent_noise.py [--runs 20] [--json FILE]
+
+``--runs`` realisations of ``thesis-ch3-noise-active`` (PSD 0.01, 100 s) with one fault, fa2
+(a 2 N step on the second input) on from 30 to 50 s (``intermittent``, period 200 s, duty
+0.1), realisation keys ``realisation_keys(key(0), i)``. Per run, from the observer's final
+state (:func:`jaxftc.detectors.active.confirmed` and the accommodated parts): which
+hypotheses were confirmed at least once, fa2's accommodated level at the end
+(``base + nu``, its step profile run out; 0 when released) and the onset of its last part.
+Released: fa2 confirmed and its final level within 0.2 N of 0. Also the tracking RMS over
+80-100 s (after the release) and the load average before and after.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import os
+import sys
+import time
+
+ON, OFF, SIZE = 30.0, 50.0, 2.0
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=20)
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args(argv)
+    if a.runs < 1:
+        ap.error(f"--runs must be a positive count, got {a.runs}")
+
+    import jax
+    import numpy as np
+
+    from jaxftc import scenarios
+    from jaxftc import simulate as sim
+    from jaxftc.detectors import active
+    from jaxftc.studies.laws import tail_reductions
+
+    load0 = os.getloadavg()[0]
+    sc = copy.deepcopy(dict(scenarios.load("thesis-ch3-noise-active")))
+    sc["faults"] = [{"kind": "intermittent", "target": "actuator", "channel": 1, "onset": ON,
+                     "magnitude": SIZE, "period": 200.0, "duty": (OFF - ON) / 200.0}]
+    b = scenarios.build(sc, record=(), reduce=("e",), exceed=(), decimate=0)
+    tf = b.spec.t_final
+    keys = sim.realisation_keys(jax.random.key(0), np.arange(a.runs))
+    red = tail_reductions(tf, a.runs, np.float64)
+    t0 = time.perf_counter()
+    res, timing = sim.run_batch(b.params, keys, b.spec, red, red_axes=0)
+    wall = time.perf_counter() - t0
+    obs = b.spec.loop.observer
+    cfg = obs.sample.cfg
+    names = list(cfg.bank.names)
+    h = names.index("fa2")
+    fin = np.asarray(res.final.obs)
+    conf = active.confirmed(obs, fin)                       # (R, H)
+    m, H = cfg.m, cfg.H
+    base, nu, on = (fin[:, 4 * m + k * H:4 * m + (k + 1) * H] for k in range(3))
+    level = base[:, h] + nu[:, h]
+    ok = np.asarray(res.ok).astype(bool)
+    released = ok & conf[:, h] & (np.abs(level) < 0.2)
+    rms = np.sqrt(np.asarray(res.sumsq)[:, 0, :] / np.asarray(res.count)[:, 0, None])
+    out = {"study": "the active loop releasing an intermittent fa2 at PSD 0.01",
+           "command": f"python benchmarks/intermittent_noise.py --runs {a.runs}",
+           "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+           "machine": f"{os.cpu_count()} CPUs, shared", "load": [load0, os.getloadavg()[0]],
+           "runs": a.runs, "fault": sc["faults"][0], "ok": int(ok.sum()),
+           "confirmed_fa2": int(conf[:, h].sum()), "released": int(released.sum()),
+           "other_hypotheses_confirmed": {n: int(conf[:, k].sum()) for k, n in enumerate(names)
+                                          if k != h},
+           "fa2_final_level": [float(v) for v in level],
+           "fa2_last_part_onset_s": [float(v) for v in on[:, h]],
+           "fa2_base": [float(v) for v in base[:, h]],
+           "tracking_rms_80_100s_mean": [float(v) for v in rms[ok].mean(axis=0)],
+           "compile_s": timing["compile_s"], "wall_s": wall}
+    text = json.dumps(out, indent=1)
+    if a.json:
+        with open(a.json, "w") as f:
+            f.write(text + "\n")
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,197 @@
+"""``benchmarks/results-laws.json``: the law comparison of issue 30 (``docs/laws.md``,
+``docs/active.md``) gathered from the runs' ``--json`` outputs and NetCDFs.
+
+Usage::
+
+    python benchmarks/laws_results.py --runs DIR [--write]
+
+``DIR`` holds what the runs wrote (the commands are stored in the JSON)::
+
+    jaxftc laws thesis-ch3-noise --runs-per-class 200 --chunk 100 \\
+        --out DIR/laws-psd1e-2.nc --plot DIR/laws-psd1e-2.png --json > DIR/laws-psd1e-2.json
+    jaxftc laws thesis-ch3-noise --set noise.psd=1e-4 --runs-per-class 100 --chunk 100 \\
+        --out DIR/laws-psd1e-4.nc --plot DIR/laws-psd1e-4.png --json > DIR/laws-psd1e-4.json
+    jaxftc sweep sweeps/laws-noise-30.toml --out DIR/laws-noise --plot DIR/laws-noise.png \\
+        --json > DIR/laws-noise.json
+    python benchmarks/intermittent_noise.py --runs 20 --json DIR/intermittent.json
+
+and ``DIR/runs.log`` the start and end of each with the load average (lines ``TIME load L1
+L5 L15 start|end NAME``). Kept per point: the per-class tables (the combined tracking RMS and
+per coordinate, control RMS, runs, excluded, accommodations), the paired ratios to the active
+law, the best other law and the issue's goal (the best other law / active >= 2, aim 5); the
+sweep's crossover; the false accommodations of the fault-free class at PSD 0.01 (rate with a
+Clopper-Pearson interval, and their tracking cost paired against the same realisations under
+the other laws). ``--write`` writes the JSON; without it, prints it. The tables that
+``docs/laws.md`` and ``docs/active.md`` quote are made from it by ``benchmarks/docfigures.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+OUT = HERE / "results-laws.json"
+POINTS = {
+    "psd_1e-2": ("laws-psd1e-2", "psd0.01",
+                 "jaxftc laws thesis-ch3-noise --runs-per-class 200 --chunk 100 --out "
+                 "laws-psd1e-2.nc --plot laws-psd1e-2.png --json"),
+    "psd_1e-4": ("laws-psd1e-4", "psd1e-4",
+                 "jaxftc laws thesis-ch3-noise --set noise.psd=1e-4 --runs-per-class 100 "
+                 "--chunk 100 --out laws-psd1e-4.nc --plot laws-psd1e-4.png --json")}
+SWEEP = ("laws-noise", "jaxftc sweep sweeps/laws-noise-30.toml --out laws-noise --plot "
+         "laws-noise.png --json")
+GOAL = (2.0, 5.0)  # issue 30: the better of FTC1 and no reconfiguration / active
+
+
+def _log(d: Path) -> dict:
+    """``{name: {"start": time, "end": time, "load": [start 1-min, end 1-min]}}``."""
+    out: dict = {}
+    f = d / "runs.log"
+    for line in f.read_text().splitlines() if f.is_file() else []:
+        w = line.split()
+        if len(w) >= 6 and w[1] == "load":
+            e = out.setdefault(w[6] if len(w) > 6 else "", {"load": []})
+            e[w[5]] = w[0]
+            e["load"].append(float(w[2]))
+    return out
+
+
+def _rows(table: dict) -> dict:
+    """The per-group, per-law numbers kept (no per-input control)."""
+    return {g: {law: {k: r[k] for k in ("n", "excluded", "tracking", "combined", "control",
+                                        "accommodated") if k in r}
+                for law, r in rows.items()} for g, rows in table.items()}
+
+
+def goal(s: dict) -> dict:
+    """Per group: the better of ftc1 and noreconf (lower mean combined tracking RMS), its
+    paired ratio to active with the interval, and whether the ratio (and its interval's lower
+    end) reaches each of :data:`GOAL`."""
+    out = {}
+    for g, rat in s["ratios"].items():
+        cand = [law for law in ("ftc1", "noreconf") if law in rat]
+        if not cand:
+            continue
+        b = min(cand, key=lambda law: s["table"][g][law]["combined"][0])
+        r = rat[b]
+        out[g] = {"law": b, "ratio": r["ratio"], "ci": r["ci"], "n": r["n"],
+                  **{f"{x:g}x": {"ratio": r["ratio"] >= x, "ci_low": r["ci"][0] >= x}
+                     for x in GOAL}}
+    return out
+
+
+def point(s: dict) -> dict:
+    """The kept numbers of one law study (a ``--json`` output or a sweep point)."""
+    keep = {k: s[k] for k in ("reference", "law_names", "classes", "runs", "nan_runs",
+                              "excluded", "confidence", "interval", "run_s_per_realisation_law")
+            if k in s}
+    for k in ("runs_per_class", "seed", "rms_window", "compile_s", "run_s", "wall_s",
+              "chunks_loaded", "chunks_done"):
+        if k in s:
+            keep[k] = s[k]
+    return {**keep, "table": _rows(s["table"]), "ratios": s["ratios"],
+            "best_other": s["best_other"], "goal": goal(s)}
+
+
+def false_accommodations(nc: Path) -> dict:
+    """The fault-free class's accommodations under the active law of a laws NetCDF: runs,
+    runs with an accommodation, the rate with its 95 % Clopper-Pearson interval, the
+    hypotheses confirmed, and the tracking cost: the active law's mean combined tracking
+    RMS of the runs with and without one, and paired against the same realisations under
+    each other law (mean of other / active over those runs)."""
+    import xarray as xr
+    from docfigures import clopper_pearson
+
+    with xr.open_dataset(nc, engine="h5netcdf") as f:
+        ds = f.load()
+    none = np.asarray(ds["class"].values).astype(str) == "none"
+    names = [str(x) for x in ds["law"].values]
+    j = names.index("active")
+    ok = np.asarray(ds["ok"].values).astype(bool)
+    sel = none & ok[:, j]
+    acc = np.asarray(ds["accommodated"].values, float)[sel, j]
+    trk = np.asarray(ds["tracking_rms"].values, float)
+    comb = np.sqrt((trk ** 2).sum(axis=2))                  # (R, L)
+    yes = acc > 0
+    n, k = int(sel.sum()), int(yes.sum())
+    act = comb[sel, j]
+    out = {"runs": n, "accommodated_runs": k, "rate": k / n if n else float("nan"),
+           "rate_ci95": list(clopper_pearson(k, n)), "interval": "Clopper-Pearson, 95 %",
+           "hypotheses_confirmed": {str(int(c)): int((acc == c).sum())
+                                    for c in np.unique(acc)},
+           "active_combined_with": float(act[yes].mean()) if k else None,
+           "active_combined_without": float(act[~yes].mean()) if k < n else None,
+           "paired_other_over_active": {}}
+    for i, law in enumerate(names):
+        if i == j:
+            continue
+        o = comb[sel, i]
+        both = ok[sel, i]
+        out["paired_other_over_active"][law] = {
+            "with": (float(o[yes & both].mean() / act[yes & both].mean())
+                     if (yes & both).any() else None),
+            "without": float(o[~yes & both].mean() / act[~yes & both].mean())}
+    return out
+
+
+def collect(d: Path) -> dict:
+    """Everything under ``d`` as the results JSON (what is missing is left out and said)."""
+    log = _log(d)
+    res: dict = {"study": "comparison of control laws, thesis-ch3-noise (issue 30 items 2, "
+                          "3; docs/laws.md, docs/active.md)",
+                 "date": time.strftime("%Y-%m-%d", time.gmtime()),
+                 "machine": f"{os.cpu_count()} CPUs shared with other jobs (load averages "
+                            "per run below: timings indicative only)",
+                 "goal": "best of ftc1 and noreconf / active >= 2 per class (aim 5)",
+                 "points": {}, "missing": []}
+    for key, (stem, name, cmd) in POINTS.items():
+        f = d / f"{stem}.json"
+        if not (f.is_file() and f.stat().st_size):
+            res["missing"].append(stem)
+            continue
+        s = json.loads(f.read_text())
+        res["points"][key] = {"command": cmd, "log": log.get(name, {}),
+                              **point(s)}
+    sw = d / f"{SWEEP[0]}.json"
+    if sw.is_file() and sw.stat().st_size:
+        s = json.loads(sw.read_text())
+        res["sweep"] = {"command": SWEEP[1], "file": "sweeps/laws-noise-30.toml",
+                        "log": log.get("sweep", {}),
+                        "points": [{"value": p["value"], **point(p)} for p in s["points"]],
+                        "crossover": s.get("crossover")}
+    else:
+        res["missing"].append(SWEEP[0])
+    nc = d / "laws-psd1e-2.nc"
+    if nc.is_file():
+        res["false_accommodations"] = {"psd": 0.01, **false_accommodations(nc)}
+    it = d / "intermittent.json"
+    if it.is_file():
+        res["intermittent"] = json.loads(it.read_text())
+    return res
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", required=True, type=Path, help="the runs' directory")
+    ap.add_argument("--write", action="store_true", help=f"write {OUT.name}")
+    a = ap.parse_args(argv)
+    if not a.runs.is_dir():
+        ap.error(f"--runs {a.runs}: not a directory")
+    text = json.dumps(collect(a.runs), indent=1)
+    if a.write:
+        OUT.write_text(text + "\n")
+        print(f"wrote {OUT}")
+    else:
+        print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
