@@ -15,6 +15,7 @@ SWEEPS = Path(__file__).resolve().parents[1] / "sweeps"
 #: file -> (study, detector, grid key, number of points, runs (per class) , threshold runs)
 SHIPPED = {
     "laws-noise.toml": ("laws", "smo", "noise.psd", 7, 200, None),
+    "laws-noise-30.toml": ("laws", "smo", "noise.psd", 7, 30, None),
     "noise-accuracy-glr.toml": ("confusion", "glr", "noise.psd", 5, 40, 100),
     "noise-accuracy-quick.toml": ("confusion", "smo", "noise.psd", 4, 4, 10),
     "noise-accuracy-tuned.toml": ("confusion", "smo", "noise.psd", 8, 40, 40),
