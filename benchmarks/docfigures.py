@@ -1,6 +1,7 @@
 """Study and timing figures of README.md, docs/*.md and the notebooks that come from a results
 JSON under ``benchmarks/``: each figure is the text a function of its JSON makes, and must
-appear verbatim (bold marks ignored) in the file that quotes it.
+appear verbatim (bold marks ignored, runs of white space compared as one space) in the file
+that quotes it.
 
     python benchmarks/docfigures.py          # check every figure; exit 1 naming the stale ones
     python benchmarks/docfigures.py --list   # print each figure with its file and source JSON
@@ -181,9 +182,139 @@ def glr_rerun_figures() -> list[Figure]:
         f"study, compile\n{r['compile_s']:.1f} s, {r['run_s']:.1f} s running)"), GLR_JSON)]
 
 
+LAWS_JSON = "results-laws.json"
+#: the laws of the laws tables (pd equals noreconf bit for bit: left out) and their labels
+LAW_LABELS = {"active": "active", "ftc1": "FTC1", "noreconf": "no reconf."}
+LAW_GROUPS = ("fa1", "fa2", "fa3", "fs", "none", "faulty")
+
+
+def _g(x: float) -> str:
+    return f"{x:.3g}"
+
+
+def _rci(r: dict) -> str:
+    """A paired ratio with its interval, two decimals."""
+    return f"{r['ratio']:.2f} [{r['ci'][0]:.2f}, {r['ci'][1]:.2f}]"
+
+
+def laws_point_table(p: dict) -> str:
+    """One point of the law comparison: per class and law the mean tracking RMS per
+    coordinate, combined with its 95 % interval, control RMS and the paired ratio law /
+    active (``docs/laws.md``)."""
+    lines = ["| class | law | RMS x | RMS y | RMS psi | combined (95 % CI) | control RMS | "
+             "/ active (CI) |", "|---|---|---|---|---|---|---|---|"]
+    for g in LAW_GROUPS:
+        for law in LAW_LABELS:
+            r = p["table"][g][law]
+            c = r["combined"]
+            ratio = "1" if law == "active" else _rci(p["ratios"][g][law])
+            lines.append(f"| {g} | {law} | " + " | ".join(_g(r["tracking"][k][0]) for k in
+                                                         ("x", "y", "psi"))
+                         + f" | {_g(c[0])} [{_g(c[1])}, {_g(c[2])}] | {_g(r['control'][0])} | "
+                           f"{ratio} |")
+    return "\n".join(lines)
+
+
+def laws_goal_table(p: dict) -> str:
+    """Per class: the active law's combined tracking RMS, the better of FTC1 and no
+    reconfiguration's, their paired ratio (the issue's goal: >= 2, aim 5) and whether the
+    goal is met (the ratio; "(CI)" when the interval's lower end is below it)."""
+    lines = ["| class | active | better of FTC1 / no reconf. | ratio (95 % CI) | >= 2x | >= 5x |",
+             "|---|---|---|---|---|---|"]
+    for g in LAW_GROUPS:
+        o = p["goal"][g]
+        a = p["table"][g]["active"]["combined"][0]
+        b = p["table"][g][o["law"]]["combined"][0]
+
+        met = ["yes" if v["ci_low"] else ("yes (CI no)" if v["ratio"] else "no")
+               for v in (o["2x"], o["5x"])]
+        lines.append(f"| {g} | {_g(a)} | {LAW_LABELS[o['law']]} {_g(b)} | {_rci(o)} | "
+                     f"{met[0]} | {met[1]} |")
+    return "\n".join(lines)
+
+
+def laws_sweep_table(sw: dict) -> str:
+    """Per noise level and class: the active law's combined tracking RMS, then the paired
+    ratios FTC1 / active and no reconfiguration / active with their intervals."""
+    lines = ["| noise.psd | " + " | ".join(LAW_GROUPS) + " |", "|---" * (len(LAW_GROUPS) + 1)
+             + "|"]
+    for p in sw["points"]:
+        cells = [f"{_g(p['table'][g]['active']['combined'][0])}: {_rci(p['ratios'][g]['ftc1'])}"
+                 f"; {_rci(p['ratios'][g]['noreconf'])}" for g in LAW_GROUPS]
+        lines.append(f"| {p['value']:.0e} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def laws_crossover_table(sw: dict) -> str:
+    """Where active stops beating FTC1 and no reconfiguration over the sweep (the crossover
+    noise level, its interval, the grid points where active is better)."""
+    lines = ["| class | law | crossover `noise.psd` | interval | active better at |",
+             "|---|---|---|---|---|"]
+
+    def end(e, lo):
+        return ("the grid's low end" if lo else "the grid's top") if e is None else f"{e:.1e}"
+
+    for g in LAW_GROUPS:
+        for law in ("ftc1", "noreconf"):
+            v = sw["crossover"]["groups"][g][law]
+            xs = ", ".join(f"{x:.1e}" for x in v["crossings"]) or "none on the grid"
+            iv = "; ".join(f"{end(a, True)} .. {end(b, False)}" for a, b in v["intervals"]) \
+                or "-"
+            better = ", ".join(f"{x:.0e}" for x in v["reference_better_at"]) or "none"
+            lines.append(f"| {g} | {LAW_LABELS[law]} | {xs} | {iv} | {better} |")
+    return "\n".join(lines)
+
+
+def laws_false_text(f: dict) -> str:
+    """The false accommodations of the fault-free runs at PSD 0.01."""
+    lo, hi = f["rate_ci95"]
+    return (f"{f['accommodated_runs']} of {f['runs']} fault-free runs at PSD 0.01 (rate "
+            f"{f['rate']:.3f}, 95 % Clopper-Pearson [{lo:.3f}, {hi:.3f}])")
+
+
+def laws_intermittent_text(it: dict) -> str:
+    """The release of an intermittent fa2 at PSD 0.01 (``benchmarks/intermittent_noise.py``)."""
+    lv = [abs(v) for v in it["fa2_final_level"]]
+    return (f"confirmed in {it['confirmed_fa2']} of {it['runs']} runs and released (its "
+            f"accommodated level at the end within 0.2 N of 0) in {it['released']}; the final "
+            f"level's median magnitude {sorted(lv)[len(lv) // 2]:.2f} N, largest {max(lv):.2f} N")
+
+
+def laws_size_text(d: dict, key: str) -> str:
+    p = d["points"][key]
+    lg = p["log"]
+    return (f"{p['runs_per_class']} runs per class, seed {p['seed']}, {lg['start'][:10]}, load "
+            f"{_range(*sorted(lg['load'])[::len(lg['load']) - 1])}")
+
+
+def laws_figures() -> list[Figure]:
+    """docs/laws.md's and docs/active.md's tables of the law comparison
+    (``benchmarks/laws_results.py``)."""
+    d = load(LAWS_JSON)
+    hi, lo = d["points"]["psd_1e-2"], d["points"]["psd_1e-4"]
+    out = [Figure("docs/laws.md", laws_point_table(hi), LAWS_JSON),
+           Figure("docs/laws.md", laws_point_table(lo), LAWS_JSON),
+           Figure("docs/laws.md", laws_goal_table(hi), LAWS_JSON),
+           Figure("docs/laws.md", laws_goal_table(lo), LAWS_JSON),
+           Figure("docs/laws.md", laws_size_text(d, "psd_1e-2"), LAWS_JSON),
+           Figure("docs/laws.md", laws_size_text(d, "psd_1e-4"), LAWS_JSON),
+           Figure("docs/active.md", laws_goal_table(hi), LAWS_JSON),
+           Figure("docs/active.md", laws_size_text(d, "psd_1e-2"), LAWS_JSON)]
+    if "sweep" in d:
+        out += [Figure("docs/laws.md", laws_sweep_table(d["sweep"]), LAWS_JSON),
+                Figure("docs/laws.md", laws_crossover_table(d["sweep"]), LAWS_JSON)]
+    if "intermittent" in d:
+        out.append(Figure("docs/active.md", laws_intermittent_text(d["intermittent"]),
+                          LAWS_JSON))
+    if "false_accommodations" in d:
+        t = laws_false_text(d["false_accommodations"])
+        out += [Figure("docs/laws.md", t, LAWS_JSON), Figure("docs/active.md", t, LAWS_JSON)]
+    return out
+
+
 #: every figure source; a new results JSON adds its function here
 SOURCES = (glr_figures, readme_timing_figures, detectability_timing_figures, study_figures,
-           numba_figures, glr_rerun_figures)
+           numba_figures, glr_rerun_figures, laws_figures)
 
 
 def figures() -> list[Figure]:
@@ -191,13 +322,14 @@ def figures() -> list[Figure]:
 
 
 def stale(figs: list[Figure] | None = None) -> list[Figure]:
-    """The figures whose text is not in their file (bold marks ``**`` ignored)."""
+    """The figures whose text is not in their file (bold marks ``**`` ignored, and runs of
+    white space, line breaks included, compared as one space: prose may wrap anywhere)."""
     texts: dict[str, str] = {}
     out = []
     for f in figures() if figs is None else figs:
         if f.path not in texts:
-            texts[f.path] = (ROOT / f.path).read_text().replace("**", "")
-        if f.text not in texts[f.path]:
+            texts[f.path] = " ".join((ROOT / f.path).read_text().replace("**", "").split())
+        if " ".join(f.text.split()) not in texts[f.path]:
             out.append(f)
     return out
 

@@ -13,6 +13,8 @@ Usage::
         --out DIR/laws-psd1e-4.nc --plot DIR/laws-psd1e-4.png --json > DIR/laws-psd1e-4.json
     jaxftc sweep sweeps/laws-noise-30.toml --out DIR/laws-noise --plot DIR/laws-noise.png \\
         --json > DIR/laws-noise.json
+    jaxftc laws thesis-ch3-noise --classes none --laws noreconf,active --runs-per-class 800 \\
+        --seed 1 --chunk 100 --out DIR/laws-none-seed1.nc --json > DIR/laws-none-seed1.json
     python benchmarks/intermittent_noise.py --runs 20 --json DIR/intermittent.json
 
 and ``DIR/runs.log`` the start and end of each with the load average (lines ``TIME load L1
@@ -47,6 +49,8 @@ POINTS = {
                  "--chunk 100 --out laws-psd1e-4.nc --plot laws-psd1e-4.png --json")}
 SWEEP = ("laws-noise", "jaxftc sweep sweeps/laws-noise-30.toml --out laws-noise --plot "
          "laws-noise.png --json")
+NONE_COMMAND = ("jaxftc laws thesis-ch3-noise --classes none --laws noreconf,active "
+                "--runs-per-class 800 --seed 1 --chunk 100 --out laws-none-seed1.nc --json")
 GOAL = (2.0, 5.0)  # issue 30: the better of FTC1 and no reconfiguration / active
 
 
@@ -100,14 +104,22 @@ def point(s: dict) -> dict:
             "best_other": s["best_other"], "goal": goal(s)}
 
 
-def false_accommodations(nc: Path) -> dict:
-    """The fault-free class's accommodations under the active law of a laws NetCDF: runs,
-    runs with an accommodation, the rate with its 95 % Clopper-Pearson interval, the
-    hypotheses confirmed, and the tracking cost: the active law's mean combined tracking
-    RMS of the runs with and without one, and paired against the same realisations under
-    each other law (mean of other / active over those runs)."""
+def _pd_noreconf(nc: Path) -> bool | None:
+    """Whether ``pd`` and ``noreconf`` have the same tracking and control RMS bit for bit in
+    every realisation of a laws NetCDF (None: no such file)."""
     import xarray as xr
-    from docfigures import clopper_pearson
+
+    if not nc.is_file():
+        return None
+    with xr.open_dataset(nc, engine="h5netcdf") as f:
+        return all(bool(np.array_equal(f[v].sel(law="pd").values, f[v].sel(law="noreconf")
+                                       .values)) for v in ("tracking_rms", "control_rms"))
+
+
+def _fault_free(nc: Path) -> dict:
+    """The fault-free runs of a laws NetCDF ``ok`` under the active law: its accommodation
+    count and every law's combined tracking RMS (NaN where a law's run is not ``ok``)."""
+    import xarray as xr
 
     with xr.open_dataset(nc, engine="h5netcdf") as f:
         ds = f.load()
@@ -116,28 +128,53 @@ def false_accommodations(nc: Path) -> dict:
     j = names.index("active")
     ok = np.asarray(ds["ok"].values).astype(bool)
     sel = none & ok[:, j]
-    acc = np.asarray(ds["accommodated"].values, float)[sel, j]
     trk = np.asarray(ds["tracking_rms"].values, float)
-    comb = np.sqrt((trk ** 2).sum(axis=2))                  # (R, L)
+    comb = np.where(ok, np.sqrt((trk ** 2).sum(axis=2)), np.nan)[sel]
+    return {"acc": np.asarray(ds["accommodated"].values, float)[sel, j],
+            "comb": {law: comb[:, i] for i, law in enumerate(names)},
+            "seed": int(np.asarray(ds["seed"].values)[0])}
+
+
+def false_accommodations(ncs: list[Path]) -> dict:
+    """The fault-free class's accommodations under the active law, pooled over the laws
+    NetCDFs ``ncs`` (different seeds: independent realisations): runs, runs with an
+    accommodation, the rate with its 95 % Clopper-Pearson interval, the hypotheses
+    confirmed, and the tracking cost: the active law's mean combined tracking RMS of the runs
+    with and without one, and paired against the same realisations under each other law
+    present in every file (mean of other / mean of active over those runs)."""
+    from docfigures import clopper_pearson
+
+    parts = [_fault_free(nc) for nc in ncs]
+    acc = np.concatenate([p["acc"] for p in parts])
+    laws = [law for law in parts[0]["comb"] if all(law in p["comb"] for p in parts)]
+    comb = {law: np.concatenate([p["comb"][law] for p in parts]) for law in laws}
     yes = acc > 0
-    n, k = int(sel.sum()), int(yes.sum())
-    act = comb[sel, j]
-    out = {"runs": n, "accommodated_runs": k, "rate": k / n if n else float("nan"),
+    n, k = int(acc.size), int(yes.sum())
+    act = comb["active"]
+
+    def mean(v):
+        return float(np.mean(v)) if v.size else None
+
+    out = {"files": [{"file": nc.name, "seed": p["seed"], "runs": int(p["acc"].size),
+                      "accommodated_runs": int((p["acc"] > 0).sum())}
+                     for nc, p in zip(ncs, parts, strict=True)],
+           "runs": n, "accommodated_runs": k, "rate": k / n if n else float("nan"),
            "rate_ci95": list(clopper_pearson(k, n)), "interval": "Clopper-Pearson, 95 %",
-           "hypotheses_confirmed": {str(int(c)): int((acc == c).sum())
-                                    for c in np.unique(acc)},
-           "active_combined_with": float(act[yes].mean()) if k else None,
-           "active_combined_without": float(act[~yes].mean()) if k < n else None,
+           "hypotheses_confirmed": {str(int(c)): int((acc == c).sum()) for c in np.unique(acc)},
+           "active_combined_with": mean(act[yes]),
+           "active_combined_without": mean(act[~yes]),
+           "active_combined_with_runs": [float(v) for v in act[yes]],
            "paired_other_over_active": {}}
-    for i, law in enumerate(names):
-        if i == j:
+    for law in laws:
+        if law == "active":
             continue
-        o = comb[sel, i]
-        both = ok[sel, i]
+        o = comb[law]
+        both = np.isfinite(o)
+        w, wo = yes & both, ~yes & both
         out["paired_other_over_active"][law] = {
-            "with": (float(o[yes & both].mean() / act[yes & both].mean())
-                     if (yes & both).any() else None),
-            "without": float(o[~yes & both].mean() / act[~yes & both].mean())}
+            "with": float(o[w].mean() / act[w].mean()) if w.any() else None,
+            "without": float(o[wo].mean() / act[wo].mean()) if wo.any() else None,
+            "with_runs": [float(v) for v in o[w] / act[w]]}
     return out
 
 
@@ -158,6 +195,7 @@ def collect(d: Path) -> dict:
             continue
         s = json.loads(f.read_text())
         res["points"][key] = {"command": cmd, "log": log.get(name, {}),
+                              "pd_equals_noreconf": _pd_noreconf(d / f"{stem}.nc"),
                               **point(s)}
     sw = d / f"{SWEEP[0]}.json"
     if sw.is_file() and sw.stat().st_size:
@@ -168,9 +206,12 @@ def collect(d: Path) -> dict:
                         "crossover": s.get("crossover")}
     else:
         res["missing"].append(SWEEP[0])
-    nc = d / "laws-psd1e-2.nc"
-    if nc.is_file():
-        res["false_accommodations"] = {"psd": 0.01, **false_accommodations(nc)}
+    ncs = [nc for nc in (d / "laws-psd1e-2.nc", d / "laws-none-seed1.nc") if nc.is_file()]
+    if ncs:
+        res["false_accommodations"] = {"psd": 0.01, "commands": [POINTS["psd_1e-2"][2],
+                                                                NONE_COMMAND],
+                                       "log": log.get("none800", {}),
+                                       **false_accommodations(ncs)}
     it = d / "intermittent.json"
     if it.is_file():
         res["intermittent"] = json.loads(it.read_text())

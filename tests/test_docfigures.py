@@ -4,6 +4,7 @@ number is caught."""
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import importlib.util
 import sys
@@ -99,3 +100,35 @@ def test_a_moved_timing_is_stale(monkeypatch, name, edit, paths):
     edit(d)
     monkeypatch.setattr(DF, "load", lambda n: d if n == name else real(n))
     assert {f.path for f in DF.stale()} == paths
+
+
+def test_laws_goal_and_false_accommodations_from_the_stored_study():
+    """results-laws.json's goal rows are its own tables: per point and class the better of
+    ftc1 and noreconf (lower mean combined RMS), that law's paired ratio to active and the 2x
+    / 5x flags; the false-accommodation rate and its Clopper-Pearson interval from its
+    counts; pd equals noreconf bit for bit in the runs."""
+    d = DF.load(DF.LAWS_JSON)
+    for key, p in d["points"].items():
+        assert p["pd_equals_noreconf"] is True, key
+        assert p["reference"] == "active" and set(p["goal"]) == set(DF.LAW_GROUPS), key
+        for g, o in p["goal"].items():
+            t = p["table"][g]
+            assert o["law"] == min(("ftc1", "noreconf"), key=lambda law: t[law]["combined"][0])
+            r = p["ratios"][g][o["law"]]
+            assert (o["ratio"], o["ci"]) == (r["ratio"], r["ci"])
+            for x in (2, 5):
+                assert o[f"{x}x"] == {"ratio": r["ratio"] >= x, "ci_low": r["ci"][0] >= x}
+    f = d["false_accommodations"]
+    assert f["runs"] == sum(x["runs"] for x in f["files"]) >= 200
+    assert f["accommodated_runs"] == sum(x["accommodated_runs"] for x in f["files"])
+    assert f["rate_ci95"] == pytest.approx(list(DF.clopper_pearson(f["accommodated_runs"],
+                                                                    f["runs"])))
+
+
+def test_a_moved_laws_figure_is_stale(monkeypatch):
+    """A changed ratio in the stored law study makes docs/laws.md's and docs/active.md's goal
+    tables stale."""
+    d = copy.deepcopy(DF.load(DF.LAWS_JSON))
+    d["points"]["psd_1e-2"]["goal"]["fa1"]["ratio"] += 0.1
+    monkeypatch.setattr(DF, "load", lambda name: d)
+    assert {f.path for f in DF.stale(DF.laws_figures())} == {"docs/laws.md", "docs/active.md"}
