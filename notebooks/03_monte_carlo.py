@@ -19,6 +19,7 @@
 # a 2-core CPU (estimated from the small size's cost per step), much less on a GPU.
 
 # %%
+import json
 import os
 import tempfile
 import time
@@ -358,6 +359,69 @@ assert ca["fs"] == 1.0, ca
 if not SMALL:
     assert ca["fa2"] >= 0.95, ca
     assert 0.65 <= acc <= 0.90 and conf["accuracy_faulty"] < 0.5, (acc, conf["accuracy_faulty"])
+
+# %% [markdown]
+# ## 5. Which loop tracks best: the control laws compared (`docs/laws.md`)
+#
+# `mc.compare_laws` runs the same realisations (the same noise, current and fault draws, so
+# the differences are paired) under several control laws: `noreconf` (inverse-dynamics PD,
+# the sliding-mode observers running but unused), `ftc1` (the thesis' FTC1 on the
+# sliding-mode observers) and `active` (FTC on the EKF + GLR bank, which accommodates the
+# faults it confirms: `docs/active.md`). Per class it reports the tracking RMS over the last
+# 20 % of the horizon and the paired ratio of each law to `active` (above 1: `active` tracks
+# better). `pd` is left out: it equals `noreconf` bit for bit. The small size runs 2
+# realisations of `fa2` and of `none` over 60 s (onsets in [10, 20] s, RMS over 48-60 s);
+# `full` 20 per class of every class over the scenario's 100 s. The command line is
+# `jaxftc laws thesis-ch3-noise`.
+
+# %%
+if SMALL:
+    LAWS_KW = dict(runs_per_class=2, classes="fa2,none", t_final=60.0, onset=(10.0, 20.0))
+else:
+    LAWS_KW = dict(runs_per_class=20, classes=None, t_final=None, onset=None)
+laws = mc.compare_laws(scenarios.load("thesis-ch3-noise"), laws="noreconf,ftc1,active",
+                       seed=0, **LAWS_KW)
+print(mc.laws_table(laws))
+
+# %% [markdown]
+# Measured at full size (`benchmarks/results-laws.json`: 200 runs per class at the thesis'
+# noise; the table is made from the stored JSON): the active law against the better of FTC1
+# and no reconfiguration in each class, the issue's goal being a ratio of at least 2.
+
+# %%
+stored = json.loads((Path.cwd().parent / "benchmarks" / "results-laws.json").read_text())
+hi = stored["points"]["psd_1e-2"]
+display(pd.DataFrame({g: {"active": hi["table"][g]["active"]["combined"][0],
+                          "better other": f"{o['law']} "
+                                          f"{hi['table'][g][o['law']]['combined'][0]:.3g}",
+                          "ratio": o["ratio"], "95 % CI": f"[{o['ci'][0]:.2f}, {o['ci'][1]:.2f}]"}
+                      for g, o in hi["goal"].items()}).T)
+fig, ax = plt.subplots(figsize=(10, 5.5))
+ax.imshow(plt.imread(Path.cwd().parent / "docs" / "img" / "laws-noise.png"))
+ax.set_axis_off()
+ax.set_title("combined tracking RMS against noise.psd (stored sweep, 95 % bands)", fontsize=9)
+plt.show()
+
+# %% [markdown]
+# ### Checks: the law comparison's headline (loose bounds)
+#
+# At the thesis' noise the active law tracks better than both other laws on `fa2` and in
+# fault-free runs, even at the small size: it accommodates the fault (2 of 2 `fa2` runs), and
+# its filter's estimate is less noisy than the raw measurement and the sliding-mode
+# observers' estimates. The stored full-size study has it best in every class, by 1.8-1.9x
+# over no reconfiguration except in `fa3` (1.06), short of the issue's 2x.
+
+# %%
+combined = {g: {law: laws["table"][g][law]["combined"][0] for law in laws["law_names"]}
+            for g in ("fa2", "none")}
+print("checks: combined tracking RMS", combined)
+for g, row in combined.items():
+    assert row["active"] < min(row["noreconf"], row["ftc1"]), (g, row)
+    assert laws["ratios"][g]["noreconf"]["ratio"] > 1.2, laws["ratios"][g]
+acc = laws["table"]["fa2"]["active"]["accommodated"]
+assert acc["runs"] == acc["of"], acc  # every fa2 run accommodated
+assert all(1.5 < o["ratio"] < 2.0 for g, o in hi["goal"].items() if g not in ("fa3", "faulty"))
+assert 1.0 < hi["goal"]["fa3"]["ratio"] < 1.2, hi["goal"]["fa3"]
 
 # %%
 print(f"notebook wall time {time.perf_counter() - T_START:.1f} s (size {SIZE!r})")
