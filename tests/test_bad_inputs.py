@@ -38,6 +38,18 @@ FAULT_NEG_ONSET = FAULT_NAN.replace("magnitude=nan", "magnitude=1.0").replace("1
                                                                               1)
 
 
+def _glr_observer():
+    """The ``glr`` observer of thesis-ch3-noise-active (built, not simulated)."""
+    return scenarios.build(scenarios.load("thesis-ch3-noise-active")).spec.loop.observer
+
+
+def _glr_active():
+    """:mod:`jaxftc.detectors.active` (the glr observer), imported when a case needs it."""
+    from jaxftc.detectors import active
+
+    return active
+
+
 def _glr_study():
     """:mod:`jaxftc.detectors.study` (the GLR studies), imported when a case needs it."""
     from jaxftc.detectors import study
@@ -213,6 +225,11 @@ API_CASES = [
      lambda sc, tmp: _glr_study().check_thresholds(
          {**{v: {"fa1": 0.0} for v in _glr_study().VARIANTS}, "llr_run": {"fa1": -1.0}},
          ["fa1"]), ValueError, "negative thresholds {'fa1': -1.0}"),
+    ("confirmed-wrong-state",
+     '`active.confirmed(scenarios.build(scenarios.load("thesis-ch3-noise-active")).spec.loop'
+     '.observer, np.zeros(3))`',
+     lambda sc, tmp: _glr_active().confirmed(_glr_observer(), np.zeros(3)), ValueError,
+     "24 entries (4m + 3H), got shape (3,)"),
     ("study-given-a-name", '`mc.thresholds("thesis-ch3-noise", 4)`',
      lambda sc, tmp: mc.thresholds(N3, 4), TypeError, "scenarios.load"),
     ("thresholds-runs-0", '`mc.thresholds(sc, 0)`',
