@@ -67,11 +67,26 @@ def _log(d: Path) -> dict:
     return out
 
 
+#: left out of the tables kept: pd equals noreconf bit for bit (``pd_equals_noreconf``)
+DROPPED = ("pd",)
+
+
 def _rows(table: dict) -> dict:
-    """The per-group, per-law numbers kept (no per-input control)."""
+    """The per-group, per-law numbers kept (no per-input control, no :data:`DROPPED`)."""
     return {g: {law: {k: r[k] for k in ("n", "excluded", "tracking", "combined", "control",
                                         "accommodated") if k in r}
-                for law, r in rows.items()} for g, rows in table.items()}
+                for law, r in rows.items() if law not in DROPPED} for g, rows in table.items()}
+
+
+def _round(x, digits: int = 6):
+    """Floats rounded to ``digits`` significant digits, recursively (the JSON's size)."""
+    if isinstance(x, float):
+        return float(f"{x:.{digits}g}")
+    if isinstance(x, dict):
+        return {k: _round(v, digits) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_round(v, digits) for v in x]
+    return x
 
 
 def goal(s: dict) -> dict:
@@ -100,8 +115,14 @@ def point(s: dict) -> dict:
               "chunks_loaded", "chunks_done"):
         if k in s:
             keep[k] = s[k]
-    return {**keep, "table": _rows(s["table"]), "ratios": s["ratios"],
-            "best_other": s["best_other"], "goal": goal(s)}
+    ratios = {g: {law: r for law, r in rat.items() if law not in DROPPED}
+              for g, rat in s["ratios"].items()}
+    best = {}
+    for g, rat in ratios.items():  # the study's best other law, among the laws kept
+        b = min(rat, key=lambda law: s["table"][g][law]["combined"][0])
+        best[g] = {"law": b, **rat[b]}
+    return {**keep, "dropped_laws": list(DROPPED), "table": _rows(s["table"]),
+            "ratios": ratios, "best_other": best, "goal": goal(s)}
 
 
 def _pd_noreconf(nc: Path) -> bool | None:
@@ -218,6 +239,15 @@ def collect(d: Path) -> dict:
     return res
 
 
+def _compact(text: str) -> str:
+    """Indented JSON with each list of numbers (no strings) on one line."""
+    import re
+
+    return re.sub(r"\[\s+([^\[\]{}\"]*?)\s+\]",
+                  lambda m: "[" + ", ".join(x.strip() for x in m.group(1).split(",")) + "]",
+                  text)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", required=True, type=Path, help="the runs' directory")
@@ -225,7 +255,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if not a.runs.is_dir():
         ap.error(f"--runs {a.runs}: not a directory")
-    text = json.dumps(collect(a.runs), indent=1)
+    text = _compact(json.dumps(_round(collect(a.runs)), indent=1))
     if a.write:
         OUT.write_text(text + "\n")
         print(f"wrote {OUT}")
