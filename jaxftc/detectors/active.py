@@ -113,6 +113,20 @@ class GLRObserverConfig:
         """Length of the continuous state, ``4m + 3H``."""
         return 4 * self.m + 3 * self.H
 
+    def confirmed(self, obs: Any) -> np.ndarray:
+        """Which hypotheses a run has confirmed (and accommodated) at least once, from the
+        observer's continuous state at the end of the run ``obs`` (..., 4m + 3H): (..., H)
+        bool, ``base_h``, ``nu_h`` or ``theta_h`` nonzero (all start at 0; a first
+        confirmation sets ``nu_h`` to the size estimate and ``theta_h`` to the onset
+        estimate, a later one ``base_h`` to the level held and ``theta_h`` to its onset). A
+        release (a later confirmation of the opposite sign) counts as confirmed too."""
+        obs = np.asarray(obs)
+        if obs.shape[-1:] != (self.size,):
+            raise ValueError(f"the glr observer's state has {self.size} entries (4m + 3H), "
+                             f"got shape {obs.shape}")
+        a, H = 4 * self.m, self.H
+        return np.any(obs[..., a:a + 3 * H].reshape(*obs.shape[:-1], 3, H) != 0, axis=-2)
+
 
 @dataclasses.dataclass(frozen=True)
 class _Bound:
@@ -261,21 +275,12 @@ def glr_observer(cfg: GLRObserverConfig) -> Observer:
 def confirmed(observer: Observer, obs: Any) -> np.ndarray | None:
     """Which hypotheses a run of the ``glr`` observer ``observer`` has confirmed (and
     accommodated) at least once, from its continuous state at the end of the run ``obs``
-    (..., 4m + 3H) (``SimResult.final.obs``): (..., H) bool, ``base_h``, ``nu_h`` or
-    ``theta_h`` nonzero (all start at 0; a first confirmation sets ``nu_h`` to the size
-    estimate and ``theta_h`` to the onset estimate, a later one ``base_h`` to the level held
-    and ``theta_h`` to its onset). A release (a later confirmation of the opposite sign) counts
-    as confirmed too. ``None`` for any other observer (nothing accommodated)."""
+    (..., 4m + 3H) (``SimResult.final.obs``): :meth:`GLRObserverConfig.confirmed`. ``None``
+    for any other observer (nothing accommodated)."""
     cfg = getattr(observer.sample, "cfg", None)
     if not isinstance(observer.sample, _Bound) or not isinstance(cfg, GLRObserverConfig):
         return None
-    obs = np.asarray(obs)
-    if obs.shape[-1:] != (cfg.size,):
-        raise ValueError(f"the glr observer's state has {cfg.size} entries (4m + 3H), got "
-                         f"shape {obs.shape}")
-    a = 4 * cfg.m
-    H = cfg.H
-    return np.any(obs[..., a:a + 3 * H].reshape(*obs.shape[:-1], 3, H) != 0, axis=-2)
+    return cfg.confirmed(obs)
 
 
 def _unconfigured(*_):

@@ -217,11 +217,12 @@ def run_laws_chunk(prep: Prepared, proto: Protocol, lruns: Sequence[LawRun], bas
     random numbers). Returns ``({"tracking_rms": (B, L, m), "control_rms": (B, L, m), "ok":
     (B, L), "accommodated": (B, L), "onset": (B,), "code": (B,)}, compile_s)``;
     ``accommodated``: the hypotheses a law's ``glr`` observer confirmed (and accommodated) at
-    least once in the run (:func:`jaxftc.detectors.active.confirmed`), NaN for a law without
-    it."""
+    least once in the run, NaN for a law without it. The observer (``jaxftc.detectors``, a
+    layer above the studies) carries its configuration on its ``sample`` function, and the
+    configuration's ``confirmed(obs)`` reads them from the final state
+    (``GLRObserverConfig.confirmed``)."""
     import jax
 
-    from jaxftc.detectors.active import confirmed
     from jaxftc.simulate.batch import run_batch
 
     timing: dict = {}
@@ -244,8 +245,9 @@ def run_laws_chunk(prep: Prepared, proto: Protocol, lruns: Sequence[LawRun], bas
         trk.append(rms[:, lr.e])
         ctl.append(rms[:, lr.tau])
         ok.append(good)
-        c = confirmed(lr.built.spec.loop.observer, res.final.obs)
-        acc.append(np.full(B, np.nan) if c is None else c.sum(axis=-1).astype(float))
+        cfg = getattr(lr.built.spec.loop.observer.sample, "cfg", None)
+        acc.append(cfg.confirmed(res.final.obs).sum(axis=-1).astype(float)
+                   if callable(getattr(cfg, "confirmed", None)) else np.full(B, np.nan))
     data = {"tracking_rms": np.stack(trk, axis=1), "control_rms": np.stack(ctl, axis=1),
             "ok": np.stack(ok, axis=1), "accommodated": np.stack(acc, axis=1),
             "onset": np.asarray(onset), "code": code}
