@@ -32,6 +32,8 @@ def test_figures_command_writes_the_chapter(chapter, tmp_path, capsys):
     assert max(main_run["pre_fault_max"].values()) < 1e-2, main_run["pre_fault_max"]
     assert max(v for v in main_run["tracking_rms"].values() if v is not None) < 0.5
     if chapter == "ch3":  # Fig. 3.13-3.14: without reconfiguration the loop tracks worse
+        # on every coordinate, by orders of magnitude (measured at 50 s: x 557, y 1292, psi
+        # 2056); an FTC1 that cancels only half of fa_hat gives x 0.91, y 21, psi 1003
         r = s["tracking_ratio_noreconf_over_ftc1"]
         print(r)
-        assert set(r) == {"x", "y", "psi"} and max(r.values()) > 1.0, r
+        assert set(r) == {"x", "y", "psi"} and min(r.values()) > 100, r
