@@ -110,21 +110,24 @@ def commands() -> tuple[Command, ...]:
             uniform in montecarlo.onset) and each law variant (pd: inverse dynamics on the raw
             measurement, no observers; noreconf: the same law, observers running; ftc1: the
             thesis' FTC1 on the sliding-mode observers; active: the loop of
-            thesis-ch3-noise-active, when its observer 'glr' is registered), N realisations with
-            the same noise, current and fault draws for every law (paired). Per run the
+            thesis-ch3-noise-active, when its observer 'glr' is registered; active-tuned: the
+            same loop with the PD gains tuned for it, thesis-ch3-noise-active-tuned, run only
+            when named), N realisations with the same noise, current and fault draws for every
+            law (paired). Per run the
             tracking RMS per coordinate and the control RMS over the last 20 % of the horizon;
             per class and law the means with 95 % Student-t intervals, the paired ratio of
             each law to the reference law with a bootstrap interval, the runs excluded
-            (NaN/diverged). Default laws: all four, the ones that cannot run here skipped with
-            a note.
+            (NaN/diverged). Default laws: pd, noreconf, ftc1, active, the ones that cannot run
+            here skipped with a note.
         """,
         args=(*scenario_arg_list(set_help="override a scenario value (repeatable), e.g. "
                                           "--set noise.psd=1e-4"),
               arg("--runs-per-class", type=int, default=RUNS_PER_CLASS, check=COUNT,
                   help=f"realisations per fault class (default {RUNS_PER_CLASS})"),
               arg("--laws", default=None, metavar="A,B,..",
-                  help="law variants, comma-separated (pd, noreconf, ftc1, active; default "
-                       "all, skipping those that cannot run here)"),
+                  help="law variants, comma-separated (pd, noreconf, ftc1, active, "
+                       "active-tuned; default pd,noreconf,ftc1,active, skipping those that "
+                       "cannot run here)"),
               arg("--classes", default=None, metavar="A,B,..",
                   help="fault classes to run, comma-separated (default all of the scenario's: "
                        "fa1, fa2, fa3, fs, none for thesis-ch3-noise)"),

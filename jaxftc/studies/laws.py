@@ -65,7 +65,9 @@ class Law:
             ``tables_from``), e.g. ``{"loop": {"controller": "pd", "observers": False}}``.
         tables_from: a scenario (built-in name or .toml path) whose ``tables`` are merged
             over the study's scenario, key by key (None: none).
-        tables: the tables taken from ``tables_from``.
+        tables: the tables taken from ``tables_from``; an entry ``"table.key"`` takes that
+            key only (``"gains.K0"``: the PD gains of a tuned loop, the study's other gains
+            kept).
         observer: the observer kind the variant needs registered
             (:data:`jaxftc.registry.OBSERVERS`; None: none beyond the built-ins).
         description: one line for the docs and the tables.
@@ -102,7 +104,14 @@ class Law:
         out = dict(sc)
         if self.tables_from is not None:  # merged key by key: the study's other keys stay
             src = scenarios.load(self.tables_from)
-            out = scenarios.merge(out, {t: src[t] for t in self.tables if t in src})
+            picked: dict = {}
+            for t in self.tables:
+                tab, _, key = t.partition(".")
+                if key and key in src.get(tab, {}):
+                    picked = scenarios.merge(picked, {tab: {key: src[tab][key]}})
+                elif not key and tab in src:
+                    picked = scenarios.merge(picked, {tab: src[tab]})
+            out = scenarios.merge(out, picked)
         out = scenarios.merge(out, self.overrides)
         scenarios.schema.validate(out)
         return out
@@ -127,6 +136,11 @@ LAWS: dict[str, Law] = {law.name: law for law in (
     Law("active", {}, tables_from="thesis-ch3-noise-active", observer="glr",
         description="FTC on the EKF + GLR bank with accommodation (the loop of "
                     "thesis-ch3-noise-active)"),
+    Law("active-tuned", {}, tables_from="thesis-ch3-noise-active-tuned",
+        tables=("loop", "glr", "controller", "observer", "gains.K0", "gains.K1"),
+        observer="glr",
+        description="the active loop with the PD gains K0, K1 tuned for it at the thesis' "
+                    "noise (thesis-ch3-noise-active-tuned, docs/active.md)"),
 )}
 #: the variants a study runs when none are named (an unavailable one skipped with a note)
 DEFAULT_LAWS = ("pd", "noreconf", "ftc1", "active")
