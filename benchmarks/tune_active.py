@@ -105,6 +105,29 @@ def run(scenario: str, runs: int, seed: int, laws: str, reference: str,
             "wall_s": time.perf_counter() - t0, "load_after": os.getloadavg()}
 
 
+def merge_laws(paths: list[str], reference: str, rename: dict | None = None) -> dict:
+    """The laws-study summary of several ``jaxftc laws --out`` files of the same realisations
+    (same seed, classes, onsets: checked) joined along ``law`` (``rename``: {file index: new
+    law name} for a file of one law, e.g. an earlier tuned gain set)."""
+    import xarray as xr
+
+    from jaxftc.studies.laws_report import summarize_laws
+
+    dss = []
+    for i, p in enumerate(paths):
+        ds = xr.open_dataset(p).load()
+        if rename and i in rename:
+            ds = ds.assign_coords(law=[rename[i]])
+        dss.append(ds)
+    for ds in dss[1:]:
+        for c in ("class", "onset", "seed", "realisation"):
+            if not np.array_equal(ds[c].values, dss[0][c].values):
+                raise ValueError(f"{c} differs between the studies: not the same realisations")
+    keep = ("tracking_rms", "control_rms", "ok")
+    ds = xr.concat([d[list(keep)] for d in dss], dim="law")
+    return summarize_laws(ds, reference=reference)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="thesis-ch3-noise")
