@@ -50,9 +50,11 @@ def cmd_list(args) -> int:
         for name, ent in PLANTS.entries().items():
             print(f"{name:28s} {ent.origin}")
         return 0
-    for name in scenarios.builtin_names():
+    names = scenarios.builtin_names()
+    w = max(28, *(len(n) for n in names))
+    for name in names:
         sc = scenarios.load(name)
-        print(f"{name:28s} {sc.get('description', '')}")
+        print(f"{name:{w}s} {sc.get('description', '')}")
     return 0
 
 
