@@ -113,11 +113,10 @@ def commands() -> tuple[Command, ...]:
             thesis-ch3-noise-active, when its observer 'glr' is registered; active-tuned: the
             same loop with the PD gains tuned for it, thesis-ch3-noise-active-tuned, run only
             when named), N realisations with the same noise, current and fault draws for every
-            law (paired). Per run the
-            tracking RMS per coordinate and the control RMS over the last 20 % of the horizon;
-            per class and law the means with 95 % Student-t intervals, the paired ratio of
-            each law to the reference law with a bootstrap interval, the runs excluded
-            (NaN/diverged). Default laws: pd, noreconf, ftc1, active, the ones that cannot run
+            law (paired). Per run the tracking RMS per coordinate and the control RMS over the
+            last 20 % of the horizon; per class and law the means with 95 % Student-t
+            intervals, the paired ratio of each law to the reference law with a bootstrap
+            interval, the runs excluded (NaN/diverged). Default laws: pd, noreconf, ftc1, active, the ones that cannot run
             here skipped with a note.
         """,
         args=(*scenario_arg_list(set_help="override a scenario value (repeatable), e.g. "
