@@ -67,7 +67,7 @@ def test_active_tuned_law_takes_only_the_pd_gains():
 
 def test_tuned_gains_track_better_held_out():
     """CI size: the tracking loss (mean square over [0, 40] s, the training fault layout
-    benchmarks/tune-active-train.toml) of the tuned gains over the thesis' K0 = K1 = I on 4
+    benchmarks/tune-active-train.toml) of the tuned gains over K0 = K1 = I (reference §3) on 4
     realisations of a seed used neither in training (0) nor in the stored checks (11-16,
     1000003). Measured on seeds 11-16 (``ci_check`` of the results): ratio 0.685, standard
     deviation 0.028 between seeds; the upper bound is that mean + 3.29 standard deviations
@@ -79,10 +79,10 @@ def test_tuned_gains_track_better_held_out():
     sc = scenarios.load(TUNED, overlays=(str(RESULTS.parent / "tune-active-train.toml"),))
     prob = tuning.make_problem(sc, params=("K0", "K1"), t_final=40.0,
                                weights=tuning.LossWeights(tracking=1.0, estimate=0.0))
-    u_thesis = tuning.constraints.from_physical({"K0": np.ones(3), "K1": np.ones(3)},
+    u_identity = tuning.constraints.from_physical({"K0": np.ones(3), "K1": np.ones(3)},
                                                 prob.params, prob.pz)
     keys = prob.keys(7, 4)
-    before, comps, bad0 = prob.loss(u_thesis, keys)
+    before, comps, bad0 = prob.loss(u_identity, keys)
     after, _, bad1 = prob.loss(prob.u0(), keys)
     ratio = after / before
     print(f"tracking loss {before:.4g} -> {after:.4g}: ratio {ratio:.3f} (bound {bound:.3f})")
