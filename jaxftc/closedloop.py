@@ -82,6 +82,15 @@ class LoopConfig:
             (:data:`jaxftc.registry.RESIDUALS`) or a :class:`~jaxftc.observers.Residual`:
             ``"smo"`` (reference §6) or ``"eso"`` (extended-state observer on the measured
             positions; the controller still uses the observer's ``fa_hat``).
+        monitor: None, or an :class:`~jaxftc.observers.Observer` with a sampled part (e.g.
+            the EKF + GLR bank, :func:`jaxftc.detectors.active.glr_observer` of a
+            configuration with ``monitor=True``) that runs beside the loop's observer in the
+            same scan and only watches: its ``estimate`` is never called (nothing of it
+            reaches the controller), its ``rhs`` gets ``est=None``, its continuous state is
+            ``LoopState.mon``, its discrete state ``LoopState.mon_held``, its parameters
+            ``LoopParams.user["monitor"]``, its per-hold outputs the samples
+            (:attr:`jaxftc.simulate.SimSpec.samples`). Out of the repr when None (the repr
+            is part of the Monte Carlo chunk fingerprint).
     """
 
     controller: Any = "ftc1"
@@ -89,6 +98,7 @@ class LoopConfig:
     actuator_observer: Any = "smo"
     stochastic: bool = False
     residual: Any = "smo"
+    monitor: Any = dataclasses.field(default=None, repr=False)
 
     def __post_init__(self):
         law = _resolve(registry.CONTROLLERS, self.controller, "controller", "controller",
@@ -105,6 +115,19 @@ class LoopConfig:
         if "actuator" in law.needs and not (obs if self.observers else observers.OFF).actuator:
             raise ValueError(f"controller {law.name!r} needs an actuator observer ('smo' or "
                              "'linearized', or one that estimates the actuator fault)")
+        mon = self.monitor
+        if mon is not None and not (isinstance(mon, observers.Observer)
+                                    and mon.sample is not None):
+            raise ValueError("LoopConfig.monitor must be None or an Observer with a sampled "
+                             "part (sample and held_init), e.g. jaxftc.detectors.active."
+                             "glr_observer(GLRObserverConfig(..., monitor=True)); got "
+                             f"{type(mon).__name__} {mon!r}")
+
+    def __repr__(self) -> str:
+        # the dataclass repr, with the monitor only where there is one
+        fields = [f"{f.name}={getattr(self, f.name)!r}" for f in dataclasses.fields(self)
+                  if f.repr or getattr(self, f.name) is not None]
+        return f"{type(self).__qualname__}({', '.join(fields)})"
 
     @property
     def law(self) -> controllers.Controller:
@@ -208,7 +231,8 @@ class LoopState:
     the scan a tuple of scalars (:func:`as_tuples`, :mod:`jaxftc.sv`). ``held``: a sampled
     observer's discrete state (:attr:`jaxftc.observers.Observer.sample`, any pytree of
     arrays, ``()`` without one), changed only at the holds' samples and never integrated
-    (:func:`rk4_step` and :func:`evaluate` leave it out).
+    (:func:`rk4_step` and :func:`evaluate` leave it out). ``mon``, ``mon_held``: the
+    monitor's (:attr:`LoopConfig.monitor`) continuous and discrete state, ``()`` without one.
     """
 
     x: Array
@@ -221,12 +245,28 @@ class LoopState:
     eso: Array
     obs: Any = ()
     ctrl: Any = ()
+    mon: Any = ()
     held: Any = ()
+    mon_held: Any = ()
 
 #: the state fields that stay ``()`` (no leaf) when empty
-_EMPTY_AS_TUPLE = ("obs", "ctrl")
-#: the integrated fields (every field but ``held``)
-_INTEGRATED = tuple(f.name for f in dataclasses.fields(LoopState) if f.name != "held")
+_EMPTY_AS_TUPLE = ("obs", "ctrl", "mon")
+#: the discrete fields (the sampled parts' states, never integrated), after the integrated
+DISCRETE = ("held", "mon_held")
+#: the integrated fields (every field but the discrete ones)
+_INTEGRATED = tuple(f.name for f in dataclasses.fields(LoopState) if f.name not in DISCRETE)
+
+
+def split_discrete(X: LoopState) -> tuple[LoopState, tuple]:
+    """``(X without its discrete state, (held, mon_held))``: what the steps integrate (they
+    never see the discrete part) and what :func:`join_discrete` puts back."""
+    return (dataclasses.replace(X, **dict.fromkeys(DISCRETE, ())),
+            tuple(getattr(X, f) for f in DISCRETE))
+
+
+def join_discrete(X: LoopState, discrete: tuple) -> LoopState:
+    """Inverse of :func:`split_discrete`."""
+    return dataclasses.replace(X, **dict(zip(DISCRETE, discrete, strict=True)))
 
 
 #: materialise the per-configuration trigonometry and the RK4 stage derivatives between
@@ -263,8 +303,9 @@ def _trig(plant: ELPlant, q, t) -> tuple:
 
 def as_tuples(X: LoopState) -> LoopState:
     """The state with every integrated field as a tuple of scalars (the closed loop's fast
-    form; ``held`` as it is)."""
-    return LoopState(*(sv.vec(getattr(X, f)) for f in _INTEGRATED), held=X.held)
+    form; the discrete fields as they are)."""
+    return LoopState(*(sv.vec(getattr(X, f)) for f in _INTEGRATED),
+                     **{f: getattr(X, f) for f in DISCRETE})
 
 
 def as_arrays(X: LoopState) -> LoopState:
@@ -273,7 +314,8 @@ def as_arrays(X: LoopState) -> LoopState:
         else float
     return LoopState(*(sv.arr(getattr(X, f)) if len(sv.vec(getattr(X, f)))
                        else () if f in _EMPTY_AS_TUPLE
-                       else jnp.zeros((0,), dtype) for f in _INTEGRATED), held=X.held)
+                       else jnp.zeros((0,), dtype) for f in _INTEGRATED),
+                     **{f: getattr(X, f) for f in DISCRETE})
 
 
 def measure(p: LoopParams, x, t: Array, nu) -> Vec:
@@ -291,7 +333,7 @@ def evaluate(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, nu,
     them).
     """
     d, g, model = p.design, p.gains, p.model
-    X = as_tuples(X)  # ``held`` is not read here (the sampled part's, sample_observer)
+    X = as_tuples(X)  # the discrete state is not read here (the sampled parts', sample_observer)
     nu, dc = Vec(nu), Vec(dc)
     m = model.m
     nm = d.Ds1.shape[0]
@@ -336,6 +378,9 @@ def evaluate(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, nu,
     else:
         dz, dq1h, dq2h, dh2h = ((zero,) * len(v) for v in (X.z, X.q1h, X.q2h, X.h2h))
         dobs = sv.vec(dobs)
+    mon = cfg.monitor  # watches only: its estimate is never asked for
+    dmon = () if mon is None else sv.vec(mon.rhs(ctx, user.get("monitor", {}), Vec(X.mon),
+                                                 None, tau))
     deso, fa_res = res.rhs(ctx, user.get("residual", {}), Vec(X.eso), tau)
     deso, fa_res = sv.vec(deso), Vec(fa_res)
     drfa = observers.lowpass_rhs(X.rfa, fa_res, g.tau_f)
@@ -362,7 +407,7 @@ def evaluate(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, nu,
         "dc": dc,
     }
     dX = LoopState(*(sv.tup(v) for v in (dx, dz, dq1h, dq2h, dh2h, drfa, drfs, deso, dobs,
-                                           dctrl)))
+                                           dctrl, dmon)))
     return dX, {k: sv.tup(v) for k, v in sig.items()}
 
 
@@ -383,19 +428,31 @@ def array_context(p: LoopParams, t: Array, y: Array) -> Context:
 
 def sample_observer(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, nu,
                     b: Array) -> tuple[LoopState, dict]:
-    """The observer's sampled part at the start of hold ``b`` (time ``t = b Ts``, noise
-    ``nu`` of the hold): ``y_b = measure(x(t), t, nu)`` [1.26], the same sample the loop
-    reads there, then :attr:`~jaxftc.observers.Observer.sample`. Returns the state (tuples,
-    the observer's continuous state and ``held`` replaced) and the hold's outputs; the state
-    unchanged and ``{}`` for an observer without a sampled part."""
-    obs = cfg.observer
-    if obs.sample is None:
+    """The sampled parts at the start of hold ``b`` (time ``t = b Ts``, noise ``nu`` of the
+    hold): ``y_b = measure(x(t), t, nu)`` [1.26], the same sample the loop reads there, then
+    :attr:`~jaxftc.observers.Observer.sample` of the loop's observer (state ``obs``,
+    ``held``) and of the monitor (:attr:`LoopConfig.monitor`: ``mon``, ``mon_held``).
+    Returns the state (tuples, those fields replaced) and the hold's outputs (the
+    observer's and the monitor's, one dict); the state unchanged and ``{}`` without a
+    sampled part. Refuses an output name both give."""
+    parts = [(o, f, h, w) for o, f, h, w in ((cfg.observer, "obs", "held", "observer"),
+                                            (cfg.monitor, "mon", "mon_held", "monitor"))
+             if o is not None and o.sample is not None]
+    if not parts:
         return X, {}
     y = sv.arr(measure(p, X.x, t, nu))
     ctx = array_context(p, t, y)
-    state, held, out = obs.sample(ctx, p.user.get("observer", {}), sv.arr(X.obs), X.held,
-                                  y, b)
-    return dataclasses.replace(X, obs=sv.vec(state), held=held), out
+    outs: dict = {}
+    for obs, field, held_field, where in parts:
+        state, held, out = obs.sample(ctx, p.user.get(where, {}), sv.arr(getattr(X, field)),
+                                      getattr(X, held_field), y, b)
+        both = sorted(set(out) & set(outs))
+        if both:
+            raise ValueError(f"the monitor's per-hold outputs {both} have the names of the "
+                             "loop's observer's: give the monitor other output names")
+        outs.update(out)
+        X = dataclasses.replace(X, **{field: sv.vec(state), held_field: held})
+    return X, outs
 
 
 def initial_state(p: LoopParams, cfg: LoopConfig, nu0: Array) -> LoopState:
@@ -428,11 +485,13 @@ def initial_state(p: LoopParams, cfg: LoopConfig, nu0: Array) -> LoopState:
                              f"shape {v.shape}, its declared state size is ({size},)")
         return v
 
-    where_user = {"eso": "residual", "obs": "observer", "ctrl": "controller"}
-    obs = cfg.observer
-    held = ()
+    where_user = {"eso": "residual", "obs": "observer", "ctrl": "controller", "mon": "monitor"}
+    obs, mon = cfg.observer, cfg.monitor
+    held = mon_held = ()
     if obs.sample is not None:
         held = obs.held_init(array_context(p, t0, y0), p.user.get("observer", {}))
+    if mon is not None:
+        mon_held = mon.held_init(array_context(p, t0, y0), p.user.get("monitor", {}))
     return LoopState(
         x=p.x0,
         z=zn,
@@ -444,7 +503,9 @@ def initial_state(p: LoopParams, cfg: LoopConfig, nu0: Array) -> LoopState:
         eso=start(cfg.residual_gen, "eso"),
         obs=start(obs, "obs") if obs.slots == "obs" else (),
         ctrl=start(cfg.law, "ctrl"),
+        mon=() if mon is None else start(mon, "mon"),
         held=held,
+        mon_held=mon_held,
     )
 
 
@@ -464,9 +525,7 @@ def rk4_step(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, dt: float, 
     the four stages (an array): the input as the plant integrates it over the step (the input
     chatters within a step; its value at the start is biased). Returns ``(X_next, signals)``,
     or ``(X_next, signals, mean)`` with ``stage``."""
-    X = as_tuples(X)
-    held = X.held  # the discrete state: not integrated
-    X = dataclasses.replace(X, held=())
+    X, discrete = split_discrete(as_tuples(X))  # the discrete state: not integrated
     # the stage derivatives are cut (materialised): each is used by the next stage and the
     # final combination, which XLA:CPU would otherwise each recompute
     k1, s1 = evaluate(p, cfg, X, t, nu, dc)
@@ -479,7 +538,7 @@ def rk4_step(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, dt: float, 
     Xn = jax.tree_util.tree_map(
         lambda x, a, b, c, e: x + dt / 6.0 * (a + 2.0 * b + 2.0 * c + e), X, k1, k2, k3, k4
     )
-    Xn = dataclasses.replace(Xn, held=held)
+    Xn = join_discrete(Xn, discrete)
     if stage is None:
         return Xn, s1
     if stage not in SIGNALS:

@@ -50,7 +50,8 @@ FAULT_A = [{"kind": "step", "target": "actuator", "channel": 0, "onset": 2.0,
 @pytest.fixture(scope="module")
 def watching():
     """The same realisation: the sampled observer (thresholds inf, PD on the raw measurement
-    so that the plant does not depend on the observer) and detectors.run.simulate_one."""
+    so that the plant does not depend on the observer) and the watching loop,
+    detectors.run.simulate_one (the same bank as the loop's monitor, beside the SMOs)."""
     sc = _scenario(FAULT_A, T_A, glr={"window_s": 3.0, "thresholds": INF},
                    loop={"controller": "noreconf"})
     b, res = _run(sc, key=3)
@@ -82,7 +83,8 @@ def test_sampled_observer_reproduces_watching_loop(watching):
     # its whole-run threshold
     g = np.asarray(out["glr"])[-1]
     assert np.argmax(g) == 0 and g[0] > 15.0, g
-    assert np.all(np.asarray(res.samples["fired"]) == -1)  # thresholds inf: never accommodated
+    # thresholds inf: the accommodation is not in the program (never accommodated)
+    assert "fired" not in res.samples and "fired" not in out
 
 
 def test_loader_refuses_nonsense():

@@ -15,7 +15,7 @@ import pytest
 from jaxftc import scenarios
 from jaxftc import studies as mc
 from jaxftc._pytree import pytree_dataclass
-from jaxftc.detectors import ekf, glr
+from jaxftc.detectors import accommodation, ekf, glr
 from jaxftc.detectors import run as R
 from jaxftc.detectors import study as S
 from jaxftc.plants.base import ELPlant
@@ -321,6 +321,15 @@ def test_bad_settings_refused(noisy):
     assert dataclasses.is_dataclass(su.ds)
 
 
+def _accommodate(ds, thr, stats, s, P, bank, acc, tb, K, H):
+    return accommodation.accommodate(ds.glr, ds.ekf.Ts, ds.accommodate_stat, ds.confirm, thr,
+                                     stats, s, P, bank, acc, tb, K, H)
+
+
+def _compensation(ds, acc, t, what, n):
+    return accommodation.compensation(ds.glr, *acc, t, what, n)
+
+
 def test_accommodation_step(noisy):
     """Sequential-fault accommodation: fires after ``confirm`` samples of the same largest
     exceedance, corrects the estimate by nu delta, records (nu, onset), restarts the bank;
@@ -342,9 +351,9 @@ def test_accommodation_step(noisy):
     acc = (z, z, z, jnp.asarray(0), jnp.asarray(0))  # base, nu, onset, streak, candidate
     tb = jnp.asarray(20.0)
     K, Hm = rng.normal(size=(ns, 6)), rng.normal(size=(6, ns))
-    s1, P1, b1, acc1, fired, _ = R._accommodate(ds, thr, stats, s, P, bank, acc, tb, K, Hm)
+    s1, P1, b1, acc1, fired, _ = _accommodate(ds, thr, stats, s, P, bank, acc, tb, K, Hm)
     assert int(fired) == -1 and int(acc1[3]) == 1 and np.array_equal(s1, s)
-    s2, P2, b2, acc2, fired, fnu = R._accommodate(ds, thr, stats, s1, P1, bank, acc1, tb, K,
+    s2, P2, b2, acc2, fired, fnu = _accommodate(ds, thr, stats, s1, P1, bank, acc1, tb, K,
                                                   Hm)
     assert int(fired) == 1 and float(fnu) == 1.7
     # the bank holds the prior signature: the correction uses delta+ = delta - K H delta
@@ -368,7 +377,7 @@ def test_accommodation_step(noisy):
     # and starts the new one at its own onset (fs, a 10 s ramp: half-way at 5 s)
     acc3 = (z, z.at[3].set(3.0), z.at[3].set(10.0), jnp.asarray(1), jnp.asarray(3))
     stats3 = {**stats, "glr": jnp.asarray([1.0, 2.0, 2.0, 30.0])}
-    _, _, _, acc4, fired, _ = R._accommodate(ds, thr, stats3, s, P, bank, acc3,
+    _, _, _, acc4, fired, _ = _accommodate(ds, thr, stats3, s, P, bank, acc3,
                                               jnp.asarray(15.0), K, Hm)
     assert int(fired) == 3
     assert float(acc4[0][3]) == 1.5 and float(acc4[1][3]) == 2.0
@@ -377,27 +386,10 @@ def test_accommodation_step(noisy):
     nu = jnp.zeros(Hn).at[3].set(3.0)
     on = jnp.zeros(Hn).at[3].set(10.0)
     base = jnp.zeros(Hn).at[3].set(0.25)  # a frozen earlier part adds to it
-    comp = R._compensation(ds, (base, nu, on), jnp.asarray(15.0), "sens", 6)
+    comp = _compensation(ds, (base, nu, on), jnp.asarray(15.0), "sens", 6)
     np.testing.assert_allclose(comp, 1.75 * np.asarray(su.prep.built.params.design.Ds)[:, 0])
-    assert float(jnp.abs(R._compensation(ds, (base, nu, on), jnp.asarray(15.0), "act",
+    assert float(jnp.abs(_compensation(ds, (base, nu, on), jnp.asarray(15.0), "act",
                                          3)).max()) == 0
-
-
-def test_rk4_step_tau_same_state_as_rk4_step(noisy):
-    """The driver's step is closedloop.rk4_step (bitwise) plus the RK4-weighted input."""
-    from jaxftc import closedloop, sv
-
-    su, _ = noisy
-    p, cfg = su.prep.built.params, su.prep.spec.loop
-    X = closedloop.as_tuples(closedloop.initial_state(p, cfg, jnp.full(6, 0.05)))
-    nu, dc = sv.vec(jnp.full(6, 0.05)), sv.vec(jnp.asarray([1.0, 1.0, 0.0]))
-    t = jnp.asarray(3.0)
-    a, sig = jax.jit(lambda X: closedloop.rk4_step(p, cfg, X, t, 1e-3, nu, dc))(X)
-    b, sig_b, tau = jax.jit(lambda X: R.rk4_step_tau(p, cfg, X, t, 1e-3, nu, dc))(X)
-    for u, v in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
-        assert np.array_equal(np.asarray(u), np.asarray(v))
-    assert np.array_equal(sv.arr(sig["tau"]), sv.arr(sig_b["tau"]))
-    assert tau.shape == (3,) and np.all(np.isfinite(tau))
 
 
 def test_study_resumes_to_the_identical_result(noisy, tmp_path):

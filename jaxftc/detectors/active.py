@@ -52,9 +52,10 @@ from jaxftc.sv import Vec, cat
 
 #: the statistics a confirmation may compare (unknown size ``glr``, known size ``llr``)
 STATS = ("glr", "llr")
-#: per-hold outputs of the observer's sample (``SimResult.samples``)
+#: per-hold outputs of the observer's sample (``SimResult.samples``): the statistics, the
+#: accommodation's (some threshold finite) and the posterior ``s`` (``record_state``)
 OUTPUTS = ("glr", "llr", "age", "nu_hat", "C_llr", "C_ref", "nis", "fired", "fired_nu",
-           "acc_nu")
+           "acc_nu", "s")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,6 +74,14 @@ class GLRObserverConfig:
             nominal, ``fa_hat += dc_hat - dc_nom`` (the law then rejects the current's random
             walk and whatever part of a fault the current state has absorbed; off: the
             thesis' FTC1, which cancels estimated faults only).
+        monitor: the observer is the loop's monitor (:attr:`jaxftc.closedloop.LoopConfig.
+            monitor`, the watching loop): its continuous state is only ``U`` (m,), the
+            accommodated faults join the discrete state, ``(s+, P, bank, K, streak,
+            candidate, base, nu, theta)``; no estimate, no prediction between the samples.
+        record_state: also output the posterior ``s`` (3m,) per hold.
+
+    With every threshold inf the accommodation (compensation, confirmation) is left out of
+    the program and its outputs (``fired``, ``fired_nu``, ``acc_nu``) are not given.
     """
 
     bank: glr.GLRConfig
@@ -85,6 +94,8 @@ class GLRObserverConfig:
     dc_rel0: float = DEFAULTS["dc_rel0"]
     dc_abs0: float = DEFAULTS["dc_abs0"]
     cancel_current: bool = False
+    monitor: bool = False
+    record_state: bool = False
 
     def __post_init__(self):
         H = len(self.bank.hypotheses)
@@ -110,8 +121,13 @@ class GLRObserverConfig:
 
     @property
     def size(self) -> int:
-        """Length of the continuous state, ``4m + 3H``."""
-        return 4 * self.m + 3 * self.H
+        """Length of the continuous state, ``4m + 3H`` (a monitor's: ``m``)."""
+        return self.m if self.monitor else 4 * self.m + 3 * self.H
+
+    @property
+    def accommodates(self) -> bool:
+        """Some threshold is finite (else the accommodation is not in the program)."""
+        return any(np.isfinite(t) for t in self.thresholds)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -149,6 +165,13 @@ def ekf_params(cfg: GLRObserverConfig, loop) -> ekf.EKFParams:
                          cfg.dc_rel0 * jnp.abs(dc_nom) + dc_abs0)
 
 
+def _filter_params(cfg: GLRObserverConfig, ctx, prm) -> ekf.EKFParams:
+    """The filter's numbers: ``prm["ekf"]`` where the caller gives them (the GLR studies:
+    :func:`jaxftc.detectors.run.make_params` of the nominal loop, in
+    ``LoopParams.user["monitor"]``), else :func:`ekf_params` of the loop."""
+    return prm["ekf"] if "ekf" in prm else ekf_params(cfg, ctx.loop)
+
+
 def _split(cfg: GLRObserverConfig, state):
     m, H = cfg.m, cfg.H
     ns = 3 * m
@@ -158,40 +181,55 @@ def _split(cfg: GLRObserverConfig, state):
 
 
 def _init(cfg: GLRObserverConfig, ctx, prm):
-    """The continuous state at ``t = 0``: the filter's initial estimate from ``y_0``."""
-    s0, _ = ekf.initial(ekf_params(cfg, ctx.loop), ctx.y)
+    """The continuous state at ``t = 0``: the filter's initial estimate from ``y_0`` (a
+    monitor's: ``U = 0``)."""
+    if cfg.monitor:
+        return jnp.zeros(cfg.m, ctx.y.dtype)
+    s0, _ = ekf.initial(_filter_params(cfg, ctx, prm), ctx.y)
     return jnp.concatenate([s0, jnp.zeros(cfg.m + 3 * cfg.H, s0.dtype)])
 
 
 def _held_init(cfg: GLRObserverConfig, ctx, prm):
-    """``(s+, P, bank, K, streak, candidate)`` at ``t = 0``."""
-    ep = ekf_params(cfg, ctx.loop)
+    """``(s+, P, bank, K, streak, candidate)`` at ``t = 0`` (a monitor's: and the
+    accommodated faults ``(base, nu, theta)``, zero)."""
+    ep = _filter_params(cfg, ctx, prm)
     s0, P0 = ekf.initial(ep, ctx.y)
     n = ctx.y.shape[0]
     z = jnp.zeros((), jnp.int32)
-    return (s0, P0, glr.init_state(cfg.bank, s0.shape[0], s0.dtype),
+    held = (s0, P0, glr.init_state(cfg.bank, s0.shape[0], s0.dtype),
             jnp.zeros((s0.shape[0], n), s0.dtype), z, z)
+    if cfg.monitor:
+        zh = jnp.zeros(cfg.H, s0.dtype)
+        held = (*held, zh, zh, zh)
+    return held
 
 
 def _sample(cfg: GLRObserverConfig, ctx, prm, state, held, y, b):
     """Predict over the previous hold, update with ``y_b``, the bank, the accommodation."""
-    ep = ekf_params(cfg, ctx.loop)
+    ep = _filter_params(cfg, ctx, prm)
     m, Ts, tb = cfg.m, cfg.filt.Ts, ctx.t
-    _, U, acc_base, acc_nu, acc_on = _split(cfg, state)
-    s, P, bank, K, streak, cand = held
+    if cfg.monitor:
+        U = state
+        s, P, bank, K, streak, cand, acc_base, acc_nu, acc_on = held
+    else:
+        _, U, acc_base, acc_nu, acc_on = _split(cfg, state)
+        s, P, bank, K, streak, cand = held
     H = ekf.output_matrix(ep)
     first = b == 0
+    acc = cfg.accommodates
+
+    def comp(t, what, n):
+        return accommodation.compensation(cfg.bank, acc_base, acc_nu, acc_on, t, what, n)
+
     # 1. the previous hold: its mean commanded input plus the accommodated actuator faults
-    u = U / Ts + accommodation.compensation(cfg.bank, acc_base, acc_nu, acc_on,
-                                            tb - 0.5 * Ts, "act", m)
+    u = U / Ts + comp(tb - 0.5 * Ts, "act", m) if acc else U / Ts
     pr = ekf.predict(ep, cfg.filt, s, P, u)
     bank_p = glr.time_step(cfg.bank, bank, pr["F"], pr["Gu"], K, H, b - 1)
     s = jnp.where(first, s, pr["s"])
     P = jnp.where(first, P, pr["P"])
     bank = jax.tree_util.tree_map(lambda a, c: jnp.where(first, a, c), bank, bank_p)
     # 2. the sample, less the accommodated sensor faults
-    yc = y - accommodation.compensation(cfg.bank, acc_base, acc_nu, acc_on, tb, "sens",
-                                        y.shape[0])
+    yc = y - comp(tb, "sens", y.shape[0]) if acc else y
     upd = ekf.update(ep, s, P, yc)
     s = jnp.where(first, s, upd["s"])
     P = jnp.where(first, P, upd["P"])
@@ -200,13 +238,19 @@ def _sample(cfg: GLRObserverConfig, ctx, prm, state, held, y, b):
                                        ~first, b)
     out = {k: stats[k] for k in ("glr", "llr", "age", "nu_hat", "C_llr", "C_ref")}
     out["nis"] = jnp.where(first, jnp.nan, upd["nis"])
-    thr = jnp.asarray(cfg.thresholds, s.dtype)
-    s, P, bank, (acc_base, acc_nu, acc_on, streak, cand), fired, fnu = \
-        accommodation.accommodate(cfg.bank, Ts, cfg.stat, cfg.confirm, thr, stats, s, P, bank,
-                                  (acc_base, acc_nu, acc_on, streak, cand), tb, K, H)
-    K = jnp.where(fired >= 0, 0.0, K)  # a restarted bank has nothing to correct
-    # the accommodated sizes once every profile has run out (the faults' final sizes)
-    out.update(fired=fired, fired_nu=fnu, acc_nu=acc_base + acc_nu)
+    if acc:
+        thr = jnp.asarray(cfg.thresholds, s.dtype)
+        s, P, bank, (acc_base, acc_nu, acc_on, streak, cand), fired, fnu = \
+            accommodation.accommodate(cfg.bank, Ts, cfg.stat, cfg.confirm, thr, stats, s, P,
+                                      bank, (acc_base, acc_nu, acc_on, streak, cand), tb, K, H)
+        K = jnp.where(fired >= 0, 0.0, K)  # a restarted bank has nothing to correct
+        # the accommodated sizes once every profile has run out (the faults' final sizes)
+        out.update(fired=fired, fired_nu=fnu, acc_nu=acc_base + acc_nu)
+    if cfg.record_state:
+        out["s"] = s
+    if cfg.monitor:
+        return (jnp.zeros(m, s.dtype),
+                (s, P, bank, K, streak, cand, acc_base, acc_nu, acc_on), out)
     # 3. the prediction within the next hold starts from the posterior
     state = jnp.concatenate([s, jnp.zeros(m, s.dtype), acc_base, acc_nu, acc_on])
     return state, (s, P, bank, K, streak, cand), out
@@ -236,8 +280,11 @@ def _estimate(cfg: GLRObserverConfig, ctx, prm, state) -> Estimates:
     return Estimates(Vec(s[:2 * cfg.m]), fa, Vec(tuple(fs)))
 
 
-def _rhs(cfg: GLRObserverConfig, ctx, prm, state, est: Estimates, tau) -> tuple:
-    """``s' = f_ekf(s, tau + fa_acc)``, ``U' = tau``, zero for the accommodated faults."""
+def _rhs(cfg: GLRObserverConfig, ctx, prm, state, est: Estimates | None, tau) -> tuple:
+    """``s' = f_ekf(s, tau + fa_acc)``, ``U' = tau``, zero for the accommodated faults (a
+    monitor's: ``U' = tau`` only; ``est`` None)."""
+    if cfg.monitor:
+        return sv.tup(Vec(tau))
     m = cfg.m
     s = _split(cfg, Vec(state))[0]
     q, qd, dc = s[:m], s[m:2 * m], s[2 * m:3 * m]

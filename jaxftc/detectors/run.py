@@ -1,24 +1,28 @@
-"""The closed loop with the EKF + GLR detector in the same scan, one jitted ``vmap`` per batch.
+"""The watching loop: the closed loop with the EKF + GLR bank as its *monitor*, one jitted
+``vmap`` per batch.
 
-Per noise hold ``b`` (``hold_steps`` loop steps of ``dt``, ``Ts = hold_steps dt``):
-
-1. draw the hold's noise and current increments exactly as :func:`jaxftc.simulate.driver._draws`
-   (the same realisation as :func:`jaxftc.simulate.simulate` and the Monte Carlo studies);
-2. sample the sensor once, ``y_b = measure(x(t_b), t_b, nu_b)`` at the start of the hold (the
-   value the loop itself reads there; values within a hold are never used);
-3. EKF update with ``y_b`` and the GLR bank's measurement step (skipped at ``b = 0``, where
-   the filter starts from ``y_0``);
-4. an inner ``lax.scan`` of the loop's RK4 step over the hold, summing the commanded input
-   ``tau`` as the plant integrates it (RK4-stage-weighted, :func:`rk4_step_tau`);
-5. EKF prediction over the hold with the averaged input, the bank's time step.
+The bank is :func:`jaxftc.detectors.active.glr_observer` of a configuration with
+``monitor=True``, run by the one scan driver (:func:`jaxftc.simulate.simulate`) beside the
+loop's own observers (:attr:`jaxftc.closedloop.LoopConfig.monitor`): the controller uses the
+loop's observers, the bank only watches. Per noise hold ``b`` (``hold_steps`` loop steps of
+``dt``, ``Ts = hold_steps dt``) the driver draws the hold's noise and current increments (the
+realisation of :func:`jaxftc.simulate.simulate` and the Monte Carlo studies), samples the
+sensor once at the hold's start, ``y_b = measure(x(t_b), t_b, nu_b)``, and calls the
+monitor's sample: the EKF prediction over the previous hold with the mean RK4-stage-weighted
+commanded input (its integral ``U`` is the monitor's continuous state), the bank's time step,
+the update with ``y_b`` and the bank's measurement step (none at ``b = 0``, where the filter
+starts from ``y_0``), and with thresholds the sequential accommodation. The hold's ``Ts /
+dt`` RK4 steps follow.
 
 Outputs per hold (``nb = n_steps / hold_steps`` samples): ``glr``, ``llr``, ``age``,
-``nu_hat``, ``C_llr`` (nb, H) and ``nis`` (nb,), optionally the posterior state ``s`` (nb, 3m).
+``nu_hat``, ``C_llr``, ``C_ref`` (nb, H) and ``nis`` (nb,), optionally the posterior state
+``s`` (nb, 3m); with thresholds ``fired``, ``fired_nu`` (nb,) and ``acc_nu`` (nb, H).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from collections.abc import Mapping
 
@@ -30,25 +34,16 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from jax import Array  # noqa: E402
 
-from jaxftc import sv  # noqa: E402
-from jaxftc.closedloop import (  # noqa: E402
-    LoopConfig,
-    LoopParams,
-    as_tuples,
-    initial_state,
-    measure,
-    rk4_step,
-)
-from jaxftc.detectors import accommodation, ekf, glr  # noqa: E402
+from jaxftc.closedloop import LoopParams  # noqa: E402
+from jaxftc.detectors import ekf, glr  # noqa: E402
 from jaxftc.simulate import Baked, CompileCache, SimSpec  # noqa: E402
-from jaxftc.simulate.driver import _draws  # noqa: E402
+from jaxftc.simulate.driver import simulate  # noqa: E402
 
 #: detector settings (all configurable by keyword)
 DEFAULTS = {
     "window_s": 20.0,   # s, candidate onsets over the last window_s seconds (hold resolution)
     "substeps": 1,      # RK4 steps per hold in the EKF prediction
     "stride": 1,        # holds between candidate onsets (1: hold resolution)
-    "input_weighting": "stage",  # the input over a hold: RK4-stage-weighted ("start": not)
     "q_v": 0.0,         # extra velocity process noise intensity (model error)
     "dc_rel0": 0.2,     # initial current std as a fraction of |dc_nom| ...
     "dc_abs0": 1e-3,    # ... plus this (N)
@@ -64,20 +59,15 @@ DEFAULTS = {
 NO_CURRENT = {"q_w": 1e-3, "dc_abs0": 1.0}
 
 
-INPUT_WEIGHTINGS = ("stage", "start")
-
-
 @dataclasses.dataclass(frozen=True)
 class DetectorSpec:
     """Static description of a detector run (hashable: a jit static argument).
 
-    Attributes: sim (the loop's :class:`SimSpec`), ekf, glr (configs), n_blocks (holds
-    simulated), enabled (False: the loop alone, for cost comparisons), record_state;
-    accommodate_stat (``"glr"``/``"llr"``) and confirm (samples) of the sequential-fault
-    accommodation (used only when thresholds are given to :func:`simulate_one`);
-    input_weighting: the detector's input over a hold is the mean over its steps of the
-    RK4-stage-weighted commanded input (``"stage"``, :func:`rk4_step_tau`) or of its value at
-    the start of each step (``"start"``).
+    Attributes: sim (the loop's :class:`SimSpec`, without the monitor), ekf, glr (configs),
+    n_blocks (holds simulated), enabled (False: the loop alone, for cost comparisons),
+    record_state (output the posterior ``s``); accommodate_stat (``"glr"``/``"llr"``) and
+    confirm (samples) of the sequential-fault accommodation (used only when thresholds are
+    given to :func:`simulate_one`).
     """
 
     sim: SimSpec
@@ -88,19 +78,34 @@ class DetectorSpec:
     record_state: bool = False
     accommodate_stat: str = "glr"
     confirm: int = 10
-    input_weighting: str = "stage"
 
-    def __post_init__(self):
-        if self.input_weighting not in INPUT_WEIGHTINGS:
-            raise ValueError(f"unknown input_weighting {self.input_weighting!r}; valid: "
-                             f"{list(INPUT_WEIGHTINGS)}")
+    def monitor(self, thr=None):
+        """The bank as the loop's monitor (:func:`jaxftc.detectors.active.glr_observer`):
+        thresholds ``thr`` (H,) (concrete numbers: part of the program; None: every one inf,
+        the bank only watches)."""
+        from jaxftc.detectors import active
+
+        H = len(self.glr.hypotheses)
+        T = (math.inf,) * H if thr is None else tuple(float(v) for v in np.asarray(thr))
+        return active.glr_observer(active.GLRObserverConfig(
+            self.glr, self.ekf, T, self.accommodate_stat, self.confirm, monitor=True,
+            record_state=self.record_state))
+
+    def spec(self, thr=None) -> SimSpec:
+        """The driver's :class:`SimSpec`: the loop with the bank as its monitor
+        (:meth:`monitor`), its per-hold outputs as samples (``enabled`` False: the loop
+        alone)."""
+        if not self.enabled:
+            return self.sim
+        loop = dataclasses.replace(self.sim.loop, monitor=self.monitor(thr))
+        return dataclasses.replace(self.sim, loop=loop, samples=True)
 
 
 def make_spec(params: LoopParams, spec: SimSpec, hypotheses: tuple, *,
               window_s: float = DEFAULTS["window_s"], substeps: int = DEFAULTS["substeps"],
               enabled: bool = True, record_state: bool = False,
               t_final: float | None = None, ref_age_s: float = 15.0,
-              stride: int = 1, input_weighting: str = "stage") -> DetectorSpec:
+              stride: int = 1) -> DetectorSpec:
     """:class:`DetectorSpec` for the loop ``(params, spec)`` (run over ``t_final``, default
     the spec's; ``C_ref`` is reported for an onset ``ref_age_s`` ago); refuses a window longer than the run or a run not a whole number of holds."""
     Ts = spec.hold_steps * spec.dt
@@ -123,8 +128,7 @@ def make_spec(params: LoopParams, spec: SimSpec, hypotheses: tuple, *,
     ecfg = ekf.EKFConfig(Ts, int(substeps), params.current.mapping == "force")
     sim = dataclasses.replace(spec, n_steps=nb * spec.hold_steps, reduce=(), exceed=(),
                               record=(), decimate=0)
-    return DetectorSpec(sim, ecfg, gcfg, nb, enabled, record_state,
-                        input_weighting=input_weighting)
+    return DetectorSpec(sim, ecfg, gcfg, nb, enabled, record_state)
 
 
 def bank_config(Ts: float, m: int, Ds, hypotheses: tuple, window_s: float, stride: int,
@@ -147,7 +151,7 @@ def make_params(params: LoopParams, spec: SimSpec, **kw) -> ekf.EKFParams:
     negative covariances."""
     st = {**DEFAULTS, **{k: v for k, v in kw.items() if v is not None}}
     unknown = set(kw) - set(DEFAULTS)
-    for k in ("window_s", "substeps", "stride", "input_weighting"):
+    for k in ("window_s", "substeps", "stride"):
         st.pop(k)
     if unknown:
         raise ValueError(f"unknown detector setting(s) {sorted(unknown)}; valid: "
@@ -171,116 +175,36 @@ def make_params(params: LoopParams, spec: SimSpec, **kw) -> ekf.EKFParams:
     return ep
 
 
-def rk4_step_tau(p: LoopParams, cfg: LoopConfig, X, t: Array, dt: float, nu, dc):
-    """:func:`jaxftc.closedloop.rk4_step` with ``stage="tau"``: the step and the input as the
-    plant integrates it over the step, the RK4-weighted commanded input ``(tau_1 + 2 tau_2 +
-    2 tau_3 + tau_4) / 6`` (m,) of the four stages (the input chatters within a step; its
-    value at the start of the step is biased)."""
-    return rk4_step(p, cfg, X, t, dt, nu, dc, stage="tau")
-
-
 def simulate_one(params: LoopParams, ep: ekf.EKFParams, key: Array, ds: DetectorSpec,
-                 thr: Array | None = None) -> dict:
-    """One realisation with the detector (pure). Returns per-hold outputs (see module doc)
-    and ``ok`` () bool (finite loop state).
+                 thr=None) -> dict:
+    """One realisation with the detector (pure): the one scan driver
+    (:func:`jaxftc.simulate.simulate`) with the bank as the loop's monitor (:meth:`DetectorSpec.
+    spec`), the filter's numbers ``ep`` in ``LoopParams.user["monitor"]``. Returns the
+    per-hold outputs (see module doc) and ``ok`` () bool (:attr:`jaxftc.simulate.SimResult.
+    ok`: finite, bounded loop state, finite bank).
 
-    With ``thr`` (H,) (thresholds of the statistic ``ds.accommodate``), sequential faults
-    are accommodated (W-J's direct incorporation): when hypothesis ``h`` has had the largest
-    positive exceedance for ``ds.confirm`` samples, its estimate ``(nu_hat, theta_hat)`` is
-    added to the filter's model (input ``+ nu b l_a``, or output ``- nu D l_s``), the state
-    estimate corrected by ``nu delta`` and ``P`` by ``delta delta^T / C``, and the bank
-    restarted; outputs ``fired`` (nb,) (hypothesis index or -1) and ``fired_nu``."""
-    spec = ds.sim
-    dtype = params.x0.dtype
-    hold = spec.hold_steps
-    m, Hn = params.model.m, len(ds.glr.hypotheses)
-    H = ekf.output_matrix(ep)
-    nu0, _ = _draws(params, spec, key, jnp.zeros((), jnp.int32), 1)
-    X0 = as_tuples(initial_state(params, spec.loop, nu0))
-    dc0 = sv.vec(params.current.dc0.astype(dtype))
-    y0 = sv.arr(measure(params, X0.x, jnp.zeros((), dtype), sv.vec(nu0)))
-    s0, P0 = ekf.initial(ep, y0)
-    bank0 = glr.init_state(ds.glr, s0.shape[0], dtype)
-    z = jnp.zeros(Hn, dtype)
-    acc0 = (z, z, z, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
-    accommodate = thr is not None and ds.enabled
-
-    def block(c, b):
-        X, dc, s, P, bank, acc = c
-        nu, incs = _draws(params, spec, key, b, hold)
-        nu = sv.vec(nu)
-        tb = (b * hold).astype(dtype) * spec.dt
-        out = {}
-        if ds.enabled:
-            y = sv.arr(measure(params, X.x, tb, nu))
-            if accommodate:
-                y = y - _compensation(ds, acc, tb, "sens", y.shape[0])
-            upd = ekf.update(ep, s, P, y)
-            first = b == 0
-            s = jnp.where(first, s, upd["s"])
-            P = jnp.where(first, P, upd["P"])
-            K = jnp.where(first, 0.0, upd["K"])
-            bank, stats = glr.measurement_step(ds.glr, bank, upd["innov"], upd["Sinv"], K, H,
-                                               ~first, b)
-            out = {**stats, "nis": jnp.where(first, jnp.nan, upd["nis"])}
-            if accommodate:
-                s, P, bank, acc, fired, fnu = _accommodate(ds, thr, stats, s, P, bank, acc, tb,
-                                                           K, H)
-                out.update(fired=fired, fired_nu=fnu)
-                K = jnp.where(fired >= 0, 0.0, K)  # a restarted bank has nothing to correct
-            if ds.record_state:
-                out["s"] = s
-
-        def inner(ci, xs):
-            i, inc = xs
-            Xi, dci, usum = ci
-            t = (b * hold + i).astype(dtype) * spec.dt
-            if ds.input_weighting == "stage":
-                Xn, _, tau = rk4_step(params, spec.loop, Xi, t, spec.dt, nu, dci,
-                                      stage="tau")
-            else:
-                Xn, sig = rk4_step(params, spec.loop, Xi, t, spec.dt, nu, dci)
-                tau = sv.arr(sig["tau"])
-            return (Xn, sv.add(dci, sv.vec(inc)), usum + tau), None
-
-        usum0 = jnp.zeros(m, dtype)
-        (X, dc, usum), _ = jax.lax.scan(inner, (X, dc, usum0), (jnp.arange(hold), incs))
-        if ds.enabled:
-            u = usum / hold
-            if accommodate:
-                u = u + _compensation(ds, acc, tb + 0.5 * ds.ekf.Ts, "act", m)
-            pr = ekf.predict(ep, ds.ekf, s, P, u)
-            s, P = pr["s"], pr["P"]
-            bank = glr.time_step(ds.glr, bank, pr["F"], pr["Gu"], K, H, b)
-        return (X, dc, s, P, bank, acc), out
-
-    carry, outs = jax.lax.scan(block, (X0, dc0, s0, P0, bank0, acc0), jnp.arange(ds.n_blocks))
-    xs = jnp.stack([jnp.asarray(v) for v in sv.vec(carry[0].x)])
-    outs["ok"] = jnp.all(jnp.isfinite(xs)) & jnp.all(jnp.abs(xs) < 1e8)
-    return outs
+    With ``thr`` (H,) (concrete thresholds of the statistic ``ds.accommodate_stat``),
+    sequential faults are accommodated (W-J's direct incorporation,
+    :func:`jaxftc.detectors.accommodation.accommodate`): when hypothesis ``h`` has had the
+    largest positive exceedance for ``ds.confirm`` samples, its estimate ``(nu_hat,
+    theta_hat)`` is added to the filter's model (input ``+ nu b l_a``, or output ``- nu D
+    l_s``), the state estimate corrected by ``nu delta`` and ``P`` by ``delta delta^T / C``,
+    and the bank restarted; outputs ``fired`` (nb,) (hypothesis index or -1), ``fired_nu``
+    and ``acc_nu`` (nb, H)."""
+    if ds.enabled:
+        params = dataclasses.replace(params, user={**params.user, "monitor": {"ekf": ep}})
+    res = simulate(params, key, ds.spec(thr))
+    return {**res.samples, "ok": res.ok}
 
 
-def _accommodate(ds: DetectorSpec, thr: Array, stats: dict, s: Array, P: Array,
-                 bank: glr.BankState, acc: tuple, tb: Array, K: Array, H: Array):
-    """:func:`jaxftc.detectors.accommodation.accommodate` with the spec's settings."""
-    return accommodation.accommodate(ds.glr, ds.ekf.Ts, ds.accommodate_stat, ds.confirm, thr,
-                                     stats, s, P, bank, acc, tb, K, H)
-
-
-def _compensation(ds: DetectorSpec, acc: tuple, t: Array, what: str, n: int) -> Array:
-    """:func:`jaxftc.detectors.accommodation.compensation` of the spec's bank and the
-    accommodation's carry ``acc``."""
-    return accommodation.compensation(ds.glr, acc[0], acc[1], acc[2], t, what, n)
-
-
-def _batch(dyn, ep, keys, thr, ds: DetectorSpec, baked: Baked):
+def _batch(dyn, ep, keys, ds: DetectorSpec, baked: Baked, thr: tuple | None):
     def one(d, k):
         return simulate_one(baked.rebuild(d), ep, k, ds, thr)
 
     return jax.vmap(one, in_axes=(baked.axes, 0))(dyn, keys)
 
 
-_batch_jit = jax.jit(_batch, static_argnames=("ds", "baked"))
+_batch_jit = jax.jit(_batch, static_argnames=("ds", "baked", "thr"))
 #: compiled detector batches of recent configurations (bounded, like run_batch's)
 _COMPILED = CompileCache(16)
 
@@ -290,22 +214,23 @@ def run_batch(params: LoopParams, ep: ekf.EKFParams, keys: Array, ds: DetectorSp
     """Run a batch (keys (B,)) as one compiled program, sharded over the devices
     (:mod:`jaxftc.sharding`: padded to a multiple of their number, trimmed after); shared
     leaves of ``params`` are folded in as constants (:class:`jaxftc.simulate.Baked`),
-    ``params_axes`` marks the batched ones; ``thr`` (H,) turns on the accommodation of
-    :func:`simulate_one`. Returns ``({name: np.ndarray (B, ...)}, compile_s, run_s)``."""
+    ``params_axes`` marks the batched ones; ``thr`` (H,) (concrete: part of the program) turns
+    on the accommodation of :func:`simulate_one`. Returns ``({name: np.ndarray (B, ...)},
+    compile_s, run_s)``."""
     from jaxftc import sharding as shd
 
     baked = Baked(params, params_axes)
     dyn = baked.dynamic_leaves(params)
     if thr is not None:
-        thr = jnp.asarray(thr, params.x0.dtype)
+        thr = tuple(float(v) for v in np.asarray(thr, dtype=float))
     B = keys.shape[0]
     dyn, keys, sh = shd.shard_inputs(dyn, baked.axes, keys, shard)
-    leaves, tdef = jax.tree_util.tree_flatten((dyn, ep, keys, thr))
-    ck = (ds, baked, tdef, tuple((np.shape(x), str(x.dtype)) for x in leaves), sh)
+    leaves, tdef = jax.tree_util.tree_flatten((dyn, ep, keys))
+    ck = (ds, baked, thr, tdef, tuple((np.shape(x), str(x.dtype)) for x in leaves), sh)
     prog, compile_s = _COMPILED.get(
-        ck, lambda: _batch_jit.lower(dyn, ep, keys, thr, ds, baked).compile())
+        ck, lambda: _batch_jit.lower(dyn, ep, keys, ds, baked, thr).compile())
     t0 = time.perf_counter()
-    res = jax.block_until_ready(prog(dyn, ep, keys, thr))
+    res = jax.block_until_ready(prog(dyn, ep, keys))
     run_s = time.perf_counter() - t0
     res = shd.gather(res, B, sh)
     return {k: np.asarray(v) for k, v in res.items()}, compile_s, run_s

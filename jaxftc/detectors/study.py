@@ -76,11 +76,9 @@ def setup(sc: Mapping | Any, t_final: float, *, fault_specs: Mapping | None = No
     win = detector.pop("window_s", R.DEFAULTS["window_s"])
     sub = detector.pop("substeps", R.DEFAULTS["substeps"])
     stride = detector.pop("stride", R.DEFAULTS["stride"])
-    weighting = detector.pop("input_weighting", R.DEFAULTS["input_weighting"])
     ep = R.make_params(p, prep.spec, **detector)
     ds = R.make_spec(p, prep.spec, hyps, window_s=win, substeps=sub, enabled=enabled,
-                     t_final=t_final, ref_age_s=ref_age_s, stride=stride,
-                     input_weighting=weighting)
+                     t_final=t_final, ref_age_s=ref_age_s, stride=stride)
     return Setup(prep, tmpl, hyps, ep, ds)
 
 

@@ -34,8 +34,10 @@ from jaxftc.closedloop import (
     as_arrays,
     as_tuples,
     initial_state,
+    join_discrete,
     rk4_step,
     sample_observer,
+    split_discrete,
 )
 from jaxftc.disturbances import current_increments, noise_sample
 
@@ -61,8 +63,9 @@ class SimSpec:
         draws: precision of the normal draws (noise, current increments): ``"float64"``
             (default) or ``"float32"`` (a different, faster random stream; the state stays in
             the loop's precision; accuracy in ``docs/montecarlo.md``).
-        samples: return a sampled observer's per-hold outputs
-            (:attr:`jaxftc.observers.Observer.sample`) as :attr:`SimResult.samples`
+        samples: return the sampled parts' per-hold outputs (a sampled observer's and the
+            monitor's, :attr:`jaxftc.observers.Observer.sample`,
+            :attr:`jaxftc.closedloop.LoopConfig.monitor`) as :attr:`SimResult.samples`
             (False: the programs do not carry them; the reduction-only batch programs,
             :func:`advance_blocks`, never do).
     """
@@ -323,12 +326,13 @@ def _run_block(params, key, spec, red, carry, b, steps, own_executor=False):
     def time(i):
         return (b * spec.hold_steps + i).astype(dtype) * spec.dt
 
-    # a sampled observer's discrete part at the hold's start, then its held state leaves the
-    # carry of the steps (the steps and own_executor's branch never see it)
+    # the sampled parts (a sampled observer, the monitor) at the hold's start, then their
+    # discrete state leaves the carry of the steps (the steps and own_executor's branch never
+    # see it)
     X, dc, acc = carry
     X, samp = sample_observer(params, spec.loop, X, time(jnp.zeros((), jnp.int32)), nu, b)
-    held = X.held
-    carry = (dataclasses.replace(X, held=()), dc, acc)
+    X, discrete = split_discrete(X)
+    carry = (X, dc, acc)
 
     def step(p, X, dc, i):
         return rk4_step(p, spec.loop, X, time(i), spec.dt, nu, dc)
@@ -358,7 +362,7 @@ def _run_block(params, key, spec, red, carry, b, steps, own_executor=False):
     if out and spec.hold_steps % spec.decimate == 0:
         out = {k: v[:: spec.decimate] for k, v in out.items()}
     X, dc, acc = carry
-    carry = (dataclasses.replace(X, held=held), dc, acc)
+    carry = (join_discrete(X, discrete), dc, acc)
     return carry, out, (samp if spec.samples else {})
 
 
@@ -417,17 +421,18 @@ SAMPLES = "__samples__"
 
 
 def finalize(carry: tuple, traj: dict) -> SimResult:
-    """:class:`SimResult` from the final carry (``ok`` flags NaN/inf/divergence; a sampled
-    observer's discrete state ``held`` must be finite, its size is not bounded: the GLR
-    sums grow with the run)."""
+    """:class:`SimResult` from the final carry (``ok`` flags NaN/inf/divergence; the sampled
+    parts' discrete state (``held``, ``mon_held``) must be finite, its size is not bounded:
+    the GLR sums grow with the run)."""
     X, _, (mx, sm, sa, sq, cnt, first, last) = carry
     X = as_arrays(X)
     traj = dict(traj)
     samples = traj.pop(SAMPLES, {})
-    leaves = jax.tree_util.tree_leaves(dataclasses.replace(X, held=()))
+    cont, discrete = split_discrete(X)
+    leaves = jax.tree_util.tree_leaves(cont)
     finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(v)) for v in leaves]))
     bounded = jnp.all(jnp.array([jnp.all(jnp.abs(v) < DIVERGENCE_BOUND) for v in leaves]))
-    for v in jax.tree_util.tree_leaves(X.held):
+    for v in jax.tree_util.tree_leaves(discrete):
         finite = finite & jnp.all(jnp.isfinite(v))
     ok = finite & bounded & jnp.all(jnp.isfinite(mx)) & jnp.all(jnp.isfinite(sq))
     return SimResult(X, Trajectories(traj), mx, sm, sa, sq, cnt, first, last, ok, samples)
