@@ -65,7 +65,7 @@ def compare(a_path: str, b_path: str) -> dict:
             res[k] = 0.0 if np.array_equal(x, y) else float("inf")
             continue
         fx, fy = np.isfinite(x), np.isfinite(y)
-        if not np.array_equal(fx, fy) or not np.array_equal(x[~fx], y[~fy]):
+        if not np.array_equal(fx, fy) or not np.array_equal(x[~fx], y[~fy], equal_nan=True):
             res[k] = float("inf")
             continue
         scale = np.max(np.abs(y[fy])) if fy.any() else 0.0

@@ -11,14 +11,16 @@ The observer's continuous state (``LoopState.obs``, integrated by RK4 with the l
 ``s = [q; q'; dc]`` the filter's estimate predicted between the samples by the model under the
 commanded input and the accommodated actuator faults, ``s' = f_ekf(s, tau + fa_acc(t))``;
 ``U`` the integral of the commanded input ``tau`` over the hold (``U' = tau``: RK4 integrates
-it with the stage weighting of :func:`jaxftc.detectors.run.rk4_step_tau`); ``base``, ``nu``,
+it with the weights of the RK4 stages, the input as the plant integrates it); ``base``, ``nu``,
 ``theta`` the accommodated faults ``f_h(t) = base_h + nu_h l(t - theta_h)``
 (:mod:`jaxftc.detectors.accommodation`), zero derivative. Its discrete
 state (``LoopState.held``) is ``(s+, P, bank, K, streak, candidate)``: the posterior and its
 covariance, the GLR bank, the last gain, the confirmation streak.
 
 At each sample ``t_b = b Ts`` (:attr:`~jaxftc.observers.Observer.sample`), exactly the steps
-of the watching loop :func:`jaxftc.detectors.run.simulate_one`:
+of the watching loop :func:`jaxftc.detectors.run.simulate_one` (the same observer as the
+loop's monitor, :attr:`jaxftc.closedloop.LoopConfig.monitor`, configuration ``monitor=True``:
+its continuous state ``U`` only, the accommodated faults in its discrete state):
 
 1. (``b >= 1``) predict from the previous posterior over the hold with its mean input
    ``u = U / Ts + fa_acc(t_b - Ts/2)`` (:func:`jaxftc.detectors.ekf.predict`) and the bank's
