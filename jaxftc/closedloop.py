@@ -122,6 +122,10 @@ class LoopConfig:
                              "part (sample and held_init), e.g. jaxftc.detectors.active."
                              "glr_observer(GLRObserverConfig(..., monitor=True)); got "
                              f"{type(mon).__name__} {mon!r}")
+        if mon is not None and (obs if self.observers else observers.OFF).sample is not None:
+            raise ValueError(f"LoopConfig.monitor beside the sampled observer {obs.name!r}: "
+                             "their per-hold outputs would share SimResult.samples; run the "
+                             "monitor beside a continuous observer (e.g. 'smo')")
 
     def __repr__(self) -> str:
         # the dataclass repr, with the monitor only where there is one
@@ -432,9 +436,9 @@ def sample_observer(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, nu,
     hold): ``y_b = measure(x(t), t, nu)`` [1.26], the same sample the loop reads there, then
     :attr:`~jaxftc.observers.Observer.sample` of the loop's observer (state ``obs``,
     ``held``) and of the monitor (:attr:`LoopConfig.monitor`: ``mon``, ``mon_held``).
-    Returns the state (tuples, those fields replaced) and the hold's outputs (the
-    observer's and the monitor's, one dict); the state unchanged and ``{}`` without a
-    sampled part. Refuses an output name both give."""
+    Returns the state (tuples, those fields replaced) and the hold's outputs (the one
+    sampled part's: :class:`LoopConfig` refuses a monitor beside a sampled observer); the
+    state unchanged and ``{}`` without a sampled part."""
     parts = [(o, f, h, w) for o, f, h, w in ((cfg.observer, "obs", "held", "observer"),
                                             (cfg.monitor, "mon", "mon_held", "monitor"))
              if o is not None and o.sample is not None]
@@ -446,10 +450,6 @@ def sample_observer(p: LoopParams, cfg: LoopConfig, X: LoopState, t: Array, nu,
     for obs, field, held_field, where in parts:
         state, held, out = obs.sample(ctx, p.user.get(where, {}), sv.arr(getattr(X, field)),
                                       getattr(X, held_field), y, b)
-        both = sorted(set(out) & set(outs))
-        if both:
-            raise ValueError(f"the monitor's per-hold outputs {both} have the names of the "
-                             "loop's observer's: give the monitor other output names")
         outs.update(out)
         X = dataclasses.replace(X, **{field: sv.vec(state), held_field: held})
     return X, outs

@@ -45,23 +45,17 @@ def _glr_study():
     return study
 
 
-def _monitor_collision(sc):
-    """``sample_observer`` of a loop whose sampled observer and monitor both output ``glr``."""
-    import dataclasses
-
-    from jaxftc import closedloop
+def _monitor_beside_sampled():
+    """A loop whose observer is sampled (the EKF + GLR bank) given a monitor too."""
+    from jaxftc.closedloop import LoopConfig
     from jaxftc.observers import Observer
 
     def mk(name):
         return Observer(name, lambda ctx, prm, st: None, lambda *a: (), size=0,
-                        sample=lambda ctx, prm, st, held, y, b: (st, held, {"glr": y[0]}),
+                        sample=lambda ctx, prm, st, held, y, b: (st, held, {}),
                         held_init=lambda ctx, prm: ())
 
-    b = scenarios.build(sc, decimate=0)
-    cfg = dataclasses.replace(b.spec.loop, actuator_observer=mk("a"), monitor=mk("b"))
-    nu = np.zeros(b.params.x0.shape[0])
-    X = closedloop.as_tuples(closedloop.initial_state(b.params, cfg, nu))
-    closedloop.sample_observer(b.params, cfg, X, np.float64(0.0), nu, 0)
+    LoopConfig(actuator_observer=mk("a"), monitor=mk("b"))
 
 
 def _files(tmp: Path) -> None:
@@ -226,13 +220,6 @@ CLI_CASES = [
 
 # (id, call, exception type, text the message must contain)
 API_CASES = [
-    ("loop-monitor-not-sampled", '`LoopConfig(monitor="glr")` (`jaxftc.closedloop`)',
-     lambda sc, tmp: __import__("jaxftc.closedloop").closedloop.LoopConfig(monitor="glr"),
-     ValueError, "LoopConfig.monitor must be None or an Observer with a sampled part"),
-    ("loop-monitor-output-collision",
-     '`closedloop.sample_observer(p, LoopConfig(actuator_observer=A, monitor=B), X, t, nu, b)`'
-     ' (A and B sampled observers that both output "glr")',
-     lambda sc, tmp: _monitor_collision(sc), ValueError, "give the monitor other output names"),
     ("glr-negative-threshold",
      '`glr_study.check_thresholds({**{v: {"fa1": 0.0} for v in glr_study.VARIANTS}, '
      '"llr_run": {"fa1": -1.0}}, ["fa1"])`',
@@ -280,6 +267,13 @@ API_CASES = [
      ScenarioError, "n_steps"),
     ("build-t-final-shorter-than-dt", '`scenarios.build(sc, t_final=1e-5)`',
      lambda sc, tmp: scenarios.build(sc, t_final=1e-5), ScenarioError, "n_steps"),
+    ("loop-monitor-not-sampled", '`LoopConfig(monitor="glr")` (`jaxftc.closedloop`)',
+     lambda sc, tmp: __import__("jaxftc.closedloop").closedloop.LoopConfig(monitor="glr"),
+     ValueError, "LoopConfig.monitor must be None or an Observer with a sampled part"),
+    ("loop-monitor-beside-sampled",
+     '`LoopConfig(actuator_observer=A, monitor=B)` (`A`, `B` observers with a sampled part, '
+     'named "a" and "b")',
+     lambda sc, tmp: _monitor_beside_sampled(), ValueError, "beside the sampled observer 'a'"),
 ]
 
 
