@@ -204,7 +204,9 @@ class LoopParams:
         user: the declared parameters of a user's controller, observer or residual generator,
             ``{"controller": {name: array}, "observer": {...}, "residual": {...}}`` (only the
             parts that declare any; empty for the built-ins, which read ``gains``): leaves like
-            the gains (batched, differentiated, tuned as ``controller.NAME``).
+            the gains (batched, differentiated, tuned as ``controller.NAME``); ``"monitor"``:
+            the monitor's numbers (:attr:`LoopConfig.monitor`; the GLR monitor's
+            ``{"ekf": EKFParams}``, :func:`jaxftc.detectors.run.simulate_one`).
     """
 
     plant: ELPlant

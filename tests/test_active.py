@@ -214,3 +214,29 @@ def test_observer_config_refuses_bad_settings():
     with pytest.raises(ValueError, match="confirm must be >= 1"):
         dataclasses.replace(cfg, confirm=0)
     assert active.glr_observer(cfg) == scenarios.build(sc, decimate=0).spec.loop.observer
+
+
+def test_monitor_only_watches():
+    """The bank as the loop's monitor changes nothing of the loop: the final plant, observer
+    and filter states equal the loop's without the monitor bit for bit, and its samples are
+    the watching loop's statistics."""
+    from jaxftc import closedloop
+
+    sc = _scenario(FAULT_A, 2.0, glr={"window_s": 1.0, "thresholds": INF})
+    scw = copy.deepcopy(sc)
+    scw["loop"] = {"controller": "ftc1", "actuator_observer": "smo"}
+    bw = scenarios.build(scw, decimate=0)
+    cfg = scenarios.build(sc, decimate=0).spec.loop.observer.sample.cfg
+    ds = R.make_spec(bw.params, bw.spec, cfg.bank.hypotheses, window_s=1.0)
+    ep = R.make_params(bw.params, bw.spec)
+    p = dataclasses.replace(bw.params, user={**bw.params.user, "monitor": {"ekf": ep}})
+    key = jax.random.key(5)
+    with_mon = simulate_jit(p, key, ds.spec())
+    alone = simulate_jit(bw.params, key, ds.sim)
+    assert ds.spec().loop.monitor is not None and ds.sim.loop.monitor is None
+    a, b = closedloop.split_discrete(with_mon.final)[0], alone.final
+    for f in ("x", "z", "q1h", "q2h", "h2h", "rfa", "rfs"):
+        np.testing.assert_array_equal(np.asarray(getattr(a, f)), np.asarray(getattr(b, f)), f)
+    assert np.asarray(with_mon.final.mon).shape == (3,)  # the monitor's U only
+    assert alone.samples == {} and with_mon.samples["glr"].shape == (ds.n_blocks, 4)
+    assert bool(with_mon.ok) and np.all(np.isfinite(with_mon.samples["glr"]))

@@ -354,7 +354,7 @@ def test_accommodation_step(noisy):
     s1, P1, b1, acc1, fired, _ = _accommodate(ds, thr, stats, s, P, bank, acc, tb, K, Hm)
     assert int(fired) == -1 and int(acc1[3]) == 1 and np.array_equal(s1, s)
     s2, P2, b2, acc2, fired, fnu = _accommodate(ds, thr, stats, s1, P1, bank, acc1, tb, K,
-                                                  Hm)
+                                                Hm)
     assert int(fired) == 1 and float(fnu) == 1.7
     # the bank holds the prior signature: the correction uses delta+ = delta - K H delta
     # (fa2 is an actuator hypothesis: no sensor term)
@@ -374,13 +374,14 @@ def test_accommodation_step(noisy):
     assert abs(float(acc2[2][1]) - (20.0 - 5 * su.Ts)) < 1e-12
     assert float(jnp.abs(b2.delta).max()) == 0.0 and int(b2.k) == 0
     # a later confirmation of the same hypothesis freezes the earlier part at its level now
-    # and starts the new one at its own onset (fs, a 10 s ramp: half-way at 5 s)
+    # (fs, a 10 s ramp: half-way at 5 s, 1.5) and adds the remainder's present level, held
+    # (nu_hat 2.0 times its ramp's 0.3 s / 10 s: 0.06), not a ramp from its young onset
     acc3 = (z, z.at[3].set(3.0), z.at[3].set(10.0), jnp.asarray(1), jnp.asarray(3))
     stats3 = {**stats, "glr": jnp.asarray([1.0, 2.0, 2.0, 30.0])}
     _, _, _, acc4, fired, _ = _accommodate(ds, thr, stats3, s, P, bank, acc3,
-                                              jnp.asarray(15.0), K, Hm)
+                                           jnp.asarray(15.0), K, Hm)
     assert int(fired) == 3
-    assert float(acc4[0][3]) == 1.5 and float(acc4[1][3]) == 2.0
+    assert abs(float(acc4[0][3]) - (1.5 + 2.0 * 0.03)) < 1e-12 and float(acc4[1][3]) == 0.0
     assert abs(float(acc4[2][3]) - (15.0 - 3 * su.Ts)) < 1e-12
     # the sensor ramp (fs: 10 s to 3) half-way, along Ds
     nu = jnp.zeros(Hn).at[3].set(3.0)
@@ -446,7 +447,7 @@ def test_store_memory_estimate_bounds_the_measured_peak(noisy):
     fields = ("glr", "llr", "C_ref", "nis")
     nb, H = su.ds.n_blocks, len(su.names)
     kept, returned = store.per_run_numbers(su, fields)
-    assert kept == 3 * nb * H + nb + 5 and returned == 5 * nb * H + nb + 5
+    assert kept == 3 * nb * H + nb + 5 and returned == 6 * nb * H + nb + 5
     proto = mc.Protocol(classes=("none",), templates=su.templates, onset=PROTO["onset"],
                         window=PROTO["window"], levels=np.full(len(su.prep.channels), np.inf))
     C = N_RUNS // 4

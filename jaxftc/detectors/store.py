@@ -108,8 +108,9 @@ def _to_dataset(su, fields: Sequence[str]):
 
 
 #: the per-sample outputs of :func:`jaxftc.detectors.run.run_batch` per hypothesis (``glr``,
-#: ``llr``, ``age``, ``nu_hat``, ``C_llr``) and without (``nis``), what a chunk returns
-BATCH_FIELDS_H, BATCH_FIELDS_1 = 5, 1
+#: ``llr``, ``age``, ``nu_hat``, ``C_llr``, ``C_ref``) and without (``nis``), what a chunk
+#: returns (no thresholds: no accommodation outputs)
+BATCH_FIELDS_H, BATCH_FIELDS_1 = 6, 1
 
 
 def per_run_numbers(su, fields: Sequence[str]) -> tuple[int, int]:
