@@ -57,6 +57,19 @@ def _glr_study():
     return study
 
 
+def _monitor_beside_sampled():
+    """A loop whose observer is sampled (the EKF + GLR bank) given a monitor too."""
+    from jaxftc.closedloop import LoopConfig
+    from jaxftc.observers import Observer
+
+    def mk(name):
+        return Observer(name, lambda ctx, prm, st: None, lambda *a: (), size=0,
+                        sample=lambda ctx, prm, st, held, y, b: (st, held, {}),
+                        held_init=lambda ctx, prm: ())
+
+    LoopConfig(actuator_observer=mk("a"), monitor=mk("b"))
+
+
 def _files(tmp: Path) -> None:
     """The input files some cases read."""
     (tmp / "run4.toml").write_text(f'study = "thresholds"\nscenario = "{N3}"\nrun = 4\n')
@@ -271,6 +284,13 @@ API_CASES = [
      ScenarioError, "n_steps"),
     ("build-t-final-shorter-than-dt", '`scenarios.build(sc, t_final=1e-5)`',
      lambda sc, tmp: scenarios.build(sc, t_final=1e-5), ScenarioError, "n_steps"),
+    ("loop-monitor-not-sampled", '`LoopConfig(monitor="glr")` (`jaxftc.closedloop`)',
+     lambda sc, tmp: __import__("jaxftc.closedloop").closedloop.LoopConfig(monitor="glr"),
+     ValueError, "LoopConfig.monitor must be None or an Observer with a sampled part"),
+    ("loop-monitor-beside-sampled",
+     '`LoopConfig(actuator_observer=A, monitor=B)` (`A`, `B` observers with a sampled part, '
+     'named "a" and "b")',
+     lambda sc, tmp: _monitor_beside_sampled(), ValueError, "beside the sampled observer 'a'"),
 ]
 
 
