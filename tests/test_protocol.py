@@ -152,7 +152,20 @@ def test_glr_threshold_runs_follow_the_false_alarm_target(monkeypatch, capsys):
     monkeypatch.setattr(study, "confusion", capture)
     with pytest.raises(Stop):
         main(["confusion", N3, "--runs-per-class", "2", "--detector", "glr"])
-    assert seen["thresholds_runs"] == 1000
+    # the CLI leaves the default to its one home, study.confusion (None -> 10 / alpha runs)
+    assert seen["thresholds_runs"] is None
+    stop_thresholds = {}
+
+    def capture_thresholds(sc, runs, **k):
+        stop_thresholds["runs"] = runs
+        raise Stop
+
+    monkeypatch.undo()
+    monkeypatch.setattr(study, "thresholds", capture_thresholds)
+    with pytest.raises(Stop):
+        main(["confusion", N3, "--runs-per-class", "2", "--detector", "glr"])
+    assert stop_thresholds["runs"] == 1000
+    monkeypatch.setattr(study, "confusion", capture)
     seen.clear()
     with pytest.raises(Stop):
         main(["confusion", N3, "--runs-per-class", "2", "--detector", "glr",
