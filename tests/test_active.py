@@ -225,6 +225,37 @@ def test_observer_config_refuses_bad_settings():
     assert active.glr_observer(cfg) == scenarios.build(sc, decimate=0).spec.loop.observer
 
 
+def test_filter_only_current_random_walk():
+    """``[glr] q_w`` is the filter's own current random walk: the active loop's filter and the
+    GLR studies' watching filter take it, the true current keeps ``current.q_w``; unset, the
+    filter takes the scenario's; a wrong size is refused by the observer's configuration."""
+    from jaxftc.detectors import study as S
+
+    yaw = [1e-3, 1e-3, 1e-6]
+    base = scenarios.build(_scenario([], 4.0), decimate=0)
+    b = scenarios.build(_scenario([], 4.0, glr={"q_w": yaw}), decimate=0)
+    cfg0, cfg = (x.spec.loop.observer.sample.cfg for x in (base, b))
+    assert cfg0.q_w is None and cfg.q_w == tuple(yaw)
+    true_qw = [1e-3, 1e-3, 0.0]
+    for x in (base, b):  # the plant's current is the scenario's either way
+        np.testing.assert_array_equal(np.asarray(x.params.current.q_w), true_qw)
+    np.testing.assert_array_equal(np.asarray(active.ekf_params(cfg0, base.params).q_w), true_qw)
+    np.testing.assert_array_equal(np.asarray(active.ekf_params(cfg, b.params).q_w), yaw)
+    assert b.spec != base.spec  # another filter, another program
+    # the watching filter of the GLR studies (`jaxftc thresholds ... --set glr.q_w=[...]`)
+    sc = copy.deepcopy(dict(scenarios.load("thesis-ch3-noise")))
+    sc["glr"] = {"q_w": yaw}
+    np.testing.assert_array_equal(np.asarray(S.setup(sc, 30.0, **S.glr_settings(sc)).ep.q_w),
+                                  yaw)
+    del sc["glr"]
+    np.testing.assert_array_equal(np.asarray(S.setup(sc, 30.0, **S.glr_settings(sc)).ep.q_w),
+                                  true_qw)
+    with pytest.raises(ValueError, match=r"q_w must be 3 finite numbers >= 0"):
+        dataclasses.replace(cfg, q_w=(1e-3, 1e-3))
+    with pytest.raises(ValueError, match=r"q_w must be 3 finite numbers >= 0"):
+        dataclasses.replace(cfg, q_w=(1e-3, 1e-3, -1.0))
+
+
 def test_monitor_only_watches():
     """The bank as the loop's monitor changes nothing of the loop: the final plant, observer
     and filter states equal the loop's without the monitor bit for bit, and its samples are

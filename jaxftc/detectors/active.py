@@ -76,6 +76,9 @@ class GLRObserverConfig:
             nominal, ``fa_hat += dc_hat - dc_nom`` (the law then rejects the current's random
             walk and whatever part of a fault the current state has absorbed; off: the
             thesis' FTC1, which cancels estimated faults only).
+        q_w: (m,) the filter's own current random-walk intensity (N^2/s, N^2/s, N^2 m^2/s
+            for the AUV), static and not scaled by the noise studies; None: the loop's
+            ``current.q_w`` (traced). The true current is the loop's either way.
         monitor: the observer is the loop's monitor (:attr:`jaxftc.closedloop.LoopConfig.
             monitor`, the watching loop): its continuous state is only ``U`` (m,), the
             accommodated faults join the discrete state, ``(s+, P, bank, K, streak,
@@ -96,6 +99,7 @@ class GLRObserverConfig:
     dc_rel0: float = DEFAULTS["dc_rel0"]
     dc_abs0: float = DEFAULTS["dc_abs0"]
     cancel_current: bool = False
+    q_w: tuple[float, ...] | None = None
     monitor: bool = False
     record_state: bool = False
 
@@ -112,6 +116,10 @@ class GLRObserverConfig:
             raise ValueError(f"confirm must be >= 1 sample, got {self.confirm}")
         if abs(self.bank.Ts - self.filt.Ts) > 1e-12 * self.filt.Ts:
             raise ValueError("the bank's and the filter's sample times differ")
+        if self.q_w is not None and (len(self.q_w) != self.bank.m or
+                                     not all(v >= 0 and np.isfinite(v) for v in self.q_w)):
+            raise ValueError(f"q_w must be {self.bank.m} finite numbers >= 0 (or None: the "
+                             f"loop's current.q_w), got {self.q_w}")
 
     @property
     def m(self) -> int:
@@ -166,7 +174,8 @@ def ekf_params(cfg: GLRObserverConfig, loop) -> ekf.EKFParams:
     """The filter's numbers from the loop's (traced, batched) :class:`LoopParams`, as
     :func:`jaxftc.detectors.run.make_params` makes them with its defaults: the model plant,
     ``C_out``, the noise ``sigma`` (``sigma_floor`` on every output of a noise-free loop),
-    the current's ``q_w`` and ``dc_nom`` (a plant without a current: :data:`NO_CURRENT`)."""
+    the current's ``q_w`` (``cfg.q_w`` where given) and ``dc_nom`` (a plant without a
+    current: :data:`NO_CURRENT`, its ``q_w`` unless ``cfg.q_w`` is given)."""
     m = loop.model.m
     dt = loop.x0.dtype
     sigma = jnp.broadcast_to(jnp.asarray(loop.noise.sigma, dt), (2 * m,))
@@ -174,7 +183,8 @@ def ekf_params(cfg: GLRObserverConfig, loop) -> ekf.EKFParams:
     q_w = jnp.broadcast_to(jnp.asarray(loop.current.q_w, dt), (m,))
     dc_nom = jnp.asarray(loop.current.dc_nom, dt)
     none = ~jnp.any(q_w != 0) & ~jnp.any(dc_nom != 0)
-    q_w = jnp.where(none, jnp.asarray(NO_CURRENT["q_w"], dt), q_w)
+    q_w = jnp.where(none, jnp.asarray(NO_CURRENT["q_w"], dt), q_w) if cfg.q_w is None \
+        else jnp.asarray(cfg.q_w, dt)
     dc_abs0 = jnp.where(none, NO_CURRENT["dc_abs0"], cfg.dc_abs0).astype(dt)
     return ekf.EKFParams(loop.model, jnp.asarray(loop.design.C_out, dt), sigma, q_w,
                          jnp.full((m,), cfg.q_v, dt), dc_nom,
@@ -356,8 +366,9 @@ def scenario_config(sc: Mapping, m: int, Ds: Any, Ts: float, mapping: str) -> GL
     "glr"``): the hypotheses from its fault classes exactly as
     :func:`jaxftc.detectors.study.setup` makes them (the design's classes, the
     ``montecarlo.faults`` sizes), the [glr] table's window, stride, substeps, ref_age_s,
-    sigma_floor, and its ``thresholds = {hypothesis: T}`` (every hypothesis, inf allowed),
-    ``stat``, ``confirm``. Raises :class:`ScenarioError` naming the key and the fix."""
+    sigma_floor, q_w (the filter's current random walk; its size checked when the scenario
+    is built, :func:`jaxftc.scenarios.plants.check_sizes`), and its ``thresholds =
+    {hypothesis: T}`` (every hypothesis, inf allowed), ``stat``, ``confirm``. Raises :class:`ScenarioError` naming the key and the fix."""
     from jaxftc.detectors import run as R
     from jaxftc.scenarios.built import Residuals
     from jaxftc.studies.setup import class_templates, settings
@@ -404,6 +415,8 @@ def scenario_config(sc: Mapping, m: int, Ds: Any, Ts: float, mapping: str) -> GL
     if cancel and mapping != "force":
         raise ScenarioError("glr.cancel_current = true cancels the current as a force: it "
                             f"needs current.mapping = \"force\", got {mapping!r}")
+    q_w = None if tab.get("q_w") is None else tuple(
+        float(v) for v in np.broadcast_to(np.asarray(tab["q_w"], dtype=float), (m,)))
     return GLRObserverConfig(bank, filt, tuple(T), stat, confirm,
                              sigma_floor=float(get("sigma_floor")),
-                             cancel_current=bool(cancel))
+                             cancel_current=bool(cancel), q_w=q_w)

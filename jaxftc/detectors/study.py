@@ -249,7 +249,7 @@ def default_thresholds_runs(alpha: float = 0.01) -> int:
 
 
 #: keys of the scenario's [glr] table and the detector keyword each sets
-GLR_KEYS = ("window_s", "stride", "sigma_floor", "substeps", "ref_age_s")
+GLR_KEYS = ("window_s", "stride", "sigma_floor", "substeps", "ref_age_s", "q_w")
 #: keys of the [glr] table that configure the active loop's accommodation only
 #: (:data:`jaxftc.detectors.active.ACTIVE_KEYS`; the studies' detector watches)
 _ACTIVE_KEYS = ("thresholds", "stat", "confirm", "cancel_current")
@@ -257,7 +257,8 @@ _ACTIVE_KEYS = ("thresholds", "stat", "confirm", "cancel_current")
 
 def glr_settings(sc: Mapping, **overrides) -> dict:
     """The detector's settings: the scenario's ``[glr]`` table (``window_s`` s, ``stride``
-    holds, ``sigma_floor``, ``substeps``, ``ref_age_s`` s; unset: the detector's defaults,
+    holds, ``sigma_floor``, ``substeps``, ``ref_age_s`` s, ``q_w`` the filter's current
+    random-walk intensity, the true current's unchanged; unset: the detector's defaults,
     :data:`jaxftc.detectors.run.DEFAULTS`) < ``overrides`` that are not None (the command
     line's ``--glr-window``/``--glr-stride``/``--glr-floor``). ``sc``: a scenario dict or a
     :class:`~jaxftc.scenarios.BuiltScenario`."""
