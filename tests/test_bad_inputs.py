@@ -6,6 +6,7 @@ subprocess to show the console entry point prints no traceback either."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -243,6 +244,11 @@ API_CASES = [
      '.observer, np.zeros(3))`',
      lambda sc, tmp: _glr_active().confirmed(_glr_observer(), np.zeros(3)), ValueError,
      "24 entries (4m + 3H), got shape (3,)"),
+    ("glr-config-q-w-size",
+     '`dataclasses.replace(scenarios.build(scenarios.load("thesis-ch3-noise-active")).spec.loop'
+     '.observer.sample.cfg, q_w=(1e-3, 1e-3))`',
+     lambda sc, tmp: dataclasses.replace(_glr_observer().sample.cfg, q_w=(1e-3, 1e-3)),
+     ValueError, "q_w must be 3 finite numbers >= 0"),
     ("study-given-a-name", '`mc.thresholds("thesis-ch3-noise", 4)`',
      lambda sc, tmp: mc.thresholds(N3, 4), TypeError, "scenarios.load"),
     ("thresholds-runs-0", '`mc.thresholds(sc, 0)`',

@@ -368,7 +368,8 @@ def scenario_config(sc: Mapping, m: int, Ds: Any, Ts: float, mapping: str) -> GL
     ``montecarlo.faults`` sizes), the [glr] table's window, stride, substeps, ref_age_s,
     sigma_floor, q_w (the filter's current random walk; its size checked when the scenario
     is built, :func:`jaxftc.scenarios.plants.check_sizes`), and its ``thresholds =
-    {hypothesis: T}`` (every hypothesis, inf allowed), ``stat``, ``confirm``. Raises :class:`ScenarioError` naming the key and the fix."""
+    {hypothesis: T}`` (every hypothesis, inf allowed), ``stat``, ``confirm``. Raises
+    :class:`ScenarioError` naming the key and the fix."""
     from jaxftc.detectors import run as R
     from jaxftc.scenarios.built import Residuals
     from jaxftc.studies.setup import class_templates, settings
