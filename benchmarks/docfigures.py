@@ -312,9 +312,34 @@ def laws_figures() -> list[Figure]:
     return out
 
 
+YAW_JSON = "results-active-yaw.json"
+
+
+def _ratio_cell(r: dict) -> str:
+    """A paired ratio with its interval: three decimals below 1, two from 1."""
+    f = ".3f" if r["ratio"] < 1 else ".2f"
+    return f"{r['ratio']:{f}} [{r['ci'][0]:{f}}, {r['ci'][1]:{f}}]"
+
+
+def active_yaw_table(d: dict) -> str:
+    """docs/active.md's table of the filter-only yaw random walk: active-tuned / variant per
+    filter intensity and class (``benchmarks/active_yaw.py``)."""
+    rows = d["active_tuned_over_variant"]
+    lines = ["| `q` (N² m²/s) | " + " | ".join(LAW_GROUPS) + " |",
+             "|---" * (len(LAW_GROUPS) + 1) + "|"]
+    for name, q in (("yaw8", "1e-8"), ("yaw7", "1e-7"), ("yaw6", "1e-6"), ("yaw5", "1e-5")):
+        lines.append(f"| {q} | " + " | ".join(_ratio_cell(rows[name][g]) for g in LAW_GROUPS)
+                     + " |")
+    return "\n".join(lines)
+
+
+def active_yaw_figures() -> list[Figure]:
+    return [Figure("docs/active.md", active_yaw_table(load(YAW_JSON)), YAW_JSON)]
+
+
 #: every figure source; a new results JSON adds its function here
 SOURCES = (glr_figures, readme_timing_figures, detectability_timing_figures, study_figures,
-           numba_figures, glr_rerun_figures, laws_figures)
+           numba_figures, glr_rerun_figures, laws_figures, active_yaw_figures)
 
 
 def figures() -> list[Figure]:
