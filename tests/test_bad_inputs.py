@@ -6,6 +6,7 @@ subprocess to show the console entry point prints no traceback either."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -243,6 +244,11 @@ API_CASES = [
      '.observer, np.zeros(3))`',
      lambda sc, tmp: _glr_active().confirmed(_glr_observer(), np.zeros(3)), ValueError,
      "24 entries (4m + 3H), got shape (3,)"),
+    ("glr-config-q-w-size",
+     '`dataclasses.replace(scenarios.build(scenarios.load("thesis-ch3-noise-active")).spec.loop'
+     '.observer.sample.cfg, q_w=(1e-3, 1e-3))`',
+     lambda sc, tmp: dataclasses.replace(_glr_observer().sample.cfg, q_w=(1e-3, 1e-3)),
+     ValueError, "q_w must be 3 finite numbers >= 0"),
     ("study-given-a-name", '`mc.thresholds("thesis-ch3-noise", 4)`',
      lambda sc, tmp: mc.thresholds(N3, 4), TypeError, "scenarios.load"),
     ("thresholds-runs-0", '`mc.thresholds(sc, 0)`',
@@ -889,6 +895,10 @@ CLI_CASES_29 = [
      "--onset", 2),
     ("glr-unknown-key", ["confusion", N3, "--runs-per-class", "2", "--set", "glr.windw=3"],
      "windw", 2),
+    ("glr-q-w-size", ["thresholds", N3, *G, "--runs", "2", "--set", "glr.q_w=[1e-3,1e-3]"],
+     "glr.q_w has shape 2", 2),
+    ("glr-q-w-negative", ["thresholds", N3, *G, "--runs", "2", "--set", "glr.q_w=-1e-6"],
+     "glr.q_w must be >= 0", 2),
     ("confusion-seed-negative", ["confusion", N3, "--runs-per-class", "2", "--seed", "-1"],
      "--seed", 2),
     ("glr-thresholds-seed-negative", ["thresholds", N3, *G, "--runs", "2", "--seed", "-1"],
