@@ -69,7 +69,7 @@ def compensation(cfg: glr.GLRConfig, acc_base: Array, acc_nu: Array, acc_on: Arr
 
 def accommodate(cfg: glr.GLRConfig, Ts: float, stat: str, confirm: int, thr: Array,
                 stats: dict, s: Array, P: Array, bank: glr.BankState, acc: tuple, tb: Array,
-                K: Array, H: Array) -> tuple:
+                K: Array, H: Array, refine: bool = False) -> tuple:
     """The confirmation and incorporation step at sample time ``tb`` (all ``where``).
 
     Args:
@@ -78,7 +78,8 @@ def accommodate(cfg: glr.GLRConfig, Ts: float, stat: str, confirm: int, thr: Arr
         s (ns,), P (ns, ns): the posterior. acc: ``(acc_base (H,), acc_nu (H,), acc_on
             (H,), streak () int, candidate () int)``. K (ns, n), H (n, ns): the measurement's gain and output
             matrix (the signature corrected is the bank's posterior,
-            :func:`jaxftc.detectors.glr.posterior`).
+            :func:`jaxftc.detectors.glr.posterior`). refine: also refine the accommodated
+            faults (:func:`_refinement`) when no hypothesis is confirmed.
     Returns:
         ``(s, P, bank, acc, fired, fired_nu)``: ``fired`` () the confirmed hypothesis' index
         or -1, ``fired_nu`` its size estimate (0 when none).
@@ -91,6 +92,13 @@ def accommodate(cfg: glr.GLRConfig, Ts: float, stat: str, confirm: int, thr: Arr
     fire = streak >= confirm
     age, slot = stats["age"][h], stats["slot"][h]
     nu = stats["nu_hat"][h]
+    if refine:
+        r_fire, r_h, r_nu, r_age, r_slot = _refinement(cfg, bank, acc_base, acc_nu)
+        r_fire = r_fire & ~fire
+        h = jnp.where(r_fire, r_h, h)
+        nu, age, slot = (jnp.where(r_fire, a, b) for a, b in
+                         ((r_nu, nu), (r_age, age), (r_slot, slot)))
+        fire = fire | r_fire
     delta = glr.posterior(cfg, bank, K, H, h, slot)
     C = bank.C[h, slot]
     s = jnp.where(fire, s + nu * delta, s)
@@ -111,3 +119,30 @@ def accommodate(cfg: glr.GLRConfig, Ts: float, stat: str, confirm: int, thr: Arr
     streak = jnp.where(fire, 0, streak)
     return (s, P, bank, (acc_base, acc_nu, acc_on, streak, h.astype(jnp.int32)),
             jnp.where(fire, h, -1), jnp.where(fire, nu, 0.0))
+
+
+def _refinement(cfg: glr.GLRConfig, bank: glr.BankState, acc_base: Array, acc_nu: Array
+                ) -> tuple:
+    """The refinement of an accommodated sensor fault: once the bank (restarted at the last
+    confirmation or refinement) has a full window, the remainder of every accommodated
+    sensor hypothesis is estimated at the window's oldest onset, ``nu = d / C`` of the last
+    slot (its size estimate from the whole window: standard deviation ``1 / sqrt(C)``), and
+    the one with the largest ``|d| / sqrt(C)`` is incorporated as a remainder (its present
+    level held), with no threshold. The sizes the bank made at the confirmations, from the
+    few samples after an onset, are so corrected from a window of data every window; a fault
+    never confirmed is never refined. Sensor faults only: a sensor fault's size error biases
+    the filter's estimate and nothing absorbs it, while an actuator fault's is absorbed by
+    the filter's disturbance state (refining those as well made the fa1 and fa2 classes
+    2.5 % worse at the thesis' noise, docs/active.md). Returns ``(fire, h, nu, age,
+    slot)``."""
+    W = cfg.window
+    age = (W - 1) * cfg.stride + bank.phase
+    full = age <= bank.k - 1
+    sensor = jnp.asarray([h.target == "sensor" for h in cfg.hypotheses])
+    on = ((acc_nu != 0) | (acc_base != 0)) & sensor
+    d, C = bank.d[:, W - 1], bank.C[:, W - 1]
+    okC = C > 1e-300
+    z = jnp.where(on & okC, jnp.abs(d) / jnp.sqrt(jnp.where(okC, C, 1.0)), -1.0)
+    h = jnp.argmax(z)
+    nu = jnp.where(okC[h], d[h] / jnp.where(okC[h], C[h], 1.0), 0.0)
+    return full & (z[h] >= 0), h, nu, age, jnp.asarray(W - 1, jnp.int32)

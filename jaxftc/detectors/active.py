@@ -84,6 +84,8 @@ class GLRObserverConfig:
             accommodated faults join the discrete state, ``(s+, P, bank, K, streak,
             candidate, base, nu, theta)``; no estimate, no prediction between the samples.
         record_state: also output the posterior ``s`` (3m,) per hold.
+        refine: refine the accommodated faults' sizes once per window from the bank's
+            whole-window estimate (:func:`jaxftc.detectors.accommodation.accommodate`).
 
     With every threshold inf the accommodation (compensation, confirmation) is left out of
     the program and its outputs (``fired``, ``fired_nu``, ``acc_nu``) are not given.
@@ -102,6 +104,7 @@ class GLRObserverConfig:
     q_w: tuple[float, ...] | None = None
     monitor: bool = False
     record_state: bool = False
+    refine: bool = False
 
     def __post_init__(self):
         H = len(self.bank.hypotheses)
@@ -268,7 +271,8 @@ def _sample(cfg: GLRObserverConfig, ctx, prm, state, held, y, b):
         thr = jnp.asarray(cfg.thresholds, s.dtype)
         s, P, bank, (acc_base, acc_nu, acc_on, streak, cand), fired, fnu = \
             accommodation.accommodate(cfg.bank, Ts, cfg.stat, cfg.confirm, thr, stats, s, P,
-                                      bank, (acc_base, acc_nu, acc_on, streak, cand), tb, K, H)
+                                      bank, (acc_base, acc_nu, acc_on, streak, cand), tb, K, H,
+                                      cfg.refine)
         K = jnp.where(fired >= 0, 0.0, K)  # a restarted bank has nothing to correct
         # the accommodated sizes once every profile has run out (the faults' final sizes)
         out.update(fired=fired, fired_nu=fnu, acc_nu=acc_base + acc_nu)
@@ -358,7 +362,7 @@ register_observer("glr", _unconfigured, _unconfigured, actuator=True, configure=
 
 
 #: keys of the scenario's [glr] table that configure the active loop's accommodation
-ACTIVE_KEYS = ("thresholds", "stat", "confirm", "cancel_current")
+ACTIVE_KEYS = ("thresholds", "stat", "confirm", "cancel_current", "refine")
 
 
 def scenario_config(sc: Mapping, m: int, Ds: Any, Ts: float, mapping: str) -> GLRObserverConfig:
@@ -418,6 +422,9 @@ def scenario_config(sc: Mapping, m: int, Ds: Any, Ts: float, mapping: str) -> GL
                             f"needs current.mapping = \"force\", got {mapping!r}")
     q_w = None if tab.get("q_w") is None else tuple(
         float(v) for v in np.broadcast_to(np.asarray(tab["q_w"], dtype=float), (m,)))
+    refine = tab.get("refine")
+    if refine is not None and not isinstance(refine, bool):
+        raise ScenarioError(f"glr.refine must be true or false, got {refine!r}")
     return GLRObserverConfig(bank, filt, tuple(T), stat, confirm,
                              sigma_floor=float(get("sigma_floor")),
-                             cancel_current=bool(cancel), q_w=q_w)
+                             cancel_current=bool(cancel), q_w=q_w, refine=bool(refine))

@@ -141,6 +141,12 @@ LAWS: dict[str, Law] = {law.name: law for law in (
         observer="glr",
         description="the active loop with the PD gains K0, K1 tuned for it at the thesis' "
                     "noise (thesis-ch3-noise-active-tuned, docs/active.md)"),
+    Law("active-yaw", {}, tables_from="thesis-ch3-noise-active-yaw",
+        tables=("loop", "glr", "controller", "observer", "gains.K0", "gains.K1"),
+        observer="glr",
+        description="the active loop with a yaw disturbance random walk in its filter, its "
+                    "disturbance estimate cancelled, stiffer x, y gains "
+                    "(thesis-ch3-noise-active-yaw, docs/active.md)"),
 )}
 #: the variants a study runs when none are named (an unavailable one skipped with a note)
 DEFAULT_LAWS = ("pd", "noreconf", "ftc1", "active")
