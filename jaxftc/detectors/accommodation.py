@@ -69,7 +69,7 @@ def compensation(cfg: glr.GLRConfig, acc_base: Array, acc_nu: Array, acc_on: Arr
 
 def accommodate(cfg: glr.GLRConfig, Ts: float, stat: str, confirm: int, thr: Array,
                 stats: dict, s: Array, P: Array, bank: glr.BankState, acc: tuple, tb: Array,
-                K: Array, H: Array, refine: bool = False) -> tuple:
+                K: Array, H: Array, refine: bool = False, dwell: int = 0) -> tuple:
     """The confirmation and incorporation step at sample time ``tb`` (all ``where``).
 
     Args:
@@ -79,7 +79,9 @@ def accommodate(cfg: glr.GLRConfig, Ts: float, stat: str, confirm: int, thr: Arr
             (H,), streak () int, candidate () int)``. K (ns, n), H (n, ns): the measurement's gain and output
             matrix (the signature corrected is the bank's posterior,
             :func:`jaxftc.detectors.glr.posterior`). refine: also refine the accommodated
-            faults (:func:`_refinement`) when no hypothesis is confirmed.
+            faults (:func:`_refinement`) when no hypothesis is confirmed. dwell: samples the
+            bank must have accumulated since its last restart (the last incorporation)
+            before a confirmation (0: none).
     Returns:
         ``(s, P, bank, acc, fired, fired_nu)``: ``fired`` () the confirmed hypothesis' index
         or -1, ``fired_nu`` its size estimate (0 when none).
@@ -89,7 +91,7 @@ def accommodate(cfg: glr.GLRConfig, Ts: float, stat: str, confirm: int, thr: Arr
     h = jnp.argmax(ex)
     pos = ex[h] > 0
     streak = jnp.where(pos, jnp.where(h == cand, streak + 1, 1), 0)
-    fire = streak >= confirm
+    fire = (streak >= confirm) & (bank.k >= dwell)
     age, slot = stats["age"][h], stats["slot"][h]
     nu = stats["nu_hat"][h]
     if refine:

@@ -105,6 +105,7 @@ class GLRObserverConfig:
     monitor: bool = False
     record_state: bool = False
     refine: bool = False
+    dwell_s: float = 0.0
 
     def __post_init__(self):
         H = len(self.bank.hypotheses)
@@ -272,7 +273,7 @@ def _sample(cfg: GLRObserverConfig, ctx, prm, state, held, y, b):
         s, P, bank, (acc_base, acc_nu, acc_on, streak, cand), fired, fnu = \
             accommodation.accommodate(cfg.bank, Ts, cfg.stat, cfg.confirm, thr, stats, s, P,
                                       bank, (acc_base, acc_nu, acc_on, streak, cand), tb, K, H,
-                                      cfg.refine)
+                                      cfg.refine, int(round(cfg.dwell_s / Ts)))
         K = jnp.where(fired >= 0, 0.0, K)  # a restarted bank has nothing to correct
         # the accommodated sizes once every profile has run out (the faults' final sizes)
         out.update(fired=fired, fired_nu=fnu, acc_nu=acc_base + acc_nu)
@@ -362,7 +363,7 @@ register_observer("glr", _unconfigured, _unconfigured, actuator=True, configure=
 
 
 #: keys of the scenario's [glr] table that configure the active loop's accommodation
-ACTIVE_KEYS = ("thresholds", "stat", "confirm", "cancel_current", "refine")
+ACTIVE_KEYS = ("thresholds", "stat", "confirm", "cancel_current", "refine", "dwell_s")
 
 
 def scenario_config(sc: Mapping, m: int, Ds: Any, Ts: float, mapping: str) -> GLRObserverConfig:
@@ -422,9 +423,14 @@ def scenario_config(sc: Mapping, m: int, Ds: Any, Ts: float, mapping: str) -> GL
                             f"needs current.mapping = \"force\", got {mapping!r}")
     q_w = None if tab.get("q_w") is None else tuple(
         float(v) for v in np.broadcast_to(np.asarray(tab["q_w"], dtype=float), (m,)))
+    dwell = tab.get("dwell_s")
+    if dwell is not None and (isinstance(dwell, bool) or not isinstance(dwell, int | float)
+                              or not 0 <= dwell < np.inf):
+        raise ScenarioError(f"glr.dwell_s must be a number of seconds >= 0, got {dwell!r}")
     refine = tab.get("refine")
     if refine is not None and not isinstance(refine, bool):
         raise ScenarioError(f"glr.refine must be true or false, got {refine!r}")
     return GLRObserverConfig(bank, filt, tuple(T), stat, confirm,
                              sigma_floor=float(get("sigma_floor")),
-                             cancel_current=bool(cancel), q_w=q_w, refine=bool(refine))
+                             cancel_current=bool(cancel), q_w=q_w, refine=bool(refine),
+                             dwell_s=float(dwell or 0.0))

@@ -252,7 +252,7 @@ def default_thresholds_runs(alpha: float = 0.01) -> int:
 GLR_KEYS = ("window_s", "stride", "sigma_floor", "substeps", "ref_age_s", "q_w")
 #: keys of the [glr] table that configure the active loop's accommodation only
 #: (:data:`jaxftc.detectors.active.ACTIVE_KEYS`; the studies' detector watches)
-_ACTIVE_KEYS = ("thresholds", "stat", "confirm", "cancel_current", "refine")
+_ACTIVE_KEYS = ("thresholds", "stat", "confirm", "cancel_current", "refine", "dwell_s")
 
 
 def glr_settings(sc: Mapping, **overrides) -> dict:
