@@ -3,11 +3,13 @@ GLR-watching loop (FTC1 on the SMOs with the detector beside it, :mod:`jaxftc.de
 
 Usage::
 
-    python benchmarks/active_cost.py [--runs 16] [--t-final 20] [--repeats 3] [--json FILE]
+    python benchmarks/active_cost.py [--runs 16] [--t-final 20] [--repeats 3] [--json FILE] \
+        [--scenario thesis-ch3-noise-active]
 
 One batch of ``--runs`` fault-free ``thesis-ch3-noise`` realisations of ``--t-final`` s each:
 ``watching`` through :func:`jaxftc.detectors.run.run_batch` (the detector on), ``active``
-``thesis-ch3-noise-active`` through :func:`jaxftc.simulate.run_batch`. Each compiled once,
+``--scenario`` (default ``thesis-ch3-noise-active``; ``thesis-ch3-noise-active-yaw``: its
+refinement and dwell in the program) through :func:`jaxftc.simulate.run_batch`. Each compiled once,
 then run interleaved ``--repeats`` times; reported: the best wall time of each, the ratio
 active / watching of the best, the median of each round's ratio, and the load average before
 and after (quote timings only with it).
@@ -29,6 +31,7 @@ def main(argv=None) -> int:
     ap.add_argument("--t-final", type=float, default=20.0)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--scenario", default="thesis-ch3-noise-active")
     a = ap.parse_args(argv)
 
     import jax
@@ -43,7 +46,7 @@ def main(argv=None) -> int:
     su = S.setup(sc, a.t_final, window_s=min(20.0, a.t_final))
     p = su.prep.built.params
     keys = sim.realisation_keys(jax.random.key(0), np.arange(a.runs))
-    sca = copy.deepcopy(dict(scenarios.load("thesis-ch3-noise-active")))
+    sca = copy.deepcopy(dict(scenarios.load(a.scenario)))
     sca["faults"] = []
     sca["glr"] = {**sca["glr"], "window_s": min(20.0, a.t_final)}
     ba = scenarios.build(sca, decimate=0, t_final=a.t_final)
@@ -66,7 +69,7 @@ def main(argv=None) -> int:
             runs[k].append(time.perf_counter() - t0)
     steps = a.runs * ba.spec.n_steps
     ratio = [x / y for x, y in zip(runs["active"], runs["watching"], strict=True)]
-    out = {"runs": a.runs, "t_final": a.t_final, "steps": steps, "compile_s": compile_s,
+    out = {"scenario": a.scenario, "runs": a.runs, "t_final": a.t_final, "steps": steps, "compile_s": compile_s,
            "wall_s": runs, "us_per_realisation_step": {k: 1e6 * min(v) / steps
                                                        for k, v in runs.items()},
            "ratio_best": min(runs["active"]) / min(runs["watching"]),

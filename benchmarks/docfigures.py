@@ -215,15 +215,15 @@ def laws_point_table(p: dict) -> str:
     return "\n".join(lines)
 
 
-def laws_goal_table(p: dict) -> str:
-    """Per class: the active law's combined tracking RMS, the better of FTC1 and no
+def laws_goal_table(p: dict, ref: str = "active") -> str:
+    """Per class: the law ``ref``'s combined tracking RMS, the better of FTC1 and no
     reconfiguration's, their paired ratio (the issue's goal: >= 2, aim 5) and whether the
     goal is met (the ratio; "(CI)" when the interval's lower end is below it)."""
-    lines = ["| class | active | better of FTC1 / no reconf. | ratio (95 % CI) | >= 2x | >= 5x |",
-             "|---|---|---|---|---|---|"]
+    lines = [f"| class | {ref} | better of FTC1 / no reconf. | ratio (95 % CI) | >= 2x | "
+             ">= 5x |", "|---|---|---|---|---|---|"]
     for g in LAW_GROUPS:
         o = p["goal"][g]
-        a = p["table"][g]["active"]["combined"][0]
+        a = p["table"][g][ref]["combined"][0]
         b = p["table"][g][o["law"]]["combined"][0]
 
         met = ["yes" if v["ci_low"] else ("yes (CI no)" if v["ratio"] else "no")
@@ -233,22 +233,22 @@ def laws_goal_table(p: dict) -> str:
     return "\n".join(lines)
 
 
-def laws_sweep_table(sw: dict) -> str:
-    """Per noise level and class: the active law's combined tracking RMS, then the paired
-    ratios FTC1 / active and no reconfiguration / active with their intervals."""
+def laws_sweep_table(sw: dict, ref: str = "active") -> str:
+    """Per noise level and class: the law ``ref``'s combined tracking RMS, then the paired
+    ratios FTC1 / ``ref`` and no reconfiguration / ``ref`` with their intervals."""
     lines = ["| noise.psd | " + " | ".join(LAW_GROUPS) + " |", "|---" * (len(LAW_GROUPS) + 1)
              + "|"]
     for p in sw["points"]:
-        cells = [f"{_g(p['table'][g]['active']['combined'][0])}: {_rci(p['ratios'][g]['ftc1'])}"
+        cells = [f"{_g(p['table'][g][ref]['combined'][0])}: {_rci(p['ratios'][g]['ftc1'])}"
                  f"; {_rci(p['ratios'][g]['noreconf'])}" for g in LAW_GROUPS]
         lines.append(f"| {p['value']:.0e} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
-def laws_crossover_table(sw: dict) -> str:
-    """Where active stops beating FTC1 and no reconfiguration over the sweep (the crossover
-    noise level, its interval, the grid points where active is better)."""
-    lines = ["| class | law | crossover `noise.psd` | interval | active better at |",
+def laws_crossover_table(sw: dict, ref: str = "active") -> str:
+    """Where ``ref`` stops beating FTC1 and no reconfiguration over the sweep (the crossover
+    noise level, its interval, the grid points where ``ref`` is better)."""
+    lines = [f"| class | law | crossover `noise.psd` | interval | {ref} better at |",
              "|---|---|---|---|---|"]
 
     def end(e, lo):
@@ -337,9 +337,67 @@ def active_yaw_figures() -> list[Figure]:
     return [Figure("docs/active.md", active_yaw_table(load(YAW_JSON)), YAW_JSON)]
 
 
+LAWS_YAW_JSON = "results-laws-yaw.json"
+
+
+def laws_yaw_detail_table(p: dict) -> str:
+    """Per class: active-yaw's RMS per coordinate, control RMS, and its paired ratios to
+    active-tuned and FTC1 (``benchmarks/laws_yaw_results.py``)."""
+    lines = ["| class | RMS x | RMS y | RMS psi | control RMS | active-tuned / active-yaw | "
+             "FTC1 / active-yaw |", "|---|---|---|---|---|---|---|"]
+    for g in LAW_GROUPS:
+        r = p["table"][g]["active-yaw"]
+        lines.append(f"| {g} | " + " | ".join(_g(r["tracking"][k][0]) for k in ("x", "y", "psi"))
+                     + f" | {_g(r['control'][0])} | {_rci(p['ratios'][g]['active-tuned'])} | "
+                       f"{_rci(p['ratios'][g]['ftc1'])} |")
+    return "\n".join(lines)
+
+
+def laws_yaw_floor_text(d: dict) -> str:
+    f = d["floor"]["q_yaw_0"]
+    x, y, _ = f["std"]
+    return (f"x {x:.4f} m, y {y:.4f} m, psi {f['std'][2]:.4f} rad: combined "
+            f"{f['combined']:.4f}")
+
+
+def laws_yaw_seq_table(sq: dict) -> str:
+    """The thesis' sequential faults: per law the RMS per coordinate, combined with its
+    interval, control RMS and the paired ratio to active-yaw."""
+    lines = ["| law | RMS x | RMS y | RMS psi | combined (95 % CI) | control RMS | "
+             "/ active-yaw (CI) |", "|---|---|---|---|---|---|---|"]
+    for law in sq["law_names"]:
+        r = sq["table"]["sequential"][law]
+        c = r["combined"]
+        ratio = "1" if law == "active-yaw" else _rci(sq["ratios"]["sequential"][law])
+        lines.append(f"| {law} | " + " | ".join(_g(r["tracking"][k][0]) for k in ("x", "y", "psi"))
+                     + f" | {_g(c[0])} [{_g(c[1])}, {_g(c[2])}] | {_g(r['control'][0])} | "
+                       f"{ratio} |")
+    return "\n".join(lines)
+
+
+def laws_yaw_figures() -> list[Figure]:
+    """docs/active.md's tables of ``thesis-ch3-noise-active-yaw``."""
+    d = load(LAWS_YAW_JSON)
+    hi, lo = d["points"]["psd_1e-2"], d["points"]["psd_1e-4"]
+    out = [Figure("docs/active.md", laws_goal_table(hi, "active-yaw"), LAWS_YAW_JSON),
+           Figure("docs/active.md", laws_goal_table(lo, "active-yaw"), LAWS_YAW_JSON),
+           Figure("docs/active.md", laws_yaw_detail_table(hi), LAWS_YAW_JSON),
+           Figure("docs/active.md", laws_false_text(d["false_accommodations"]), LAWS_YAW_JSON),
+           Figure("docs/active.md", laws_yaw_floor_text(d), LAWS_YAW_JSON)]
+    if "sequential" in d:
+        out.append(Figure("docs/active.md", laws_yaw_seq_table(d["sequential"]), LAWS_YAW_JSON))
+    if "sweep" in d:
+        out += [Figure("docs/active.md", laws_sweep_table(d["sweep"], "active-yaw"),
+                       LAWS_YAW_JSON),
+                Figure("docs/active.md", laws_crossover_table(d["sweep"], "active-yaw"),
+                       LAWS_YAW_JSON)]
+    return out
+
+
 #: every figure source; a new results JSON adds its function here
 SOURCES = (glr_figures, readme_timing_figures, detectability_timing_figures, study_figures,
-           numba_figures, glr_rerun_figures, laws_figures, active_yaw_figures)
+           numba_figures, glr_rerun_figures, laws_figures, active_yaw_figures,
+           laws_yaw_figures)
 
 
 def figures() -> list[Figure]:

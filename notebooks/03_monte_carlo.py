@@ -389,13 +389,20 @@ print(mc.laws_table(laws))
 # and no reconfiguration in each class, the issue's goal being a ratio of at least 2.
 
 # %%
+def goal_frame(point: dict, law: str) -> pd.DataFrame:
+    """A stored study point's goal table: ``law`` against the better of FTC1 and no
+    reconfiguration, per class."""
+    return pd.DataFrame({g: {law: point["table"][g][law]["combined"][0],
+                             "better other": f"{o['law']} "
+                                             f"{point['table'][g][o['law']]['combined'][0]:.3g}",
+                             "ratio": o["ratio"],
+                             "95 % CI": f"[{o['ci'][0]:.2f}, {o['ci'][1]:.2f}]"}
+                         for g, o in point["goal"].items()}).T
+
+
 stored = json.loads((Path.cwd().parent / "benchmarks" / "results-laws.json").read_text())
 hi = stored["points"]["psd_1e-2"]
-display(pd.DataFrame({g: {"active": hi["table"][g]["active"]["combined"][0],
-                          "better other": f"{o['law']} "
-                                          f"{hi['table'][g][o['law']]['combined'][0]:.3g}",
-                          "ratio": o["ratio"], "95 % CI": f"[{o['ci'][0]:.2f}, {o['ci'][1]:.2f}]"}
-                      for g, o in hi["goal"].items()}).T)
+display(goal_frame(hi, "active"))
 fig, ax = plt.subplots(figsize=(10, 5.5))
 ax.imshow(plt.imread(Path.cwd().parent / "docs" / "img" / "laws-noise.png"))
 ax.set_axis_off()
@@ -422,6 +429,29 @@ acc = laws["table"]["fa2"]["active"]["accommodated"]
 assert acc["runs"] == acc["of"], acc  # every fa2 run accommodated
 assert all(1.5 < o["ratio"] < 2.0 for g, o in hi["goal"].items() if g not in ("fa3", "faulty"))
 assert 1.0 < hi["goal"]["fa3"]["ratio"] < 1.2, hi["goal"]["fa3"]
+
+# %% [markdown]
+# ### The active loop with a yaw disturbance in its filter (`active-yaw`)
+#
+# `thesis-ch3-noise-active-yaw` (`docs/active.md`) gives the filter a yaw disturbance random
+# walk (which absorbs the 0.01 N m `fa3` the bank cannot confirm in time), cancels the
+# filter's disturbance estimate, refines accommodated sensor faults every window and stiffens
+# the x, y gains. Stored held-out study (`benchmarks/results-laws-yaw.json`: 200 runs per
+# class at the thesis' noise, seed 1): its ratio to the better of FTC1 and no
+# reconfiguration is about 2 in every class, `fa3` included; the x, y errors are at the
+# estimation floor of the measurements (`benchmarks/estimation_floor.py`), which bounds any
+# law at about 2.1-2.2x in the fault-free class.
+
+# %%
+yaw = json.loads((Path.cwd().parent / "benchmarks" / "results-laws-yaw.json").read_text())
+yhi = yaw["points"]["psd_1e-2"]
+display(goal_frame(yhi, "active-yaw"))
+assert all(1.9 < o["ratio"] < 2.4 for o in yhi["goal"].values()), yhi["goal"]
+assert yhi["goal"]["fa3"]["ratio"] > 1.5 * hi["goal"]["fa3"]["ratio"]
+floor = yaw["floor"]["q_yaw_0"]["std"]
+for g in ("none", "fa1"):  # the x, y errors within 5 % of the floor
+    t = yhi["table"][g]["active-yaw"]["tracking"]
+    assert abs(t["x"][0] / floor[0] - 1) < 0.05 and abs(t["y"][0] / floor[1] - 1) < 0.05, (g, t)
 
 # %%
 print(f"notebook wall time {time.perf_counter() - T_START:.1f} s (size {SIZE!r})")

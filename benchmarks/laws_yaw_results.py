@@ -1,0 +1,152 @@
+"""``benchmarks/results-laws-yaw.json``: the law comparison of the active loop with a yaw
+disturbance in its filter and refined sensor faults (``thesis-ch3-noise-active-yaw``, law
+``active-yaw``; issue 30, ``docs/active.md``), gathered from the runs' ``--json`` outputs and
+NetCDFs.
+
+Usage::
+
+    python benchmarks/laws_yaw_results.py --runs DIR [--write]
+
+``DIR`` holds what the runs wrote (the commands are stored in the JSON, ``DIR/load.txt`` the
+``uptime`` lines before and after each)::
+
+    jaxftc laws thesis-ch3-noise --runs-per-class 200 --chunk 100 --seed 1 \\
+        --laws noreconf,ftc1,active-tuned,active-yaw --reference active-yaw --json \\
+        --out laws-yaw-200.nc > laws-yaw-200.json
+    jaxftc laws thesis-ch3-noise --set noise.psd=1e-4 --runs-per-class 100 --chunk 100 \\
+        --seed 1 --laws noreconf,ftc1,active-tuned,active-yaw --reference active-yaw --json \\
+        --out laws-yaw-1e4.nc > laws-yaw-1e4.json
+    jaxftc laws thesis-ch3-noise --classes none --runs-per-class 1000 --chunk 250 --seed 2 \\
+        --laws noreconf,active-yaw --reference active-yaw --json \\
+        --out laws-yaw-none1000.nc > laws-yaw-none1000.json
+    jaxftc sweep sweeps/laws-noise-yaw-30.toml --out laws-noise-yaw --json > laws-noise-yaw.json
+    python benchmarks/tune_active.py --runs 10 --seed 20261224 --cases sequential \\
+        --laws noreconf,ftc1,active-tuned,active-yaw --reference active-yaw --json > seq.json
+
+Kept per point: the per-class tables, the paired ratios to ``active-yaw`` and the issue's
+goal (the better of FTC1 and no reconfiguration / active-yaw >= 2, aim 5), with the same
+functions as ``benchmarks/laws_results.py``; the fault-free runs' false accommodations
+(pooled over the fault-free runs of every file: different seeds, independent) with a
+Clopper-Pearson interval; the estimation floor (``floor``: the steady-state Kalman filter of
+the linear model, ``benchmarks/estimation_floor.py``). ``docs/active.md``'s tables are made
+from it by ``benchmarks/docfigures.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+OUT = HERE / "results-laws-yaw.json"
+LAWS = "noreconf,ftc1,active-tuned,active-yaw"
+POINTS = {
+    "psd_1e-2": ("laws-yaw-200",
+                 "jaxftc laws thesis-ch3-noise --runs-per-class 200 --chunk 100 --seed 1 "
+                 f"--laws {LAWS} --reference active-yaw --json --out laws-yaw-200.nc"),
+    "psd_1e-4": ("laws-yaw-1e4",
+                 "jaxftc laws thesis-ch3-noise --set noise.psd=1e-4 --runs-per-class 100 "
+                 f"--chunk 100 --seed 1 --laws {LAWS} --reference active-yaw --json --out "
+                 "laws-yaw-1e4.nc")}
+NONE = ("laws-yaw-none1000",
+        "jaxftc laws thesis-ch3-noise --classes none --runs-per-class 1000 --chunk 250 "
+        "--seed 2 --laws noreconf,active-yaw --reference active-yaw --json --out "
+        "laws-yaw-none1000.nc")
+SWEEP = ("laws-noise-yaw", "jaxftc sweep sweeps/laws-noise-yaw-30.toml --out laws-noise-yaw "
+         "--json")
+SEQ = ("seq", "python benchmarks/tune_active.py --runs 10 --seed 20261224 --cases sequential "
+       "--laws noreconf,ftc1,active-tuned,active-yaw --reference active-yaw --json")
+REF = "active-yaw"
+
+
+def _fault_free(nc: Path) -> dict:
+    """The fault-free runs of a laws NetCDF that are ``ok`` under :data:`REF`: its
+    accommodation count, its combined tracking RMS, the seed."""
+    import xarray as xr
+
+    with xr.open_dataset(nc, engine="h5netcdf") as f:
+        ds = f.load()
+    none = np.asarray(ds["class"].values).astype(str) == "none"
+    names = [str(x) for x in ds["law"].values]
+    j = names.index(REF)
+    ok = np.asarray(ds["ok"].values).astype(bool)
+    sel = none & ok[:, j]
+    trk = np.asarray(ds["tracking_rms"].values, float)[sel, j]
+    return {"acc": np.asarray(ds["accommodated"].values, float)[sel, j],
+            "comb": np.sqrt((trk ** 2).sum(axis=1)), "seed": int(np.asarray(ds["seed"].values)[0])}
+
+
+def false_accommodations(ncs: list[Path]) -> dict:
+    from docfigures import clopper_pearson
+
+    parts = [_fault_free(nc) for nc in ncs]
+    acc = np.concatenate([p["acc"] for p in parts])
+    comb = np.concatenate([p["comb"] for p in parts])
+    yes = acc > 0
+    n, k = int(acc.size), int(yes.sum())
+    return {"files": [{"file": nc.name, "seed": p["seed"], "runs": int(p["acc"].size),
+                       "accommodated_runs": int((p["acc"] > 0).sum())}
+                      for nc, p in zip(ncs, parts, strict=True)],
+            "runs": n, "accommodated_runs": k, "rate": k / n, "rate_ci95":
+            list(clopper_pearson(k, n)), "interval": "Clopper-Pearson, 95 %",
+            "combined_with": float(comb[yes].mean()) if k else None,
+            "combined_without": float(comb[~yes].mean())}
+
+
+def collect(d: Path) -> dict:
+    from estimation_floor import floor
+    from laws_results import _round, point
+
+    res: dict = {"study": "the active loop with a yaw disturbance random walk in its filter, "
+                          "refined sensor faults and stiffer x, y gains "
+                          "(thesis-ch3-noise-active-yaw) against FTC1, no reconfiguration and "
+                          "active-tuned (issue 30; docs/active.md)",
+                 "date": time.strftime("%Y-%m-%d", time.gmtime()),
+                 "machine": "2-core CPU (load averages in `load`: timings indicative only)",
+                 "goal": "best of ftc1 and noreconf / active-yaw >= 2 per class (aim 5)",
+                 "load": (d / "load.txt").read_text().splitlines()
+                 if (d / "load.txt").is_file() else [], "points": {}}
+    for key, (stem, cmd) in POINTS.items():
+        s = json.loads((d / f"{stem}.json").read_text())
+        res["points"][key] = {"command": cmd, **point(s)}
+    s = json.loads((d / f"{NONE[0]}.json").read_text())
+    res["fault_free_1000"] = {"command": NONE[1], **point(s)}
+    res["false_accommodations"] = false_accommodations(
+        [d / f"{POINTS['psd_1e-2'][0]}.nc", d / f"{NONE[0]}.nc"])
+    res["floor"] = floor()
+    sw = d / f"{SWEEP[0]}.json"
+    if sw.is_file() and sw.stat().st_size:
+        s = json.loads(sw.read_text())
+        res["sweep"] = {"command": SWEEP[1], "file": "sweeps/laws-noise-yaw-30.toml",
+                        "wall_s": s.get("wall_s"),
+                        "points": [{"value": p["value"], **point(p)} for p in s["points"]],
+                        "crossover": s.get("crossover")}
+    sq = d / f"{SEQ[0]}.json"
+    if sq.is_file() and sq.stat().st_size:
+        s = json.loads(sq.read_text())
+        res["sequential"] = {"command": SEQ[1], **{k: s[k] for k in s if k != "summary"},
+                             **point(s["summary"])}
+    return _round(res)
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--runs", required=True, type=Path)
+    ap.add_argument("--write", action="store_true")
+    a = ap.parse_args(argv)
+    text = json.dumps(collect(a.runs), indent=1) + "\n"
+    if a.write:
+        OUT.write_text(text)
+        print(f"wrote {OUT}")
+    else:
+        print(text)
+
+
+if __name__ == "__main__":
+    main()
