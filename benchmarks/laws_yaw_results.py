@@ -22,6 +22,8 @@ Usage::
     jaxftc sweep sweeps/laws-noise-yaw-30.toml --out laws-noise-yaw --json > laws-noise-yaw.json
     python benchmarks/tune_active.py --runs 10 --seed 20261224 --cases sequential \\
         --laws noreconf,ftc1,active-tuned,active-yaw --reference active-yaw --json > seq.json
+    python benchmarks/active_cost.py --scenario thesis-ch3-noise-active-yaw --runs 64 \\
+        --json cost.json
 
 Kept per point: the per-class tables, the paired ratios to ``active-yaw`` and the issue's
 goal (the better of FTC1 and no reconfiguration / active-yaw >= 2, aim 5), with the same
@@ -132,6 +134,11 @@ def collect(d: Path) -> dict:
         s = json.loads(sq.read_text())
         res["sequential"] = {"command": SEQ[1], **{k: s[k] for k in s if k != "summary"},
                              **point(s["summary"])}
+    cost = d / "cost.json"
+    if cost.is_file():
+        res["cost"] = {"command": "python benchmarks/active_cost.py --scenario "
+                                  "thesis-ch3-noise-active-yaw --runs 64 --json cost.json",
+                       **json.loads(cost.read_text())}
     return _round(res)
 
 
