@@ -24,6 +24,9 @@ Usage::
         --laws noreconf,ftc1,active-tuned,active-yaw --reference active-yaw --json > seq.json
     python benchmarks/active_cost.py --scenario thesis-ch3-noise-active-yaw --runs 64 \\
         --json cost.json
+    jaxftc tune thesis-ch3-noise-active-yaw --overlay benchmarks/tune-active-train.toml \\
+        --params K0,K1 --estimate-weight 0 --batch 4 --heldout 4 --steps 15 --lr 0.1 \\
+        --out tuned.toml --json > tune.json
 
 Kept per point: the per-class tables, the paired ratios to ``active-yaw`` and the issue's
 goal (the better of FTC1 and no reconfiguration / active-yaw >= 2, aim 5), with the same
@@ -134,6 +137,18 @@ def collect(d: Path) -> dict:
         s = json.loads(sq.read_text())
         res["sequential"] = {"command": SEQ[1], **{k: s[k] for k in s if k != "summary"},
                              **point(s["summary"])}
+    tune = d / "tune.json"
+    if tune.is_file():
+        t = json.loads(tune.read_text())
+        res["tune"] = {"command": "jaxftc tune thesis-ch3-noise-active-yaw --overlay "
+                                  "benchmarks/tune-active-train.toml --params K0,K1 "
+                                  "--estimate-weight 0 --batch 4 --heldout 4 --steps 15 --lr 0.1 "
+                                  "--out tuned.toml --json",
+                       **{k: t[k] for k in ("params_before", "params_after", "loss_before",
+                                            "loss_after", "heldout_before", "heldout_after",
+                                            "heldout_change", "best_step", "wall_s",
+                                            "certified") if k in t},
+                       "recertify_failures": t.get("recertify", {}).get("failures")}
     cost = d / "cost.json"
     if cost.is_file():
         res["cost"] = {"command": "python benchmarks/active_cost.py --scenario "
