@@ -15,7 +15,7 @@ import pytest
 from jaxftc import scenarios
 from jaxftc import studies as mc
 from jaxftc._pytree import pytree_dataclass
-from jaxftc.detectors import accommodation, ekf, glr
+from jaxftc.detectors import accommodation, ekf, glr, settings
 from jaxftc.detectors import run as R
 from jaxftc.detectors import study as S
 from jaxftc.plants.base import ELPlant
@@ -503,8 +503,8 @@ def test_plant_without_current_gets_a_disturbance_state(noisy):
     p0 = dataclasses.replace(p, current=dataclasses.replace(p.current, q_w=jnp.asarray(z),
                                                             dc_nom=jnp.asarray(z)))
     ep = R.make_params(p0, spec)
-    np.testing.assert_array_equal(ep.q_w, [R.NO_CURRENT["q_w"]] * 3)
-    np.testing.assert_array_equal(ep.dc_std0, [R.NO_CURRENT["dc_abs0"]] * 3)
+    np.testing.assert_array_equal(ep.q_w, [settings.NO_CURRENT["q_w"]] * 3)
+    np.testing.assert_array_equal(ep.dc_std0, [settings.NO_CURRENT["dc_abs0"]] * 3)
     ep2 = R.make_params(p0, spec, q_w=0.0, dc_abs0=1e-3)
     assert float(np.max(ep2.q_w)) == 0.0 and float(np.max(ep2.dc_std0)) == 1e-3
     np.testing.assert_array_equal(R.make_params(p, spec).q_w, p.current.q_w)
@@ -518,8 +518,8 @@ def test_noise_free_scenario_gets_the_model_error_floor(noisy):
     b = scenarios.build(scenarios.load("thesis-ch3"), decimate=0)
     assert not np.any(np.asarray(b.params.noise.sigma))
     ep = R.make_params(b.params, b.spec)
-    np.testing.assert_array_equal(ep.sigma, [R.DEFAULTS["sigma_floor"]] * 6)
-    assert abs(R.DEFAULTS["sigma_floor"] - 0.01 * np.sqrt(0.01 / 0.1)) < 1e-15
+    np.testing.assert_array_equal(ep.sigma, [settings.DEFAULTS["sigma_floor"]] * 6)
+    assert abs(settings.DEFAULTS["sigma_floor"] - 0.01 * np.sqrt(0.01 / 0.1)) < 1e-15
     np.testing.assert_array_equal(R.make_params(b.params, b.spec, sigma_floor=1e-4).sigma,
                                   [1e-4] * 6)
     np.testing.assert_array_equal(R.make_params(b.params, b.spec, sigma=0.2).sigma, [0.2] * 6)

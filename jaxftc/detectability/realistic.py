@@ -39,6 +39,7 @@ import numpy as np
 
 from jaxftc.detectability.ideal import _TOL, Setup
 from jaxftc.detectors import ekf, glr
+from jaxftc.detectors.settings import hypotheses_from_faults
 from jaxftc.disturbances import current_force
 
 #: factor on the standard deviation of outputs a detector does not use
@@ -46,9 +47,7 @@ UNUSED_SIGMA = 1e6
 
 
 def _hypotheses(s: Setup) -> tuple:
-    from jaxftc.detectors import run as R
-
-    return R.hypotheses_from_faults(s.prep.classes, s.templates)
+    return hypotheses_from_faults(s.prep.classes, s.templates)
 
 
 def filter_params(s: Setup, mask: np.ndarray | None = None, sigma=None, **kw) -> ekf.EKFParams:

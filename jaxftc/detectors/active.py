@@ -46,7 +46,7 @@ import numpy as np
 
 from jaxftc import sv
 from jaxftc.detectors import accommodation, ekf, glr
-from jaxftc.detectors.run import DEFAULTS, NO_CURRENT
+from jaxftc.detectors.settings import DEFAULTS, NO_CURRENT, bank_config, hypotheses_from_faults
 from jaxftc.disturbances import plant_acceleration
 from jaxftc.errors import ScenarioError
 from jaxftc.observers import Estimates, Observer, register_observer
@@ -71,7 +71,7 @@ class GLRObserverConfig:
             fault's disappearance, a step of the opposite sign) or ``"llr"``. confirm:
             consecutive samples of the largest positive exceedance before a confirmation.
         sigma_floor, q_v, dc_rel0, dc_abs0: the filter's settings
-            (:data:`jaxftc.detectors.run.DEFAULTS`).
+            (:data:`jaxftc.detectors.settings.DEFAULTS`).
         cancel_current: also cancel the filter's current estimate's deviation from the
             nominal, ``fa_hat += dc_hat - dc_nom`` (the law then rejects the current's random
             walk and whatever part of a fault the current state has absorbed; off: the
@@ -375,7 +375,6 @@ def scenario_config(sc: Mapping, m: int, Ds: Any, Ts: float, mapping: str) -> GL
     is built, :func:`jaxftc.scenarios.plants.check_sizes`), and its ``thresholds =
     {hypothesis: T}`` (every hypothesis, inf allowed), ``stat``, ``confirm``. Raises
     :class:`ScenarioError` naming the key and the fix."""
-    from jaxftc.detectors import run as R
     from jaxftc.scenarios.built import Residuals
     from jaxftc.studies.setup import class_templates, settings
 
@@ -383,7 +382,7 @@ def scenario_config(sc: Mapping, m: int, Ds: Any, Ts: float, mapping: str) -> GL
     Ds = np.asarray(Ds, dtype=float)
     classes = Residuals.of_design(m, Ds).classes
     fspecs = dict(settings(sc).get("faults") or {})
-    hyps = R.hypotheses_from_faults(classes, class_templates(classes, m, Ds, fspecs))
+    hyps = hypotheses_from_faults(classes, class_templates(classes, m, Ds, fspecs))
     names = [h.name for h in hyps]
     thr = tab.get("thresholds")
     fix = ("give [glr] thresholds = {" + ", ".join(f"{n} = T" for n in names) + "} (the "
@@ -412,7 +411,7 @@ def scenario_config(sc: Mapping, m: int, Ds: Any, Ts: float, mapping: str) -> GL
         raise ScenarioError(f"glr.stat must be one of {list(STATS)}, got {stat!r}")
     confirm = int(tab.get("confirm") or 10)
     get = lambda k: DEFAULTS[k] if tab.get(k) is None else tab[k]  # noqa: E731
-    bank = R.bank_config(Ts, m, Ds, hyps, float(get("window_s")), int(get("stride")),
+    bank = bank_config(Ts, m, Ds, hyps, float(get("window_s")), int(get("stride")),
                          15.0 if tab.get("ref_age_s") is None else float(tab["ref_age_s"]))
     filt = ekf.EKFConfig(Ts, int(get("substeps")), mapping == "force")
     cancel = tab.get("cancel_current")

@@ -35,28 +35,10 @@ import numpy as np  # noqa: E402
 from jax import Array  # noqa: E402
 
 from jaxftc.closedloop import LoopParams  # noqa: E402
-from jaxftc.detectors import ekf, glr  # noqa: E402
+from jaxftc.detectors import active, ekf, glr  # noqa: E402
+from jaxftc.detectors.settings import DEFAULTS, NO_CURRENT, bank_config  # noqa: E402
 from jaxftc.simulate import Baked, CompileCache, SimSpec  # noqa: E402
 from jaxftc.simulate.driver import simulate  # noqa: E402
-
-#: detector settings (all configurable by keyword)
-DEFAULTS = {
-    "window_s": 20.0,   # s, candidate onsets over the last window_s seconds (hold resolution)
-    "substeps": 1,      # RK4 steps per hold in the EKF prediction
-    "stride": 1,        # holds between candidate onsets (1: hold resolution)
-    "q_v": 0.0,         # extra velocity process noise intensity (model error)
-    "dc_rel0": 0.2,     # initial current std as a fraction of |dc_nom| ...
-    "dc_abs0": 1e-3,    # ... plus this (N)
-    "sigma": None,      # measurement std per output (None: the scenario's noise)
-    "sigma_floor": 0.01 * (0.01 / 0.1) ** 0.5,  # ... of a scenario without noise: a stated
-    # model-error floor, 1 % of the thesis' noise (PSD 0.01, Ts 0.1 s: sigma 0.316)
-    "q_w": None,        # current random-walk intensity (None: the scenario's)
-}
-#: a plant without a current (every q_w = 0 and dc_nom = 0, e.g. the arm): the filter's
-#: disturbance state gets this random walk (N^2/s, N^2 m^2/s) and initial std (N, N m) unless
-#: q_w / dc_abs0 are given; with none its process noise is zero, its gain decays to zero and
-#: any unmodelled torque (model error, a fault) makes it diverge (docs/detectors.md, the arm)
-NO_CURRENT = {"q_w": 1e-3, "dc_abs0": 1.0}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,8 +65,6 @@ class DetectorSpec:
         """The bank as the loop's monitor (:func:`jaxftc.detectors.active.glr_observer`):
         thresholds ``thr`` (H,) (concrete numbers: part of the program; None: every one inf,
         the bank only watches)."""
-        from jaxftc.detectors import active
-
         H = len(self.glr.hypotheses)
         T = (math.inf,) * H if thr is None else tuple(float(v) for v in np.asarray(thr))
         return active.glr_observer(active.GLRObserverConfig(
@@ -129,18 +109,6 @@ def make_spec(params: LoopParams, spec: SimSpec, hypotheses: tuple, *,
     sim = dataclasses.replace(spec, n_steps=nb * spec.hold_steps, reduce=(), exceed=(),
                               record=(), decimate=0)
     return DetectorSpec(sim, ecfg, gcfg, nb, enabled, record_state)
-
-
-def bank_config(Ts: float, m: int, Ds, hypotheses: tuple, window_s: float, stride: int,
-                ref_age_s: float) -> glr.GLRConfig:
-    """The bank's :class:`~jaxftc.detectors.glr.GLRConfig`: ``round(window_s / Ts / stride)``
-    candidate onsets (at least one), ``Ds`` (n, p) the sensor-fault directions, ``C_ref``
-    reported for an onset ``ref_age_s`` ago."""
-    W = max(int(round(window_s / Ts / stride)), 1)
-    D = np.asarray(Ds, dtype=float)
-    return glr.GLRConfig(tuple(hypotheses), W, Ts, int(m),
-                         tuple(tuple(float(v) for v in r) for r in D),
-                         min(int(round(ref_age_s / Ts / stride)), W - 1), int(stride))
 
 
 def make_params(params: LoopParams, spec: SimSpec, **kw) -> ekf.EKFParams:
@@ -234,26 +202,6 @@ def run_batch(params: LoopParams, ep: ekf.EKFParams, keys: Array, ds: DetectorSp
     run_s = time.perf_counter() - t0
     res = shd.gather(res, B, sh)
     return {k: np.asarray(v) for k, v in res.items()}, compile_s, run_s
-
-
-def hypotheses_from_faults(classes, templates) -> tuple:
-    """GLR hypotheses of the study's classes from montecarlo's class templates
-    (:func:`jaxftc.studies.class_faults`, one row per class)."""
-    from jaxftc.faults import KINDS
-
-    specs = {}
-    for i, c in enumerate(classes):
-        if c == "none":
-            continue
-        act = np.asarray(templates.act_dir[i])
-        sens = np.asarray(templates.fs_col[i])
-        is_act = bool(np.any(act != 0))
-        specs[c] = {"kind": KINDS[int(templates.kind[i])],
-                    "target": "actuator" if is_act else "sensor",
-                    "channel": int(np.argmax(np.abs(act if is_act else sens))),
-                    "magnitude": float(templates.magnitude[i]),
-                    "duration": float(templates.duration[i])}
-    return glr.default_hypotheses(classes, specs)
 
 
 def select(hyps: tuple, names: Mapping | list | None) -> tuple:

@@ -11,7 +11,7 @@ fault.
 
 **Noise-free scenarios.** A filter's measurement covariance must be positive definite; for a
 scenario without measurement noise the filter is designed for a stated model-error floor,
-``sigma_floor`` per output (:data:`jaxftc.detectors.run.DEFAULTS`; 1 % of the thesis' noise,
+``sigma_floor`` per output (:data:`jaxftc.detectors.settings.DEFAULTS`; 1 % of the thesis' noise,
 PSD 0.01 at Ts 0.1 s, sigma 0.316). The statistics are then log-likelihood ratios for a
 sensor of that accuracy, so the thresholds of a noisy threshold study (log-likelihood units)
 keep their meaning; the fault-free run's largest statistic before the first fault against its
@@ -52,7 +52,7 @@ def run(sc: Mapping, thr: Mapping, *, stat: str = "llr", confirm: int = 10, seed
         detector_from: a scenario whose fault classes and sizes give the hypotheses and
             whose current model (``q_w``, unless given) the filter takes: the detector of
             the study the thresholds come from (e.g. ``thesis-ch3-noise``); default ``sc``.
-        detector: keywords of :data:`jaxftc.detectors.run.DEFAULTS` (``sigma_floor``, ...).
+        detector: keywords of :data:`jaxftc.detectors.settings.DEFAULTS` (``sigma_floor``, ...).
     Returns:
         ``events`` (t s, hypothesis, size estimate), per scenario fault ``faults`` (its
         spec, ``hypothesis``, ``isolated``, ``delay_s``, ``size_estimate``), ``thresholds``,

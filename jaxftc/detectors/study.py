@@ -31,6 +31,8 @@ import numpy as np
 
 from jaxftc import studies as mc
 from jaxftc.detectors import run as R
+from jaxftc.detectors.active import ACTIVE_KEYS
+from jaxftc.detectors.settings import DEFAULTS, hypotheses_from_faults
 from jaxftc.studies import durable
 
 STATS = ("glr", "llr")
@@ -66,16 +68,16 @@ def setup(sc: Mapping | Any, t_final: float, *, fault_specs: Mapping | None = No
           ref_age_s: float = 15.0, **detector) -> Setup:
     """Prepare ``sc`` (a scenario dict or a :class:`~jaxftc.scenarios.BuiltScenario`, whose
     plant, model and design are kept; faults removed) over ``t_final`` with the detector (keywords of
-    :data:`jaxftc.detectors.run.DEFAULTS`, e.g. ``window_s``)."""
+    :data:`jaxftc.detectors.settings.DEFAULTS`, e.g. ``window_s``)."""
     prep = mc.prepare(sc, t_final=t_final)
     fspecs = dict(mc.settings(sc).get("faults") or {})
     fspecs.update(fault_specs or {})
     tmpl = mc.class_faults(prep, fspecs)
-    hyps = R.select(R.hypotheses_from_faults(prep.classes, tmpl), hypotheses)
+    hyps = R.select(hypotheses_from_faults(prep.classes, tmpl), hypotheses)
     p = prep.built.params
-    win = detector.pop("window_s", R.DEFAULTS["window_s"])
-    sub = detector.pop("substeps", R.DEFAULTS["substeps"])
-    stride = detector.pop("stride", R.DEFAULTS["stride"])
+    win = detector.pop("window_s", DEFAULTS["window_s"])
+    sub = detector.pop("substeps", DEFAULTS["substeps"])
+    stride = detector.pop("stride", DEFAULTS["stride"])
     ep = R.make_params(p, prep.spec, **detector)
     ds = R.make_spec(p, prep.spec, hyps, window_s=win, substeps=sub, enabled=enabled,
                      t_final=t_final, ref_age_s=ref_age_s, stride=stride)
@@ -250,16 +252,16 @@ def default_thresholds_runs(alpha: float = 0.01) -> int:
 
 #: keys of the scenario's [glr] table and the detector keyword each sets
 GLR_KEYS = ("window_s", "stride", "sigma_floor", "substeps", "ref_age_s", "q_w")
-#: keys of the [glr] table that configure the active loop's accommodation only
-#: (:data:`jaxftc.detectors.active.ACTIVE_KEYS`; the studies' detector watches)
-_ACTIVE_KEYS = ("thresholds", "stat", "confirm", "cancel_current", "refine", "dwell_s")
+#: keys of the [glr] table that configure the active loop's accommodation only (the studies'
+#: detector watches)
+_ACTIVE_KEYS = ACTIVE_KEYS
 
 
 def glr_settings(sc: Mapping, **overrides) -> dict:
     """The detector's settings: the scenario's ``[glr]`` table (``window_s`` s, ``stride``
     holds, ``sigma_floor``, ``substeps``, ``ref_age_s`` s, ``q_w`` the filter's current
     random-walk intensity, the true current's unchanged; unset: the detector's defaults,
-    :data:`jaxftc.detectors.run.DEFAULTS`) < ``overrides`` that are not None (the command
+    :data:`jaxftc.detectors.settings.DEFAULTS`) < ``overrides`` that are not None (the command
     line's ``--glr-window``/``--glr-stride``/``--glr-floor``). ``sc``: a scenario dict or a
     :class:`~jaxftc.scenarios.BuiltScenario`."""
     from jaxftc.scenarios.loader import scenario_dict
@@ -292,7 +294,7 @@ def _study_settings(sc: Mapping, *, onset=None, window=None, transient=None,
     own = "horizon" in (scenario_dict(sc).get("montecarlo") or {})
     tf = mc.study_horizon(st, t_final, default_after=None if own else b)
     detector = glr_settings(sc, **detector)
-    win = float(detector.get("window_s", R.DEFAULTS["window_s"]))
+    win = float(detector.get("window_s", DEFAULTS["window_s"]))
     if win > tf + 1e-9:
         raise ValueError(f"detector window glr.window_s = {win:g} s is longer than the run "
                          f"(t_final = {tf:g} s): lower it (--glr-window, [glr] window_s) or "

@@ -59,7 +59,7 @@ SCHEMA: dict[str, dict[str, Any]] = {
     "initial": {"x0": None, "q_lin": 0.0},
     "bounds": {"fs_max": None, "fa_max": None, "dc_max": None},
     "montecarlo": None,  # free-form, read by jaxftc.studies
-    # the GLR detector's settings (None: jaxftc.detectors.run.DEFAULTS; docs/scenarios.md)
+    # the GLR detector's settings (None: jaxftc.detectors.settings.DEFAULTS; docs/scenarios.md)
     "glr": {"window_s": None, "stride": None, "sigma_floor": None, "substeps": None,
             "ref_age_s": None, "thresholds": None, "stat": None, "confirm": None,
             "cancel_current": None, "q_w": None, "refine": None, "dwell_s": None},
