@@ -386,6 +386,9 @@ def laws_yaw_figures() -> list[Figure]:
            Figure("docs/active.md", laws_yaw_floor_text(d), LAWS_YAW_JSON)]
     if "sequential" in d:
         out.append(Figure("docs/active.md", laws_yaw_seq_table(d["sequential"]), LAWS_YAW_JSON))
+    if "intermittent" in d:
+        out.append(Figure("docs/active.md", laws_intermittent_text(d["intermittent"]),
+                          LAWS_YAW_JSON))
     if "sweep" in d:
         out += [Figure("docs/active.md", laws_sweep_table(d["sweep"], "active-yaw"),
                        LAWS_YAW_JSON),

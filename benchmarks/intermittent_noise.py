@@ -3,9 +3,11 @@
 
 Usage::
 
-    python benchmarks/intermittent_noise.py [--runs 20] [--json FILE]
+    python benchmarks/intermittent_noise.py [--runs 20] [--json FILE] \
+        [--scenario thesis-ch3-noise-active]
 
-``--runs`` realisations of ``thesis-ch3-noise-active`` (PSD 0.01, 100 s) with one fault, fa2
+``--runs`` realisations of ``--scenario`` (an active loop on the ``glr`` observer; default
+``thesis-ch3-noise-active``; PSD 0.01, 100 s) with one fault, fa2
 (a 2 N step on the second input) on from 30 to 50 s (``intermittent``, period 200 s, duty
 0.1), realisation keys ``realisation_keys(key(0), i)``. Per run, from the observer's final
 state (:func:`jaxftc.detectors.active.confirmed` and the accommodated parts): which
@@ -31,6 +33,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=20)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--scenario", default="thesis-ch3-noise-active")
     a = ap.parse_args(argv)
     if a.runs < 1:
         ap.error(f"--runs must be a positive count, got {a.runs}")
@@ -44,7 +47,7 @@ def main(argv=None) -> int:
     from jaxftc.studies.laws import tail_reductions
 
     load0 = os.getloadavg()[0]
-    sc = copy.deepcopy(dict(scenarios.load("thesis-ch3-noise-active")))
+    sc = copy.deepcopy(dict(scenarios.load(a.scenario)))
     sc["faults"] = [{"kind": "intermittent", "target": "actuator", "channel": 1, "onset": ON,
                      "magnitude": SIZE, "period": 200.0, "duty": (OFF - ON) / 200.0}]
     b = scenarios.build(sc, record=(), reduce=("e",), exceed=(), decimate=0)
@@ -55,7 +58,10 @@ def main(argv=None) -> int:
     res, timing = sim.run_batch(b.params, keys, b.spec, red, red_axes=0)
     wall = time.perf_counter() - t0
     obs = b.spec.loop.observer
-    cfg = obs.sample.cfg
+    cfg = getattr(obs.sample, "cfg", None)
+    if not isinstance(cfg, active.GLRObserverConfig):
+        ap.error(f"--scenario {a.scenario}: its loop's observer is {obs.name!r}; this needs an "
+                 "active loop on the glr observer (loop.actuator_observer = \"glr\")")
     names = list(cfg.bank.names)
     h = names.index("fa2")
     fin = np.asarray(res.final.obs)
@@ -67,7 +73,8 @@ def main(argv=None) -> int:
     released = ok & conf[:, h] & (np.abs(level) < 0.2)
     rms = np.sqrt(np.asarray(res.sumsq)[:, 0, :] / np.asarray(res.count)[:, 0, None])
     out = {"study": "the active loop releasing an intermittent fa2 at PSD 0.01",
-           "command": f"python benchmarks/intermittent_noise.py --runs {a.runs}",
+           "command": f"python benchmarks/intermittent_noise.py --runs {a.runs} --scenario "
+                      f"{a.scenario}",
            "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
            "machine": f"{os.cpu_count()} CPUs, shared", "load": [load0, os.getloadavg()[0]],
            "runs": a.runs, "fault": sc["faults"][0], "ok": int(ok.sum()),

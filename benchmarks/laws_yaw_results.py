@@ -24,6 +24,8 @@ Usage::
         --laws noreconf,ftc1,active-tuned,active-yaw --reference active-yaw --json > seq.json
     python benchmarks/active_cost.py --scenario thesis-ch3-noise-active-yaw --runs 64 \\
         --json cost.json
+    python benchmarks/intermittent_noise.py --runs 20 --scenario thesis-ch3-noise-active-yaw \\
+        --json intermittent.json
     jaxftc tune thesis-ch3-noise-active-yaw --overlay benchmarks/tune-active-train.toml \\
         --params K0,K1 --estimate-weight 0 --batch 4 --heldout 4 --steps 15 --lr 0.1 \\
         --out tuned.toml --json > tune.json
@@ -149,6 +151,9 @@ def collect(d: Path) -> dict:
                                             "heldout_change", "best_step", "wall_s",
                                             "certified") if k in t},
                        "recertify_failures": t.get("recertify", {}).get("failures")}
+    it = d / "intermittent.json"
+    if it.is_file():
+        res["intermittent"] = json.loads(it.read_text())
     cost = d / "cost.json"
     if cost.is_file():
         res["cost"] = {"command": "python benchmarks/active_cost.py --scenario "
@@ -162,6 +167,13 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--runs", required=True, type=Path)
     ap.add_argument("--write", action="store_true")
     a = ap.parse_args(argv)
+    if not a.runs.is_dir():
+        ap.error(f"--runs {a.runs}: not a directory (the folder the runs above wrote to)")
+    need = [f"{stem}.{ext}" for stem, _ in (*POINTS.values(), NONE) for ext in ("json", "nc")]
+    missing = [f for f in need if not (a.runs / f).is_file()]
+    if missing:
+        ap.error(f"--runs {a.runs}: missing {missing}; run the commands of this script's "
+                 "docstring there first")
     text = json.dumps(collect(a.runs), indent=1) + "\n"
     if a.write:
         OUT.write_text(text)
