@@ -19,10 +19,11 @@ from __future__ import annotations
 
 import argparse
 import copy
-import json
 import os
 import sys
 import time
+
+import _ab
 
 
 def main(argv=None) -> int:
@@ -58,28 +59,22 @@ def main(argv=None) -> int:
         res, timing = sim.run_batch(ba.params, keys, ba.spec)
         return res, timing["compile_s"], timing["run_s"]
 
+    def timed(f):
+        def run() -> float:
+            t0 = time.perf_counter()
+            f()
+            return time.perf_counter() - t0
+        return run
+
     load0 = os.getloadavg()
     cases = {"watching": watching, "active": active}
     compile_s = {k: f()[1] for k, f in cases.items()}
-    runs = {k: [] for k in cases}
-    for _ in range(a.repeats):
-        for k, f in cases.items():
-            t0 = time.perf_counter()
-            f()
-            runs[k].append(time.perf_counter() - t0)
+    runs = _ab.interleave({k: timed(f) for k, f in cases.items()}, a.repeats)
     steps = a.runs * ba.spec.n_steps
-    ratio = [x / y for x, y in zip(runs["active"], runs["watching"], strict=True)]
-    out = {"scenario": a.scenario, "runs": a.runs, "t_final": a.t_final, "steps": steps, "compile_s": compile_s,
-           "wall_s": runs, "us_per_realisation_step": {k: 1e6 * min(v) / steps
-                                                       for k, v in runs.items()},
-           "ratio_best": min(runs["active"]) / min(runs["watching"]),
-           "ratio_median": float(np.median(ratio)), "loadavg_before": load0,
-           "loadavg_after": os.getloadavg()}
-    print(json.dumps(out, indent=1))
-    if a.json:
-        with open(a.json, "w") as fh:
-            json.dump(out, fh, indent=1)
-    return 0
+    out = {"scenario": a.scenario, "runs": a.runs, "t_final": a.t_final, "steps": steps,
+           "compile_s": compile_s, "wall_s": runs, "loadavg_before": load0,
+           **_ab.ratio_summary(runs, "active", "watching", steps)}
+    return _ab.write(out, a.json)
 
 
 if __name__ == "__main__":

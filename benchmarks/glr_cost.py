@@ -19,10 +19,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import sys
 import time
+
+import _ab
 
 
 def main(argv=None) -> int:
@@ -84,10 +85,7 @@ def main(argv=None) -> int:
               f"(median of rounds {rounds[k]:.2f}x; CPU time best {cpu_best[k]:.1f} s, "
               f"{cpu_best[k] / cpu_best['off']:.2f}x)")
     print(f"load average before {load0}, after {load1} ({os.cpu_count()} CPUs)")
-    if a.json:
-        with open(a.json, "w") as fh:
-            json.dump(out, fh, indent=1)
-    return 0
+    return _ab.write(out, a.json, show=False)
 
 
 if __name__ == "__main__":

@@ -137,8 +137,8 @@ def _pd_noreconf(nc: Path) -> bool | None:
                                        .values)) for v in ("tracking_rms", "control_rms"))
 
 
-def _fault_free(nc: Path) -> dict:
-    """The fault-free runs of a laws NetCDF ``ok`` under the active law: its accommodation
+def _fault_free(nc: Path, ref: str = "active") -> dict:
+    """The fault-free runs of a laws NetCDF ``ok`` under the law ``ref``: its accommodation
     count and every law's combined tracking RMS (NaN where a law's run is not ``ok``)."""
     import xarray as xr
 
@@ -146,7 +146,7 @@ def _fault_free(nc: Path) -> dict:
         ds = f.load()
     none = np.asarray(ds["class"].values).astype(str) == "none"
     names = [str(x) for x in ds["law"].values]
-    j = names.index("active")
+    j = names.index(ref)
     ok = np.asarray(ds["ok"].values).astype(bool)
     sel = none & ok[:, j]
     trk = np.asarray(ds["tracking_rms"].values, float)
@@ -156,8 +156,9 @@ def _fault_free(nc: Path) -> dict:
             "seed": int(np.asarray(ds["seed"].values)[0])}
 
 
-def false_accommodations(ncs: list[Path]) -> dict:
-    """The fault-free class's accommodations under the active law, pooled over the laws
+def false_accommodations(ncs: list[Path], ref: str = "active") -> dict:
+    """The fault-free class's accommodations under the law ``ref`` (the keys ``active_*``
+    are its numbers), pooled over the laws
     NetCDFs ``ncs`` (different seeds: independent realisations): runs, runs with an
     accommodation, the rate with its 95 % Clopper-Pearson interval, the hypotheses
     confirmed, and the tracking cost: the active law's mean combined tracking RMS of the runs
@@ -165,13 +166,13 @@ def false_accommodations(ncs: list[Path]) -> dict:
     present in every file (mean of other / mean of active over those runs)."""
     from docfigures import clopper_pearson
 
-    parts = [_fault_free(nc) for nc in ncs]
+    parts = [_fault_free(nc, ref) for nc in ncs]
     acc = np.concatenate([p["acc"] for p in parts])
     laws = [law for law in parts[0]["comb"] if all(law in p["comb"] for p in parts)]
     comb = {law: np.concatenate([p["comb"][law] for p in parts]) for law in laws}
     yes = acc > 0
     n, k = int(acc.size), int(yes.sum())
-    act = comb["active"]
+    act = comb[ref]
 
     def mean(v):
         return float(np.mean(v)) if v.size else None
@@ -187,7 +188,7 @@ def false_accommodations(ncs: list[Path]) -> dict:
            "active_combined_with_runs": [float(v) for v in act[yes]],
            "paired_other_over_active": {}}
     for law in laws:
-        if law == "active":
+        if law == ref:
             continue
         o = comb[law]
         both = np.isfinite(o)

@@ -34,7 +34,8 @@ Kept per point: the per-class tables, the paired ratios to ``active-yaw`` and th
 goal (the better of FTC1 and no reconfiguration / active-yaw >= 2, aim 5), with the same
 functions as ``benchmarks/laws_results.py``; the fault-free runs' false accommodations
 (pooled over the fault-free runs of every file: different seeds, independent) with a
-Clopper-Pearson interval; the estimation floor (``floor``: the steady-state Kalman filter of
+Clopper-Pearson interval (``laws_results.false_accommodations``; its ``active_*`` keys are
+active-yaw's); the estimation floor (``floor``: the steady-state Kalman filter of
 the linear model, ``benchmarks/estimation_floor.py``). ``docs/active.md``'s tables are made
 from it by ``benchmarks/docfigures.py``.
 """
@@ -46,8 +47,6 @@ import json
 import sys
 import time
 from pathlib import Path
-
-import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
@@ -72,43 +71,9 @@ SEQ = ("seq", "python benchmarks/tune_active.py --runs 10 --seed 20261224 --case
 REF = "active-yaw"
 
 
-def _fault_free(nc: Path) -> dict:
-    """The fault-free runs of a laws NetCDF that are ``ok`` under :data:`REF`: its
-    accommodation count, its combined tracking RMS, the seed."""
-    import xarray as xr
-
-    with xr.open_dataset(nc, engine="h5netcdf") as f:
-        ds = f.load()
-    none = np.asarray(ds["class"].values).astype(str) == "none"
-    names = [str(x) for x in ds["law"].values]
-    j = names.index(REF)
-    ok = np.asarray(ds["ok"].values).astype(bool)
-    sel = none & ok[:, j]
-    trk = np.asarray(ds["tracking_rms"].values, float)[sel, j]
-    return {"acc": np.asarray(ds["accommodated"].values, float)[sel, j],
-            "comb": np.sqrt((trk ** 2).sum(axis=1)), "seed": int(np.asarray(ds["seed"].values)[0])}
-
-
-def false_accommodations(ncs: list[Path]) -> dict:
-    from docfigures import clopper_pearson
-
-    parts = [_fault_free(nc) for nc in ncs]
-    acc = np.concatenate([p["acc"] for p in parts])
-    comb = np.concatenate([p["comb"] for p in parts])
-    yes = acc > 0
-    n, k = int(acc.size), int(yes.sum())
-    return {"files": [{"file": nc.name, "seed": p["seed"], "runs": int(p["acc"].size),
-                       "accommodated_runs": int((p["acc"] > 0).sum())}
-                      for nc, p in zip(ncs, parts, strict=True)],
-            "runs": n, "accommodated_runs": k, "rate": k / n, "rate_ci95":
-            list(clopper_pearson(k, n)), "interval": "Clopper-Pearson, 95 %",
-            "combined_with": float(comb[yes].mean()) if k else None,
-            "combined_without": float(comb[~yes].mean())}
-
-
 def collect(d: Path) -> dict:
     from estimation_floor import floor
-    from laws_results import _round, point
+    from laws_results import _round, false_accommodations, point
 
     res: dict = {"study": "the active loop with a yaw disturbance random walk in its filter, "
                           "refined sensor faults and stiffer x, y gains "
@@ -125,7 +90,7 @@ def collect(d: Path) -> dict:
     s = json.loads((d / f"{NONE[0]}.json").read_text())
     res["fault_free_1000"] = {"command": NONE[1], **point(s)}
     res["false_accommodations"] = false_accommodations(
-        [d / f"{POINTS['psd_1e-2'][0]}.nc", d / f"{NONE[0]}.nc"])
+        [d / f"{POINTS['psd_1e-2'][0]}.nc", d / f"{NONE[0]}.nc"], REF)
     res["floor"] = floor()
     sw = d / f"{SWEEP[0]}.json"
     if sw.is_file() and sw.stat().st_size:

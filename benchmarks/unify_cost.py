@@ -26,6 +26,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import _ab
+
 WORKER = r"""
 import dataclasses, json, sys, time
 import jax, numpy as np
@@ -59,7 +61,6 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
-    import numpy as np
 
     trees = {"old": str(Path(a.old).resolve()), "new": str(Path(__file__).resolve().parents[1])}
     load0 = os.getloadavg()
@@ -70,30 +71,24 @@ def main(argv=None) -> int:
             env={**os.environ, "PYTHONPATH": tree}, stdin=subprocess.PIPE,
             stdout=subprocess.PIPE, text=True)
         first[k] = json.loads(procs[k].stdout.readline())
-    runs = {k: [] for k in trees}
-    for _ in range(a.repeats):
-        for k, p in procs.items():
+    def ask(k, p):
+        def run() -> float:
             p.stdin.write("run\n")
             p.stdin.flush()
             r = json.loads(p.stdout.readline())
             assert r["ok"], k
-            runs[k].append(r["run_s"])
+            return r["run_s"]
+        return run
+
+    runs = _ab.interleave({k: ask(k, p) for k, p in procs.items()}, a.repeats)
     for p in procs.values():
         p.stdin.close()
         p.wait()
     steps = first["new"]["steps"]
-    ratio = [x / y for x, y in zip(runs["new"], runs["old"], strict=True)]
     out = {"runs": a.runs, "t_final": a.t_final, "steps": steps,
            "compile_s": {k: v["compile_s"] for k, v in first.items()}, "run_s": runs,
-           "us_per_realisation_step": {k: 1e6 * min(v) / steps for k, v in runs.items()},
-           "ratio_best": min(runs["new"]) / min(runs["old"]),
-           "ratio_median": float(np.median(ratio)), "loadavg_before": load0,
-           "loadavg_after": os.getloadavg()}
-    print(json.dumps(out, indent=1))
-    if a.json:
-        with open(a.json, "w") as fh:
-            json.dump(out, fh, indent=1)
-    return 0
+           "loadavg_before": load0, **_ab.ratio_summary(runs, "new", "old", steps)}
+    return _ab.write(out, a.json)
 
 
 if __name__ == "__main__":

@@ -84,8 +84,10 @@ class GLRObserverConfig:
             accommodated faults join the discrete state, ``(s+, P, bank, K, streak,
             candidate, base, nu, theta)``; no estimate, no prediction between the samples.
         record_state: also output the posterior ``s`` (3m,) per hold.
-        refine: refine the accommodated faults' sizes once per window from the bank's
-            whole-window estimate (:func:`jaxftc.detectors.accommodation.accommodate`).
+        refine: refine the accommodated sensor faults' sizes once per window from the
+            bank's whole-window estimate (:func:`jaxftc.detectors.accommodation.accommodate`).
+        dwell_s: seconds the bank must have run since its last restart (the last
+            incorporation) before a confirmation (0: none).
 
     With every threshold inf the accommodation (compensation, confirmation) is left out of
     the program and its outputs (``fired``, ``fired_nu``, ``acc_nu``) are not given.
@@ -120,6 +122,8 @@ class GLRObserverConfig:
             raise ValueError(f"confirm must be >= 1 sample, got {self.confirm}")
         if abs(self.bank.Ts - self.filt.Ts) > 1e-12 * self.filt.Ts:
             raise ValueError("the bank's and the filter's sample times differ")
+        if not (isinstance(self.dwell_s, int | float) and 0 <= self.dwell_s < np.inf):
+            raise ValueError(f"dwell_s must be a number of seconds >= 0, got {self.dwell_s!r}")
         if self.q_w is not None and (len(self.q_w) != self.bank.m or
                                      not all(v >= 0 and np.isfinite(v) for v in self.q_w)):
             raise ValueError(f"q_w must be {self.bank.m} finite numbers >= 0 (or None: the "
@@ -422,14 +426,11 @@ def scenario_config(sc: Mapping, m: int, Ds: Any, Ts: float, mapping: str) -> GL
                             f"needs current.mapping = \"force\", got {mapping!r}")
     q_w = None if tab.get("q_w") is None else tuple(
         float(v) for v in np.broadcast_to(np.asarray(tab["q_w"], dtype=float), (m,)))
-    dwell = tab.get("dwell_s")
-    if dwell is not None and (isinstance(dwell, bool) or not isinstance(dwell, int | float)
-                              or not 0 <= dwell < np.inf):
-        raise ScenarioError(f"glr.dwell_s must be a number of seconds >= 0, got {dwell!r}")
-    refine = tab.get("refine")
-    if refine is not None and not isinstance(refine, bool):
-        raise ScenarioError(f"glr.refine must be true or false, got {refine!r}")
+    dwell = tab.get("dwell_s")  # the schema checked it is >= 0 and finite, and refine a bool
+    if isinstance(dwell, list):
+        raise ScenarioError(f"glr.dwell_s must be one number of seconds, got {dwell!r}")
     return GLRObserverConfig(bank, filt, tuple(T), stat, confirm,
                              sigma_floor=float(get("sigma_floor")),
-                             cancel_current=bool(cancel), q_w=q_w, refine=bool(refine),
+                             cancel_current=bool(cancel), q_w=q_w,
+                             refine=bool(tab.get("refine")),
                              dwell_s=float(dwell or 0.0))
