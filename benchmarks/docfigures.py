@@ -275,9 +275,22 @@ def laws_false_text(f: dict) -> str:
 def laws_intermittent_text(it: dict) -> str:
     """The release of an intermittent fa2 at PSD 0.01 (``benchmarks/intermittent_noise.py``)."""
     lv = [abs(v) for v in it["fa2_final_level"]]
-    return (f"confirmed in {it['confirmed_fa2']} of {it['runs']} runs and released (its "
-            f"accommodated level at the end within 0.2 N of 0) in {it['released']}; the final "
-            f"level's median magnitude {sorted(lv)[len(lv) // 2]:.2f} N, largest {max(lv):.2f} N")
+    out = (f"confirmed in {it['confirmed_fa2']} of {it['runs']} runs and released (its "
+           f"accommodated level at the end within 0.2 N of 0) in {it['released']}; the final "
+           f"level's median magnitude {sorted(lv)[len(lv) // 2]:.2f} N, largest {max(lv):.2f} N")
+    if "cancelled" not in it:
+        return out
+
+    def rms_max(v):
+        return (sum(x * x for x in v) / len(v)) ** 0.5, max(abs(x) for x in v)
+
+    e, e0 = rms_max(it["fa2_cancel_error_80_100s"]), \
+        rms_max(it["fa2_cancel_error_80_100s_fault_free"])
+    ref = (f"; in fault-free runs of the same keys {e0[0]:.3f} N, {e0[1]:.3f} N"
+           if it["cancel_current"] else "; the law cancels the accommodated level only")
+    return out + (f". What the law cancels on fa2's channel is within 0.2 N of the truth over "
+                  f"80-100 s in {it['cancelled']} of {it['runs']} runs (error RMS over the runs "
+                  f"{e[0]:.3f} N, largest {e[1]:.3f} N{ref})")
 
 
 def laws_size_text(d: dict, key: str) -> str:
@@ -360,6 +373,32 @@ def laws_yaw_floor_text(d: dict) -> str:
             f"{f['combined']:.4f}")
 
 
+def laws_yaw_window_text(d: dict) -> str:
+    """The floor over the tracking window: the time-varying filter's actual error."""
+    w = d["floor"]["window_80_100"]
+    a, b = w["q_yaw_filter_0"], w["q_yaw_filter_1e-06"]
+    return (f"x {a['std'][0]:.4f} m, y {a['std'][1]:.4f} m, psi {a['std'][2]:.4f} rad: "
+            f"combined {a['combined']:.4f}; the filter with the yaw walk (1e-6) has psi "
+            f"{b['std'][2]:.4f} rad, combined {b['combined']:.4f}")
+
+
+def laws_yaw_large_table(d: dict) -> str:
+    """The classes on the line at size: 1000 runs each, no reconfiguration / active-yaw."""
+    lines = ["| class | runs | seed | active-yaw | no reconf. | no reconf. / active-yaw "
+             "(95 % CI) |", "|---|---|---|---|---|---|"]
+    for key in ("fault_free_1000", "faulty_1000"):
+        p = d[key]
+        for g in p["ratios"]:
+            if key == "faulty_1000" and g == "faulty":
+                continue
+            r = p["table"][g]
+            lines.append(f"| {g} | {p['ratios'][g]['noreconf']['n']} | {p['seed']} | "
+                         f"{_g(r['active-yaw']['combined'][0])} | "
+                         f"{_g(r['noreconf']['combined'][0])} | "
+                         f"{_rci(p['ratios'][g]['noreconf'])} |")
+    return "\n".join(lines)
+
+
 def laws_yaw_seq_table(sq: dict) -> str:
     """The thesis' sequential faults: per law the RMS per coordinate, combined with its
     interval, control RMS and the paired ratio to active-yaw."""
@@ -383,7 +422,9 @@ def laws_yaw_figures() -> list[Figure]:
            Figure("docs/active.md", laws_goal_table(lo, "active-yaw"), LAWS_YAW_JSON),
            Figure("docs/active.md", laws_yaw_detail_table(hi), LAWS_YAW_JSON),
            Figure("docs/active.md", laws_false_text(d["false_accommodations"]), LAWS_YAW_JSON),
-           Figure("docs/active.md", laws_yaw_floor_text(d), LAWS_YAW_JSON)]
+           Figure("docs/active.md", laws_yaw_floor_text(d), LAWS_YAW_JSON),
+           Figure("docs/active.md", laws_yaw_window_text(d), LAWS_YAW_JSON),
+           Figure("docs/active.md", laws_yaw_large_table(d), LAWS_YAW_JSON)]
     if "sequential" in d:
         out.append(Figure("docs/active.md", laws_yaw_seq_table(d["sequential"]), LAWS_YAW_JSON))
     if "intermittent" in d:

@@ -19,6 +19,9 @@ Usage::
     jaxftc laws thesis-ch3-noise --classes none --runs-per-class 1000 --chunk 250 --seed 2 \\
         --laws noreconf,active-yaw --reference active-yaw --json \\
         --out laws-yaw-none1000.nc > laws-yaw-none1000.json
+    jaxftc laws thesis-ch3-noise --classes fa1,fa3 --runs-per-class 1000 --chunk 250 --seed 3 \\
+        --laws noreconf,active-yaw --reference active-yaw --json \\
+        --out laws-yaw-fa13-1000.nc > laws-yaw-fa13-1000.json
     jaxftc sweep sweeps/laws-noise-yaw-30.toml --out laws-noise-yaw --json > laws-noise-yaw.json
     python benchmarks/tune_active.py --runs 10 --seed 20261224 --cases sequential \\
         --laws noreconf,ftc1,active-tuned,active-yaw --reference active-yaw --json > seq.json
@@ -36,7 +39,8 @@ functions as ``benchmarks/laws_results.py``; the fault-free runs' false accommod
 (pooled over the fault-free runs of every file: different seeds, independent) with a
 Clopper-Pearson interval (``laws_results.false_accommodations``; its ``active_*`` keys are
 active-yaw's); the estimation floor (``floor``: the steady-state Kalman filter of
-the linear model, ``benchmarks/estimation_floor.py``). ``docs/active.md``'s tables are made
+the linear model, and its time-varying filter's actual error over the tracking window,
+``benchmarks/estimation_floor.py``). ``docs/active.md``'s tables are made
 from it by ``benchmarks/docfigures.py``.
 """
 
@@ -64,6 +68,10 @@ NONE = ("laws-yaw-none1000",
         "jaxftc laws thesis-ch3-noise --classes none --runs-per-class 1000 --chunk 250 "
         "--seed 2 --laws noreconf,active-yaw --reference active-yaw --json --out "
         "laws-yaw-none1000.nc")
+FAULTY = ("laws-yaw-fa13-1000",
+          "jaxftc laws thesis-ch3-noise --classes fa1,fa3 --runs-per-class 1000 --chunk 250 "
+          "--seed 3 --laws noreconf,active-yaw --reference active-yaw --json --out "
+          "laws-yaw-fa13-1000.nc")
 SWEEP = ("laws-noise-yaw", "jaxftc sweep sweeps/laws-noise-yaw-30.toml --out laws-noise-yaw "
          "--json")
 SEQ = ("seq", "python benchmarks/tune_active.py --runs 10 --seed 20261224 --cases sequential "
@@ -89,6 +97,8 @@ def collect(d: Path) -> dict:
         res["points"][key] = {"command": cmd, **point(s)}
     s = json.loads((d / f"{NONE[0]}.json").read_text())
     res["fault_free_1000"] = {"command": NONE[1], **point(s)}
+    s = json.loads((d / f"{FAULTY[0]}.json").read_text())
+    res["faulty_1000"] = {"command": FAULTY[1], **point(s)}
     res["false_accommodations"] = false_accommodations(
         [d / f"{POINTS['psd_1e-2'][0]}.nc", d / f"{NONE[0]}.nc"], REF)
     res["floor"] = floor()
@@ -134,7 +144,7 @@ def main(argv: list[str] | None = None) -> None:
     a = ap.parse_args(argv)
     if not a.runs.is_dir():
         ap.error(f"--runs {a.runs}: not a directory (the folder the runs above wrote to)")
-    need = [f"{stem}.{ext}" for stem, _ in (*POINTS.values(), NONE) for ext in ("json", "nc")]
+    need = [f"{stem}.{ext}" for stem, _ in (*POINTS.values(), NONE, FAULTY) for ext in ("json", "nc")]
     missing = [f for f in need if not (a.runs / f).is_file()]
     if missing:
         ap.error(f"--runs {a.runs}: missing {missing}; run the commands of this script's "
