@@ -227,6 +227,26 @@ COUNT, COUNT2, SEED, POSITIVE, NONNEG, PROBABILITY, WRITABLE, WRITABLE_DIR = (
     _count, _count2, _seed, _positive, _nonneg, _probability, _writable, _writable_dir)
 
 
+#: the options of the Monte Carlo studies (``cli.studies.STUDY``; ``jaxftc laws`` takes most
+#: of them, some reworded with :meth:`Arg.but`): one home for their flags, types and checks
+SEED_ARG = arg("--seed", type=int, default=0, check=SEED,
+               help="random seed (default 0): realisation i uses fold_in(key(seed), i)")
+CHUNK_ARG = arg("--chunk", type=int, default=None, check=COUNT,
+                help="realisations per compiled call (default [montecarlo] chunk, else 1000 "
+                     "per device: 2000 on 2 cores)")
+OUT_ARG = arg("--out", metavar="FILE.nc", default=None, check=WRITABLE,
+              help="per-realisation results (xarray NetCDF); finished chunks go to "
+                   "FILE.nc.chunks/ at once and a re-run with the same arguments resumes")
+T_FINAL_ARG = arg("--t-final", type=float, default=None, check=POSITIVE,
+                  help="the horizon: every run's length (s); default sim.t_final for "
+                       "fault-free runs, onset[1] + montecarlo.horizon for runs with a fault")
+ONSET_ARG = arg("--onset", type=parse_range, default=None, metavar="A:B",
+                help="fault onsets uniform in [A, B] s (montecarlo.onset, default 20:40)")
+NO_SHARD_ARG = arg("--no-shard", action="store_true",
+                   help="do not shard the batch over jax.devices()")
+JSON_ARG = arg("--json", action="store_true", help="print one JSON object")
+
+
 def scenario_arg_list(*, scenario_help: str = SCENARIO_HELP, set_help: str = SET_HELP,
                       overlay_help: str = OVERLAY_HELP,
                       allow_unverified: bool = False) -> tuple[Arg, ...]:

@@ -7,17 +7,21 @@ import argparse
 import sys
 
 from jaxftc.cli.common import (
+    CHUNK_ARG,
     COUNT,
+    JSON_ARG,
+    NO_SHARD_ARG,
     NONNEG,
-    POSITIVE,
-    SEED,
+    ONSET_ARG,
+    OUT_ARG,
+    SEED_ARG,
+    T_FINAL_ARG,
     WRITABLE,
     Command,
     add_command,
     all_failed,
     arg,
     load_scenario,
-    parse_range,
     resumed_line,
     scenario_arg_list,
 )
@@ -135,25 +139,18 @@ def commands() -> tuple[Command, ...]:
                        "law)"),
               arg("--noise-scale", type=float, default=None, check=NONNEG,
                   help="noise and current scale (default 1: the scenario's stated noise)"),
-              arg("--seed", type=int, default=0, check=SEED,
-                  help="random seed (default 0): realisation i uses fold_in(key(seed), i) "
-                       "under every law"),
-              arg("--chunk", type=int, default=None, check=COUNT,
-                  help="realisations per compiled call (default [montecarlo] chunk, else 1000 "
-                       "per device)"),
-              arg("--out", metavar="FILE.nc", default=None, check=WRITABLE,
-                  help="per-realisation results (NetCDF); finished chunks go to "
-                       "FILE.nc.chunks/ at once and the same command resumes"),
-              arg("--t-final", type=float, default=None, check=POSITIVE,
-                  help="the horizon (s; default sim.t_final); the last 20 %% must start after "
-                       "the latest onset"),
-              arg("--onset", type=parse_range, default=None, metavar="A:B",
-                  help="fault onsets uniform in [A, B] s (montecarlo.onset, default 20:40)"),
+              SEED_ARG.but(help="random seed (default 0): realisation i uses "
+                                "fold_in(key(seed), i) under every law"),
+              CHUNK_ARG.but(help="realisations per compiled call (default [montecarlo] chunk, "
+                                 "else 1000 per device)"),
+              OUT_ARG.but(help="per-realisation results (NetCDF); finished chunks go to "
+                               "FILE.nc.chunks/ at once and the same command resumes"),
+              T_FINAL_ARG.but(help="the horizon (s; default sim.t_final); the last 20 %% must "
+                                   "start after the latest onset"),
+              ONSET_ARG,
               arg("--plot", default=None, metavar="FILE.png", check=WRITABLE,
                   help="combined tracking RMS per class and law with the intervals"),
-              arg("--no-shard", action="store_true",
-                  help="do not shard the batch over jax.devices()"),
-              arg("--json", action="store_true", help="print one JSON object")),
+              NO_SHARD_ARG, JSON_ARG),
         check=_check),)
 
 

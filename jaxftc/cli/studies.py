@@ -9,12 +9,18 @@ import sys
 from pathlib import Path
 
 from jaxftc.cli.common import (
+    CHUNK_ARG,
     COUNT,
     COUNT2,
+    JSON_ARG,
+    NO_SHARD_ARG,
     NONNEG,
+    ONSET_ARG,
+    OUT_ARG,
     POSITIVE,
     PROBABILITY,
-    SEED,
+    SEED_ARG,
+    T_FINAL_ARG,
     WRITABLE,
     Command,
     add_command,
@@ -32,24 +38,11 @@ from jaxftc.cli.common import (
 SCENARIO = scenario_arg_list(set_help="override a scenario value (repeatable), e.g. "
                                       "--set montecarlo.alpha=0.05")
 #: the arguments every Monte Carlo study shares (after the scenario)
-STUDY = (*SCENARIO,
-         arg("--seed", type=int, default=0, check=SEED,
-             help="random seed (default 0): realisation i uses fold_in(key(seed), i)"),
-         arg("--chunk", type=int, default=None, check=COUNT,
-             help="realisations per compiled call (default [montecarlo] chunk, else 1000 per "
-                  "device: 2000 on 2 cores)"),
-         arg("--out", metavar="FILE.nc", default=None, check=WRITABLE,
-             help="per-realisation results (xarray NetCDF); finished chunks go to "
-                  "FILE.nc.chunks/ at once and a re-run with the same arguments resumes"),
-         arg("--t-final", type=float, default=None, check=POSITIVE,
-             help="the horizon: every run's length (s); default sim.t_final for fault-free "
-                  "runs, onset[1] + montecarlo.horizon for runs with a fault"),
-         arg("--onset", type=parse_range, default=None, metavar="A:B",
-             help="fault onsets uniform in [A, B] s (montecarlo.onset, default 20:40)"),
+STUDY = (*SCENARIO, SEED_ARG, CHUNK_ARG, OUT_ARG, T_FINAL_ARG, ONSET_ARG,
          arg("--window", type=parse_range, default=None, metavar="A:B",
              help="decision window [onset + A, onset + B) s (montecarlo.window, default "
                   "5:15)"),
-         arg("--no-shard", action="store_true", help="do not shard the batch over jax.devices()"),
+         NO_SHARD_ARG,
          arg("--distributed", action="store_true",
              help="multi-host: call jax.distributed.initialize() first (cluster from the "
                   "environment: SLURM, Open MPI, or JAX_COORDINATOR_ADDRESS with "
@@ -57,7 +50,7 @@ STUDY = (*SCENARIO,
                   "batch shards over all hosts' devices, process 0 writes --out"),
          arg("--num-processes", type=int, default=None, help=argparse.SUPPRESS),
          arg("--process-id", type=int, default=None, help=argparse.SUPPRESS),
-         arg("--json", action="store_true", help="print one JSON object"))
+         JSON_ARG)
 #: options several studies take (each study may reword the help)
 RUNS = arg("--runs", type=int, required=True, help="number of realisations", check=COUNT)
 RUNS_PER_CLASS = arg("--runs-per-class", type=int, required=True, check=COUNT)
