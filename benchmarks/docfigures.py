@@ -353,15 +353,15 @@ def active_yaw_figures() -> list[Figure]:
 LAWS_YAW_JSON = "results-laws-yaw.json"
 
 
-def laws_yaw_detail_table(p: dict) -> str:
-    """Per class: active-yaw's RMS per coordinate, control RMS, and its paired ratios to
-    active-tuned and FTC1 (``benchmarks/laws_yaw_results.py``)."""
-    lines = ["| class | RMS x | RMS y | RMS psi | control RMS | active-tuned / active-yaw | "
-             "FTC1 / active-yaw |", "|---|---|---|---|---|---|---|"]
+def laws_yaw_detail_table(p: dict, ref: str = "active-yaw", cmp: str = "active-tuned") -> str:
+    """Per class: the law ``ref``'s RMS per coordinate, control RMS, and its paired ratios to
+    ``cmp`` and FTC1 (``benchmarks/laws_loop_results.py``)."""
+    lines = [f"| class | RMS x | RMS y | RMS psi | control RMS | {cmp} / {ref} | "
+             f"FTC1 / {ref} |", "|---|---|---|---|---|---|---|"]
     for g in LAW_GROUPS:
-        r = p["table"][g]["active-yaw"]
+        r = p["table"][g][ref]
         lines.append(f"| {g} | " + " | ".join(_g(r["tracking"][k][0]) for k in ("x", "y", "psi"))
-                     + f" | {_g(r['control'][0])} | {_rci(p['ratios'][g]['active-tuned'])} | "
+                     + f" | {_g(r['control'][0])} | {_rci(p['ratios'][g][cmp])} | "
                        f"{_rci(p['ratios'][g]['ftc1'])} |")
     return "\n".join(lines)
 
@@ -382,9 +382,9 @@ def laws_yaw_window_text(d: dict) -> str:
             f"{b['std'][2]:.4f} rad, combined {b['combined']:.4f}")
 
 
-def laws_yaw_large_table(d: dict) -> str:
-    """The classes on the line at size: 1000 runs each, no reconfiguration / active-yaw."""
-    lines = ["| class | runs | seed | active-yaw | no reconf. | no reconf. / active-yaw "
+def laws_yaw_large_table(d: dict, ref: str = "active-yaw") -> str:
+    """The classes on the line at size: 1000 runs each, no reconfiguration / ``ref``."""
+    lines = [f"| class | runs | seed | {ref} | no reconf. | no reconf. / {ref} "
              "(95 % CI) |", "|---|---|---|---|---|---|"]
     for key in ("fault_free_1000", "faulty_1000"):
         p = d[key]
@@ -393,21 +393,21 @@ def laws_yaw_large_table(d: dict) -> str:
                 continue
             r = p["table"][g]
             lines.append(f"| {g} | {p['ratios'][g]['noreconf']['n']} | {p['seed']} | "
-                         f"{_g(r['active-yaw']['combined'][0])} | "
+                         f"{_g(r[ref]['combined'][0])} | "
                          f"{_g(r['noreconf']['combined'][0])} | "
                          f"{_rci(p['ratios'][g]['noreconf'])} |")
     return "\n".join(lines)
 
 
-def laws_yaw_seq_table(sq: dict) -> str:
+def laws_yaw_seq_table(sq: dict, ref: str = "active-yaw") -> str:
     """The thesis' sequential faults: per law the RMS per coordinate, combined with its
-    interval, control RMS and the paired ratio to active-yaw."""
+    interval, control RMS and the paired ratio to ``ref``."""
     lines = ["| law | RMS x | RMS y | RMS psi | combined (95 % CI) | control RMS | "
-             "/ active-yaw (CI) |", "|---|---|---|---|---|---|---|"]
+             f"/ {ref} (CI) |", "|---|---|---|---|---|---|---|"]
     for law in sq["law_names"]:
         r = sq["table"]["sequential"][law]
         c = r["combined"]
-        ratio = "1" if law == "active-yaw" else _rci(sq["ratios"]["sequential"][law])
+        ratio = "1" if law == ref else _rci(sq["ratios"]["sequential"][law])
         lines.append(f"| {law} | " + " | ".join(_g(r["tracking"][k][0]) for k in ("x", "y", "psi"))
                      + f" | {_g(c[0])} [{_g(c[1])}, {_g(c[2])}] | {_g(r['control'][0])} | "
                        f"{ratio} |")
@@ -438,10 +438,37 @@ def laws_yaw_figures() -> list[Figure]:
     return out
 
 
+LAWS_BLEND_JSON = "results-laws-blend.json"
+
+
+def laws_blend_figures() -> list[Figure]:
+    """docs/active.md's tables of ``thesis-ch3-noise-active-blend``."""
+    d = load(LAWS_BLEND_JSON)
+    hi, lo, ref = d["points"]["psd_1e-2"], d["points"]["psd_1e-4"], "active-blend"
+    out = [Figure("docs/active.md", laws_goal_table(hi, ref), LAWS_BLEND_JSON),
+           Figure("docs/active.md", laws_goal_table(lo, ref), LAWS_BLEND_JSON),
+           Figure("docs/active.md", laws_yaw_detail_table(hi, ref, "active-yaw"),
+                  LAWS_BLEND_JSON),
+           Figure("docs/active.md", laws_false_text(d["false_accommodations"]),
+                  LAWS_BLEND_JSON),
+           Figure("docs/active.md", laws_yaw_large_table(d, ref), LAWS_BLEND_JSON)]
+    if "sequential" in d:
+        out.append(Figure("docs/active.md", laws_yaw_seq_table(d["sequential"], ref),
+                          LAWS_BLEND_JSON))
+    if "intermittent" in d:
+        out.append(Figure("docs/active.md", laws_intermittent_text(d["intermittent"]),
+                          LAWS_BLEND_JSON))
+    if "sweep" in d:
+        out += [Figure("docs/active.md", laws_sweep_table(d["sweep"], ref), LAWS_BLEND_JSON),
+                Figure("docs/active.md", laws_crossover_table(d["sweep"], ref),
+                       LAWS_BLEND_JSON)]
+    return out
+
+
 #: every figure source; a new results JSON adds its function here
 SOURCES = (glr_figures, readme_timing_figures, detectability_timing_figures, study_figures,
            numba_figures, glr_rerun_figures, laws_figures, active_yaw_figures,
-           laws_yaw_figures)
+           laws_yaw_figures, laws_blend_figures)
 
 
 def figures() -> list[Figure]:

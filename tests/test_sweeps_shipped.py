@@ -17,6 +17,7 @@ SHIPPED = {
     "laws-noise.toml": ("laws", "smo", "noise.psd", 7, 200, None),
     "laws-noise-30.toml": ("laws", "smo", "noise.psd", 7, 30, None),
     "laws-noise-yaw-30.toml": ("laws", "smo", "noise.psd", 7, 30, None),
+    "laws-noise-blend-30.toml": ("laws", "smo", "noise.psd", 7, 30, None),
     "noise-accuracy-glr.toml": ("confusion", "glr", "noise.psd", 5, 40, 100),
     "noise-accuracy-quick.toml": ("confusion", "smo", "noise.psd", 4, 4, 10),
     "noise-accuracy-tuned.toml": ("confusion", "smo", "noise.psd", 8, 40, 40),

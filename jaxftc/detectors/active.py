@@ -45,7 +45,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxftc import sv
-from jaxftc.detectors import accommodation, ekf, glr
+from jaxftc.detectors import accommodation, companion, ekf, glr
 from jaxftc.detectors.settings import DEFAULTS, NO_CURRENT, bank_config, hypotheses_from_faults
 from jaxftc.disturbances import plant_acceleration
 from jaxftc.errors import ScenarioError
@@ -57,7 +57,7 @@ STATS = ("glr", "llr")
 #: per-hold outputs of the observer's sample (``SimResult.samples``): the statistics, the
 #: accommodation's (some threshold finite) and the posterior ``s`` (``record_state``)
 OUTPUTS = ("glr", "llr", "age", "nu_hat", "C_llr", "C_ref", "nis", "fired", "fired_nu",
-           "acc_nu", "s")
+           "acc_nu", "s", "blend")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,6 +88,14 @@ class GLRObserverConfig:
             bank's whole-window estimate (:func:`jaxftc.detectors.accommodation.accommodate`).
         dwell_s: seconds the bank must have run since its last restart (the last
             incorporation) before a confirmation (0: none).
+        companion_q_w: (m,) the current walk of a companion filter (None: none) that runs
+            beside the filter on the same inputs and samples with a lower walk on some
+            channels (those where it is below ``q_w``, which must be given): the law takes
+            the companion's state estimate, blended towards the filter's as the filter's
+            disturbance estimate on those channels grows
+            (:mod:`jaxftc.detectors.companion`). The bank stays on the filter.
+        blend: ``(a, b)``: the blend's weight rises from 0 at a disturbance deviation ``a``
+            to 1 at ``b`` (N or N m, the channel's), the largest over the channels.
 
     With every threshold inf the accommodation (compensation, confirmation) is left out of
     the program and its outputs (``fired``, ``fired_nu``, ``acc_nu``) are not given.
@@ -108,6 +116,8 @@ class GLRObserverConfig:
     record_state: bool = False
     refine: bool = False
     dwell_s: float = 0.0
+    companion_q_w: tuple[float, ...] | None = None
+    blend: tuple[float, float] = (0.0, 0.0)
 
     def __post_init__(self):
         H = len(self.bank.hypotheses)
@@ -128,6 +138,8 @@ class GLRObserverConfig:
                                      not all(v >= 0 and np.isfinite(v) for v in self.q_w)):
             raise ValueError(f"q_w must be {self.bank.m} finite numbers >= 0 (or None: the "
                              f"loop's current.q_w), got {self.q_w}")
+        if self.companion_q_w is not None:
+            companion.check(self)
 
     @property
     def m(self) -> int:
@@ -140,7 +152,9 @@ class GLRObserverConfig:
     @property
     def size(self) -> int:
         """Length of the continuous state, ``4m + 3H`` (a monitor's: ``m``)."""
-        return self.m if self.monitor else 4 * self.m + 3 * self.H
+        if self.monitor:
+            return self.m
+        return 4 * self.m + 3 * self.H + (3 * self.m if self.companion_q_w else 0)
 
     @property
     def accommodates(self) -> bool:
@@ -220,7 +234,8 @@ def _init(cfg: GLRObserverConfig, ctx, prm):
     if cfg.monitor:
         return jnp.zeros(cfg.m, ctx.y.dtype)
     s0, _ = ekf.initial(_filter_params(cfg, ctx, prm), ctx.y)
-    return jnp.concatenate([s0, jnp.zeros(cfg.m + 3 * cfg.H, s0.dtype)])
+    out = jnp.concatenate([s0, jnp.zeros(cfg.m + 3 * cfg.H, s0.dtype)])
+    return jnp.concatenate([out, s0]) if cfg.companion_q_w else out
 
 
 def _held_init(cfg: GLRObserverConfig, ctx, prm):
@@ -232,6 +247,8 @@ def _held_init(cfg: GLRObserverConfig, ctx, prm):
     z = jnp.zeros((), jnp.int32)
     held = (s0, P0, glr.init_state(cfg.bank, s0.shape[0], s0.dtype),
             jnp.zeros((s0.shape[0], n), s0.dtype), z, z)
+    if cfg.companion_q_w:  # the companion starts where the filter does
+        held = (*held, s0, P0)
     if cfg.monitor:
         zh = jnp.zeros(cfg.H, s0.dtype)
         held = (*held, zh, zh, zh)
@@ -247,7 +264,7 @@ def _sample(cfg: GLRObserverConfig, ctx, prm, state, held, y, b):
         s, P, bank, K, streak, cand, acc_base, acc_nu, acc_on = held
     else:
         _, U, acc_base, acc_nu, acc_on = _split(cfg, state)
-        s, P, bank, K, streak, cand = held
+        s, P, bank, K, streak, cand = held[:6]
     H = ekf.output_matrix(ep)
     first = b == 0
     acc = cfg.accommodates
@@ -264,6 +281,8 @@ def _sample(cfg: GLRObserverConfig, ctx, prm, state, held, y, b):
     bank = jax.tree_util.tree_map(lambda a, c: jnp.where(first, a, c), bank, bank_p)
     # 2. the sample, less the accommodated sensor faults
     yc = y - comp(tb, "sens", y.shape[0]) if acc else y
+    if cfg.companion_q_w:
+        c, Pc = companion.sample(cfg, ep, *held[6:], u, yc, first)
     upd = ekf.update(ep, s, P, yc)
     s = jnp.where(first, s, upd["s"])
     P = jnp.where(first, P, upd["P"])
@@ -274,20 +293,27 @@ def _sample(cfg: GLRObserverConfig, ctx, prm, state, held, y, b):
     out["nis"] = jnp.where(first, jnp.nan, upd["nis"])
     if acc:
         thr = jnp.asarray(cfg.thresholds, s.dtype)
+        s_pre = s
         s, P, bank, (acc_base, acc_nu, acc_on, streak, cand), fired, fnu = \
             accommodation.accommodate(cfg.bank, Ts, cfg.stat, cfg.confirm, thr, stats, s, P,
                                       bank, (acc_base, acc_nu, acc_on, streak, cand), tb, K, H,
                                       cfg.refine, int(round(cfg.dwell_s / Ts)))
         K = jnp.where(fired >= 0, 0.0, K)  # a restarted bank has nothing to correct
+        if cfg.companion_q_w:
+            c = companion.corrected(cfg, c, s - s_pre)
         # the accommodated sizes once every profile has run out (the faults' final sizes)
         out.update(fired=fired, fired_nu=fnu, acc_nu=acc_base + acc_nu)
     if cfg.record_state:
         out["s"] = s
+    if cfg.companion_q_w:
+        out["blend"] = companion.weight(cfg, s, ep.dc_nom)
     if cfg.monitor:
         return (jnp.zeros(m, s.dtype),
                 (s, P, bank, K, streak, cand, acc_base, acc_nu, acc_on), out)
     # 3. the prediction within the next hold starts from the posterior
     state = jnp.concatenate([s, jnp.zeros(m, s.dtype), acc_base, acc_nu, acc_on])
+    if cfg.companion_q_w:
+        return jnp.concatenate([state, c]), (s, P, bank, K, streak, cand, c, Pc), out
     return state, (s, P, bank, K, streak, cand), out
 
 
@@ -305,14 +331,29 @@ def _levels(cfg: GLRObserverConfig, t, acc_base, acc_nu, acc_on, zero) -> tuple[
     return fa, fs
 
 
+def _cancelled(cfg: GLRObserverConfig, ctx, s, w) -> Vec:
+    """(m,) what ``cancel_current`` adds to the accommodated faults: the filter's current
+    estimate's deviation from the nominal (with a companion, on its channels times the
+    blend's weight ``w``)."""
+    m = cfg.m
+    d = s[2 * m:3 * m] - Vec(ctx.dc_nom)
+    if cfg.companion_q_w:
+        ch = companion.channels(cfg)
+        d = Vec(tuple(w * d[i] if i in ch else d[i] for i in range(m)))
+    return d
+
+
 def _estimate(cfg: GLRObserverConfig, ctx, prm, state) -> Estimates:
     s, _, acc_base, acc_nu, acc_on = _split(cfg, Vec(state))
     fa, fs = _levels(cfg, ctx.t, acc_base, acc_nu, acc_on, ctx.zero)
     fa = Vec(tuple(fa))
+    x, w = Vec(s[:2 * cfg.m]), None
+    if cfg.companion_q_w:
+        w = companion.weight(cfg, s, ctx.dc_nom)
+        x = companion.blended(cfg, x, companion.state(cfg, Vec(state)), w)
     if cfg.cancel_current:
-        m = cfg.m
-        fa = fa + (s[2 * m:3 * m] - Vec(ctx.dc_nom))
-    return Estimates(Vec(s[:2 * cfg.m]), fa, Vec(tuple(fs)))
+        fa = fa + _cancelled(cfg, ctx, s, w)
+    return Estimates(x, fa, Vec(tuple(fs)))
 
 
 def _rhs(cfg: GLRObserverConfig, ctx, prm, state, est: Estimates | None, tau) -> tuple:
@@ -325,12 +366,18 @@ def _rhs(cfg: GLRObserverConfig, ctx, prm, state, est: Estimates | None, tau) ->
     q, qd, dc = s[:m], s[m:2 * m], s[2 * m:3 * m]
     model = ctx.model
     trig = ctx.trig(q)
-    fa_acc = est.fa_hat - (s[2 * m:3 * m] - Vec(ctx.dc_nom)) if cfg.cancel_current \
-        else est.fa_hat
+    if cfg.cancel_current:
+        w = companion.weight(cfg, s, ctx.dc_nom) if cfg.companion_q_w else None
+        fa_acc = est.fa_hat - _cancelled(cfg, ctx, s, w)
+    else:
+        fa_acc = est.fa_hat
     u = Vec(tau) + fa_acc  # the accommodated faults only (the current is in s)
     qdd = plant_acceleration(ctx.mapping, lambda f: model.qddot(q, qd, f, trig), u, dc)
     zm = Vec((ctx.zero,) * m)
-    return sv.tup(cat(qd, qdd, zm, Vec(tau), Vec((ctx.zero,) * (3 * cfg.H))))
+    out = cat(qd, qdd, zm, Vec(tau), Vec((ctx.zero,) * (3 * cfg.H)))
+    if cfg.companion_q_w:  # the companion's mean on the same model and input
+        out = cat(out, companion.rhs(cfg, ctx, companion.state(cfg, Vec(state)), u))
+    return sv.tup(out)
 
 
 def glr_observer(cfg: GLRObserverConfig) -> Observer:
@@ -367,7 +414,8 @@ register_observer("glr", _unconfigured, _unconfigured, actuator=True, configure=
 
 
 #: keys of the scenario's [glr] table that configure the active loop's accommodation
-ACTIVE_KEYS = ("thresholds", "stat", "confirm", "cancel_current", "refine", "dwell_s")
+ACTIVE_KEYS = ("thresholds", "stat", "confirm", "cancel_current", "refine", "dwell_s",
+               "companion_q_w", "blend")
 
 
 def scenario_config(sc: Mapping, m: int, Ds: Any, Ts: float, mapping: str) -> GLRObserverConfig:
@@ -429,8 +477,24 @@ def scenario_config(sc: Mapping, m: int, Ds: Any, Ts: float, mapping: str) -> GL
     dwell = tab.get("dwell_s")  # the schema checked it is >= 0 and finite, and refine a bool
     if isinstance(dwell, list):
         raise ScenarioError(f"glr.dwell_s must be one number of seconds, got {dwell!r}")
-    return GLRObserverConfig(bank, filt, tuple(T), stat, confirm,
-                             sigma_floor=float(get("sigma_floor")),
-                             cancel_current=bool(cancel), q_w=q_w,
-                             refine=bool(tab.get("refine")),
-                             dwell_s=float(dwell or 0.0))
+    cq, blend = tab.get("companion_q_w"), tab.get("blend")
+    if (cq is None) != (blend is None):
+        raise ScenarioError("glr.companion_q_w and glr.blend go together: give both (the "
+                            "companion filter's walk and the blend's [a, b]) or neither")
+    if cq is not None:
+        cq = tuple(float(v) for v in np.broadcast_to(np.asarray(cq, dtype=float), (m,)))
+        if not (isinstance(blend, list) and len(blend) == 2):
+            raise ScenarioError(f"glr.blend must be [a, b], two numbers 0 <= a < b, got "
+                                f"{blend!r}")
+        blend = (float(blend[0]), float(blend[1]))
+    try:
+        return GLRObserverConfig(bank, filt, tuple(T), stat, confirm,
+                                 sigma_floor=float(get("sigma_floor")),
+                                 cancel_current=bool(cancel), q_w=q_w,
+                                 refine=bool(tab.get("refine")),
+                                 dwell_s=float(dwell or 0.0), companion_q_w=cq,
+                                 blend=blend or (0.0, 0.0))
+    except ValueError as e:
+        if cq is None:
+            raise
+        raise ScenarioError(f"glr.{e}") from None

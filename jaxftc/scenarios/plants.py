@@ -126,7 +126,8 @@ _SIZED = (("gains", "K0", "m", True), ("gains", "K1", "m", True),
           ("current", "dc_nom", "m", False), ("actuator", "tau_max", "m", False),
           ("initial", "x0", "n", False), ("initial", "q_lin", "m", False),
           ("bounds", "fa_max", "m", False), ("bounds", "dc_max", "m", False),
-          ("design", "T3_des", "m", True), ("glr", "q_w", "m", False))
+          ("design", "T3_des", "m", True), ("glr", "q_w", "m", False),
+          ("glr", "companion_q_w", "m", False))
 
 
 def check_sizes(sc: Mapping, plant) -> None:

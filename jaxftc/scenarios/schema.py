@@ -62,7 +62,8 @@ SCHEMA: dict[str, dict[str, Any]] = {
     # the GLR detector's settings (None: jaxftc.detectors.settings.DEFAULTS; docs/scenarios.md)
     "glr": {"window_s": None, "stride": None, "sigma_floor": None, "substeps": None,
             "ref_age_s": None, "thresholds": None, "stat": None, "confirm": None,
-            "cancel_current": None, "q_w": None, "refine": None, "dwell_s": None},
+            "cancel_current": None, "q_w": None, "refine": None, "dwell_s": None,
+            "companion_q_w": None, "blend": None},
     # the declared parameters of the loop's controller / observer / residual generator
     # (validated against their declaration when the scenario is built)
     "controller": None,
@@ -256,7 +257,8 @@ _VALUE_RULES: dict[str, dict[str, str]] = {
     "bounds": {"fs_max": "nonneg", "fa_max": "nonneg", "dc_max": "nonneg"},
     "glr": {"window_s": "pos", "stride": "int1", "sigma_floor": "pos", "substeps": "int1",
             "ref_age_s": "pos", "stat": "str", "confirm": "int1", "cancel_current": "bool",
-            "q_w": "nonneg", "refine": "bool", "dwell_s": "nonneg"},
+            "q_w": "nonneg", "refine": "bool", "dwell_s": "nonneg", "companion_q_w": "nonneg",
+            "blend": "nonneg"},
     "design": {"method": "str", "C_out": "matrix", "Ds": "num", "T3_des": "num",
                "lambda1": "pos", "S0": "num", "L0": "num", "allow_unverified_design": "bool"},
     "loop": {"controller": "str", "observers": "bool", "actuator_observer": "str",

@@ -147,6 +147,12 @@ LAWS: dict[str, Law] = {law.name: law for law in (
         description="the active loop with a yaw disturbance random walk in its filter, its "
                     "disturbance estimate cancelled, stiffer x, y gains "
                     "(thesis-ch3-noise-active-yaw, docs/active.md)"),
+    Law("active-blend", {}, tables_from="thesis-ch3-noise-active-blend",
+        tables=("loop", "glr", "controller", "observer", "gains.K0", "gains.K1"),
+        observer="glr",
+        description="active-yaw with a companion filter without the yaw walk, whose "
+                    "estimate the law takes until the yaw disturbance estimate is large "
+                    "(thesis-ch3-noise-active-blend, docs/active.md)"),
 )}
 #: the variants a study runs when none are named (an unavailable one skipped with a note)
 DEFAULT_LAWS = ("pd", "noreconf", "ftc1", "active")
