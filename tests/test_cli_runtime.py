@@ -62,15 +62,16 @@ def test_ctrl_c_exits_130_and_keeps_the_chunks(tmp_path):
     from test_resume import N3, SHORT
 
     out = tmp_path / "thr.nc"
-    # 60 chunks of 2 runs of 30 s: enough work after the first chunk that the interrupt lands
-    # before the last one even when this process is starved of CPU by a parallel test (with
-    # chunks of 3 s runs, 30 and then 120 of them all finished first in CI's slow call)
-    n_chunks = 60
-    argv = ["thresholds", N3, "--runs", str(2 * n_chunks), *SHORT, "--set", "sim.t_final=30.0",
-            "--out", str(out)]
+    # 30 chunks of 2 short runs: a chunk takes milliseconds, so the study must have many for
+    # the interrupt to land before the last one (4 chunks finished first on a quiet machine)
+    n_chunks = 30
+    argv = ["thresholds", N3, "--runs", str(2 * n_chunks), *SHORT, "--out", str(out)]
     chunks = Path(f"{out}.chunks")
+    # SIGINT back to its default in the child: a pytest started in the background of a
+    # non-interactive shell inherits it ignored, and Python installs no KeyboardInterrupt then
     proc = subprocess.Popen([sys.executable, "-m", "jaxftc.cli", *argv], cwd=tmp_path,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 300
     try:
         while not list(chunks.glob("chunk_*.nc")):
