@@ -55,6 +55,13 @@ def test_cpu_devices_and_the_compile_cache(tmp_path):
     assert sorted(p.name for p in Path(cache).iterdir()) == written
 
 
+def _default_sigint() -> None:
+    """In a child, before it runs: SIGINT at its default. A pytest started in the background
+    of a non-interactive shell has it ignored, a child inherits that, and Python then installs
+    no KeyboardInterrupt handler (and jaxftc's start-up handler does not go in)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.mark.slow  # a process compiling a study, then its resume: ~45 s on 2 loaded cores
 def test_ctrl_c_exits_130_and_keeps_the_chunks(tmp_path):
     """SIGINT once the first chunk of a chunked study is on disk: exit status 130, the message
@@ -67,11 +74,9 @@ def test_ctrl_c_exits_130_and_keeps_the_chunks(tmp_path):
     n_chunks = 30
     argv = ["thresholds", N3, "--runs", str(2 * n_chunks), *SHORT, "--out", str(out)]
     chunks = Path(f"{out}.chunks")
-    # SIGINT back to its default in the child: a pytest started in the background of a
-    # non-interactive shell inherits it ignored, and Python installs no KeyboardInterrupt then
     proc = subprocess.Popen([sys.executable, "-m", "jaxftc.cli", *argv], cwd=tmp_path,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                            preexec_fn=_default_sigint)
     deadline = time.monotonic() + 300
     try:
         while not list(chunks.glob("chunk_*.nc")):
@@ -129,6 +134,6 @@ def test_ctrl_c_while_python_m_jaxftc_starts_exits_130(tmp_path):
             "'jaxftc']; import jaxftc.cli._startup as s; assert s.COMMAND; "
             "os.kill(os.getpid(), signal.SIGINT); import time; time.sleep(5)")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                       timeout=60)
+                       timeout=60, preexec_fn=_default_sigint)
     assert p.returncode == 130, p.stderr
     assert p.stderr == "jaxftc: interrupted\n"
