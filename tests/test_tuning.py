@@ -408,3 +408,17 @@ def test_reverse_mode_matches_forward_mode(prob, keys, grad0):
     assert total == pytest.approx(grad0[0], rel=1e-12)
     for k, v in grad0[3].items():
         np.testing.assert_allclose(np.asarray(g[k]), np.asarray(v), rtol=1e-8, atol=0)
+
+
+def test_tracking_start_moves_the_tracking_window():
+    """``tracking_start`` starts window 0 (tracking and effort) there and leaves the other
+    windows as they were; a start outside ``[0, t_final)`` is refused before anything
+    compiles."""
+    base = np.asarray(tuning.loss_reductions(FAULTS, 3, 3, T, PREFAULT_START).windows)
+    late = np.asarray(tuning.loss_reductions(FAULTS, 3, 3, T, PREFAULT_START,
+                                             tracking_start=1.5).windows)
+    assert base[0, 0] == 0.0 and late[0, 0] == 1.5 and late[0, 1] == base[0, 1]
+    np.testing.assert_array_equal(late[1:], base[1:])
+    for bad in (T, -1.0, float("nan")):
+        with pytest.raises(ValueError, match=r"tracking_start must be in \[0, t_final"):
+            tuning.make_problem(_scenario(), params=("K0",), t_final=T, tracking_start=bad)

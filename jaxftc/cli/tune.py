@@ -130,6 +130,9 @@ def command() -> Command:
             arg("--prefault-start", type=float, default=None, check=NONNEG,
                 help="start (s) of the pre-fault window (default 1 s; 10 s with the "
                      "isolation loss: the thresholds' transient)"),
+            arg("--tracking-start", type=float, default=None, check=NONNEG,
+                help="start (s) of the tracking and effort window (default 0: the whole "
+                     "run; e.g. the last 20 %% a laws study measures)"),
             arg("--isolation-faults", action="store_true",
                 help="replace the scenario's faults by one fault at a time with the confusion "
                      "study's sizes (actuator steps as 15 s pulses 5 s apart from 25 s, the "
@@ -211,6 +214,8 @@ def _command_line(args, names) -> str:
         parts += ["--isolation-window", *(f"{v:g}" for v in args.isolation_window)]
     if args.prefault_start is not None:
         parts += ["--prefault-start", f"{args.prefault_start:g}"]
+    if args.tracking_start is not None:
+        parts += ["--tracking-start", f"{args.tracking_start:g}"]
     for k in ("tracking", "estimate", "isolation", "effort", "residual", "prefault"):
         v = getattr(args, f"{k}_weight")
         if v is not None and not (k in ("effort", "residual", "prefault") and v == 0.0):
@@ -258,7 +263,8 @@ def cmd_tune(args) -> int:
     iw = tuning.ISOLATION_WINDOW if args.isolation_window is None else \
         tuple(args.isolation_window)
     prob = tuning.make_problem(sc, params=names, t_final=args.t_final, weights=weights,
-                               prefault_start=pre, isolation_window=iw)
+                               prefault_start=pre, isolation_window=iw,
+                               tracking_start=args.tracking_start or 0.0)
 
     bar = None
     if sys.stderr.isatty() and not args.json and args.steps:

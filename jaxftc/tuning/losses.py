@@ -228,8 +228,10 @@ rev_jit = jax.jit(_rev, static_argnames=_STATIC)
 def loss_reductions(fault_specs: list[dict], m: int, p: int, t_final: float,
                     prefault_start: float = PREFAULT_START,
                     isolation: bool = False,
-                    isolation_window: tuple[float, float] = ISOLATION_WINDOW) -> Reductions:
-    """Windows of the loss: 0 = ``[0, t_final]`` (tracking, effort), ``1 + c`` = channel
+                    isolation_window: tuple[float, float] = ISOLATION_WINDOW,
+                    tracking_start: float = 0.0) -> Reductions:
+    """Windows of the loss: 0 = ``[tracking_start, t_final]`` (tracking, effort; default the
+    whole run), ``1 + c`` = channel
     ``c``'s estimate window ``[end_c + 2 s, t_final]``, ``1 + K`` = ``[prefault_start, first
     onset)``; with ``isolation``, ``2 + K + c`` = channel ``c``'s decision window
     ``[onset_c + a, onset_c + b)``, ``(a, b) = isolation_window`` (default
@@ -239,7 +241,7 @@ def loss_reductions(fault_specs: list[dict], m: int, p: int, t_final: float,
 
     cf = channel_faults(fault_specs, m, p)
     end = t_final + 1.0
-    wins = [[0.0, end], *settle_windows(cf, t_final)]
+    wins = [[tracking_start, end], *settle_windows(cf, t_final)]
     first = float(np.min(cf.onset)) if np.isfinite(cf.onset).any() else end
     wins.append([prefault_start, first])
     if isolation:

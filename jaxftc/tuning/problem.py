@@ -322,7 +322,8 @@ def isolation_faults(channels: Sequence[str], m: int, *, start: float = 25.0,
 def make_problem(sc: Mapping | Any, *, params: Sequence[str] = DEFAULT_PARAMS,
                  t_final: float | None = None, weights: LossWeights | None = None,
                  prefault_start: float = PREFAULT_START,
-                 isolation_window: tuple[float, float] = ISOLATION_WINDOW) -> Problem:
+                 isolation_window: tuple[float, float] = ISOLATION_WINDOW,
+                 tracking_start: float = 0.0) -> Problem:
     """Build a tuning :class:`Problem` from a loaded scenario (faults as in the scenario, the
     same for every realisation; noise and current differ by realisation key).
 
@@ -332,7 +333,9 @@ def make_problem(sc: Mapping | Any, *, params: Sequence[str] = DEFAULT_PARAMS,
 
     ``prefault_start``: start (s) of the window of the pre-fault (and isolation) terms;
     ``isolation_window``: ``(a, b)``, the isolation term's decision window ``[onset + a,
-    onset + b)`` s (only with ``weights.isolation``). Raises
+    onset + b)`` s (only with ``weights.isolation``); ``tracking_start``: start (s) of the
+    window of the tracking and effort terms (default 0: the whole run; e.g. the last 20 % a
+    laws study measures, once the estimators have converged). Raises
     ``ValueError`` when a parameter cannot be tuned in this scenario (e.g. ``lambda1``
     with an explicit ``L1``, ``K0`` not diagonal, an initial value outside its admissible set).
     """
@@ -451,8 +454,12 @@ def make_problem(sc: Mapping | Any, *, params: Sequence[str] = DEFAULT_PARAMS,
         iso_mask=jnp.asarray(iso_mask.astype(float)) if iso else None,
         iso_final=jnp.asarray(final_iso) if iso else None,
     )
+    if not (np.isfinite(tracking_start) and 0.0 <= tracking_start < tfin):
+        raise ValueError(f"tracking_start must be in [0, t_final = {tfin:g}) s, got "
+                         f"{tracking_start:g}: the tracking window [tracking_start, t_final] "
+                         "would be empty")
     red = loss_reductions(fs, m, p, tfin, prefault_start, isolation=iso,
-                          isolation_window=(ia, ib))
+                          isolation_window=(ia, ib), tracking_start=float(tracking_start))
     notes = [f"channel {built.channels[c]}: its fault ends at {cf.end[c]:g} s, so its estimate "
              f"window [{cf.end[c] + 2:g}, {tfin:g}] s is empty and its term is 0 (lengthen the "
              "horizon or compress the faults)" for c in np.flatnonzero(has & ~est_mask)
