@@ -38,7 +38,9 @@ noreconf,ftc1,active-tuned,active-yaw``::
 and for ``--loop blend`` the same with ``L = noreconf,ftc1,active-yaw,active-blend``, the
 reference ``active-blend``, the stems ``laws-blend-*``, ``sweeps/laws-noise-blend-30.toml``
 (``--out laws-noise-blend``), the fault-free and fa1, fa3 runs on ``noreconf,active-blend``,
-the scenario ``thesis-ch3-noise-active-blend`` and no tuning run (:data:`LOOPS` holds them).
+the scenario ``thesis-ch3-noise-active-blend`` and the tuning run's tracking window from 20 s
+on a batch of 8 for 25 steps (``--tracking-start 20 --batch 8 --heldout 8 --steps 25``;
+:data:`LOOPS` holds them).
 
 Kept per point: the per-class tables, the paired ratios to the loop's law and the issue's
 goal (the better of FTC1 and no reconfiguration / the law >= 2, aim 5), with the same
@@ -67,12 +69,14 @@ LOOPS = {
     "yaw": {"ref": "active-yaw", "laws": "noreconf,ftc1,active-tuned,active-yaw",
             "stem": "laws-yaw", "sweep": "laws-noise-yaw", "scenario": "thesis-ch3-noise-active-yaw",
             "out": "results-laws-yaw.json", "others": "FTC1, no reconfiguration and active-tuned",
+            "tune": "--batch 4 --heldout 4 --steps 15 --lr 0.1",
             "what": "the active loop with a yaw disturbance random walk in its filter, refined "
                     "sensor faults and stiffer x, y gains (thesis-ch3-noise-active-yaw)"},
     "blend": {"ref": "active-blend", "laws": "noreconf,ftc1,active-yaw,active-blend",
               "stem": "laws-blend", "sweep": "laws-noise-blend",
               "scenario": "thesis-ch3-noise-active-blend", "out": "results-laws-blend.json",
               "others": "FTC1, no reconfiguration and active-yaw",
+              "tune": "--tracking-start 20 --batch 8 --heldout 8 --steps 25 --lr 0.1",
               "what": "the active loop of thesis-ch3-noise-active-yaw with a companion filter "
                       "without the yaw walk (thesis-ch3-noise-active-blend)"},
 }
@@ -101,6 +105,8 @@ def commands(loop: str) -> dict:
                 f"sequential --laws {laws} --reference {ref} --json"),
         "cost": ("cost", f"python benchmarks/active_cost.py --scenario {c['scenario']} --runs "
                  "64 --json cost.json"),
+        "tune": ("tune", f"jaxftc tune {c['scenario']} --overlay benchmarks/tune-active-train.toml "
+                 f"--params K0,K1 --estimate-weight 0 {c['tune']} --out tuned.toml --json"),
     }
 
 
@@ -142,10 +148,7 @@ def collect(d: Path, loop: str = "yaw") -> dict:
     tune = d / "tune.json"
     if tune.is_file():
         t = json.loads(tune.read_text())
-        res["tune"] = {"command": f"jaxftc tune {c['scenario']} --overlay "
-                                  "benchmarks/tune-active-train.toml --params K0,K1 "
-                                  "--estimate-weight 0 --batch 4 --heldout 4 --steps 15 --lr 0.1 "
-                                  "--out tuned.toml --json",
+        res["tune"] = {"command": cmd["tune"][1],
                        **{k: t[k] for k in ("params_before", "params_after", "loss_before",
                                             "loss_after", "heldout_before", "heldout_after",
                                             "heldout_change", "best_step", "wall_s",

@@ -31,8 +31,8 @@ import pandas as pd
 import xarray as xr
 from IPython.display import display
 
-from jaxftc import studies as mc
 from jaxftc import scenarios
+from jaxftc import studies as mc
 
 SIZE = os.environ.get("JAXFTC_NB_SIZE", "full")
 if SIZE not in ("small", "full"):
@@ -452,6 +452,31 @@ floor = yaw["floor"]["q_yaw_0"]["std"]
 for g in ("none", "fa1"):  # the x, y errors within 5 % of the floor
     t = yhi["table"][g]["active-yaw"]["tracking"]
     assert abs(t["x"][0] / floor[0] - 1) < 0.05 and abs(t["y"][0] / floor[1] - 1) < 0.05, (g, t)
+
+# %% [markdown]
+# ### A companion filter without the yaw walk (`active-blend`)
+#
+# The yaw walk costs every run without a yaw torque: its psi estimate is about twice as noisy
+# as a walk-free filter's. `thesis-ch3-noise-active-blend` (`docs/active.md`) runs such a
+# walk-free companion beside the filter and steers by it while the two yaw disturbance
+# estimates agree; where they part by 0.006 N m the companion restarts from the filter and
+# holds the torque it found as a constant. Stored held-out studies
+# (`benchmarks/results-laws-blend.json`: 200 runs per class at the thesis' noise, 100 at
+# PSD 1e-4, seed 1; and the noise sweep, 30 per class): about 2x over the better of FTC1 and
+# no reconfiguration at the thesis' noise (the estimation floor's limit), above 2x at 1e-4 in
+# every class by the interval, and not worse than `active-yaw` beyond 1 % from PSD 1e-7 up.
+
+# %%
+blend = json.loads((Path.cwd().parent / "benchmarks" / "results-laws-blend.json").read_text())
+bhi, blo = blend["points"]["psd_1e-2"], blend["points"]["psd_1e-4"]
+display(goal_frame(bhi, "active-blend"))
+display(goal_frame(blo, "active-blend"))
+assert all(1.9 < o["ratio"] < 2.4 for o in bhi["goal"].values()), bhi["goal"]
+assert all(o["ci"][0] > 2.0 for o in blo["goal"].values()), blo["goal"]
+# paired against active-yaw (active-yaw / active-blend): not worse beyond 1 % in any class
+# from PSD 1e-7 up (at 1e-8 active-yaw tracks the sensor fault better: docs/active.md)
+for pt in (bhi, blo, *(p for p in blend["sweep"]["points"] if p["value"] >= 1e-7)):
+    assert all(r["active-yaw"]["ratio"] > 0.99 for r in pt["ratios"].values()), pt["ratios"]
 
 # %%
 print(f"notebook wall time {time.perf_counter() - T_START:.1f} s (size {SIZE!r})")

@@ -57,7 +57,7 @@ STATS = ("glr", "llr")
 #: per-hold outputs of the observer's sample (``SimResult.samples``): the statistics, the
 #: accommodation's (some threshold finite) and the posterior ``s`` (``record_state``)
 OUTPUTS = ("glr", "llr", "age", "nu_hat", "C_llr", "C_ref", "nis", "fired", "fired_nu",
-           "acc_nu", "s", "blend")
+           "acc_nu", "s", "blend", "restart")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,11 +91,13 @@ class GLRObserverConfig:
         companion_q_w: (m,) the current walk of a companion filter (None: none) that runs
             beside the filter on the same inputs and samples with a lower walk on some
             channels (those where it is below ``q_w``, which must be given): the law takes
-            the companion's state estimate, blended towards the filter's as the filter's
-            disturbance estimate on those channels grows
-            (:mod:`jaxftc.detectors.companion`). The bank stays on the filter.
-        blend: ``(a, b)``: the blend's weight rises from 0 at a disturbance deviation ``a``
-            to 1 at ``b`` (N or N m, the channel's), the largest over the channels.
+            the companion's state estimate, blended towards the filter's as the two
+            disturbance estimates part on those channels, and the companion restarts from
+            the filter when the weight reaches 1 (:mod:`jaxftc.detectors.companion`). The
+            bank stays on the filter.
+        blend: ``(a, b)``: the blend's weight rises from 0 where the filter's and the
+            companion's disturbance estimates differ by ``a`` to 1 (the restart) where they
+            differ by ``b`` (N or N m, the channel's), the largest over the channels.
 
     With every threshold inf the accommodation (compensation, confirmation) is left out of
     the program and its outputs (``fired``, ``fired_nu``, ``acc_nu``) are not given.
@@ -306,7 +308,8 @@ def _sample(cfg: GLRObserverConfig, ctx, prm, state, held, y, b):
     if cfg.record_state:
         out["s"] = s
     if cfg.companion_q_w:
-        out["blend"] = companion.weight(cfg, s, ep.dc_nom)
+        c, Pc, out["restart"] = companion.restarted(cfg, s, P, c, Pc)
+        out["blend"] = companion.weight(cfg, s, c)
     if cfg.monitor:
         return (jnp.zeros(m, s.dtype),
                 (s, P, bank, K, streak, cand, acc_base, acc_nu, acc_on), out)
@@ -331,16 +334,15 @@ def _levels(cfg: GLRObserverConfig, t, acc_base, acc_nu, acc_on, zero) -> tuple[
     return fa, fs
 
 
-def _cancelled(cfg: GLRObserverConfig, ctx, s, w) -> Vec:
+def _cancelled(cfg: GLRObserverConfig, ctx, s, state, w) -> Vec:
     """(m,) what ``cancel_current`` adds to the accommodated faults: the filter's current
-    estimate's deviation from the nominal (with a companion, on its channels times the
-    blend's weight ``w``)."""
+    estimate's deviation from the nominal (with a companion, on its channels blended from
+    the companion's by the weight ``w``, :func:`jaxftc.detectors.companion.disturbance`)."""
     m = cfg.m
-    d = s[2 * m:3 * m] - Vec(ctx.dc_nom)
     if cfg.companion_q_w:
-        ch = companion.channels(cfg)
-        d = Vec(tuple(w * d[i] if i in ch else d[i] for i in range(m)))
-    return d
+        return Vec(tuple(companion.disturbance(cfg, s, companion.state(cfg, Vec(state)), w,
+                                               ctx.dc_nom)))
+    return s[2 * m:3 * m] - Vec(ctx.dc_nom)
 
 
 def _estimate(cfg: GLRObserverConfig, ctx, prm, state) -> Estimates:
@@ -349,10 +351,11 @@ def _estimate(cfg: GLRObserverConfig, ctx, prm, state) -> Estimates:
     fa = Vec(tuple(fa))
     x, w = Vec(s[:2 * cfg.m]), None
     if cfg.companion_q_w:
-        w = companion.weight(cfg, s, ctx.dc_nom)
-        x = companion.blended(cfg, x, companion.state(cfg, Vec(state)), w)
+        c = companion.state(cfg, Vec(state))
+        w = companion.weight(cfg, s, c)
+        x = companion.blended(cfg, x, c, w)
     if cfg.cancel_current:
-        fa = fa + _cancelled(cfg, ctx, s, w)
+        fa = fa + _cancelled(cfg, ctx, s, state, w)
     return Estimates(x, fa, Vec(tuple(fs)))
 
 
@@ -367,8 +370,9 @@ def _rhs(cfg: GLRObserverConfig, ctx, prm, state, est: Estimates | None, tau) ->
     model = ctx.model
     trig = ctx.trig(q)
     if cfg.cancel_current:
-        w = companion.weight(cfg, s, ctx.dc_nom) if cfg.companion_q_w else None
-        fa_acc = est.fa_hat - _cancelled(cfg, ctx, s, w)
+        w = companion.weight(cfg, s, companion.state(cfg, Vec(state))) \
+            if cfg.companion_q_w else None
+        fa_acc = est.fa_hat - _cancelled(cfg, ctx, s, state, w)
     else:
         fa_acc = est.fa_hat
     u = Vec(tau) + fa_acc  # the accommodated faults only (the current is in s)

@@ -11,13 +11,18 @@ accommodated sensor faults) and shifted by the same state corrections when the b
 incorporates a fault (less their part on its own walk-free channels: position, velocity and
 disturbance). The law takes
 
-    x_hat = x_c + w (x_f - x_f_c),   w = max_i clip((|d_i| - a) / (b - a), 0, 1)
+    x_hat = x_c + w (x_f - x_c),   w = max_i clip((|d_i - d_c,i| - a) / (b - a), 0, 1)
 
-(``x_c``, ``x_f``: the companion's and the filter's position and velocity estimates; ``d_i``
-the filter's disturbance deviation from the nominal on a channel ``i`` of the companion's),
-and ``cancel_current`` cancels ``w d_i`` on those channels. So a run without a disturbance
-there (|d| below ``a``) is steered by the walk-free estimate, one with it (above ``b``) by
-the filter's, as without the companion. The bank and its thresholds stay the filter's.
+(``x_c``, ``x_f``: the companion's and the filter's position and velocity estimates; ``d_i``,
+``d_c,i``: the filter's and the companion's disturbance estimates on a channel ``i`` of the
+companion's), and ``cancel_current`` cancels the same blend of the two disturbance estimates
+there, ``d_c + w (d - d_c)``. When the weight reaches 1 at a sample the companion restarts
+from the filter, mean and covariance: the disturbance the filter has followed becomes the
+companion's, which its walk-free channels then hold as a constant and refine (a step such as
+a yaw actuator fault, or what the bank's size of it left), and the weight falls back to 0.
+So a run without a disturbance there is steered by the walk-free estimate, one whose
+disturbance has just changed by more than ``a`` by the blend, towards the filter's, until
+the companion restarts. The bank and its thresholds stay the filter's.
 
 Everything is a pure function of the static configuration and arrays or tuples of scalars
 (inside the loop's scan).
@@ -58,8 +63,10 @@ def check(cfg: Any) -> None:
     if not (isinstance(bl, tuple) and len(bl) == 2
             and all(isinstance(v, int | float) and not isinstance(v, bool) and np.isfinite(v)
                     for v in bl) and 0 <= bl[0] < bl[1]):
-        raise ValueError(f"blend must be two numbers 0 <= a < b (the filter's disturbance "
-                         f"deviation where its estimate starts and ends taking over), got {bl}")
+        raise ValueError(f"blend must be two numbers 0 <= a < b (the difference of the "
+                         f"filter's and the companion's disturbance estimates where the filter's "
+                         f"starts taking over, and where the companion restarts from it), got "
+                         f"{bl}")
 
 
 def channels(cfg: Any) -> tuple[int, ...]:
@@ -73,13 +80,29 @@ def params(cfg: Any, ep: ekf.EKFParams) -> ekf.EKFParams:
     return dataclasses.replace(ep, q_w=jnp.asarray(cfg.companion_q_w, ep.q_w.dtype))
 
 
-def weight(cfg: Any, s, dc_nom):
-    """The blend's weight in [0, 1] from the filter's estimate ``s`` (3m: array or scalars)
-    and the nominal current ``dc_nom`` (m)."""
+def weight(cfg: Any, s, c):
+    """The blend's weight in [0, 1] from the filter's estimate ``s`` and the companion's
+    ``c`` (3m each: arrays or scalars): the largest over the companion's channels."""
     m, (a, b) = cfg.m, cfg.blend
-    w = [jnp.clip((jnp.abs(s[2 * m + i] - dc_nom[i]) - a) / (b - a), 0.0, 1.0)
+    w = [jnp.clip((jnp.abs(s[2 * m + i] - c[2 * m + i]) - a) / (b - a), 0.0, 1.0)
          for i in channels(cfg)]
     return w[0] if len(w) == 1 else jnp.max(jnp.stack(w))
+
+
+def restarted(cfg: Any, s, P, c, Pc) -> tuple:
+    """``(c, Pc, restart)`` after a sample: the filter's ``(s, P)`` where the weight has
+    reached 1 (``restart``), the companion's ``(c, Pc)`` elsewhere."""
+    r = weight(cfg, s, c) >= 1.0
+    return jnp.where(r, s, c), jnp.where(r, P, Pc), r
+
+
+def disturbance(cfg: Any, s, c, w, dc_nom) -> list:
+    """(m,) the law's disturbance deviation from the nominal ``dc_nom``: the filter's, on the
+    companion's channels blended from the companion's by ``w`` (as the state,
+    :func:`blended`)."""
+    m, ch = cfg.m, channels(cfg)
+    return [c[2 * m + i] - dc_nom[i] + w * (s[2 * m + i] - c[2 * m + i]) if i in ch
+            else s[2 * m + i] - dc_nom[i] for i in range(m)]
 
 
 def blended(cfg: Any, x: Vec, c: Vec, w) -> Vec:
