@@ -38,7 +38,8 @@ noreconf,ftc1,active-tuned,active-yaw``::
 and for ``--loop blend`` the same with ``L = noreconf,ftc1,active-yaw,active-blend``, the
 reference ``active-blend``, the stems ``laws-blend-*``, ``sweeps/laws-noise-blend-30.toml``
 (``--out laws-noise-blend``), the fault-free and fa1, fa3 runs on ``noreconf,active-blend``,
-the scenario ``thesis-ch3-noise-active-blend`` and the tuning run's tracking window from 20 s
+the scenario ``thesis-ch3-noise-active-blend``, optionally fa3 alone at 2000 runs (seed 4,
+``laws-blend-fa3-2000``), and the tuning run's tracking window from 20 s
 on a batch of 8 for 25 steps (``--tracking-start 20 --batch 8 --heldout 8 --steps 25``;
 :data:`LOOPS` holds them).
 
@@ -99,6 +100,9 @@ def commands(loop: str) -> dict:
         "faulty": (f"{st}-fa13-1000", "jaxftc laws thesis-ch3-noise --classes fa1,fa3 "
                    f"--runs-per-class 1000 --chunk 250 --seed 3 --laws {two} --reference "
                    f"{ref} --json --out {st}-fa13-1000.nc"),
+        "fa3": (f"{st}-fa3-2000", "jaxftc laws thesis-ch3-noise --classes fa3 "
+                f"--runs-per-class 2000 --chunk 250 --seed 4 --laws {two} --reference {ref} "
+                f"--json --out {st}-fa3-2000.nc"),
         "sweep": (c["sweep"], f"jaxftc sweep sweeps/{c['sweep']}-30.toml --out {c['sweep']} "
                   "--json"),
         "seq": ("seq", "python benchmarks/tune_active.py --runs 10 --seed 20261224 --cases "
@@ -130,6 +134,9 @@ def collect(d: Path, loop: str = "yaw") -> dict:
     for key, name in (("none", "fault_free_1000"), ("faulty", "faulty_1000")):
         stem, command = cmd[key]
         res[name] = {"command": command, **point(json.loads((d / f"{stem}.json").read_text()))}
+    fa3 = d / f"{cmd['fa3'][0]}.json"
+    if fa3.is_file():  # optional: the class nearest the goal's line, at size
+        res["fa3_2000"] = {"command": cmd["fa3"][1], **point(json.loads(fa3.read_text()))}
     res["false_accommodations"] = false_accommodations(
         [d / f"{cmd['psd_1e-2'][0]}.nc", d / f"{cmd['none'][0]}.nc"], ref)
     res["floor"] = floor()
