@@ -138,8 +138,9 @@ def test_companion_weight_restart_and_correction():
     for d, w in ((0.0, 0.0), (a, 0.0), (-(a + b) / 2, 0.5), (b, 1.0), (0.02, 1.0)):
         assert float(companion.weight(cfg, s.at[8].set(0.004 + d), c)) == pytest.approx(w)
         P, Pc = jnp.eye(9), 2.0 * jnp.eye(9)
-        c2, Pc2, r = companion.restarted(cfg, s.at[8].set(0.004 + d), P, c, Pc)
+        c2, Pc2, r, w2 = companion.restarted(cfg, s.at[8].set(0.004 + d), P, c, Pc)
         assert bool(r) == (w == 1.0)
+        assert float(w2) == (0.0 if w == 1.0 else pytest.approx(w))
         np.testing.assert_array_equal(c2, s.at[8].set(0.004 + d) if w == 1.0 else c)
         np.testing.assert_array_equal(Pc2, P if w == 1.0 else Pc)
     dc_nom = [1.0, 1.0, 0.001]

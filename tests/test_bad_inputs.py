@@ -907,6 +907,8 @@ CLI_CASES_29 = [
                             "glr.blend=[0.005,0.0025]"], "glr.blend must be two numbers", 2),
     ("glr-companion-alone", ["simulate", "thesis-ch3-noise-active-yaw", "--set",
                              "glr.companion_q_w=[1e-3,1e-3,0]"], "go together", 2),
+    ("tune-tracking-start-past-horizon", ["tune", N3, "--t-final", "40", "--tracking-start",
+                                          "40"], "tracking_start must be in [0, t_final", 2),
     ("confusion-seed-negative", ["confusion", N3, "--runs-per-class", "2", "--seed", "-1"],
      "--seed", 2),
     ("glr-thresholds-seed-negative", ["thresholds", N3, *G, "--runs", "2", "--seed", "-1"],

@@ -308,8 +308,7 @@ def _sample(cfg: GLRObserverConfig, ctx, prm, state, held, y, b):
     if cfg.record_state:
         out["s"] = s
     if cfg.companion_q_w:
-        c, Pc, out["restart"] = companion.restarted(cfg, s, P, c, Pc)
-        out["blend"] = companion.weight(cfg, s, c)
+        c, Pc, out["restart"], out["blend"] = companion.restarted(cfg, s, P, c, Pc)
     if cfg.monitor:
         return (jnp.zeros(m, s.dtype),
                 (s, P, bank, K, streak, cand, acc_base, acc_nu, acc_on), out)

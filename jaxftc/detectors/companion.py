@@ -90,10 +90,12 @@ def weight(cfg: Any, s, c):
 
 
 def restarted(cfg: Any, s, P, c, Pc) -> tuple:
-    """``(c, Pc, restart)`` after a sample: the filter's ``(s, P)`` where the weight has
-    reached 1 (``restart``), the companion's ``(c, Pc)`` elsewhere."""
-    r = weight(cfg, s, c) >= 1.0
-    return jnp.where(r, s, c), jnp.where(r, P, Pc), r
+    """``(c, Pc, restart, w)`` after a sample: the filter's ``(s, P)`` where the weight has
+    reached 1 (``restart``), the companion's ``(c, Pc)`` elsewhere, and the weight ``w`` of
+    the result (0 after a restart: the two estimates are then equal)."""
+    w = weight(cfg, s, c)
+    r = w >= 1.0
+    return jnp.where(r, s, c), jnp.where(r, P, Pc), r, jnp.where(r, 0.0, w)
 
 
 def disturbance(cfg: Any, s, c, w, dc_nom) -> list:

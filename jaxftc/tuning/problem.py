@@ -457,7 +457,7 @@ def make_problem(sc: Mapping | Any, *, params: Sequence[str] = DEFAULT_PARAMS,
     if not (np.isfinite(tracking_start) and 0.0 <= tracking_start < tfin):
         raise ValueError(f"tracking_start must be in [0, t_final = {tfin:g}) s, got "
                          f"{tracking_start:g}: the tracking window [tracking_start, t_final] "
-                         "would be empty")
+                         "would be empty; start it earlier or lengthen the horizon")
     red = loss_reductions(fs, m, p, tfin, prefault_start, isolation=iso,
                           isolation_window=(ia, ib), tracking_start=float(tracking_start))
     notes = [f"channel {built.channels[c]}: its fault ends at {cf.end[c]:g} s, so its estimate "
